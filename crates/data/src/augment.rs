@@ -1,0 +1,317 @@
+//! Training-split augmentation (SPEC §3): colour, lighting, translation, rotation, zoom and
+//! depth-noise corruption.
+//!
+//! # Geometry: why every augmentation here leaves the label unchanged
+//!
+//! The label `(alpha, r)` is the peg's position relative to the hole *in the insertion
+//! frame*. The camera is rigid on the gripper. An image operation preserves the label
+//! exactly when it corresponds to changing only the camera, not the peg or the hole:
+//!
+//! * **Rotation** (`rotate_deg`) is a rotation of the image about the patch centre, i.e. a
+//!   roll of the camera about (nearly) its optical axis. Peg and hole do not move, so the
+//!   label is unchanged. It is *not* a rotation about the insertion axis: for a wrist camera
+//!   tilted 20–35° from the peg axis, a rotation of the scene about the insertion axis is
+//!   not an image rotation (it changes the perspective), so an alpha-changing rotation
+//!   cannot be produced from one image and is not offered. Because the network reads alpha
+//!   against the camera's fixed mounting, the roll range should stay below the alpha
+//!   tolerance (default ±4°).
+//! * **Translation** (`translate_frac`) shifts the whole patch, peg and hole together: a
+//!   small pan/tilt of the camera (a pure camera rotation is, to first order, an image
+//!   shift). Translating the hole alone would change `r` and `alpha`; that is not done.
+//! * **Zoom** (`zoom`) scales the whole patch about its centre: a small change of camera
+//!   distance. The relative position in millimetres is unchanged.
+//! * **Colour, lighting and noise** (brightness, contrast, saturation, channel gains, a
+//!   linear lighting gradient, pixel noise) and **depth corruption** (Gaussian depth noise,
+//!   random dropouts) change appearance only.
+//!
+//! So no augmentation relabels a sample: [`crate::Batch`] labels are the recorded ones.
+
+use crate::error::DataError;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// Ranges of the training augmentations. `Default` = thesis-like augmentations,
+/// [`AugmentSpec::none`] = all off. Each range is symmetric: a value `x` draws uniformly
+/// from `[-x, x]` (or `[0, x]` for probabilities and noise levels).
+#[derive(Serialize, Deserialize, Clone, Copy, PartialEq, Debug)]
+#[serde(deny_unknown_fields, default)]
+pub struct AugmentSpec {
+    /// Additive brightness, fraction of full scale (0.1).
+    pub brightness: f32,
+    /// Contrast factor deviation about mid-grey (0.2 → ×[0.8, 1.2]).
+    pub contrast: f32,
+    /// Saturation factor deviation (0.2).
+    pub saturation: f32,
+    /// Per-channel gain deviation, a white-balance change (0.06).
+    pub channel_gain: f32,
+    /// Strength of a linear lighting gradient across the patch, in a random direction (0.2).
+    pub light_gradient: f32,
+    /// Largest standard deviation of per-pixel RGB noise, fraction of full scale (0.02).
+    pub rgb_noise_std: f32,
+    /// Largest shift of the patch, fraction of its size per axis (0.05).
+    pub translate_frac: f32,
+    /// Largest camera roll, degrees (4).
+    pub rotate_deg: f32,
+    /// Largest zoom deviation (0.05 → ×[0.95, 1.05]).
+    pub zoom: f32,
+    /// Largest standard deviation of added depth noise, metres (0.0005).
+    pub depth_noise_std_m: f32,
+    /// Largest fraction of depth pixels dropped to invalid (0.02).
+    pub depth_dropout: f32,
+}
+
+impl Default for AugmentSpec {
+    fn default() -> Self {
+        AugmentSpec {
+            brightness: 0.1,
+            contrast: 0.2,
+            saturation: 0.2,
+            channel_gain: 0.06,
+            light_gradient: 0.2,
+            rgb_noise_std: 0.02,
+            translate_frac: 0.05,
+            rotate_deg: 4.0,
+            zoom: 0.05,
+            depth_noise_std_m: 0.0005,
+            depth_dropout: 0.02,
+        }
+    }
+}
+
+impl AugmentSpec {
+    /// Every augmentation off: the loader's output equals plain preprocessing.
+    pub fn none() -> AugmentSpec {
+        AugmentSpec {
+            brightness: 0.0,
+            contrast: 0.0,
+            saturation: 0.0,
+            channel_gain: 0.0,
+            light_gradient: 0.0,
+            rgb_noise_std: 0.0,
+            translate_frac: 0.0,
+            rotate_deg: 0.0,
+            zoom: 0.0,
+            depth_noise_std_m: 0.0,
+            depth_dropout: 0.0,
+        }
+    }
+
+    /// Checks every range.
+    pub fn validate(&self) -> Result<(), DataError> {
+        let fields = [
+            ("brightness", self.brightness, 1.0),
+            ("contrast", self.contrast, 0.95),
+            ("saturation", self.saturation, 1.0),
+            ("channel_gain", self.channel_gain, 0.95),
+            ("light_gradient", self.light_gradient, 1.0),
+            ("rgb_noise_std", self.rgb_noise_std, 1.0),
+            ("translate_frac", self.translate_frac, 0.5),
+            ("rotate_deg", self.rotate_deg, 180.0),
+            ("zoom", self.zoom, 0.9),
+            ("depth_noise_std_m", self.depth_noise_std_m, 0.1),
+            ("depth_dropout", self.depth_dropout, 1.0),
+        ];
+        for (key, v, max) in fields {
+            if !(v.is_finite() && (0.0..=max).contains(&v)) {
+                return Err(DataError::invalid(
+                    "AugmentSpec",
+                    key,
+                    format!("must be in [0, {max}], got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Draws the parameters of one sample's augmentation.
+    pub fn sample(&self, rng: &mut impl Rng) -> AugmentParams {
+        let mut sym = |x: f32| (rng.random::<f32>() * 2.0 - 1.0) * x;
+        let brightness = sym(self.brightness);
+        let contrast = 1.0 + sym(self.contrast);
+        let saturation = 1.0 + sym(self.saturation);
+        let gains = [
+            1.0 + sym(self.channel_gain),
+            1.0 + sym(self.channel_gain),
+            1.0 + sym(self.channel_gain),
+        ];
+        let grad_strength = sym(self.light_gradient);
+        let shift_frac = [sym(self.translate_frac), sym(self.translate_frac)];
+        let roll_rad = sym(self.rotate_deg).to_radians();
+        let zoom = 1.0 + sym(self.zoom);
+        let grad_dir = rng.random::<f32>() * std::f32::consts::TAU;
+        let rgb_noise_std = rng.random::<f32>() * self.rgb_noise_std;
+        let depth_noise_std_m = rng.random::<f32>() * self.depth_noise_std_m;
+        let depth_dropout = rng.random::<f32>() * self.depth_dropout;
+        let noise_seed = rng.random::<u64>();
+        let (s, c) = grad_dir.sin_cos();
+        AugmentParams {
+            active: true,
+            brightness,
+            contrast,
+            saturation,
+            gains,
+            gradient: [grad_strength * c, grad_strength * s],
+            rgb_noise_std,
+            shift_frac,
+            roll_rad,
+            zoom,
+            depth_noise_std_m,
+            depth_dropout,
+            noise_seed,
+        }
+    }
+}
+
+/// The drawn augmentation of one sample. [`AugmentParams::identity`] changes nothing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AugmentParams {
+    active: bool,
+    brightness: f32,
+    contrast: f32,
+    saturation: f32,
+    gains: [f32; 3],
+    gradient: [f32; 2],
+    rgb_noise_std: f32,
+    pub(crate) shift_frac: [f32; 2],
+    pub(crate) roll_rad: f32,
+    pub(crate) zoom: f32,
+    depth_noise_std_m: f32,
+    depth_dropout: f32,
+    noise_seed: u64,
+}
+
+impl AugmentParams {
+    /// No augmentation at all.
+    pub fn identity() -> AugmentParams {
+        AugmentParams {
+            active: false,
+            brightness: 0.0,
+            contrast: 1.0,
+            saturation: 1.0,
+            gains: [1.0; 3],
+            gradient: [0.0; 2],
+            rgb_noise_std: 0.0,
+            shift_frac: [0.0; 2],
+            roll_rad: 0.0,
+            zoom: 1.0,
+            depth_noise_std_m: 0.0,
+            depth_dropout: 0.0,
+            noise_seed: 0,
+        }
+    }
+
+    /// Whether the per-pixel (photometric and depth) steps run.
+    pub(crate) fn photometric(&self) -> bool {
+        self.active
+    }
+
+    /// Applies the colour steps to RGB in [0, 1] at output position `q` (in [-½, ½]²).
+    #[inline]
+    pub(crate) fn apply_rgb(&self, c: &mut [f32; 3], qu: f32, qv: f32, idx: usize) {
+        let light = 1.0 + self.gradient[0] * qu + self.gradient[1] * qv;
+        let grey = 0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2];
+        let (n0, n1, n2) = if self.rgb_noise_std > 0.0 {
+            let h = mix64(self.noise_seed ^ (idx as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            (gauss16(h), gauss16(h >> 16), gauss16(h >> 32))
+        } else {
+            (0.0, 0.0, 0.0)
+        };
+        let noise = [n0, n1, n2];
+        for k in 0..3 {
+            let sat = grey + (c[k] - grey) * self.saturation;
+            let v = ((sat * self.gains[k] * light - 0.5) * self.contrast + 0.5)
+                + self.brightness
+                + noise[k] * self.rgb_noise_std;
+            c[k] = v.clamp(0.0, 1.0);
+        }
+    }
+
+    /// Applies depth corruption to a depth in metres (`None` = invalid).
+    #[inline]
+    pub(crate) fn apply_depth(&self, z: Option<f32>, idx: usize) -> Option<f32> {
+        let z = z?;
+        if self.depth_dropout <= 0.0 && self.depth_noise_std_m <= 0.0 {
+            return Some(z);
+        }
+        let h = mix64(
+            self.noise_seed.rotate_left(17) ^ (idx as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
+        );
+        let u = (h >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
+        if u < self.depth_dropout {
+            return None;
+        }
+        Some(z + gauss16(h) * self.depth_noise_std_m)
+    }
+}
+
+/// SplitMix64 finaliser: a fast, well-mixed 64-bit hash.
+#[inline]
+pub(crate) fn mix64(mut x: u64) -> u64 {
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+/// An approximately standard-normal value from the low 16 bits of `h`: the sum of four
+/// 4-bit uniforms (Irwin–Hall), centred and scaled to unit variance.
+#[inline]
+pub(crate) fn gauss16(h: u64) -> f32 {
+    let s = (h & 0xF) + ((h >> 4) & 0xF) + ((h >> 8) & 0xF) + ((h >> 12) & 0xF);
+    // Each nibble: mean 7.5, variance 255/12 = 21.25; four: mean 30, variance 85.
+    (s as f32 - 30.0) * (1.0 / 85f32.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn gauss16_has_unit_variance() {
+        let n = 100_000u64;
+        let (mut s, mut s2) = (0.0f64, 0.0f64);
+        for i in 0..n {
+            let g = gauss16(mix64(i)) as f64;
+            s += g;
+            s2 += g * g;
+        }
+        let mean = s / n as f64;
+        let var = s2 / n as f64 - mean * mean;
+        assert!(mean.abs() < 0.02, "{mean}");
+        assert!((var - 1.0).abs() < 0.03, "{var}");
+    }
+
+    #[test]
+    fn none_is_valid_and_default_is_valid() {
+        assert!(AugmentSpec::none().validate().is_ok());
+        assert!(AugmentSpec::default().validate().is_ok());
+        let bad = AugmentSpec {
+            zoom: -1.0,
+            ..AugmentSpec::none()
+        };
+        assert!(matches!(bad.validate(), Err(DataError::Invalid { key, .. }) if key == "zoom"));
+    }
+
+    #[test]
+    fn drawn_parameters_stay_in_range() {
+        let spec = AugmentSpec::default();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..1000 {
+            let p = spec.sample(&mut rng);
+            assert!(p.roll_rad.abs() <= 4f32.to_radians() + 1e-6);
+            assert!((0.95..=1.05).contains(&p.zoom));
+            assert!(p.shift_frac.iter().all(|s| s.abs() <= 0.05));
+            let mut c = [0.5, 0.2, 0.9];
+            p.apply_rgb(&mut c, 0.3, -0.2, 7);
+            assert!(c.iter().all(|v| (0.0..=1.0).contains(v)));
+        }
+    }
+
+    #[test]
+    fn identity_changes_nothing() {
+        let p = AugmentParams::identity();
+        assert!(!p.photometric());
+        assert_eq!(p.apply_depth(Some(0.1), 3), Some(0.1));
+        assert_eq!(p.apply_depth(None, 3), None);
+    }
+}

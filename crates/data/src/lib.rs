@@ -1,0 +1,29 @@
+#![doc = include_str!("../README.md")]
+
+mod augment;
+mod check;
+mod dataset;
+mod error;
+mod format;
+mod frame;
+mod kinds;
+mod loader;
+mod meta;
+mod preprocess;
+
+pub use augment::{AugmentParams, AugmentSpec};
+pub use check::check;
+pub use dataset::{Dataset, META_FILE, SAMPLES_FILE, Sample, samples_csv, split_for_id};
+pub use error::DataError;
+pub use format::{
+    decode_depth_png, decode_rgb_png, encode_depth_png, encode_rgb_png, read_depth_png,
+    read_rgb_png, write_atomic,
+};
+pub use frame::RgbdFrame;
+pub use kinds::{Background, CameraKind, Split, Task};
+pub use loader::{Batch, EpochIter, Loader, LoaderConfig};
+pub use meta::{DatasetMeta, FORMAT_VERSION, Intrinsics};
+pub use preprocess::{
+    DepthBand, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess, preprocess_into,
+    training_patch, training_patches,
+};

@@ -1,0 +1,692 @@
+//! THE preprocessing path, shared bit for bit by training and inference (SPEC §3).
+//!
+//! One [`PreprocessSpec`] configures it; [`preprocess`] / [`preprocess_into`] run it. The
+//! training loader calls the same inner function, with an identity augmentation when
+//! augmentation is off, so the tensors are byte-identical (tested).
+//!
+//! Steps, per output pixel `(u, v)` of the `S x S` output (`S = input_size`):
+//! 1. **180° rotation** (`rotate_180`): the output pixel `(u, v)` reads patch position
+//!    `(S-1-u, S-1-v)`. It is a fixed transform applied identically in training and at
+//!    deployment, so labels stay as recorded in the insertion frame: the network learns
+//!    the mapping from rotated images, nothing is relabelled.
+//! 2. **Region of interest / patch**: the patch ([`Patch`], source-pixel coordinates) is
+//!    mapped onto the output square. [`Patch::nominal`] is the square window of
+//!    [`RoiSpec`] (the camera is rigid on the gripper, so the region around the peg tip is a
+//!    fixed window of the image); [`training_patches`] draws the 3 patches per scene of
+//!    varied size and shape around it. A non-square patch is stretched to the square.
+//! 3. **Resampling**: RGB bilinear (with `n x n` supersampling when the patch is more than
+//!    1.5x larger than the output), depth nearest-neighbour (depth is never interpolated
+//!    across edges or invalid pixels). Outside the frame: black RGB and invalid depth.
+//! 4. **Background filter** (`background_filter`): RGB is set to black where the depth is
+//!    invalid or outside the band `[near_m, far_m]` (thesis Appendix B).
+//! 5. **Normalisation**: RGB `(c/255 - mean)/std` per channel; depth
+//!    `d = clamp((far - z)/(far - near), 0, 1)` (near = 1, far = 0), invalid depth = 0, then
+//!    `(d - depth_mean)/depth_std`.
+//!
+//! Output: `4 * S * S` f32, CHW planes R, G, B, D.
+
+use crate::augment::AugmentParams;
+use crate::error::DataError;
+use crate::frame::RgbdFrame;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::path::Path;
+
+/// A depth band in metres, `near_m < far_m`.
+#[derive(Serialize, Deserialize, Clone, Copy, PartialEq, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct DepthBand {
+    /// Nearest depth kept, metres.
+    pub near_m: f32,
+    /// Farthest depth kept, metres.
+    pub far_m: f32,
+}
+
+/// The region of interest: a square window around where the peg tip sits in the image.
+#[derive(Serialize, Deserialize, Clone, Copy, PartialEq, Debug)]
+#[serde(deny_unknown_fields, default)]
+pub struct RoiSpec {
+    /// Centre x as a fraction of the frame width (0.5 = middle).
+    pub x_frac: f32,
+    /// Centre y as a fraction of the frame height.
+    pub y_frac: f32,
+    /// Side of the square window as a fraction of `min(width, height)`.
+    pub size_frac: f32,
+}
+
+impl Default for RoiSpec {
+    fn default() -> Self {
+        RoiSpec {
+            x_frac: 0.5,
+            y_frac: 0.5,
+            size_frac: 1.0,
+        }
+    }
+}
+
+/// How the training patches vary around the nominal window (the "3 patches per scene").
+#[derive(Serialize, Deserialize, Clone, Copy, PartialEq, Debug)]
+#[serde(deny_unknown_fields, default)]
+pub struct PatchSpec {
+    /// Range of the patch size relative to the nominal window (stratified over the patches).
+    pub scale: [f32; 2],
+    /// Range of the aspect ratio width/height (log-uniform).
+    pub aspect: [f32; 2],
+    /// Largest shift of the patch centre, as a fraction of the nominal side, per axis.
+    pub shift_frac: f32,
+}
+
+impl Default for PatchSpec {
+    fn default() -> Self {
+        PatchSpec {
+            scale: [0.8, 1.2],
+            aspect: [0.87, 1.15],
+            shift_frac: 0.05,
+        }
+    }
+}
+
+/// Everything that defines the preprocessing; it travels inside every saved model.
+#[derive(Serialize, Deserialize, Clone, PartialEq, Debug)]
+#[serde(deny_unknown_fields, default)]
+pub struct PreprocessSpec {
+    /// Side of the square network input in pixels (240).
+    pub input_size: u32,
+    /// The region of interest (nominal patch).
+    pub roi: RoiSpec,
+    /// Depth band of the background filter; `None` = filter off.
+    pub background_filter: Option<DepthBand>,
+    /// Rotate the patch by 180° (thesis §5.2.1 deployment step).
+    pub rotate_180: bool,
+    /// Depth mapped to 1 (metres).
+    pub depth_near_m: f32,
+    /// Depth mapped to 0 (metres).
+    pub depth_far_m: f32,
+    /// Per-channel mean of RGB in [0, 1].
+    pub rgb_mean: [f32; 3],
+    /// Per-channel standard deviation of RGB in [0, 1].
+    pub rgb_std: [f32; 3],
+    /// Mean subtracted from the normalised depth.
+    pub depth_mean: f32,
+    /// Standard deviation dividing the normalised depth.
+    pub depth_std: f32,
+    /// The training-patch variation.
+    pub patches: PatchSpec,
+}
+
+impl Default for PreprocessSpec {
+    fn default() -> Self {
+        PreprocessSpec {
+            input_size: 240,
+            roi: RoiSpec::default(),
+            background_filter: None,
+            rotate_180: true,
+            depth_near_m: 0.04,
+            depth_far_m: 0.16,
+            rgb_mean: [0.485, 0.456, 0.406],
+            rgb_std: [0.229, 0.224, 0.225],
+            depth_mean: 0.5,
+            depth_std: 0.5,
+            patches: PatchSpec::default(),
+        }
+    }
+}
+
+const SPEC: &str = "PreprocessSpec";
+
+impl PreprocessSpec {
+    /// SHA-256 (lowercase hex) of the canonical serialisation: compact JSON with the fields
+    /// in declaration order and floats in their shortest round-trip form.
+    pub fn hash(&self) -> String {
+        let json = serde_json::to_string(self).unwrap_or_default();
+        hex(&Sha256::digest(json.as_bytes()))
+    }
+
+    /// Checks every value's range.
+    pub fn validate(&self) -> Result<(), DataError> {
+        let bad = |key: &str, msg: String| Err(DataError::invalid(SPEC, key, msg));
+        if !(8..=4096).contains(&self.input_size) {
+            return bad(
+                "input_size",
+                format!("must be in 8..=4096, got {}", self.input_size),
+            );
+        }
+        let r = self.roi;
+        for (k, v) in [("roi.x_frac", r.x_frac), ("roi.y_frac", r.y_frac)] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(k, format!("must be in [0, 1], got {v}"));
+            }
+        }
+        if !(r.size_frac > 0.0 && r.size_frac <= 4.0) {
+            return bad(
+                "roi.size_frac",
+                format!("must be in (0, 4], got {}", r.size_frac),
+            );
+        }
+        if let Some(b) = self.background_filter
+            && !(b.near_m.is_finite()
+                && b.near_m >= 0.0
+                && b.far_m.is_finite()
+                && b.far_m > b.near_m)
+        {
+            return bad(
+                "background_filter",
+                format!("needs 0 <= near_m < far_m, got {} .. {}", b.near_m, b.far_m),
+            );
+        }
+        if !(self.depth_near_m.is_finite()
+            && self.depth_near_m >= 0.0
+            && self.depth_far_m.is_finite()
+            && self.depth_far_m > self.depth_near_m)
+        {
+            return bad(
+                "depth_near_m",
+                format!(
+                    "needs 0 <= depth_near_m < depth_far_m, got {} .. {}",
+                    self.depth_near_m, self.depth_far_m
+                ),
+            );
+        }
+        for (i, (&m, &s)) in self.rgb_mean.iter().zip(&self.rgb_std).enumerate() {
+            if !m.is_finite() || !(s.is_finite() && s > 0.0) {
+                return bad(
+                    &format!("rgb_std[{i}]"),
+                    format!("mean {m} / std {s}: std must be > 0, both finite"),
+                );
+            }
+        }
+        if !self.depth_mean.is_finite() || !(self.depth_std.is_finite() && self.depth_std > 0.0) {
+            return bad("depth_std", format!("must be > 0, got {}", self.depth_std));
+        }
+        let p = self.patches;
+        if !(p.scale[0] > 0.0 && p.scale[0] <= p.scale[1] && p.scale[1].is_finite()) {
+            return bad(
+                "patches.scale",
+                format!("needs 0 < lo <= hi, got {:?}", p.scale),
+            );
+        }
+        if !(p.aspect[0] > 0.0 && p.aspect[0] <= p.aspect[1] && p.aspect[1].is_finite()) {
+            return bad(
+                "patches.aspect",
+                format!("needs 0 < lo <= hi, got {:?}", p.aspect),
+            );
+        }
+        if !(p.shift_frac.is_finite() && (0.0..=1.0).contains(&p.shift_frac)) {
+            return bad(
+                "patches.shift_frac",
+                format!("must be in [0, 1], got {}", p.shift_frac),
+            );
+        }
+        Ok(())
+    }
+
+    /// Parses a TOML spec (missing keys take their defaults, unknown keys are errors) and
+    /// validates it; `path` is only used in error messages.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<PreprocessSpec, DataError> {
+        let spec: PreprocessSpec =
+            toml::from_str(text).map_err(|e| DataError::from_toml(path, text, &e))?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// The spec as TOML text.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Number of f32 values of one preprocessed sample: `4 * input_size²`.
+    pub fn tensor_len(&self) -> usize {
+        4 * self.input_size as usize * self.input_size as usize
+    }
+}
+
+pub(crate) fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A crop window in source-pixel coordinates (pixel `i` covers `[i, i+1)`).
+///
+/// The 3-patches expansion draws these ([`training_patches`]); inference uses
+/// [`Patch::nominal`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Patch {
+    /// Left edge, pixels.
+    pub x0: f32,
+    /// Top edge, pixels.
+    pub y0: f32,
+    /// Width, pixels.
+    pub width: f32,
+    /// Height, pixels.
+    pub height: f32,
+}
+
+impl Patch {
+    /// The nominal window of `spec.roi` in a `frame_w x frame_h` frame.
+    pub fn nominal(spec: &PreprocessSpec, frame_w: u32, frame_h: u32) -> Patch {
+        let side = spec.roi.size_frac * frame_w.min(frame_h) as f32;
+        let cx = spec.roi.x_frac * frame_w as f32;
+        let cy = spec.roi.y_frac * frame_h as f32;
+        Patch {
+            x0: cx - 0.5 * side,
+            y0: cy - 0.5 * side,
+            width: side,
+            height: side,
+        }
+    }
+
+    /// Centre of the window, pixels.
+    pub fn centre(&self) -> (f32, f32) {
+        (self.x0 + 0.5 * self.width, self.y0 + 0.5 * self.height)
+    }
+}
+
+/// The 3 training patches of one scene: sizes stratified over `spec.patches.scale` (one
+/// small, one middle, one large), aspect log-uniform in `spec.patches.aspect`, centres
+/// shifted by up to `shift_frac` of the nominal side. All keep the ROI centre inside.
+pub fn training_patches(spec: &PreprocessSpec, w: u32, h: u32, rng: &mut impl Rng) -> [Patch; 3] {
+    let mut out = [Patch::nominal(spec, w, h); 3];
+    for (k, p) in out.iter_mut().enumerate() {
+        *p = training_patch(spec, w, h, k, 3, rng);
+    }
+    out
+}
+
+/// Patch `k` of `n` stratified training patches (see [`training_patches`]).
+pub fn training_patch(
+    spec: &PreprocessSpec,
+    w: u32,
+    h: u32,
+    k: usize,
+    n: usize,
+    rng: &mut impl Rng,
+) -> Patch {
+    let nominal = Patch::nominal(spec, w, h);
+    let side = nominal.width;
+    let (cx, cy) = nominal.centre();
+    let ps = spec.patches;
+    let n = n.max(1) as f32;
+    let u: f32 = rng.random();
+    let scale = ps.scale[0] + (ps.scale[1] - ps.scale[0]) * ((k as f32 + u) / n);
+    let (la, lb) = (ps.aspect[0].ln(), ps.aspect[1].ln());
+    let aspect = (la + (lb - la) * rng.random::<f32>()).exp();
+    let pw = side * scale * aspect.sqrt();
+    let ph = side * scale / aspect.sqrt();
+    let dx = (rng.random::<f32>() * 2.0 - 1.0) * ps.shift_frac * side;
+    let dy = (rng.random::<f32>() * 2.0 - 1.0) * ps.shift_frac * side;
+    Patch {
+        x0: cx + dx - 0.5 * pw,
+        y0: cy + dy - 0.5 * ph,
+        width: pw,
+        height: ph,
+    }
+}
+
+/// THE one preprocessing function: 4 planes (R, G, B, D) of `input_size²`, CHW, f32,
+/// normalised. See the module docs for the steps.
+pub fn preprocess(
+    spec: &PreprocessSpec,
+    frame: &RgbdFrame,
+    patch: &Patch,
+) -> Result<Vec<f32>, DataError> {
+    let mut out = vec![0.0; spec.tensor_len()];
+    preprocess_into(spec, frame, patch, &mut out)?;
+    Ok(out)
+}
+
+/// [`preprocess`] into a caller's buffer of `4 * input_size²` values; allocation-free.
+pub fn preprocess_into(
+    spec: &PreprocessSpec,
+    frame: &RgbdFrame,
+    patch: &Patch,
+    out: &mut [f32],
+) -> Result<(), DataError> {
+    run(spec, frame, patch, &AugmentParams::identity(), out)
+}
+
+/// The affine map from output-square coordinates `q ∈ [-½, ½]²` to source pixels:
+/// `src = c + A q`.
+#[derive(Clone, Copy, Debug)]
+struct Warp {
+    c: [f32; 2],
+    a: [[f32; 2]; 2],
+}
+
+impl Warp {
+    fn new(spec: &PreprocessSpec, patch: &Patch, aug: &AugmentParams) -> Warp {
+        let (pcx, pcy) = patch.centre();
+        let flip = if spec.rotate_180 { -1.0 } else { 1.0 };
+        let s = aug.zoom;
+        let (sin, cos) = aug.roll_rad.sin_cos();
+        // A = R(roll) * zoom * diag(w, h) * flip.
+        let (w, h) = (patch.width * s * flip, patch.height * s * flip);
+        Warp {
+            c: [
+                pcx + aug.shift_frac[0] * patch.width,
+                pcy + aug.shift_frac[1] * patch.height,
+            ],
+            a: [[cos * w, -sin * h], [sin * w, cos * h]],
+        }
+    }
+}
+
+/// The inner loop shared by inference (identity augmentation) and training.
+pub(crate) fn run(
+    spec: &PreprocessSpec,
+    frame: &RgbdFrame,
+    patch: &Patch,
+    aug: &AugmentParams,
+    out: &mut [f32],
+) -> Result<(), DataError> {
+    frame.validate()?;
+    let n = spec.input_size as usize;
+    let plane = n * n;
+    if out.len() != 4 * plane {
+        return Err(DataError::invalid(
+            "preprocess_into",
+            "out",
+            format!("has {} values, needs 4 * {n}² = {}", out.len(), 4 * plane),
+        ));
+    }
+    if !(patch.width.is_finite()
+        && patch.height.is_finite()
+        && patch.width > 0.0
+        && patch.height > 0.0
+        && patch.x0.is_finite()
+        && patch.y0.is_finite())
+    {
+        return Err(DataError::invalid(
+            "preprocess",
+            "patch",
+            format!("{patch:?} is empty or not finite"),
+        ));
+    }
+    let warp = Warp::new(spec, patch, aug);
+    let (fw, fh) = (frame.width as usize, frame.height as usize);
+    let (wf, hf) = (frame.width as f32, frame.height as f32);
+    let inv_n = 1.0 / n as f32;
+    // Source pixels per output pixel along each output axis.
+    let step_u = [warp.a[0][0] * inv_n, warp.a[1][0] * inv_n];
+    let step_v = [warp.a[0][1] * inv_n, warp.a[1][1] * inv_n];
+    let footprint = (step_u[0].hypot(step_u[1])).max(step_v[0].hypot(step_v[1]));
+    let ss = if footprint > 1.5 {
+        (footprint.ceil() as usize).min(4)
+    } else {
+        1
+    };
+    let inv_ss2 = 1.0 / (ss * ss) as f32;
+    let rgb = &frame.rgb;
+    let depth = frame.depth.as_deref();
+    let scale_m = frame.depth_scale_m;
+    let inv_range = 1.0 / (spec.depth_far_m - spec.depth_near_m);
+    let inv_std = [
+        1.0 / spec.rgb_std[0],
+        1.0 / spec.rgb_std[1],
+        1.0 / spec.rgb_std[2],
+    ];
+    let inv_dstd = 1.0 / spec.depth_std;
+    let photometric = aug.photometric();
+
+    let (r_out, rest) = out.split_at_mut(plane);
+    let (g_out, rest) = rest.split_at_mut(plane);
+    let (b_out, d_out) = rest.split_at_mut(plane);
+
+    // Bilinear RGB at continuous source position (x, y) (pixel centres at i + 0.5).
+    let bilinear = |x: f32, y: f32| -> [f32; 3] {
+        if !(x >= 0.0 && y >= 0.0 && x < wf && y < hf) {
+            return [0.0; 3];
+        }
+        let fx = (x - 0.5).max(0.0);
+        let fy = (y - 0.5).max(0.0);
+        let x0 = (fx as usize).min(fw - 1);
+        let y0 = (fy as usize).min(fh - 1);
+        let x1 = (x0 + 1).min(fw - 1);
+        let y1 = (y0 + 1).min(fh - 1);
+        let tx = fx - x0 as f32;
+        let ty = fy - y0 as f32;
+        let i00 = 3 * (y0 * fw + x0);
+        let i01 = 3 * (y0 * fw + x1);
+        let i10 = 3 * (y1 * fw + x0);
+        let i11 = 3 * (y1 * fw + x1);
+        let mut c = [0.0f32; 3];
+        for (k, ck) in c.iter_mut().enumerate() {
+            let p00 = rgb[i00 + k] as f32;
+            let p01 = rgb[i01 + k] as f32;
+            let p10 = rgb[i10 + k] as f32;
+            let p11 = rgb[i11 + k] as f32;
+            let top = p00 + (p01 - p00) * tx;
+            let bot = p10 + (p11 - p10) * tx;
+            *ck = top + (bot - top) * ty;
+        }
+        c
+    };
+
+    for v in 0..n {
+        let qv = (v as f32 + 0.5) * inv_n - 0.5;
+        for u in 0..n {
+            let qu = (u as f32 + 0.5) * inv_n - 0.5;
+            let sx = warp.c[0] + warp.a[0][0] * qu + warp.a[0][1] * qv;
+            let sy = warp.c[1] + warp.a[1][0] * qu + warp.a[1][1] * qv;
+            let mut c = if ss == 1 {
+                bilinear(sx, sy)
+            } else {
+                let mut acc = [0.0f32; 3];
+                for j in 0..ss {
+                    let oj = (j as f32 + 0.5) / ss as f32 - 0.5;
+                    for i in 0..ss {
+                        let oi = (i as f32 + 0.5) / ss as f32 - 0.5;
+                        let t = bilinear(
+                            sx + step_u[0] * oi + step_v[0] * oj,
+                            sy + step_u[1] * oi + step_v[1] * oj,
+                        );
+                        acc[0] += t[0];
+                        acc[1] += t[1];
+                        acc[2] += t[2];
+                    }
+                }
+                [acc[0] * inv_ss2, acc[1] * inv_ss2, acc[2] * inv_ss2]
+            };
+            for ck in c.iter_mut() {
+                *ck *= 1.0 / 255.0;
+            }
+            let idx = v * n + u;
+            if photometric {
+                aug.apply_rgb(&mut c, qu, qv, idx);
+            }
+            // Depth: nearest neighbour, metres; None = invalid.
+            let mut z = None;
+            if let Some(d) = depth
+                && sx >= 0.0
+                && sy >= 0.0
+                && sx < wf
+                && sy < hf
+            {
+                let xi = (sx as usize).min(fw - 1);
+                let yi = (sy as usize).min(fh - 1);
+                let raw = d[yi * fw + xi];
+                if raw != 0 {
+                    z = Some(raw as f32 * scale_m);
+                }
+            }
+            if photometric {
+                z = aug.apply_depth(z, idx);
+            }
+            if let Some(band) = spec.background_filter {
+                let keep = matches!(z, Some(zm) if zm >= band.near_m && zm <= band.far_m);
+                if !keep {
+                    c = [0.0; 3];
+                }
+            }
+            r_out[idx] = (c[0] - spec.rgb_mean[0]) * inv_std[0];
+            g_out[idx] = (c[1] - spec.rgb_mean[1]) * inv_std[1];
+            b_out[idx] = (c[2] - spec.rgb_mean[2]) * inv_std[2];
+            let dn = match z {
+                Some(zm) => ((spec.depth_far_m - zm) * inv_range).clamp(0.0, 1.0),
+                None => 0.0,
+            };
+            d_out[idx] = (dn - spec.depth_mean) * inv_dstd;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn frame(w: u32, h: u32) -> RgbdFrame {
+        let mut rgb = Vec::new();
+        let mut depth = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                rgb.extend_from_slice(&[(x * 10) as u8, (y * 10) as u8, 128]);
+                depth.push(if x == 0 { 0 } else { 500 + 10 * x as u16 });
+            }
+        }
+        RgbdFrame {
+            width: w,
+            height: h,
+            rgb,
+            depth: Some(depth),
+            depth_scale_m: 0.0001,
+        }
+    }
+
+    fn plain_spec(n: u32) -> PreprocessSpec {
+        PreprocessSpec {
+            input_size: n,
+            rotate_180: false,
+            rgb_mean: [0.0; 3],
+            rgb_std: [1.0; 3],
+            depth_mean: 0.0,
+            depth_std: 1.0,
+            depth_near_m: 0.0,
+            depth_far_m: 0.1,
+            ..PreprocessSpec::default()
+        }
+    }
+
+    #[test]
+    fn identity_patch_copies_pixels() -> Result<(), DataError> {
+        let f = frame(8, 8);
+        let spec = plain_spec(8);
+        let out = preprocess(&spec, &f, &Patch::nominal(&spec, 8, 8))?;
+        assert_eq!(out.len(), 4 * 64);
+        // Pixel (3, 2): R = 30/255, G = 20/255, B = 128/255, depth (0.1 - 0.053)/0.1.
+        let i = 2 * 8 + 3;
+        assert!((out[i] - 30.0 / 255.0).abs() < 1e-6);
+        assert!((out[64 + i] - 20.0 / 255.0).abs() < 1e-6);
+        assert!((out[128 + i] - 128.0 / 255.0).abs() < 1e-6);
+        assert!((out[192 + i] - 0.47).abs() < 1e-5, "{}", out[192 + i]);
+        // Column 0 has no depth.
+        assert_eq!(out[192 + 2 * 8], 0.0);
+        Ok(())
+    }
+
+    #[test]
+    fn rotate_180_reverses_the_image() -> Result<(), DataError> {
+        let f = frame(8, 8);
+        let spec = plain_spec(8);
+        let rot = PreprocessSpec {
+            rotate_180: true,
+            ..spec.clone()
+        };
+        let p = Patch::nominal(&spec, 8, 8);
+        let a = preprocess(&spec, &f, &p)?;
+        let b = preprocess(&rot, &f, &p)?;
+        for c in 0..4 {
+            for i in 0..64 {
+                assert_eq!(a[c * 64 + i], b[c * 64 + 63 - i]);
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn background_filter_blacks_out_of_band() -> Result<(), DataError> {
+        let f = frame(8, 8);
+        let spec = PreprocessSpec {
+            background_filter: Some(DepthBand {
+                near_m: 0.0,
+                far_m: 0.0535,
+            }),
+            ..plain_spec(8)
+        };
+        let out = preprocess(&spec, &f, &Patch::nominal(&spec, 8, 8))?;
+        // x = 0: invalid depth, black; x = 3: 0.053 m kept; x = 4: 0.054 m removed.
+        assert_eq!(out[64 + 8], 0.0);
+        assert!(out[64 + 8 + 3] > 0.0);
+        assert_eq!(out[64 + 8 + 4], 0.0);
+        Ok(())
+    }
+
+    #[test]
+    fn outside_the_frame_is_black_and_invalid() -> Result<(), DataError> {
+        let f = frame(8, 8);
+        let spec = plain_spec(4);
+        let p = Patch {
+            x0: 100.0,
+            y0: 100.0,
+            width: 4.0,
+            height: 4.0,
+        };
+        let out = preprocess(&spec, &f, &p)?;
+        assert!(out.iter().all(|&v| v == 0.0));
+        Ok(())
+    }
+
+    #[test]
+    fn bad_buffers_are_errors_not_panics() {
+        let spec = plain_spec(4);
+        let mut f = frame(8, 8);
+        let p = Patch::nominal(&spec, 8, 8);
+        let mut short = vec![0.0; 10];
+        assert!(preprocess_into(&spec, &f, &p, &mut short).is_err());
+        f.rgb.truncate(5);
+        assert!(matches!(
+            preprocess(&spec, &f, &p),
+            Err(DataError::Frame { .. })
+        ));
+    }
+
+    #[test]
+    fn hash_changes_with_any_field_and_toml_round_trips() -> Result<(), DataError> {
+        let a = PreprocessSpec::default();
+        let mut b = a.clone();
+        b.background_filter = Some(DepthBand {
+            near_m: 0.04,
+            far_m: 0.11,
+        });
+        assert_ne!(a.hash(), b.hash());
+        assert_eq!(a.hash().len(), 64);
+        let back = PreprocessSpec::from_toml_str(&b.to_toml(), Path::new("spec.toml"))?;
+        assert_eq!(back, b);
+        assert_eq!(back.hash(), b.hash());
+        let partial = PreprocessSpec::from_toml_str("input_size = 128\n", Path::new("s.toml"))?;
+        assert_eq!(partial.input_size, 128);
+        assert!(matches!(
+            PreprocessSpec::from_toml_str("input_sise = 128\n", Path::new("s.toml")),
+            Err(DataError::Toml { line: 1, .. })
+        ));
+        Ok(())
+    }
+
+    #[test]
+    fn training_patches_vary_and_stay_near_the_roi() {
+        let spec = PreprocessSpec::default();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let nominal = Patch::nominal(&spec, 320, 240);
+        assert_eq!((nominal.x0, nominal.width), (40.0, 240.0));
+        for _ in 0..100 {
+            let ps = training_patches(&spec, 320, 240, &mut rng);
+            assert!(ps[0].width * ps[0].height < ps[2].width * ps[2].height);
+            for p in ps {
+                let (cx, cy) = p.centre();
+                assert!((cx - 160.0).abs() <= 12.0 + 1e-3 && (cy - 120.0).abs() <= 12.0 + 1e-3);
+                let ar = p.width / p.height;
+                assert!((0.86..1.16).contains(&ar), "{ar}");
+            }
+        }
+    }
+}
