@@ -72,7 +72,7 @@ impl RgbdFrame {
             .depth
             .as_ref()?
             .get(y as usize * self.width as usize + x as usize)?;
-        (raw != 0).then(|| raw as f32 * self.depth_scale_m)
+        (raw != 0).then_some(raw as f32 * self.depth_scale_m)
     }
 }
 

@@ -6,6 +6,7 @@ use std::fmt;
 /// The insertion task (SPEC §2).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum Task {
     /// Rigid cylindrical peg into a plate with a chamfered hole.
     ClassicPih,
@@ -37,6 +38,7 @@ impl Task {
 /// The depth camera technology (SPEC §3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum CameraKind {
     /// Active stereo, RealSense D405-like.
     Stereo,
@@ -57,6 +59,7 @@ impl CameraKind {
 /// The scene background behind the hole part.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum Background {
     /// A plain table of one random colour, no distractors.
     Flat,
@@ -77,6 +80,7 @@ impl Background {
 /// A dataset split.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum Split {
     /// Training data (augmented).
     Train,

@@ -27,3 +27,10 @@ pub use preprocess::{
     DepthBand, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess, preprocess_into,
     training_patch, training_patches,
 };
+mod synth;
+pub use synth::noise::{
+    LIDAR_RANGE_MM, STEREO_BASELINE_MM, STEREO_DISPARITY_STEP_PX, STEREO_RANGE_MM,
+    STEREO_SIGMA_DISPARITY_PX,
+};
+pub use synth::writer::write_synthetic;
+pub use synth::{Label, SynthConfig, SyntheticCell, intrinsics_for};

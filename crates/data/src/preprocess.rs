@@ -189,14 +189,14 @@ impl PreprocessSpec {
             );
         }
         for (i, (&m, &s)) in self.rgb_mean.iter().zip(&self.rgb_std).enumerate() {
-            if !m.is_finite() || !(s.is_finite() && s > 0.0) {
+            if !(m.is_finite() && s.is_finite() && s > 0.0) {
                 return bad(
                     &format!("rgb_std[{i}]"),
                     format!("mean {m} / std {s}: std must be > 0, both finite"),
                 );
             }
         }
-        if !self.depth_mean.is_finite() || !(self.depth_std.is_finite() && self.depth_std > 0.0) {
+        if !(self.depth_mean.is_finite() && self.depth_std.is_finite() && self.depth_std > 0.0) {
             return bad("depth_std", format!("must be > 0, got {}", self.depth_std));
         }
         let p = self.patches;

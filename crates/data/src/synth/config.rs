@@ -1,0 +1,197 @@
+//! [`SynthConfig`]: what the synthetic cell generates.
+
+use super::Resolved;
+use super::camera::intrinsics_for;
+use super::task::{defaults, part_geometry};
+use crate::error::DataError;
+use crate::kinds::{Background, CameraKind, Task};
+use serde::{Deserialize, Serialize};
+
+/// The configuration of the synthetic cell. Build it with [`SynthConfig::for_task`] and
+/// change fields as needed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SynthConfig {
+    /// The task.
+    pub task: Task,
+    /// The simulated depth camera.
+    pub camera: CameraKind,
+    /// Flat or cluttered background.
+    pub background: Background,
+    /// Number of scenes [`crate::write_synthetic`] writes.
+    pub n: usize,
+    /// Seed; scene `i` depends only on `(seed, i)`.
+    pub seed: u64,
+    /// Image width, pixels (320).
+    pub width: u32,
+    /// Image height, pixels (240).
+    pub height: u32,
+    /// Peg / wire / tube diameter, mm.
+    pub peg_diameter_mm: f32,
+    /// Hole / connector opening diameter, mm.
+    pub hole_diameter_mm: f32,
+    /// Smallest r of the labels, mm; `None` = the task's (SPEC §2).
+    pub r_min_mm: Option<f32>,
+    /// Largest r of the labels, mm; `None` = the task's: classic (D_hole + D_peg)/2,
+    /// electric_wire 3 mm, medical_pipe 6 mm.
+    pub r_max_mm: Option<f32>,
+    /// The in/out threshold written to dataset.toml, mm; `None` = the task's: classic and
+    /// wire R_hole − R_peg (Eq 5.3), medical_pipe 2 mm.
+    pub in_threshold_mm: Option<f32>,
+    /// Camera distance from the (unbent) peg tip, mm.
+    pub camera_distance_mm: f32,
+    /// Camera tilt from the peg axis, degrees.
+    pub camera_tilt_deg: f32,
+    /// Per-scene camera pose jitter (yaw, tilt, roll), degrees (uniform ±).
+    pub pose_jitter_deg: f32,
+    /// Per-scene camera aim jitter, mm per axis (distance: 3×), uniform ±.
+    pub pose_jitter_mm: f32,
+    /// Free (bending) length of a flexible peg between gripper and tip, mm.
+    pub free_length_mm: f32,
+    /// Largest bend of a flexible peg (tangent turn gripper → tip), degrees; 0 for rigid.
+    pub max_bend_deg: f32,
+}
+
+impl SynthConfig {
+    /// The defaults of `task` seen by `camera`: 2500 scenes, 320x240, flat background,
+    /// seed 0, SPEC §2 sizes and label ranges.
+    pub fn for_task(task: Task, camera: CameraKind) -> SynthConfig {
+        let d = defaults(task);
+        SynthConfig {
+            task,
+            camera,
+            background: Background::Flat,
+            n: 2500,
+            seed: 0,
+            width: 320,
+            height: 240,
+            peg_diameter_mm: d.peg_diameter_mm,
+            hole_diameter_mm: d.hole_diameter_mm,
+            r_min_mm: None,
+            r_max_mm: None,
+            in_threshold_mm: None,
+            camera_distance_mm: d.camera_distance_mm,
+            camera_tilt_deg: d.camera_tilt_deg,
+            pose_jitter_deg: 2.0,
+            pose_jitter_mm: 1.0,
+            free_length_mm: d.free_length_mm,
+            max_bend_deg: d.max_bend_deg,
+        }
+    }
+
+    /// The label range `[r_min_mm, r_max_mm]` in effect.
+    pub fn r_range_mm(&self) -> (f32, f32) {
+        let d = defaults(self.task);
+        let lo = self.r_min_mm.unwrap_or(d.r_min_mm);
+        let hi = self.r_max_mm.unwrap_or(
+            d.r_max_mm
+                .unwrap_or(0.5 * (self.hole_diameter_mm + self.peg_diameter_mm)),
+        );
+        (lo, hi)
+    }
+
+    /// The in/out threshold in effect, mm.
+    pub fn in_threshold(&self) -> f32 {
+        let d = defaults(self.task);
+        self.in_threshold_mm.unwrap_or(
+            d.in_threshold_mm
+                .unwrap_or((0.5 * (self.hole_diameter_mm - self.peg_diameter_mm)).max(0.0)),
+        )
+    }
+
+    pub(crate) fn resolve(&self) -> Result<Resolved, DataError> {
+        let bad = |key: &str, msg: String| Err(DataError::invalid("SynthConfig", key, msg));
+        if !(16..=4096).contains(&self.width) || !(16..=4096).contains(&self.height) {
+            return bad(
+                "width",
+                format!(
+                    "{}x{} must be within 16..=4096 each",
+                    self.width, self.height
+                ),
+            );
+        }
+        for (k, v, lo, hi) in [
+            ("peg_diameter_mm", self.peg_diameter_mm, 0.2, 40.0),
+            ("hole_diameter_mm", self.hole_diameter_mm, 0.2, 50.0),
+            ("camera_distance_mm", self.camera_distance_mm, 30.0, 400.0),
+            ("camera_tilt_deg", self.camera_tilt_deg, 0.0, 60.0),
+            ("pose_jitter_deg", self.pose_jitter_deg, 0.0, 10.0),
+            ("pose_jitter_mm", self.pose_jitter_mm, 0.0, 10.0),
+            ("max_bend_deg", self.max_bend_deg, 0.0, 80.0),
+            ("free_length_mm", self.free_length_mm, 0.0, 200.0),
+        ] {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                return bad(k, format!("must be in [{lo}, {hi}], got {v}"));
+            }
+        }
+        if self.hole_diameter_mm < self.peg_diameter_mm {
+            return bad(
+                "hole_diameter_mm",
+                format!(
+                    "({}) must be at least peg_diameter_mm ({})",
+                    self.hole_diameter_mm, self.peg_diameter_mm
+                ),
+            );
+        }
+        let flexible = self.task.is_flexible();
+        if flexible && self.free_length_mm < 2.0 * self.peg_diameter_mm {
+            return bad(
+                "free_length_mm",
+                format!(
+                    "a flexible peg needs >= 2 diameters, got {}",
+                    self.free_length_mm
+                ),
+            );
+        }
+        let (r_min_mm, r_max_mm) = self.r_range_mm();
+        if !(r_min_mm.is_finite()
+            && r_max_mm.is_finite()
+            && r_min_mm >= 0.0
+            && r_min_mm < r_max_mm
+            && r_max_mm <= 50.0)
+        {
+            return bad(
+                "r_max_mm",
+                format!("needs 0 <= r_min_mm < r_max_mm <= 50, got {r_min_mm} .. {r_max_mm}"),
+            );
+        }
+        let in_threshold_mm = self.in_threshold();
+        if !(in_threshold_mm.is_finite() && in_threshold_mm >= 0.0) {
+            return bad(
+                "in_threshold_mm",
+                format!("must be >= 0, got {in_threshold_mm}"),
+            );
+        }
+        Ok(Resolved {
+            task: self.task,
+            background: self.background,
+            camera: self.camera,
+            intr: intrinsics_for(self.camera, self.width, self.height),
+            geom: part_geometry(self.task, self.peg_diameter_mm, self.hole_diameter_mm),
+            flexible,
+            r_min_mm,
+            r_max_mm,
+            in_threshold_mm,
+            camera_distance_mm: self.camera_distance_mm,
+            tilt_rad: self.camera_tilt_deg.to_radians(),
+            jitter_rad: self.pose_jitter_deg.to_radians(),
+            jitter_mm: self.pose_jitter_mm,
+            free_length_mm: self.free_length_mm,
+            max_bend_rad: if flexible {
+                self.max_bend_deg.to_radians()
+            } else {
+                0.0
+            },
+            depth_scale_m: match self.camera {
+                CameraKind::Stereo => 0.0001,
+                CameraKind::Lidar => 0.00025,
+            },
+        })
+    }
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo)
+    }
+}
