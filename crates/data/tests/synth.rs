@@ -1,0 +1,213 @@
+//! The generator: label distributions match their configured ranges, the same seed gives
+//! byte-identical files whatever the thread count, and the sensors behave as documented.
+
+use data::{
+    Background, CameraKind, Dataset, Split, SynthConfig, SyntheticCell, Task, check,
+    write_synthetic,
+};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn chi2(counts: &[usize]) -> f64 {
+    let n: usize = counts.iter().sum();
+    let e = n as f64 / counts.len() as f64;
+    counts.iter().map(|&c| (c as f64 - e).powi(2) / e).sum()
+}
+
+fn label_stats(cfg: SynthConfig, lo: f32, hi: f32) {
+    let cell = SyntheticCell::new(cfg.clone()).expect("config");
+    let m = cell.meta();
+    assert_eq!((m.r_min_mm, m.r_max_mm), (lo, hi), "{:?}", cfg.task);
+    let n = 20_000u64;
+    let (mut a_bins, mut r_bins) = (vec![0usize; 36], vec![0usize; 20]);
+    let (mut r_lo, mut r_hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    let mut quad = [0usize; 4];
+    for i in 0..n {
+        let l = cell.label(i);
+        assert!((0.0..360.0).contains(&l.alpha_deg), "{l:?}");
+        assert!((lo..=hi).contains(&l.r_mm), "{l:?}");
+        a_bins[((l.alpha_deg / 10.0) as usize).min(35)] += 1;
+        r_bins[(((l.r_mm - lo) / (hi - lo) * 20.0) as usize).min(19)] += 1;
+        quad[((l.alpha_deg / 90.0) as usize).min(3)] += 1;
+        r_lo = r_lo.min(l.r_mm);
+        r_hi = r_hi.max(l.r_mm);
+    }
+    // Chi-square critical values at p = 0.001: 35 dof 66.6, 19 dof 43.8.
+    assert!(
+        chi2(&a_bins) < 66.6,
+        "alpha not uniform: chi2 {}",
+        chi2(&a_bins)
+    );
+    assert!(
+        chi2(&r_bins) < 43.8,
+        "r not uniform: chi2 {}",
+        chi2(&r_bins)
+    );
+    let span = hi - lo;
+    assert!(
+        r_lo < lo + 0.002 * span && r_hi > hi - 0.002 * span,
+        "{r_lo} {r_hi}"
+    );
+    assert!(quad.iter().all(|&q| q > 4700 && q < 5300), "{quad:?}");
+}
+
+#[test]
+fn labels_are_uniform_over_the_configured_ranges() {
+    // SPEC §2 defaults.
+    label_stats(
+        SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo),
+        0.0,
+        9.0,
+    );
+    label_stats(
+        SynthConfig::for_task(Task::MedicalPipe, CameraKind::Lidar),
+        1.5,
+        6.0,
+    );
+    label_stats(
+        SynthConfig::for_task(Task::ElectricWire, CameraKind::Stereo),
+        0.0,
+        3.0,
+    );
+    // Other peg sizes derive the classic range: 16/20 mm → (20 + 16)/2 = 18 mm.
+    let mut big = SynthConfig::for_task(Task::ClassicPih, CameraKind::Lidar);
+    big.peg_diameter_mm = 16.0;
+    big.hole_diameter_mm = 20.0;
+    label_stats(big.clone(), 0.0, 18.0);
+    assert_eq!(
+        SyntheticCell::new(big).expect("cfg").meta().in_threshold_mm,
+        2.0
+    );
+    // Overrides.
+    let mut wire = SynthConfig::for_task(Task::ElectricWire, CameraKind::Lidar);
+    wire.r_min_mm = Some(0.5);
+    wire.r_max_mm = Some(4.5);
+    label_stats(wire, 0.5, 4.5);
+}
+
+#[test]
+fn bad_configs_are_errors() {
+    let mut c = SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo);
+    c.r_min_mm = Some(5.0);
+    c.r_max_mm = Some(4.0);
+    assert!(SyntheticCell::new(c).is_err());
+    let mut c = SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo);
+    c.hole_diameter_mm = 6.0;
+    let err = SyntheticCell::new(c).expect_err("hole smaller than peg");
+    assert!(err.to_string().contains("hole_diameter_mm"), "{err}");
+    let mut c = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+    c.width = 0;
+    assert!(SyntheticCell::new(c).is_err());
+}
+
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    for sub in ["", "rgb", "depth"] {
+        for e in std::fs::read_dir(dir.join(sub)).expect("read_dir") {
+            let p = e.expect("entry").path();
+            if p.is_file() {
+                let key = p.strip_prefix(dir).expect("prefix").display().to_string();
+                out.insert(key, std::fs::read(&p).expect("read"));
+            }
+        }
+    }
+    out
+}
+
+fn write_with_threads(cfg: &SynthConfig, dir: &Path, threads: usize) -> Dataset {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("pool");
+    pool.install(|| write_synthetic(cfg, dir, &|_, _| {}).expect("write"))
+}
+
+#[test]
+fn same_seed_gives_byte_identical_files_whatever_the_threads() {
+    let mut cfg = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+    cfg.background = Background::Cluttered;
+    cfg.n = 12;
+    cfg.seed = 42;
+    let (a, b, c) = (
+        tempfile::tempdir().expect("tmp"),
+        tempfile::tempdir().expect("tmp"),
+        tempfile::tempdir().expect("tmp"),
+    );
+    write_with_threads(&cfg, a.path(), 1);
+    let ds = write_with_threads(&cfg, b.path(), 3);
+    let (fa, fb) = (files(a.path()), files(b.path()));
+    assert_eq!(fa.len(), 2 + 2 * 12);
+    assert!(fa == fb, "files differ between 1 and 3 threads");
+    // Another seed changes the images (and the labels).
+    cfg.seed = 43;
+    write_with_threads(&cfg, c.path(), 2);
+    let fc = files(c.path());
+    assert_ne!(fa.get("rgb/s00000.png"), fc.get("rgb/s00000.png"));
+    // What is on disk is exactly what the cell renders, and the labels round-trip.
+    cfg.seed = 42;
+    let cell = SyntheticCell::new(cfg).expect("cfg");
+    for i in [0usize, 7, 11] {
+        let (frame, label) = cell.scene(i as u64);
+        assert_eq!(ds.load_frame(i).expect("frame"), frame);
+        let s = &ds.samples()[i];
+        assert_eq!((s.alpha_deg, s.r_mm), (label.alpha_deg, label.r_mm));
+        assert!(s.split.is_some());
+    }
+    assert!(check(b.path()).is_empty());
+    let m = ds.meta();
+    assert_eq!(
+        (m.task, m.camera, m.width, m.height),
+        (Task::MedicalPipe, CameraKind::Stereo, Some(320), Some(240))
+    );
+    assert_eq!(m.depth_scale_m, 0.0001);
+    let n_split: usize = [Split::Train, Split::Val, Split::Test]
+        .iter()
+        .map(|&s| ds.split_indices(s).len())
+        .sum();
+    assert_eq!(n_split, 12);
+}
+
+#[test]
+fn render_at_is_deterministic_and_follows_the_label() {
+    let cell = SyntheticCell::new(SynthConfig::for_task(Task::ClassicPih, CameraKind::Lidar))
+        .expect("cfg");
+    let a = cell.render_at(45.0, 3.0, 9);
+    assert_eq!(a, cell.render_at(45.0, 3.0, 9));
+    assert_eq!(a, cell.render_at(405.0, 3.0, 9), "alpha wraps at 360");
+    let b = cell.render_at(225.0, 3.0, 9);
+    let differing = a.rgb.iter().zip(&b.rgb).filter(|(x, y)| x != y).count();
+    // Same light, colours and jitter; only the relative position changed.
+    assert!(differing > 500, "{differing}");
+}
+
+fn invalid_fraction(task: Task, camera: CameraKind) -> f64 {
+    let cell = SyntheticCell::new(SynthConfig::for_task(task, camera)).expect("cfg");
+    let mut invalid = 0usize;
+    let mut total = 0usize;
+    for i in 0..8 {
+        let (f, _) = cell.scene(i);
+        let d = f.depth.expect("depth");
+        invalid += d.iter().filter(|&&v| v == 0).count();
+        total += d.len();
+        // Valid depths lie in the sensor's range.
+        let [lo, hi] = match camera {
+            CameraKind::Stereo => data::STEREO_RANGE_MM,
+            CameraKind::Lidar => data::LIDAR_RANGE_MM,
+        };
+        for &v in d.iter().filter(|&&v| v > 0) {
+            let mm = v as f32 * f.depth_scale_m * 1000.0;
+            assert!(mm >= lo - 10.0 && mm <= hi + 10.0, "{mm} mm");
+        }
+    }
+    invalid as f64 / total as f64
+}
+
+#[test]
+fn stereo_loses_more_depth_than_lidar() {
+    for task in Task::ALL {
+        let s = invalid_fraction(task, CameraKind::Stereo);
+        let l = invalid_fraction(task, CameraKind::Lidar);
+        assert!(s > l + 0.03, "{task}: stereo {s:.3} vs lidar {l:.3}");
+        assert!(l < 0.25 && s < 0.6, "{task}: stereo {s:.3}, lidar {l:.3}");
+    }
+}
