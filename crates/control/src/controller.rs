@@ -176,8 +176,8 @@ impl InsertionController {
         }
         self.guard.reseed(world_from_tip_actual)?;
         let ins = self.config.insertion;
-        // Contact can happen anywhere down to max_descent_m; insertion goes insertion_depth_m further.
-        let deepest = self.hole_point(world_from_hole, ins.max_descent_m + ins.insertion_depth_m);
+        // The surface can be as deep as surface_uncertainty_m; insertion goes insertion_depth_m further.
+        let deepest = self.hole_point(world_from_hole, ins.surface_uncertainty_m + ins.insertion_depth_m);
         self.guard.check_inside_workspace(&self.hole_point(world_from_hole, -ins.standoff_m))?;
         self.guard.check_inside_workspace(&deepest)?;
         self.world_from_hole = *world_from_hole;
@@ -352,8 +352,11 @@ impl InsertionController {
         if self.segment == Segment::ToStandoff && time_s - self.segment_start_s >= self.trajectory.duration_s() {
             let ins = self.config.insertion;
             let from = *self.trajectory.goal();
-            let to = self.on_axis_at(&from, ins.max_descent_m);
-            let distance_m = ins.standoff_m + ins.max_descent_m;
+            // Down to the deepest possible surface plus the insertion depth: without contact on the
+            // way, this descent is the insertion.
+            let end_m = ins.surface_uncertainty_m + ins.insertion_depth_m;
+            let to = self.on_axis_at(&from, end_m);
+            let distance_m = ins.standoff_m + end_m;
             // A minimum-jerk move peaks at 1.875× its mean speed.
             let duration_s = 1.875 * distance_m / ins.descent_speed_m_per_s;
             if let Ok(descent) = MinJerk::new(from, to, duration_s) {

@@ -2,8 +2,9 @@
 //!
 //! ```text
 //! Approach ──(axial contact force ≥ contact_force_n)──▶ Search
-//!    │                                                   │  ├─(gate: gate_count consecutive new, fresh
-//!    └─(descent ended, no contact)─▶ Failed              │  │   estimates with r ≤ in_threshold_mm)──▶ Insert
+//!    ├─(deeper than the surface can be, no contact)─▶ Insert
+//!    └─(descent ended, no contact)─▶ Failed              │  ├─(gate: gate_count consecutive new, fresh
+//!                                                        │  │   estimates with r ≤ in_threshold_mm)──▶ Insert
 //!                                                        │  ├─(tip advanced entry_depth_m past contact)─▶ Insert
 //!                                                        │  └─(search_timeout_s)──────────────────────▶ Failed
 //! Insert ──(tip depth ≥ insertion_depth_m − depth_tolerance_m past contact)──▶ Done
@@ -88,6 +89,26 @@ pub enum TransitionReason {
     Safety(SafetyFault),
 }
 
+impl TransitionReason {
+    /// A short label, e.g. `surface_contact`, `timeout`, `safety:force_limit`.
+    pub fn label(&self) -> &'static str {
+        match self {
+            TransitionReason::Started => "started",
+            TransitionReason::SurfaceContact { .. } => "surface_contact",
+            TransitionReason::VisionGate { .. } => "vision_gate",
+            TransitionReason::EnteredHole { .. } => "entered_hole",
+            TransitionReason::DepthReached { .. } => "depth_reached",
+            TransitionReason::NoContact { .. } => "no_contact",
+            TransitionReason::Timeout { .. } => "timeout",
+            TransitionReason::Safety(SafetyFault::ForceLimit { .. }) => "safety:force_limit",
+            TransitionReason::Safety(SafetyFault::TorqueLimit { .. }) => "safety:torque_limit",
+            TransitionReason::Safety(SafetyFault::ForceRateLimit { .. }) => "safety:force_rate_limit",
+            TransitionReason::Safety(SafetyFault::NonFiniteInput { .. }) => "safety:non_finite_input",
+            TransitionReason::Safety(SafetyFault::NotStarted) => "safety:not_started",
+        }
+    }
+}
+
 /// One logged transition.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TransitionEvent {
@@ -138,8 +159,10 @@ pub struct InsertionConfig {
     pub standoff_m: f64,
     /// Peak speed of the guarded descent (m/s). Typical 0.01 m/s.
     pub descent_speed_m_per_s: f64,
-    /// How far past the presumed surface the descent may go before giving up (m). Typical 0.01 m.
-    pub max_descent_m: f64,
+    /// The real surface lies within ± this of the presumed hole's surface (m): hole position
+    /// and tool calibration uncertainty along the axis. Passing this deep without contact means
+    /// the peg went straight into the hole. Must be below `standoff_m`. Typical 6 mm.
+    pub surface_uncertainty_m: f64,
     /// Axial reaction that means "surface found" (N). Typical 2 N.
     pub contact_force_n: f64,
     /// How far past the contact depth the desired pose presses while searching (m); the press
@@ -147,7 +170,8 @@ pub struct InsertionConfig {
     pub press_depth_m: f64,
     /// Duration of the minimum-jerk move to the press pose (s). Typical 0.3 s.
     pub press_duration_s: f64,
-    /// Advance past the contact depth that means "dropped into the hole" (m). Typical 1.5 mm.
+    /// Advance past the contact depth that means "dropped into the hole" (m): above the chamfer
+    /// depth plus the press compression. Typical 0.8 mm.
     pub entry_depth_m: f64,
     /// Insertion depth past the contact depth (m). Typical 10 mm.
     pub insertion_depth_m: f64,
@@ -173,11 +197,11 @@ impl Default for InsertionConfig {
             approach_duration_s: 1.5,
             standoff_m: 0.01,
             descent_speed_m_per_s: 0.01,
-            max_descent_m: 0.01,
+            surface_uncertainty_m: 0.006,
             contact_force_n: 2.0,
             press_depth_m: 0.003,
             press_duration_s: 0.3,
-            entry_depth_m: 0.0015,
+            entry_depth_m: 0.0008,
             insertion_depth_m: 0.01,
             insert_duration_s: 1.5,
             depth_tolerance_m: 0.0005,
@@ -197,7 +221,7 @@ impl InsertionConfig {
             ("approach_duration_s", self.approach_duration_s),
             ("standoff_m", self.standoff_m),
             ("descent_speed_m_per_s", self.descent_speed_m_per_s),
-            ("max_descent_m", self.max_descent_m),
+            ("surface_uncertainty_m", self.surface_uncertainty_m),
             ("contact_force_n", self.contact_force_n),
             ("press_depth_m", self.press_depth_m),
             ("press_duration_s", self.press_duration_s),
@@ -223,6 +247,13 @@ impl InsertionConfig {
                 name: "gate_count",
                 value: 0.0,
                 reason: "must be >= 1",
+            });
+        }
+        if self.surface_uncertainty_m >= self.standoff_m {
+            return Err(ControlError::InvalidParameter {
+                name: "surface_uncertainty_m",
+                value: self.surface_uncertainty_m,
+                reason: "must be smaller than standoff_m (the descent must start clear of the surface)",
             });
         }
         if self.depth_tolerance_m >= self.insertion_depth_m {
@@ -381,6 +412,19 @@ impl InsertionStateMachine {
                         },
                     ));
                 }
+                let past_surface_m = s.depth_m - self.config.surface_uncertainty_m;
+                if past_surface_m >= self.config.entry_depth_m {
+                    // Deeper than the surface can be, without touching it: the peg is in. Take
+                    // the deepest possible surface as the reference for the insertion depth.
+                    self.contact_depth_m = self.config.surface_uncertainty_m;
+                    return Some(self.transition(
+                        s.time_s,
+                        Phase::Insert,
+                        TransitionReason::EnteredHole {
+                            advance_m: past_surface_m,
+                        },
+                    ));
+                }
                 if s.descent_finished {
                     return Some(self.transition(
                         s.time_s,
@@ -518,9 +562,9 @@ mod tests {
         let mut m = machine();
         to_search(&mut m);
         // Still on the surface.
-        assert_eq!(m.update(&signals(2.0, 0.0009, 4.0)), None);
+        assert_eq!(m.update(&signals(2.0, 0.0011, 4.0)), None);
         // Dropped in: 1.5 mm past contact.
-        let e = m.update(&signals(2.5, 0.0004 + 0.0016, 0.0)).unwrap();
+        let e = m.update(&signals(2.5, 0.0004 + 0.0009, 0.0)).unwrap();
         assert_eq!(e.to, Phase::Insert);
         assert!(matches!(e.reason, TransitionReason::EnteredHole { .. }));
         assert_eq!(m.update(&signals(3.0, 0.006, 0.0)), None);
@@ -584,9 +628,19 @@ mod tests {
     }
 
     #[test]
+    fn passing_the_deepest_surface_without_contact_inserts() {
+        let mut m = machine();
+        assert_eq!(m.update(&signals(3.0, 0.0065, 0.0)), None);
+        let e = m.update(&signals(3.1, 0.0069, 0.0)).unwrap();
+        assert_eq!((e.from, e.to), (Phase::Approach, Phase::Insert));
+        assert!(matches!(e.reason, TransitionReason::EnteredHole { .. }));
+        assert_eq!(m.contact_depth_m(), 0.006);
+    }
+
+    #[test]
     fn timeouts_and_no_contact_fail() {
         let mut m = machine();
-        let mut s = signals(5.0, 0.01, 0.0);
+        let mut s = signals(5.0, 0.004, 0.0);
         s.descent_finished = true;
         let e = m.update(&s).unwrap();
         assert_eq!(e.to, Phase::Failed);
