@@ -1,0 +1,191 @@
+//! The loader: deterministic whatever the worker count, every sample once per epoch, labels
+//! untouched by augmentation, bad rows surface as errors in their own batch.
+
+use data::{
+    AugmentSpec, Batch, CameraKind, DataError, Dataset, Loader, LoaderConfig, PreprocessSpec,
+    SynthConfig, Task, write_synthetic,
+};
+use std::collections::BTreeSet;
+use std::sync::Arc;
+
+fn dataset(n: usize) -> (tempfile::TempDir, Arc<Dataset>) {
+    let mut cfg = SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo);
+    cfg.n = n;
+    cfg.width = 160;
+    cfg.height = 120;
+    let dir = tempfile::tempdir().expect("tmp");
+    let ds = write_synthetic(&cfg, dir.path(), &|_, _| {}).expect("write");
+    (dir, Arc::new(ds))
+}
+
+fn small_spec() -> PreprocessSpec {
+    PreprocessSpec {
+        input_size: 48,
+        ..PreprocessSpec::default()
+    }
+}
+
+fn collect(loader: &Loader, epoch: u64) -> Vec<Batch> {
+    loader.epoch(epoch).map(|b| b.expect("batch")).collect()
+}
+
+#[test]
+fn batches_are_identical_whatever_the_worker_count() {
+    let (_dir, ds) = dataset(9);
+    let all: Vec<usize> = (0..ds.len()).collect();
+    let make = |workers| {
+        let mut lc = LoaderConfig::train(4, 11);
+        lc.workers = workers;
+        Loader::new(
+            ds.clone(),
+            all.clone(),
+            small_spec(),
+            Some(AugmentSpec::default()),
+            lc,
+        )
+        .expect("loader")
+    };
+    let reference = collect(&make(0), 3);
+    assert_eq!(reference.len(), 27 / 4);
+    for workers in [1, 2, 5] {
+        assert!(
+            collect(&make(workers), 3) == reference,
+            "{workers} workers differ"
+        );
+    }
+    // Another epoch: another order and other augmentations; the same epoch again: the same.
+    let other = collect(&make(2), 4);
+    assert!(other != reference);
+    assert!(collect(&make(2), 4) == other);
+}
+
+#[test]
+fn every_patch_of_every_scene_comes_once_with_its_label() {
+    let (_dir, ds) = dataset(7);
+    let indices = vec![0, 2, 3, 6];
+    let mut lc = LoaderConfig::train(5, 1);
+    lc.drop_last = false;
+    let loader = Loader::new(
+        ds.clone(),
+        indices.clone(),
+        small_spec(),
+        Some(AugmentSpec::default()),
+        lc,
+    )
+    .expect("loader");
+    assert_eq!(loader.len_samples(), 12);
+    assert_eq!(loader.len_batches(), 3);
+    let batches = collect(&loader, 0);
+    assert_eq!(
+        batches.iter().map(|b| b.batch_size).collect::<Vec<_>>(),
+        [5, 5, 2]
+    );
+    let mut seen = BTreeSet::new();
+    for b in &batches {
+        assert_eq!(b.images.len(), b.batch_size * 4 * 48 * 48);
+        for i in 0..b.batch_size {
+            assert!(seen.insert((b.indices[i], b.patches[i])));
+            let s = &ds.samples()[b.indices[i]];
+            assert_eq!(
+                (b.alpha_deg[i], b.r_mm[i]),
+                (s.alpha_deg, s.r_mm),
+                "labels are never changed"
+            );
+        }
+    }
+    let expect: BTreeSet<(usize, usize)> = indices
+        .iter()
+        .flat_map(|&i| (0..3).map(move |k| (i, k)))
+        .collect();
+    assert_eq!(seen, expect);
+    let mut lc = LoaderConfig::train(5, 1);
+    lc.drop_last = true;
+    let dropping = Loader::new(ds, indices, small_spec(), None, lc).expect("loader");
+    assert_eq!(dropping.len_batches(), 2);
+    assert_eq!(collect(&dropping, 0).len(), 2);
+}
+
+#[test]
+fn patches_are_fixed_per_scene_and_augmentation_changes_only_pixels() {
+    let (_dir, ds) = dataset(3);
+    let all: Vec<usize> = (0..ds.len()).collect();
+    let mut lc = LoaderConfig::train(1, 5);
+    lc.shuffle = false;
+    lc.drop_last = false;
+    let plain = Loader::new(ds.clone(), all.clone(), small_spec(), None, lc).expect("loader");
+    let aug = Loader::new(
+        ds.clone(),
+        all,
+        small_spec(),
+        Some(AugmentSpec::default()),
+        lc,
+    )
+    .expect("loader");
+    let (p0, p1, a0) = (collect(&plain, 0), collect(&plain, 1), collect(&aug, 0));
+    // Without augmentation the 3 patches of a scene are the same every epoch, and differ
+    // from one another.
+    assert!(p0 == p1);
+    assert_ne!(p0[0].images, p0[1].images);
+    for (p, a) in p0.iter().zip(&a0) {
+        assert_eq!((p.indices[0], p.patches[0]), (a.indices[0], a.patches[0]));
+        assert_eq!((p.alpha_deg[0], p.r_mm[0]), (a.alpha_deg[0], a.r_mm[0]));
+        assert_ne!(p.images, a.images);
+    }
+}
+
+#[test]
+fn a_bad_file_fails_its_batch_and_names_the_row_without_shifting_others() {
+    let (dir, ds) = dataset(6);
+    // Corrupt scene 2's depth after opening: only its batch fails.
+    std::fs::write(
+        dir.path().join(&ds.samples()[2].depth),
+        b"\x89PNG\r\n\x1a\nbroken",
+    )
+    .expect("write");
+    let mut lc = LoaderConfig::eval(2);
+    lc.workers = 2;
+    let loader = Loader::new(ds.clone(), (0..6).collect(), small_spec(), None, lc).expect("loader");
+    let results: Vec<Result<Batch, DataError>> = loader.epoch(0).collect();
+    assert_eq!(results.len(), 3);
+    assert!(results[0].is_ok() && results[2].is_ok());
+    let err = results[1].as_ref().expect_err("batch with scene 2");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("line 4") && msg.contains("s00002") && msg.contains("depth/s00002.png"),
+        "{msg}"
+    );
+    assert_eq!(
+        results[2].as_ref().map(|b| b.indices.clone()).ok(),
+        Some(vec![4, 5])
+    );
+}
+
+#[test]
+fn dropping_an_epoch_early_stops_the_workers_and_bad_configs_are_errors() {
+    let (_dir, ds) = dataset(8);
+    let all: Vec<usize> = (0..ds.len()).collect();
+    let mut lc = LoaderConfig::train(2, 0);
+    lc.workers = 3;
+    let loader = Loader::new(
+        ds.clone(),
+        all.clone(),
+        small_spec(),
+        Some(AugmentSpec::default()),
+        lc,
+    )
+    .expect("loader");
+    for epoch in 0..3 {
+        let mut it = loader.epoch(epoch);
+        assert!(it.next().is_some());
+        drop(it);
+    }
+    let mut bad = LoaderConfig::train(0, 0);
+    assert!(Loader::new(ds.clone(), all.clone(), small_spec(), None, bad).is_err());
+    bad.batch_size = 2;
+    bad.patches_per_scene = 0;
+    assert!(Loader::new(ds.clone(), all, small_spec(), None, bad).is_err());
+    assert!(matches!(
+        Loader::new(ds, vec![99], small_spec(), None, LoaderConfig::eval(1)),
+        Err(DataError::Index { index: 99, .. })
+    ));
+}
