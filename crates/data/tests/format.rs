@@ -1,5 +1,6 @@
 //! The on-disk format: round trips through PNGs from other encoder configurations, and every
 //! kind of bad input yields an error naming the dataset, the line and the file.
+#![allow(clippy::expect_used)] // test helpers outside #[test] fns
 
 mod common;
 

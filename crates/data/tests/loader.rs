@@ -1,5 +1,6 @@
 //! The loader: deterministic whatever the worker count, every sample once per epoch, labels
 //! untouched by augmentation, bad rows surface as errors in their own batch.
+#![allow(clippy::expect_used)] // test helpers outside #[test] fns
 
 use data::{
     AugmentSpec, Batch, CameraKind, DataError, Dataset, Loader, LoaderConfig, PreprocessSpec,

@@ -1,9 +1,10 @@
 //! The one preprocessing path: the training loader (augmentation off) and inference's direct
 //! call give byte-identical tensors, and a golden hash pins one preprocessed frame.
+#![allow(clippy::expect_used)] // test helpers outside #[test] fns
 
 use data::{
-    AugmentSpec, CameraKind, Dataset, DepthBand, Loader, LoaderConfig, Patch, PreprocessSpec,
-    SynthConfig, SyntheticCell, Task, preprocess, preprocess_into, write_synthetic,
+    AugmentSpec, CameraKind, DepthBand, Loader, LoaderConfig, Patch, PreprocessSpec, SynthConfig,
+    SyntheticCell, Task, preprocess, preprocess_into, write_synthetic,
 };
 use sha2::{Digest, Sha256};
 use std::sync::Arc;

@@ -1,5 +1,6 @@
 //! The generator: label distributions match their configured ranges, the same seed gives
 //! byte-identical files whatever the thread count, and the sensors behave as documented.
+#![allow(clippy::expect_used)] // test helpers outside #[test] fns
 
 use data::{
     Background, CameraKind, Dataset, Split, SynthConfig, SyntheticCell, Task, check,

@@ -1,5 +1,5 @@
 //! Helpers shared by the integration tests.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::expect_used, clippy::too_many_arguments)]
 
 use data::{Background, CameraKind, DatasetMeta, FORMAT_VERSION, Intrinsics, Task};
 use std::path::Path;
