@@ -453,8 +453,7 @@ mod tests {
         let xs = simulate_step(&model, f, 2000);
         for (i, x) in xs.iter().enumerate() {
             let t = (i + 1) as f64 * DEFAULT_PERIOD_S;
-            let analytic =
-                f / k * (1.0 + (p2 * (p1 * t).exp() - p1 * (p2 * t).exp()) / (p1 - p2));
+            let analytic = f / k * (1.0 + (p2 * (p1 * t).exp() - p1 * (p2 * t).exp()) / (p1 - p2));
             assert!((x - analytic).abs() < 1e-12, "t = {t}: {x} vs {analytic}");
         }
     }
@@ -516,7 +515,10 @@ mod tests {
         let mut p = AdmittanceParams::default();
         p.damping_rxy_n_m_s_per_rad = -1.0; // negative damping: growing oscillation
         let err = Admittance::new(p, DEFAULT_PERIOD_S).unwrap_err();
-        assert!(matches!(err, ControlError::UnstableAxis { axis: Axis::Rx, .. }));
+        assert!(matches!(
+            err,
+            ControlError::UnstableAxis { axis: Axis::Rx, .. }
+        ));
         assert!(err.to_string().contains("axis rx"), "{err}");
         // K = 0 and C = 0: a free mass, the second eigenvalue is 1 as well.
         let mut p = AdmittanceParams::default();
@@ -538,7 +540,10 @@ mod tests {
         ));
         assert!(matches!(
             Admittance::new(AdmittanceParams::default(), 0.0),
-            Err(ControlError::InvalidParameter { name: "period_s", .. })
+            Err(ControlError::InvalidParameter {
+                name: "period_s",
+                ..
+            })
         ));
         let mut p = AdmittanceParams::default();
         p.mass_xy_kg = f64::NAN;

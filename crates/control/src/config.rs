@@ -9,13 +9,13 @@ use std::path::Path;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::ControlError;
 use crate::admittance::{Admittance, AdmittanceParams};
 use crate::filter::LowPassFilter;
 use crate::friction::FrictionConfig;
 use crate::safety::SafetyLimits;
 use crate::state_machine::InsertionConfig;
 use crate::virtual_sensor::{VirtualSensor, VirtualSensorCalibration};
-use crate::ControlError;
 
 /// Loop timing.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -150,7 +150,10 @@ fn value_error(path: &str, section: &str, err: ControlError) -> ControlError {
 fn line_column(text: &str, offset: usize) -> (usize, usize) {
     let before = text.get(..offset).unwrap_or(text);
     let line = before.matches('\n').count() + 1;
-    let column = before.rfind('\n').map_or(before.len(), |nl| before.len() - nl - 1) + 1;
+    let column = before
+        .rfind('\n')
+        .map_or(before.len(), |nl| before.len() - nl - 1)
+        + 1;
     (line, column)
 }
 
@@ -286,8 +289,13 @@ mod tests {
             .filter(|l| !l.starts_with("gate_count"))
             .map(|l| format!("{l}\n"))
             .collect();
-        let msg = ControlConfig::from_toml_str(&without, "f.toml").unwrap_err().to_string();
-        assert!(msg.contains("gate_count") && msg.starts_with("f.toml:"), "{msg}");
+        let msg = ControlConfig::from_toml_str(&without, "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("gate_count") && msg.starts_with("f.toml:"),
+            "{msg}"
+        );
 
         let mut c = ControlConfig::default();
         c.admittance.mass_z_kg = -1.0;
@@ -295,7 +303,10 @@ mod tests {
         let err = ControlConfig::from_toml_str(&text, "f.toml").unwrap_err();
         let msg = err.to_string();
         assert!(matches!(err, ControlError::ConfigValue { .. }));
-        assert!(msg.contains("f.toml") && msg.contains("admittance") && msg.contains("axis z"), "{msg}");
+        assert!(
+            msg.contains("f.toml") && msg.contains("admittance") && msg.contains("axis z"),
+            "{msg}"
+        );
 
         let mut c = ControlConfig::default();
         c.safety.max_force_n = 0.0;

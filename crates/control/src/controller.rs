@@ -18,8 +18,8 @@ use crate::state_machine::{
     TransitionReason,
 };
 use crate::trajectory::{MinJerk, compliant_pose, is_finite_pose};
-use crate::vision::{EstimateSource, VisionEstimate};
 use crate::virtual_sensor::VirtualSensor;
+use crate::vision::{EstimateSource, VisionEstimate};
 use crate::{ControlError, Wrench};
 
 /// One tick's inputs.
@@ -177,8 +177,12 @@ impl InsertionController {
         self.guard.reseed(world_from_tip_actual)?;
         let ins = self.config.insertion;
         // The surface can be as deep as surface_uncertainty_m; insertion goes insertion_depth_m further.
-        let deepest = self.hole_point(world_from_hole, ins.surface_uncertainty_m + ins.insertion_depth_m);
-        self.guard.check_inside_workspace(&self.hole_point(world_from_hole, -ins.standoff_m))?;
+        let deepest = self.hole_point(
+            world_from_hole,
+            ins.surface_uncertainty_m + ins.insertion_depth_m,
+        );
+        self.guard
+            .check_inside_workspace(&self.hole_point(world_from_hole, -ins.standoff_m))?;
         self.guard.check_inside_workspace(&deepest)?;
         self.world_from_hole = *world_from_hole;
         self.admittance.reset();
@@ -261,7 +265,8 @@ impl InsertionController {
             Phase::Search => {
                 // Press from wherever the desired pose is now, so the compliant pose is continuous.
                 let desired = self.trajectory.pose_at(time_s - self.segment_start_s);
-                let press = self.on_axis_at(&desired, self.machine.contact_depth_m() + ins.press_depth_m);
+                let press =
+                    self.on_axis_at(&desired, self.machine.contact_depth_m() + ins.press_depth_m);
                 self.trajectory = MinJerk::new(desired, press, ins.press_duration_s)?;
                 self.segment = Segment::Press;
             }
@@ -269,7 +274,10 @@ impl InsertionController {
                 // Absorb the lateral deviation found by the search into the reference, so the
                 // lateral spring does not pull the peg back against the hole wall.
                 let here = self.last_compliant;
-                let goal = self.on_axis_at(&here, self.machine.contact_depth_m() + ins.insertion_depth_m);
+                let goal = self.on_axis_at(
+                    &here,
+                    self.machine.contact_depth_m() + ins.insertion_depth_m,
+                );
                 let goal = Isometry3::from_parts(goal.translation, self.world_from_hole.rotation);
                 self.admittance.reset();
                 self.trajectory = MinJerk::new(here, goal, ins.insert_duration_s)?;
@@ -318,7 +326,9 @@ impl InsertionController {
 
         // Wrench: compensate, filter, move to the tip (Eq 12).
         let sensor_rotation = self.world_from_sensor(&input.world_from_tip).rotation;
-        let compensated = self.sensor.compensate(&input.wrench_sensor, &sensor_rotation);
+        let compensated = self
+            .sensor
+            .compensate(&input.wrench_sensor, &sensor_rotation);
         let filtered = self.filter.apply(&compensated);
         let tip = self.sensor.to_tip(&filtered);
 
@@ -344,12 +354,15 @@ impl InsertionController {
                     self.guard.retreat();
                 } else if self.on_transition(time_s, &event).is_err() {
                     // Only reachable with non-finite poses, which were rejected above.
-                    transition = self.fault(time_s, SafetyFault::NonFiniteInput { what: "trajectory" });
+                    transition =
+                        self.fault(time_s, SafetyFault::NonFiniteInput { what: "trajectory" });
                 }
             }
         }
         // The approach hands over to the guarded descent when its move ends.
-        if self.segment == Segment::ToStandoff && time_s - self.segment_start_s >= self.trajectory.duration_s() {
+        if self.segment == Segment::ToStandoff
+            && time_s - self.segment_start_s >= self.trajectory.duration_s()
+        {
             let ins = self.config.insertion;
             let from = *self.trajectory.goal();
             // Down to the deepest possible surface plus the insertion depth: without contact on the

@@ -99,10 +99,16 @@ mod tests {
             // The plate pushes back (F_z < 0) at the contact side, opposite the hole.
             let w = contact_at(a, 0.003, -6.0);
             let r = contact_lever_m(&w, &cfg).unwrap();
-            assert!((r - Vector2::new(0.003 * a.cos(), 0.003 * a.sin())).norm() < 1e-12, "{deg}°");
+            assert!(
+                (r - Vector2::new(0.003 * a.cos(), 0.003 * a.sin())).norm() < 1e-12,
+                "{deg}°"
+            );
             let f = virtual_friction(&w, &cfg).unwrap();
             let expected = Vector2::new(-a.cos(), -a.sin());
-            assert!((f - expected).norm() < 1e-12, "{deg}°: {f:?} vs {expected:?}");
+            assert!(
+                (f - expected).norm() < 1e-12,
+                "{deg}°: {f:?} vs {expected:?}"
+            );
             assert!((f.norm() - 1.0).abs() < 1e-12);
             // R is a lever, independent of the sign of F_z.
             let f_pull = virtual_friction(&contact_at(a, 0.003, 6.0), &cfg).unwrap();
@@ -113,8 +119,10 @@ mod tests {
     #[test]
     fn eq13_near_the_seam_is_continuous() {
         let cfg = FrictionConfig::default();
-        let just_below = virtual_friction(&contact_at(359.99_f64.to_radians(), 0.002, -5.0), &cfg).unwrap();
-        let just_above = virtual_friction(&contact_at(0.01_f64.to_radians(), 0.002, -5.0), &cfg).unwrap();
+        let just_below =
+            virtual_friction(&contact_at(359.99_f64.to_radians(), 0.002, -5.0), &cfg).unwrap();
+        let just_above =
+            virtual_friction(&contact_at(0.01_f64.to_radians(), 0.002, -5.0), &cfg).unwrap();
         assert!((just_below - just_above).norm() < 1e-3);
         assert!((just_below - Vector2::new(-1.0, 0.0)).norm() < 1e-3);
     }

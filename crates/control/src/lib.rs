@@ -30,7 +30,9 @@ pub use state_machine::{
     EstimateStatus, InsertLateral, InsertionConfig, InsertionStateMachine, LateralSource, Phase,
     Signals, TRANSITION_LOG_CAPACITY, TransitionEvent, TransitionReason,
 };
-pub use trajectory::{MinJerk, compliant_pose, deviation_between, is_finite_pose, min_jerk_scaling};
+pub use trajectory::{
+    MinJerk, compliant_pose, deviation_between, is_finite_pose, min_jerk_scaling,
+};
 pub use virtual_sensor::{VirtualSensor, VirtualSensorCalibration};
 pub use vision::{EstimateSource, NoVision, VisionEstimate};
 pub use wrench::Wrench;

@@ -90,11 +90,26 @@ impl SafetyLimits {
             ("max_force_rate_n_per_s", self.max_force_rate_n_per_s),
             ("max_speed_m_per_s", self.max_speed_m_per_s),
             ("max_accel_m_per_s2", self.max_accel_m_per_s2),
-            ("max_angular_speed_rad_per_s", self.max_angular_speed_rad_per_s),
-            ("max_angular_accel_rad_per_s2", self.max_angular_accel_rad_per_s2),
-            ("workspace_half_extent_m[0]", self.workspace_half_extent_m[0]),
-            ("workspace_half_extent_m[1]", self.workspace_half_extent_m[1]),
-            ("workspace_half_extent_m[2]", self.workspace_half_extent_m[2]),
+            (
+                "max_angular_speed_rad_per_s",
+                self.max_angular_speed_rad_per_s,
+            ),
+            (
+                "max_angular_accel_rad_per_s2",
+                self.max_angular_accel_rad_per_s2,
+            ),
+            (
+                "workspace_half_extent_m[0]",
+                self.workspace_half_extent_m[0],
+            ),
+            (
+                "workspace_half_extent_m[1]",
+                self.workspace_half_extent_m[1],
+            ),
+            (
+                "workspace_half_extent_m[2]",
+                self.workspace_half_extent_m[2],
+            ),
             ("max_deviation_m", self.max_deviation_m),
             ("max_deviation_rad", self.max_deviation_rad),
             ("max_estimate_age_s", self.max_estimate_age_s),
@@ -302,7 +317,10 @@ impl SafetyGuard {
     }
 
     /// Errors when `world_from_goal` lies outside the workspace box.
-    pub fn check_inside_workspace(&self, world_from_goal: &Isometry3<f64>) -> Result<(), ControlError> {
+    pub fn check_inside_workspace(
+        &self,
+        world_from_goal: &Isometry3<f64>,
+    ) -> Result<(), ControlError> {
         let p = self
             .world_from_start
             .inverse_transform_point(&world_from_goal.translation.vector.into());
@@ -389,7 +407,9 @@ impl SafetyGuard {
             GuardMode::Retreat { target: retreat } => {
                 let limits = self.limited_motion(
                     &retreat,
-                    self.limits.retreat_speed_m_per_s.min(self.limits.max_speed_m_per_s),
+                    self.limits
+                        .retreat_speed_m_per_s
+                        .min(self.limits.max_speed_m_per_s),
                 );
                 let reached = (self.last.translation.vector - retreat.translation.vector).norm()
                     < 1e-5
@@ -399,7 +419,11 @@ impl SafetyGuard {
                 }
                 SafeCommand {
                     world_from_tip: self.last,
-                    kind: if reached { CommandKind::Stop } else { CommandKind::Retreat },
+                    kind: if reached {
+                        CommandKind::Stop
+                    } else {
+                        CommandKind::Retreat
+                    },
                     limits,
                 }
             }
@@ -439,7 +463,11 @@ impl SafetyGuard {
         let mut p_start = self
             .world_from_start
             .inverse_transform_point(&target.translation.vector.into());
-        for (p, h) in p_start.coords.iter_mut().zip(self.limits.workspace_half_extent_m) {
+        for (p, h) in p_start
+            .coords
+            .iter_mut()
+            .zip(self.limits.workspace_half_extent_m)
+        {
             if p.abs() > h {
                 *p = p.clamp(-h, h);
                 applied.workspace = true;
@@ -448,7 +476,10 @@ impl SafetyGuard {
         let p_target = (self.world_from_start * p_start).coords;
 
         // Linear: feed-forward the target's own velocity, brake on the remaining lag.
-        let v_target = clamp_norm((p_target - self.previous_target.translation.vector) / dt, max_speed_m_per_s);
+        let v_target = clamp_norm(
+            (p_target - self.previous_target.translation.vector) / dt,
+            max_speed_m_per_s,
+        );
         let lag = p_target - self.last.translation.vector - v_target * dt;
         let (v, speed, accel) = limit_step(
             &v_target,
@@ -463,7 +494,8 @@ impl SafetyGuard {
             (target.rotation * self.previous_target.rotation.inverse()).scaled_axis() / dt,
             self.limits.max_angular_speed_rad_per_s,
         );
-        let angular_lag = (target.rotation * self.last.rotation.inverse()).scaled_axis() - w_target * dt;
+        let angular_lag =
+            (target.rotation * self.last.rotation.inverse()).scaled_axis() - w_target * dt;
         let (w, a_speed, a_accel) = limit_step(
             &w_target,
             &angular_lag,
@@ -571,7 +603,10 @@ mod tests {
             prev_x = x;
         }
         assert!(speeds.iter().all(|&v| v <= 0.1 + 1e-12));
-        assert!(speeds.iter().any(|&v| (v - 0.1).abs() < 1e-9), "speed limit reached");
+        assert!(
+            speeds.iter().any(|&v| (v - 0.1).abs() < 1e-9),
+            "speed limit reached"
+        );
         for w in speeds.windows(2) {
             assert!((w[1] - w[0]).abs() <= 1.0 * 0.002 + 1e-9, "accel limit");
         }
@@ -608,7 +643,10 @@ mod tests {
         let mut g = guard();
         assert!(g.check_inside_workspace(&at(0.0, 0.0, 0.09)).is_ok());
         let err = g.check_inside_workspace(&at(0.0, 0.2, 0.0)).unwrap_err();
-        assert!(matches!(err, ControlError::GoalOutsideWorkspace { axis: 'y', .. }), "{err}");
+        assert!(
+            matches!(err, ControlError::GoalOutsideWorkspace { axis: 'y', .. }),
+            "{err}"
+        );
         let mut last = None;
         for _ in 0..3000 {
             last = Some(g.command(&at(0.0, 0.2, 0.0), CommandKind::Move));
@@ -621,25 +659,44 @@ mod tests {
     #[test]
     fn force_limit_retreats_then_stops() {
         let mut g = guard();
-        let z0 = g.command(&at(0.0, 0.0, 0.001), CommandKind::Move).world_from_tip().translation.z;
+        let z0 = g
+            .command(&at(0.0, 0.0, 0.001), CommandKind::Move)
+            .world_from_tip()
+            .translation
+            .z;
         let w = Wrench::new(Vector3::new(0.0, 0.0, -31.0), Vector3::zeros());
         let fault = g.check_wrench(&w).unwrap();
-        assert!(matches!(fault, SafetyFault::ForceLimit { force_n } if (force_n - 31.0).abs() < 1e-12));
+        assert!(
+            matches!(fault, SafetyFault::ForceLimit { force_n } if (force_n - 31.0).abs() < 1e-12)
+        );
         g.trip(fault);
-        let start_z = g.command(&at(0.0, 0.0, 0.5), CommandKind::Move).world_from_tip().translation.z;
+        let start_z = g
+            .command(&at(0.0, 0.0, 0.5), CommandKind::Move)
+            .world_from_tip()
+            .translation
+            .z;
         let mut kinds = Vec::new();
         let mut z = start_z;
         for _ in 0..2000 {
             let c = g.command(&at(0.0, 0.0, 0.5), CommandKind::Move); // the target is ignored
-            assert!(c.world_from_tip().translation.z <= z + 1e-12, "moves back only");
+            assert!(
+                c.world_from_tip().translation.z <= z + 1e-12,
+                "moves back only"
+            );
             z = c.world_from_tip().translation.z;
             kinds.push(c.kind());
         }
         assert_eq!(kinds[0], CommandKind::Retreat);
         assert_eq!(*kinds.last().unwrap(), CommandKind::Stop);
-        assert!((z - (z0 - 0.01)).abs() < 1e-5, "retreated 10 mm from {z0}: z = {z}");
+        assert!(
+            (z - (z0 - 0.01)).abs() < 1e-5,
+            "retreated 10 mm from {z0}: z = {z}"
+        );
         // Latched: a later normal target still stops.
-        assert_eq!(g.command(&at(0.0, 0.0, 0.0), CommandKind::Move).kind(), CommandKind::Stop);
+        assert_eq!(
+            g.command(&at(0.0, 0.0, 0.0), CommandKind::Move).kind(),
+            CommandKind::Stop
+        );
         // Re-seeding releases it, from the actual pose.
         g.reseed(&at(0.0, 0.0, z)).unwrap();
         let c = g.command(&at(0.0, 0.0, z), CommandKind::Move);
@@ -651,7 +708,10 @@ mod tests {
     fn torque_and_force_rate_limits_fire() {
         let mut g = guard();
         let t = Wrench::new(Vector3::zeros(), Vector3::new(0.0, 2.5, 0.0));
-        assert!(matches!(g.check_wrench(&t), Some(SafetyFault::TorqueLimit { .. })));
+        assert!(matches!(
+            g.check_wrench(&t),
+            Some(SafetyFault::TorqueLimit { .. })
+        ));
         let mut g = guard();
         assert!(g.check_wrench(&Wrench::ZERO).is_none());
         // 5 N in one 2 ms tick = 2500 N/s > 1500 N/s.
@@ -682,7 +742,10 @@ mod tests {
     #[test]
     fn unseeded_guard_only_stops_and_reseed_rejects_nan() {
         let mut g = SafetyGuard::new(SafetyLimits::default(), 0.002).unwrap();
-        assert_eq!(g.command(&at(0.0, 0.0, 0.0), CommandKind::Move).kind(), CommandKind::Stop);
+        assert_eq!(
+            g.command(&at(0.0, 0.0, 0.0), CommandKind::Move).kind(),
+            CommandKind::Stop
+        );
         let mut bad = at(0.0, 0.0, 0.0);
         bad.translation.vector.x = f64::INFINITY;
         assert!(g.reseed(&bad).is_err());

@@ -166,7 +166,9 @@ impl TaskErrors {
 
     /// Draws the errors of one episode from the task's ranges.
     pub fn sample(task: &SimTask, rng: &mut impl Rng) -> Self {
-        let uniform = |rng: &mut dyn rand::RngCore, (lo, hi): (f64, f64)| lo + (hi - lo) * rng.random::<f64>();
+        let uniform = |rng: &mut dyn rand::RngCore, (lo, hi): (f64, f64)| {
+            lo + (hi - lo) * rng.random::<f64>()
+        };
         let r = uniform(rng, task.radial_error_m);
         let a = std::f64::consts::TAU * rng.random::<f64>();
         let cal_r = uniform(rng, task.radial_calibration_m);
@@ -303,7 +305,9 @@ impl ContactSim {
 
     /// The true tip pose in the true hole frame.
     pub fn true_hole_from_true_tip(&self) -> Isometry3<f64> {
-        self.world_from_true_hole.inverse() * self.world_from_tip * self.calibrated_tip_from_true_tip
+        self.world_from_true_hole.inverse()
+            * self.world_from_tip
+            * self.calibrated_tip_from_true_tip
     }
 
     /// The largest contact force seen so far (N).
@@ -351,7 +355,8 @@ impl ContactSim {
     /// payload weight and noise.
     pub fn measure(&mut self) -> Wrench {
         let hole_from_tip = self.true_hole_from_true_tip();
-        let hole_from_sensor = self.world_from_true_hole.inverse() * self.world_from_tip * self.tip_from_sensor;
+        let hole_from_sensor =
+            self.world_from_true_hole.inverse() * self.world_from_tip * self.tip_from_sensor;
         let sensor_origin = hole_from_sensor.translation.vector;
         // The peg is rigid and the compliance is the arm's and gripper's: the total normal
         // force is k × the deepest penetration, spread over the touching points in proportion
@@ -387,7 +392,10 @@ impl ContactSim {
         let total_normal_n = self.task.contact_stiffness_n_per_m * deepest_m;
         let mut force = Vector3::zeros();
         let mut torque = Vector3::zeros();
-        let (mu, v_reg) = (self.task.friction_coefficient, self.task.friction_regularisation_m_per_s);
+        let (mu, v_reg) = (
+            self.task.friction_coefficient,
+            self.task.friction_regularisation_m_per_s,
+        );
         if total_load > 0.0 {
             for t in &self.touches {
                 let f_n = total_normal_n * t.load / total_load;
@@ -402,11 +410,14 @@ impl ContactSim {
         self.max_force_n = self.max_force_n.max(force.norm());
         let sensor_from_hole = hole_from_sensor.rotation.inverse();
         let world_from_sensor = (self.world_from_tip * self.tip_from_sensor).rotation;
-        let weight = world_from_sensor.inverse_transform_vector(&self.gravity_world_m_per_s2) * self.payload_mass_kg;
+        let weight = world_from_sensor.inverse_transform_vector(&self.gravity_world_m_per_s2)
+            * self.payload_mass_kg;
         let b = self.task.sensor_bias;
         let mut out = Wrench::new(
             sensor_from_hole * force + weight + Vector3::new(b[0], b[1], b[2]),
-            sensor_from_hole * torque + self.payload_com_in_sensor_m.cross(&weight) + Vector3::new(b[3], b[4], b[5]),
+            sensor_from_hole * torque
+                + self.payload_com_in_sensor_m.cross(&weight)
+                + Vector3::new(b[3], b[4], b[5]),
         );
         if let (Ok(nf), Ok(nt)) = (
             Normal::new(0.0, self.task.force_noise_n),
@@ -484,15 +495,20 @@ impl SimulatedCamera {
             if self.rng.random::<f64>() >= self.model.dropout_probability {
                 let alpha_noise = Normal::new(0.0, self.model.alpha_noise_rad)
                     .map_or(0.0, |d| d.sample(&mut self.rng));
-                let r_noise = Normal::new(0.0, self.model.r_noise_mm).map_or(0.0, |d| d.sample(&mut self.rng));
-                let alpha = (alpha_rad(true_offset_m) + alpha_noise).rem_euclid(std::f64::consts::TAU);
+                let r_noise = Normal::new(0.0, self.model.r_noise_mm)
+                    .map_or(0.0, |d| d.sample(&mut self.rng));
+                let alpha =
+                    (alpha_rad(true_offset_m) + alpha_noise).rem_euclid(std::f64::consts::TAU);
                 let estimate = VisionEstimate {
                     stamp_s: now_s,
                     alpha_rad: alpha,
                     r_mm: (true_offset_m.norm() * 1000.0 + r_noise).max(0.0),
                     confidence: 1.0,
                 };
-                if let Some((_, older)) = self.pending.replace((now_s + self.model.latency_s, estimate)) {
+                if let Some((_, older)) = self
+                    .pending
+                    .replace((now_s + self.model.latency_s, estimate))
+                {
                     self.latest = Some(older);
                 }
             }
@@ -581,7 +597,10 @@ pub fn run_episode_with(
             world_from_tip: *sim.world_from_tip(),
             estimate,
         });
-        if matches!(out.lateral_source, crate::LateralSource::VisualFriction { .. }) {
+        if matches!(
+            out.lateral_source,
+            crate::LateralSource::VisualFriction { .. }
+        ) {
             visual_ticks += 1;
         }
         sim.command(&out.command);
@@ -664,7 +683,11 @@ mod tests {
         let expected = crate::friction::visual_friction(a);
         // The sampled rim makes the contact arc slightly lopsided: within 5°.
         let angle = f.angle(&expected);
-        assert!(angle < 5.0_f64.to_radians(), "{f:?} vs {expected:?}: {}°", angle.to_degrees());
+        assert!(
+            angle < 5.0_f64.to_radians(),
+            "{f:?} vs {expected:?}: {}°",
+            angle.to_degrees()
+        );
     }
 
     #[test]
@@ -677,7 +700,11 @@ mod tests {
         errors.peg_from_hole_m = Vector2::new(0.0011, 0.0);
         let mut sim = sim_at(Isometry3::translation(0.0, 0.0, 0.01), errors);
         let w = tip_wrench(&mut sim);
-        assert!(w.force_n.x < -1.0 && w.force_n.z.abs() < 1e-9, "{:?}", w.force_n);
+        assert!(
+            w.force_n.x < -1.0 && w.force_n.z.abs() < 1e-9,
+            "{:?}",
+            w.force_n
+        );
     }
 
     #[test]

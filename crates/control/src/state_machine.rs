@@ -18,9 +18,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::ControlError;
 use crate::safety::SafetyFault;
 use crate::vision::VisionEstimate;
-use crate::ControlError;
 
 /// Phase of the insertion.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -102,8 +102,12 @@ impl TransitionReason {
             TransitionReason::Timeout { .. } => "timeout",
             TransitionReason::Safety(SafetyFault::ForceLimit { .. }) => "safety:force_limit",
             TransitionReason::Safety(SafetyFault::TorqueLimit { .. }) => "safety:torque_limit",
-            TransitionReason::Safety(SafetyFault::ForceRateLimit { .. }) => "safety:force_rate_limit",
-            TransitionReason::Safety(SafetyFault::NonFiniteInput { .. }) => "safety:non_finite_input",
+            TransitionReason::Safety(SafetyFault::ForceRateLimit { .. }) => {
+                "safety:force_rate_limit"
+            }
+            TransitionReason::Safety(SafetyFault::NonFiniteInput { .. }) => {
+                "safety:non_finite_input"
+            }
             TransitionReason::Safety(SafetyFault::NotStarted) => "safety:not_started",
         }
     }
@@ -436,7 +440,10 @@ impl InsertionStateMachine {
             }
             Phase::Search => {
                 match s.estimate {
-                    EstimateStatus::Fresh { estimate, new: true } => {
+                    EstimateStatus::Fresh {
+                        estimate,
+                        new: true,
+                    } => {
                         if self.is_in(&estimate) {
                             self.gate_run += 1;
                         } else {
@@ -502,7 +509,9 @@ impl InsertionStateMachine {
         match self.phase {
             Phase::Approach => LateralSource::VirtualFriction,
             Phase::Search => match estimate {
-                EstimateStatus::Fresh { estimate, .. } if self.is_in(estimate) => LateralSource::Zero,
+                EstimateStatus::Fresh { estimate, .. } if self.is_in(estimate) => {
+                    LateralSource::Zero
+                }
                 EstimateStatus::Fresh { estimate, .. } => LateralSource::VisualFriction {
                     alpha_rad: estimate.alpha_rad,
                 },
@@ -572,10 +581,16 @@ mod tests {
         assert_eq!(e.to, Phase::Done);
         assert!(matches!(e.reason, TransitionReason::DepthReached { .. }));
         let phases: Vec<_> = m.transitions().iter().map(|e| e.to).collect();
-        assert_eq!(phases, [Phase::Approach, Phase::Search, Phase::Insert, Phase::Done]);
+        assert_eq!(
+            phases,
+            [Phase::Approach, Phase::Search, Phase::Insert, Phase::Done]
+        );
         // Terminal: nothing more happens.
         assert_eq!(m.update(&signals(9.0, 0.0, 50.0)), None);
-        assert_eq!(m.fail(9.0, TransitionReason::Timeout { elapsed_s: 1.0 }), None);
+        assert_eq!(
+            m.fail(9.0, TransitionReason::Timeout { elapsed_s: 1.0 }),
+            None
+        );
     }
 
     #[test]
@@ -619,12 +634,24 @@ mod tests {
     #[test]
     fn lateral_source_visual_then_virtual_when_stale() {
         let mut m = machine();
-        assert_eq!(m.lateral_source(&EstimateStatus::Unavailable), LateralSource::VirtualFriction);
+        assert_eq!(
+            m.lateral_source(&EstimateStatus::Unavailable),
+            LateralSource::VirtualFriction
+        );
         to_search(&mut m);
         let out = estimate(1.0, 3.0, 0.7, false);
-        assert_eq!(m.lateral_source(&out), LateralSource::VisualFriction { alpha_rad: 0.7 });
-        assert_eq!(m.lateral_source(&estimate(1.0, 0.5, 0.7, false)), LateralSource::Zero);
-        assert_eq!(m.lateral_source(&EstimateStatus::Unavailable), LateralSource::VirtualFriction);
+        assert_eq!(
+            m.lateral_source(&out),
+            LateralSource::VisualFriction { alpha_rad: 0.7 }
+        );
+        assert_eq!(
+            m.lateral_source(&estimate(1.0, 0.5, 0.7, false)),
+            LateralSource::Zero
+        );
+        assert_eq!(
+            m.lateral_source(&EstimateStatus::Unavailable),
+            LateralSource::VirtualFriction
+        );
     }
 
     #[test]
@@ -664,7 +691,10 @@ mod tests {
     fn safety_failure_is_logged_and_start_clears() {
         let mut m = machine();
         let e = m
-            .fail(0.5, TransitionReason::Safety(SafetyFault::ForceLimit { force_n: 40.0 }))
+            .fail(
+                0.5,
+                TransitionReason::Safety(SafetyFault::ForceLimit { force_n: 40.0 }),
+            )
             .unwrap();
         assert_eq!((e.from, e.to), (Phase::Approach, Phase::Failed));
         assert_eq!(m.transitions().len(), 2);

@@ -91,7 +91,11 @@ impl MinJerk {
             return (1.0, 0.0, 0.0);
         }
         let (s, ds, dds) = min_jerk_scaling(t_s / self.duration_s);
-        (s, ds / self.duration_s, dds / (self.duration_s * self.duration_s))
+        (
+            s,
+            ds / self.duration_s,
+            dds / (self.duration_s * self.duration_s),
+        )
     }
 
     /// The pose at `t_s` seconds after the start (clamped to `[0, duration]`).
@@ -99,7 +103,8 @@ impl MinJerk {
         let (s, _, _) = self.scaling(t_s);
         let p = self.start.translation.vector
             + (self.goal.translation.vector - self.start.translation.vector) * s;
-        let r = self.start.rotation * UnitQuaternion::from_scaled_axis(self.rotation_vector_start * s);
+        let r =
+            self.start.rotation * UnitQuaternion::from_scaled_axis(self.rotation_vector_start * s);
         Isometry3::from_parts(Translation3::from(p), r)
     }
 
@@ -208,7 +213,10 @@ mod tests {
             let (v, w) = traj.velocity_at(t);
             let (acc, alpha) = traj.acceleration_at(t);
             assert!(v.norm() < 1e-15 && w.norm() < 1e-15, "velocity at {t}");
-            assert!(acc.norm() < 1e-15 && alpha.norm() < 1e-15, "acceleration at {t}");
+            assert!(
+                acc.norm() < 1e-15 && alpha.norm() < 1e-15,
+                "acceleration at {t}"
+            );
         }
         // Beyond the end it holds the goal.
         assert!((traj.pose_at(5.0).translation.vector - b.translation.vector).norm() < 1e-15);

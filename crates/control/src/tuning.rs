@@ -9,10 +9,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
+use crate::ControlError;
 use crate::admittance::{Admittance, AdmittanceParams};
 use crate::config::ControlConfig;
 use crate::sim::{SimTask, run_episode};
-use crate::ControlError;
 
 /// Result of evaluating one parameter set.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -43,7 +43,11 @@ impl Evaluation {
 pub trait Objective {
     /// Scores `params` on the episodes named by `seeds` (the same seeds for every candidate of
     /// a generation, so candidates are compared on the same draws).
-    fn evaluate(&mut self, params: &AdmittanceParams, seeds: &[u64]) -> Result<Evaluation, ControlError>;
+    fn evaluate(
+        &mut self,
+        params: &AdmittanceParams,
+        seeds: &[u64],
+    ) -> Result<Evaluation, ControlError>;
 }
 
 /// Insertions in the simulated cell: `score = success_rate − time_weight · mean(tᵢ / T)`, with
@@ -61,7 +65,11 @@ pub struct SimObjective {
 }
 
 impl Objective for SimObjective {
-    fn evaluate(&mut self, params: &AdmittanceParams, seeds: &[u64]) -> Result<Evaluation, ControlError> {
+    fn evaluate(
+        &mut self,
+        params: &AdmittanceParams,
+        seeds: &[u64],
+    ) -> Result<Evaluation, ControlError> {
         if Admittance::new(*params, self.base.timing.period_s).is_err() {
             return Ok(Evaluation::rejected());
         }
@@ -84,7 +92,11 @@ impl Objective for SimObjective {
         Ok(Evaluation {
             episodes: seeds.len() as u32,
             success_rate,
-            mean_success_time_s: if successes > 0 { success_time / f64::from(successes) } else { f64::NAN },
+            mean_success_time_s: if successes > 0 {
+                success_time / f64::from(successes)
+            } else {
+                f64::NAN
+            },
             score: success_rate - self.time_weight * time_cost / n,
         })
     }
@@ -118,22 +130,26 @@ pub struct CemConfig {
 impl CemConfig {
     /// Search bounds that bracket the typical values of every parameter by a decade or more.
     pub const DEFAULT_BOUNDS: [(f64, f64); 12] = [
-        (0.1, 20.0),     // mass_xy_kg
-        (0.1, 20.0),     // mass_z_kg
-        (0.001, 1.0),    // inertia_rxy_kg_m2
-        (0.001, 1.0),    // inertia_rz_kg_m2
-        (10.0, 5000.0),  // damping_xy_n_s_per_m
-        (10.0, 5000.0),  // damping_z_n_s_per_m
-        (0.05, 50.0),    // damping_rxy_n_m_s_per_rad
-        (0.05, 50.0),    // damping_rz_n_m_s_per_rad
-        (1.0, 2000.0),   // stiffness_xy_n_per_m
+        (0.1, 20.0),      // mass_xy_kg
+        (0.1, 20.0),      // mass_z_kg
+        (0.001, 1.0),     // inertia_rxy_kg_m2
+        (0.001, 1.0),     // inertia_rz_kg_m2
+        (10.0, 5000.0),   // damping_xy_n_s_per_m
+        (10.0, 5000.0),   // damping_z_n_s_per_m
+        (0.05, 50.0),     // damping_rxy_n_m_s_per_rad
+        (0.05, 50.0),     // damping_rz_n_m_s_per_rad
+        (1.0, 2000.0),    // stiffness_xy_n_per_m
         (100.0, 10000.0), // stiffness_z_n_per_m
-        (0.1, 200.0),    // stiffness_rxy_n_m_per_rad
-        (0.1, 200.0),    // stiffness_rz_n_m_per_rad
+        (0.1, 200.0),     // stiffness_rxy_n_m_per_rad
+        (0.1, 200.0),     // stiffness_rz_n_m_per_rad
     ];
 
     fn validate(&self) -> Result<(), ControlError> {
-        let bad = |reason: &str| Err(ControlError::Tuning { reason: reason.to_string() });
+        let bad = |reason: &str| {
+            Err(ControlError::Tuning {
+                reason: reason.to_string(),
+            })
+        };
         if self.generations == 0 || self.population < 2 || self.episodes_per_candidate == 0 {
             return bad("generations, episodes must be >= 1 and population >= 2");
         }
@@ -240,8 +256,11 @@ pub fn cross_entropy(
     let mut best: Option<(f64, AdmittanceParams)> = None;
     let mut history = Vec::with_capacity(config.generations as usize);
     for generation in 0..config.generations {
-        let seeds: Vec<u64> = (0..config.episodes_per_candidate).map(|_| rng.random()).collect();
-        let mut scored: Vec<([f64; 12], Evaluation)> = Vec::with_capacity(config.population as usize);
+        let seeds: Vec<u64> = (0..config.episodes_per_candidate)
+            .map(|_| rng.random())
+            .collect();
+        let mut scored: Vec<([f64; 12], Evaluation)> =
+            Vec::with_capacity(config.population as usize);
         for i in 0..config.population {
             let mut x = mean;
             // Candidate 0 of each generation is the current mean itself.
@@ -256,14 +275,16 @@ pub fn cross_entropy(
         }
         scored.sort_by(|a, b| b.1.score.total_cmp(&a.1.score));
         let elite = scored.get(..elite_n).unwrap_or(&scored);
-        let finite: Vec<&([f64; 12], Evaluation)> = elite.iter().filter(|e| e.1.score.is_finite()).collect();
+        let finite: Vec<&([f64; 12], Evaluation)> =
+            elite.iter().filter(|e| e.1.score.is_finite()).collect();
         if !finite.is_empty() {
             let k = finite.len() as f64;
             for j in 0..12 {
                 let m = finite.iter().map(|e| e.0[j]).sum::<f64>() / k;
                 let var = finite.iter().map(|e| (e.0[j] - m).powi(2)).sum::<f64>() / k;
                 mean[j] = config.smoothing * m + (1.0 - config.smoothing) * mean[j];
-                std[j] = (config.smoothing * var.sqrt() + (1.0 - config.smoothing) * std[j]).max(config.min_log_std);
+                std[j] = (config.smoothing * var.sqrt() + (1.0 - config.smoothing) * std[j])
+                    .max(config.min_log_std);
             }
         }
         let Some(top) = scored.first() else {
@@ -277,14 +298,17 @@ pub fn cross_entropy(
         let summary = GenerationSummary {
             generation,
             best: top.1,
-            elite_mean_score: finite.iter().map(|e| e.1.score).sum::<f64>() / finite.len().max(1) as f64,
+            elite_mean_score: finite.iter().map(|e| e.1.score).sum::<f64>()
+                / finite.len().max(1) as f64,
             mean_log_std: std.iter().sum::<f64>() / 12.0,
         };
         progress(&summary);
         history.push(summary);
     }
     // Held-out comparison of the final mean, the best candidate seen and the start.
-    let seeds: Vec<u64> = (0..config.evaluation_episodes).map(|_| rng.random()).collect();
+    let seeds: Vec<u64> = (0..config.evaluation_episodes)
+        .map(|_| rng.random())
+        .collect();
     let final_mean = from_log(&mean, bounds);
     let mean_eval = objective.evaluate(&final_mean, &seeds)?;
     let start_evaluation = objective.evaluate(start, &seeds)?;
@@ -315,7 +339,11 @@ mod tests {
     }
 
     impl Objective for Bowl {
-        fn evaluate(&mut self, p: &AdmittanceParams, _seeds: &[u64]) -> Result<Evaluation, ControlError> {
+        fn evaluate(
+            &mut self,
+            p: &AdmittanceParams,
+            _seeds: &[u64],
+        ) -> Result<Evaluation, ControlError> {
             self.calls += 1;
             let d: f64 = p
                 .to_array()
@@ -352,7 +380,10 @@ mod tests {
             ..CemConfig::default()
         };
         let mut generations = 0;
-        let result = cross_entropy(&mut bowl, &AdmittanceParams::default(), &cfg, &mut |_| generations += 1).unwrap();
+        let result = cross_entropy(&mut bowl, &AdmittanceParams::default(), &cfg, &mut |_| {
+            generations += 1
+        })
+        .unwrap();
         assert_eq!(generations, 40);
         assert_eq!(bowl.calls, 40 * 24 + 3);
         for (got, want) in result.best.to_array().iter().zip(target.to_array()) {
@@ -383,7 +414,8 @@ mod tests {
         };
         let mut cfg = CemConfig::default();
         cfg.bounds[3] = (0.0, 1.0);
-        let err = cross_entropy(&mut bowl, &AdmittanceParams::default(), &cfg, &mut |_| {}).unwrap_err();
+        let err =
+            cross_entropy(&mut bowl, &AdmittanceParams::default(), &cfg, &mut |_| {}).unwrap_err();
         assert!(err.to_string().contains("inertia_rz_kg_m2"), "{err}");
     }
 }

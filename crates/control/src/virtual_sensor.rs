@@ -62,7 +62,11 @@ impl VirtualSensor {
             });
         }
         Ok(Self {
-            tip_from_sensor_rotation: calibration.sensor_from_tip.rotation.inverse().to_rotation_matrix(),
+            tip_from_sensor_rotation: calibration
+                .sensor_from_tip
+                .rotation
+                .inverse()
+                .to_rotation_matrix(),
             calibration,
             bias: Wrench::ZERO,
         })
@@ -130,7 +134,11 @@ mod tests {
         // Tip 0.15 m along the sensor's z. A 10 N push along −z applied 3 mm off-axis at +x of the
         // tip: the real sensor reads T_S = p × F with p = (0.003, 0, 0.15).
         let tip = Translation3::new(0.0, 0.0, 0.15);
-        let vs = VirtualSensor::new(calibration(Isometry3::from_parts(tip, UnitQuaternion::identity()))).unwrap();
+        let vs = VirtualSensor::new(calibration(Isometry3::from_parts(
+            tip,
+            UnitQuaternion::identity(),
+        )))
+        .unwrap();
         let f = Vector3::new(0.0, 0.0, -10.0);
         let p_ext = Vector3::new(0.003, 0.0, 0.15);
         let sensor = Wrench::new(f, p_ext.cross(&f));

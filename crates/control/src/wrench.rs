@@ -48,7 +48,10 @@ impl Wrench {
 
     /// True when all six components are finite.
     pub fn is_finite(&self) -> bool {
-        self.force_n.iter().chain(self.torque_nm.iter()).all(|v| v.is_finite())
+        self.force_n
+            .iter()
+            .chain(self.torque_nm.iter())
+            .all(|v| v.is_finite())
     }
 
     /// The same wrench with both vectors re-expressed by `b_from_a` (origin unchanged).

@@ -34,7 +34,9 @@ impl Task {
 }
 
 #[derive(Parser, Debug)]
-#[command(about = "Cross-entropy search over the 12 impedance parameters in the contact simulation")]
+#[command(
+    about = "Cross-entropy search over the 12 impedance parameters in the contact simulation"
+)]
 struct Args {
     /// Simulated task.
     #[arg(long, value_enum, default_value = "classic-pih")]
@@ -84,7 +86,9 @@ fn evaluate(path: &PathBuf, task: &SimTask, episodes: u32, seed: u64) -> Result<
             vision,
             time_weight: 0.1,
         };
-        let seeds: Vec<u64> = (0..u64::from(episodes)).map(|i| seed * 1_000_003 + i).collect();
+        let seeds: Vec<u64> = (0..u64::from(episodes))
+            .map(|i| seed * 1_000_003 + i)
+            .collect();
         let e = objective.evaluate(&config.admittance, &seeds)?;
         println!(
             "{}: vision {:5}: success {:.1} % over {} episodes, mean success time {:.2} s",
