@@ -258,7 +258,7 @@ impl AxisModel {
             b_d: [e[(0, 2)], e[(1, 2)]],
         };
         let radius = model.spectral_radius(stiffness == 0.0);
-        if !(radius < 1.0) {
+        if radius.is_nan() || radius >= 1.0 {
             return Err(ControlError::UnstableAxis {
                 axis,
                 spectral_radius: radius,
@@ -499,8 +499,10 @@ mod tests {
 
     #[test]
     fn unstable_parameters_are_rejected_naming_the_axis() {
-        let mut p = AdmittanceParams::default();
-        p.stiffness_z_n_per_m = -100.0; // a negative spring: one real pole > 1
+        let p = AdmittanceParams {
+            stiffness_z_n_per_m: -100.0,
+            ..AdmittanceParams::default()
+        }; // a negative spring: one real pole > 1
         match Admittance::new(p, DEFAULT_PERIOD_S) {
             Err(ControlError::UnstableAxis {
                 axis,
@@ -512,8 +514,10 @@ mod tests {
             }
             other => panic!("expected UnstableAxis, got {other:?}"),
         }
-        let mut p = AdmittanceParams::default();
-        p.damping_rxy_n_m_s_per_rad = -1.0; // negative damping: growing oscillation
+        let p = AdmittanceParams {
+            damping_rxy_n_m_s_per_rad: -1.0,
+            ..AdmittanceParams::default()
+        }; // negative damping: growing oscillation
         let err = Admittance::new(p, DEFAULT_PERIOD_S).unwrap_err();
         assert!(matches!(
             err,
@@ -521,9 +525,11 @@ mod tests {
         ));
         assert!(err.to_string().contains("axis rx"), "{err}");
         // K = 0 and C = 0: a free mass, the second eigenvalue is 1 as well.
-        let mut p = AdmittanceParams::default();
-        p.stiffness_xy_n_per_m = 0.0;
-        p.damping_xy_n_s_per_m = 0.0;
+        let p = AdmittanceParams {
+            stiffness_xy_n_per_m: 0.0,
+            damping_xy_n_s_per_m: 0.0,
+            ..AdmittanceParams::default()
+        };
         assert!(matches!(
             Admittance::new(p, DEFAULT_PERIOD_S),
             Err(ControlError::UnstableAxis { axis: Axis::X, .. })
@@ -532,8 +538,10 @@ mod tests {
 
     #[test]
     fn non_positive_mass_and_bad_period_are_rejected() {
-        let mut p = AdmittanceParams::default();
-        p.inertia_rz_kg_m2 = 0.0;
+        let p = AdmittanceParams {
+            inertia_rz_kg_m2: 0.0,
+            ..AdmittanceParams::default()
+        };
         assert!(matches!(
             Admittance::new(p, DEFAULT_PERIOD_S),
             Err(ControlError::NonPositiveMass { axis: Axis::Rz, .. })
@@ -545,8 +553,10 @@ mod tests {
                 ..
             })
         ));
-        let mut p = AdmittanceParams::default();
-        p.mass_xy_kg = f64::NAN;
+        let p = AdmittanceParams {
+            mass_xy_kg: f64::NAN,
+            ..AdmittanceParams::default()
+        };
         assert!(Admittance::new(p, DEFAULT_PERIOD_S).is_err());
     }
 

@@ -224,10 +224,10 @@ impl InsertionController {
         if !is_finite_pose(&input.world_from_tip) {
             return Some("world_from_tip");
         }
-        if let Some(e) = &input.estimate {
-            if !e.is_finite() {
-                return Some("estimate");
-            }
+        if let Some(e) = &input.estimate
+            && !e.is_finite()
+        {
+            return Some("estimate");
         }
         None
     }

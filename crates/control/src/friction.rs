@@ -62,7 +62,7 @@ pub fn visual_friction(alpha_rad: f64) -> Vector2<f64> {
 /// equivalent axial reaction force acts. `None` inside the axial-force dead-band.
 pub fn contact_lever_m(tip: &Wrench, config: &FrictionConfig) -> Option<Vector2<f64>> {
     let fz = tip.force_n.z;
-    if !(fz.abs() >= config.min_axial_force_n) {
+    if !fz.is_finite() || fz.abs() < config.min_axial_force_n {
         return None;
     }
     Some(Vector2::new(-tip.torque_nm.y / fz, tip.torque_nm.x / fz))
@@ -73,7 +73,7 @@ pub fn contact_lever_m(tip: &Wrench, config: &FrictionConfig) -> Option<Vector2<
 pub fn virtual_friction(tip: &Wrench, config: &FrictionConfig) -> Option<Vector2<f64>> {
     let r = contact_lever_m(tip, config)?;
     let n = r.norm();
-    if !(n >= config.min_lever_m) {
+    if !n.is_finite() || n < config.min_lever_m {
         return None;
     }
     Some(-r / n)
@@ -151,6 +151,6 @@ mod tests {
             assert!((f - (-peg / peg.norm())).norm() < 1e-12);
         }
         assert!(alpha_rad(&Vector2::new(1.0, -1e-9)) < std::f64::consts::TAU);
-        assert!(alpha_rad(&Vector2::new(1.0, -1e-9)) > 6.28);
+        assert!(alpha_rad(&Vector2::new(1.0, -1e-9)) > std::f64::consts::TAU - 1e-6);
     }
 }

@@ -766,11 +766,15 @@ mod tests {
 
     #[test]
     fn invalid_limits_are_rejected() {
-        let mut l = SafetyLimits::default();
-        l.max_speed_m_per_s = 0.0;
+        let l = SafetyLimits {
+            max_speed_m_per_s: 0.0,
+            ..SafetyLimits::default()
+        };
         assert!(SafetyGuard::new(l, 0.002).is_err());
-        let mut l = SafetyLimits::default();
-        l.min_estimate_confidence = 1.5;
+        let l = SafetyLimits {
+            min_estimate_confidence: 1.5,
+            ..SafetyLimits::default()
+        };
         assert!(l.validate().is_err());
     }
 }

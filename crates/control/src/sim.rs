@@ -446,10 +446,10 @@ impl ContactSim {
 
     /// Hands the robot a command; it is reached one period later (a `Stop` freezes the arm).
     pub fn command(&mut self, command: &SafeCommand) {
-        if let Some(previous) = self.pending_command.replace(*command) {
-            if previous.kind() != CommandKind::Stop {
-                self.world_from_tip = *previous.world_from_tip();
-            }
+        if let Some(previous) = self.pending_command.replace(*command)
+            && previous.kind() != CommandKind::Stop
+        {
+            self.world_from_tip = *previous.world_from_tip();
         }
     }
 
@@ -484,11 +484,11 @@ impl SimulatedCamera {
 
     /// Advances to `now_s` with the true offset of the peg from the hole (m).
     pub fn observe(&mut self, now_s: f64, true_offset_m: &Vector2<f64>) {
-        if let Some((ready_s, estimate)) = self.pending {
-            if now_s >= ready_s {
-                self.latest = Some(estimate);
-                self.pending = None;
-            }
+        if let Some((ready_s, estimate)) = self.pending
+            && now_s >= ready_s
+        {
+            self.latest = Some(estimate);
+            self.pending = None;
         }
         if now_s >= self.next_capture_s {
             self.next_capture_s += self.model.period_s;

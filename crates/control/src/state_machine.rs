@@ -705,11 +705,15 @@ mod tests {
 
     #[test]
     fn invalid_config_is_rejected() {
-        let mut c = InsertionConfig::default();
-        c.gate_count = 0;
+        let c = InsertionConfig {
+            gate_count: 0,
+            ..InsertionConfig::default()
+        };
         assert!(InsertionStateMachine::new(c).is_err());
-        let mut c = InsertionConfig::default();
-        c.search_timeout_s = f64::NAN;
+        let c = InsertionConfig {
+            search_timeout_s: f64::NAN,
+            ..InsertionConfig::default()
+        };
         assert!(InsertionStateMachine::new(c).is_err());
     }
 }

@@ -400,8 +400,10 @@ mod tests {
             vision: false,
             time_weight: 0.1,
         };
-        let mut p = AdmittanceParams::default();
-        p.stiffness_z_n_per_m = -5.0;
+        let p = AdmittanceParams {
+            stiffness_z_n_per_m: -5.0,
+            ..AdmittanceParams::default()
+        };
         let e = objective.evaluate(&p, &[1, 2]).unwrap();
         assert_eq!(e.score, f64::NEG_INFINITY);
     }

@@ -2,6 +2,9 @@
 //! virtual friction when estimates go stale, the safety layers seen through `tick`, re-seeding,
 //! and whole insertions in the simulated cell.
 
+// Test helpers outside `#[test]` functions panic on setup errors by design.
+#![allow(clippy::unwrap_used)]
+
 use control::sim::{SimTask, TaskErrors, run_episode, run_episode_with};
 use control::{
     CommandKind, ControlConfig, ControlError, InsertionController, LateralSource, Phase,
@@ -79,7 +82,7 @@ impl Rig {
     }
 
     /// Descends onto the plate until the controller finds the surface.
-    fn to_search(&mut self) {
+    fn descend_to_search(&mut self) {
         loop {
             let out = self.on_plate(0.0, 0.0, None);
             if out.phase == Phase::Search {
@@ -115,7 +118,7 @@ fn estimate(stamp_s: f64, r_mm: f64, alpha_deg: f64) -> VisionEstimate {
 fn visual_friction_moves_the_peg_toward_the_hole_then_falls_back_to_virtual_when_stale() {
     for alpha_deg in [0.0, 90.0, 135.0, 180.0, 270.0, 359.0] {
         let mut rig = Rig::new(&ControlConfig::default());
-        rig.to_search();
+        rig.descend_to_search();
         let a = f64::to_radians(alpha_deg);
         // The peg sits at alpha from the hole: the hole is toward −[cos α, sin α].
         let toward_hole = Vector2::new(-a.cos(), -a.sin());
@@ -156,7 +159,7 @@ fn visual_friction_moves_the_peg_toward_the_hole_then_falls_back_to_virtual_when
 fn without_vision_virtual_friction_steers_away_from_the_contact() {
     for contact_deg in [0.0_f64, 90.0, 180.0, 270.0, 359.0] {
         let mut rig = Rig::new(&ControlConfig::default());
-        rig.to_search();
+        rig.descend_to_search();
         let a = contact_deg.to_radians();
         // The plate supports the peg 3 mm from its centre at angle a (the side away from the hole).
         let (x, y) = (0.003 * a.cos(), 0.003 * a.sin());
@@ -178,7 +181,7 @@ fn without_vision_virtual_friction_steers_away_from_the_contact() {
 #[test]
 fn low_confidence_and_future_estimates_are_ignored() {
     let mut rig = Rig::new(&ControlConfig::default());
-    rig.to_search();
+    rig.descend_to_search();
     let mut e = estimate(rig.t, 3.0, 45.0);
     e.confidence = 0.2;
     assert_eq!(
@@ -200,7 +203,7 @@ fn low_confidence_and_future_estimates_are_ignored() {
 #[test]
 fn gate_of_two_consecutive_in_estimates_starts_the_insertion() {
     let mut rig = Rig::new(&ControlConfig::default());
-    rig.to_search();
+    rig.descend_to_search();
     // One "in" estimate, repeated on many ticks, is still one.
     let first = estimate(rig.t, 0.6, 10.0);
     for _ in 0..10 {
@@ -291,7 +294,7 @@ fn non_finite_input_stops_and_restart_reseeds_from_the_actual_pose() {
 #[test]
 fn force_limit_during_search_retreats_then_stops() {
     let mut rig = Rig::new(&ControlConfig::default());
-    rig.to_search();
+    rig.descend_to_search();
     // A force ramp of 500 N/s (below the rate limit) on top of the plate's reaction.
     let mut out = rig.on_plate(0.0, 0.0, None);
     let mut extra_n = 0.0;

@@ -77,7 +77,7 @@ fn args_verbose() -> bool {
     std::env::var_os("PIH_TUNE_VERBOSE").is_some()
 }
 
-fn evaluate(path: &PathBuf, task: &SimTask, episodes: u32, seed: u64) -> Result<()> {
+fn evaluate(path: &std::path::Path, task: &SimTask, episodes: u32, seed: u64) -> Result<()> {
     let config = ControlConfig::load(path)?;
     for vision in [false, true] {
         let mut objective = SimObjective {
