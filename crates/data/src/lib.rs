@@ -21,7 +21,7 @@ pub use format::{
 };
 pub use frame::RgbdFrame;
 pub use kinds::{Background, CameraKind, Split, Task};
-pub use loader::{Batch, EpochIter, Loader, LoaderConfig};
+pub use loader::{Batch, EpochIter, Loader, LoaderConfig, PREFETCH_PER_WORKER};
 pub use meta::{DatasetMeta, FORMAT_VERSION, Intrinsics};
 pub use preprocess::{
     DepthBand, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess, preprocess_into,

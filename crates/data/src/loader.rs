@@ -62,9 +62,10 @@ pub struct LoaderConfig {
     pub shuffle: bool,
     /// Drop a last, short batch.
     pub drop_last: bool,
-    /// Batches each worker may build ahead of the consumer (>= 1).
-    pub prefetch: usize,
 }
+
+/// Batches each worker may build ahead of the consumer.
+pub const PREFETCH_PER_WORKER: usize = 2;
 
 impl LoaderConfig {
     /// Training: 3 patches per scene, shuffled, short last batch dropped, 2 workers.
@@ -76,7 +77,6 @@ impl LoaderConfig {
             patches_per_scene: 3,
             shuffle: true,
             drop_last: true,
-            prefetch: 2,
         }
     }
 
@@ -89,7 +89,6 @@ impl LoaderConfig {
             patches_per_scene: 1,
             shuffle: false,
             drop_last: false,
-            prefetch: 2,
         }
     }
 }
@@ -145,9 +144,6 @@ impl Loader {
         if cfg.patches_per_scene == 0 {
             return bad("patches_per_scene", "must be > 0".into());
         }
-        if cfg.prefetch == 0 {
-            return bad("prefetch", "must be > 0".into());
-        }
         if let Some(&i) = indices.iter().find(|&&i| i >= dataset.len()) {
             return Err(DataError::Index {
                 index: i,
@@ -195,7 +191,7 @@ impl Loader {
         let mut receivers = Vec::with_capacity(workers);
         let mut handles = Vec::with_capacity(workers);
         for w in 0..workers {
-            let (tx, rx) = sync_channel(self.inner.cfg.prefetch);
+            let (tx, rx) = sync_channel(PREFETCH_PER_WORKER);
             let inner = Arc::clone(&self.inner);
             let items = Arc::clone(&items);
             let spawned = std::thread::Builder::new()

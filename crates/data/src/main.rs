@@ -23,42 +23,45 @@ struct Cli {
 enum Cmd {
     /// Render a labelled synthetic dataset of the robotic cell.
     Synth {
-        /// The insertion task.
+        /// A SynthConfig TOML file (see --print-config); flags below override it.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The insertion task (required without --config).
         #[arg(long, value_enum)]
-        task: Task,
-        /// The simulated depth camera.
-        #[arg(long, value_enum, default_value = "stereo")]
-        camera: CameraKind,
-        /// The background.
-        #[arg(long, value_enum, default_value = "flat")]
-        background: Background,
-        /// Number of scenes.
-        #[arg(long, default_value_t = 2500)]
-        n: usize,
-        /// Seed; scene i depends only on (seed, i).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Image width in pixels.
-        #[arg(long, default_value_t = 320)]
-        width: u32,
-        /// Image height in pixels.
-        #[arg(long, default_value_t = 240)]
-        height: u32,
-        /// Peg diameter in mm (default: the task's).
+        task: Option<Task>,
+        /// The simulated depth camera [default: stereo].
+        #[arg(long, value_enum)]
+        camera: Option<CameraKind>,
+        /// The background [default: flat].
+        #[arg(long, value_enum)]
+        background: Option<Background>,
+        /// Number of scenes [default: 2500].
+        #[arg(long)]
+        n: Option<usize>,
+        /// Seed; scene i depends only on (seed, i) [default: 0].
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Image width in pixels [default: 320].
+        #[arg(long)]
+        width: Option<u32>,
+        /// Image height in pixels [default: 240].
+        #[arg(long)]
+        height: Option<u32>,
+        /// Peg diameter in mm [default: the task's].
         #[arg(long)]
         peg_diameter_mm: Option<f32>,
-        /// Hole diameter in mm (default: the task's).
+        /// Hole diameter in mm [default: the task's].
         #[arg(long)]
         hole_diameter_mm: Option<f32>,
-        /// Smallest r of the labels in mm (default: the task's).
+        /// Smallest r of the labels in mm [default: the task's].
         #[arg(long)]
         r_min_mm: Option<f32>,
-        /// Largest r of the labels in mm (default: the task's).
+        /// Largest r of the labels in mm [default: the task's].
         #[arg(long)]
         r_max_mm: Option<f32>,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
+        /// Output folder (not needed with --print-config).
+        #[arg(long, required_unless_present = "print_config")]
+        out: Option<PathBuf>,
         /// Print the resolved configuration as TOML and exit.
         #[arg(long)]
         print_config: bool,
@@ -73,6 +76,7 @@ enum Cmd {
 fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Synth {
+            config,
             task,
             camera,
             background,
@@ -87,25 +91,63 @@ fn main() -> Result<()> {
             out,
             print_config,
         } => {
-            let mut cfg = SynthConfig::for_task(task, camera);
-            cfg.background = background;
-            cfg.n = n;
-            cfg.seed = seed;
-            cfg.width = width;
-            cfg.height = height;
+            let mut cfg = match (&config, task) {
+                (Some(path), _) => {
+                    let text = std::fs::read_to_string(path)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    let mut cfg = SynthConfig::from_toml_str(&text, path)?;
+                    if let Some(t) = task
+                        && t != cfg.task
+                    {
+                        let keep = cfg.clone();
+                        cfg = SynthConfig::for_task(t, keep.camera);
+                        cfg.background = keep.background;
+                        cfg.n = keep.n;
+                        cfg.seed = keep.seed;
+                    }
+                    cfg
+                }
+                (None, Some(t)) => SynthConfig::for_task(t, camera.unwrap_or(CameraKind::Stereo)),
+                (None, None) => bail!("give --task or --config"),
+            };
+            if let Some(c) = camera {
+                cfg.camera = c;
+            }
+            if let Some(b) = background {
+                cfg.background = b;
+            }
+            if let Some(v) = n {
+                cfg.n = v;
+            }
+            if let Some(v) = seed {
+                cfg.seed = v;
+            }
+            if let Some(v) = width {
+                cfg.width = v;
+            }
+            if let Some(v) = height {
+                cfg.height = v;
+            }
             if let Some(d) = peg_diameter_mm {
                 cfg.peg_diameter_mm = d;
             }
             if let Some(d) = hole_diameter_mm {
                 cfg.hole_diameter_mm = d;
             }
-            cfg.r_min_mm = r_min_mm;
-            cfg.r_max_mm = r_max_mm;
+            if r_min_mm.is_some() {
+                cfg.r_min_mm = r_min_mm;
+            }
+            if r_max_mm.is_some() {
+                cfg.r_max_mm = r_max_mm;
+            }
             if print_config {
                 print!("{}", toml::to_string(&cfg)?);
                 return Ok(());
             }
-            let bar = ProgressBar::new(n as u64);
+            let Some(out) = out else {
+                bail!("--out is required")
+            };
+            let bar = ProgressBar::new(cfg.n as u64);
             bar.set_style(
                 ProgressStyle::with_template(
                     "{elapsed_precise} [{bar:40}] {pos}/{len} scenes ({per_sec}, eta {eta})",

@@ -212,3 +212,49 @@ fn stereo_loses_more_depth_than_lidar() {
         assert!(l < 0.25 && s < 0.6, "{task}: stereo {s:.3}, lidar {l:.3}");
     }
 }
+
+/// Fractions of pixels whose depth lies in the band 4–12 cm: over the central 240x240 window
+/// and over the 30x30 pixels around the tip (the image centre).
+fn band_fractions(task: Task, camera: CameraKind) -> (f64, f64) {
+    let mut cfg = SynthConfig::for_task(task, camera);
+    cfg.background = Background::Cluttered;
+    let cell = SyntheticCell::new(cfg).expect("cfg");
+    let (mut kept, mut total, mut kept_c, mut total_c) = (0usize, 0usize, 0usize, 0usize);
+    for i in 0..12 {
+        let (f, _) = cell.scene(i);
+        let d = f.depth.expect("depth");
+        for y in 0..240usize {
+            for x in 40..280usize {
+                let raw = d[y * 320 + x];
+                let z = raw as f32 * f.depth_scale_m;
+                let ok = raw > 0 && (0.04..=0.12).contains(&z);
+                total += 1;
+                kept += ok as usize;
+                if x.abs_diff(160) < 15 && y.abs_diff(120) < 15 {
+                    total_c += 1;
+                    kept_c += ok as usize;
+                }
+            }
+        }
+    }
+    (kept as f64 / total as f64, kept_c as f64 / total_c as f64)
+}
+
+#[test]
+fn a_depth_band_separates_the_part_from_a_cluttered_background() {
+    for task in Task::ALL {
+        let (all_l, centre_l) = band_fractions(task, CameraKind::Lidar);
+        let (_, centre_s) = band_fractions(task, CameraKind::Stereo);
+        // The band removes most of the frame (background, clutter) but keeps the tip region,
+        // and noisy stereo depth loses more of the tip region than lidar (thesis Fig. 5.6).
+        assert!(all_l < 0.6, "{task}: {all_l:.2} of the frame kept");
+        assert!(
+            centre_l > 0.8,
+            "{task}: lidar keeps {centre_l:.2} of the tip region"
+        );
+        assert!(
+            centre_s < centre_l,
+            "{task}: stereo {centre_s:.2} vs lidar {centre_l:.2}"
+        );
+    }
+}

@@ -79,6 +79,15 @@ impl SynthConfig {
         }
     }
 
+    /// Parses a TOML config (every key required, unknown keys are errors with
+    /// `file:line:col`) and validates it; `path` is only used in error messages.
+    pub fn from_toml_str(text: &str, path: &std::path::Path) -> Result<SynthConfig, DataError> {
+        let cfg: SynthConfig =
+            toml::from_str(text).map_err(|e| DataError::from_toml(path, text, &e))?;
+        cfg.resolve()?;
+        Ok(cfg)
+    }
+
     /// The label range `[r_min_mm, r_max_mm]` in effect.
     pub fn r_range_mm(&self) -> (f32, f32) {
         let d = defaults(self.task);
@@ -193,5 +202,26 @@ impl SynthConfig {
 impl Default for SynthConfig {
     fn default() -> Self {
         SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_round_trip_and_errors_with_line() {
+        let cfg = SynthConfig::for_task(Task::ElectricWire, CameraKind::Lidar);
+        let text = toml::to_string(&cfg).unwrap_or_default();
+        let back = SynthConfig::from_toml_str(&text, std::path::Path::new("s.toml"));
+        assert!(matches!(back, Ok(ref b) if *b == cfg), "{back:?}");
+        let bad = text.replace("seed = 0", "seed = 0\nsed = 1");
+        match SynthConfig::from_toml_str(&bad, std::path::Path::new("s.toml")) {
+            Err(DataError::Toml { line, message, .. }) => {
+                assert!(message.contains("sed"), "{message}");
+                assert!(line > 1);
+            }
+            other => panic!("expected a TOML error, got {other:?}"),
+        }
     }
 }
