@@ -97,6 +97,8 @@ fn preprocess_into_matches_preprocess_and_reuses_the_buffer() {
 
 /// Pins the preprocessing. If this fails, the tensors a saved model was trained on changed:
 /// only update the constants deliberately, together with every model trained before.
+/// (The frame hash also pins the renderer, whose `sin`/`cos`/`exp` come from the platform's
+/// libm: the constants are for x86-64 Linux, the machine CI runs on.)
 #[test]
 fn golden_hash_of_one_preprocessed_synthetic_frame() {
     let cfg = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
