@@ -10,6 +10,7 @@ mod kinds;
 mod loader;
 mod meta;
 mod preprocess;
+mod synth;
 
 pub use augment::{AugmentParams, AugmentSpec};
 pub use check::check;
@@ -27,7 +28,6 @@ pub use preprocess::{
     DepthBand, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess, preprocess_into,
     training_patch, training_patches,
 };
-mod synth;
 pub use synth::noise::{
     LIDAR_RANGE_MM, STEREO_BASELINE_MM, STEREO_DISPARITY_STEP_PX, STEREO_RANGE_MM,
     STEREO_SIGMA_DISPARITY_PX,
