@@ -8,7 +8,6 @@
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use nalgebra::Translation3;
-use rand::SeedableRng;
 
 use control::sim::{BIAS_SAMPLES, ContactSim, SimTask, SimulatedCamera, TaskErrors};
 use control::{
@@ -19,8 +18,9 @@ use control::{
 fn searching(vision: bool) -> (InsertionController, TickInput) {
     let config = ControlConfig::default();
     let task = SimTask::classic_pih();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-    let errors = TaskErrors::sample(&task, &mut rng);
+    // 3.2 mm from the hole: a search of a second or more.
+    let mut errors = TaskErrors::none();
+    errors.peg_from_hole_m = nalgebra::Vector2::new(0.0025, -0.002);
     let hole = SimTask::world_from_presumed_hole();
     let start = hole * Translation3::new(0.0, 0.0, -task.start_height_m);
     let mut sim = ContactSim::new(&task, &config, &hole, &errors, &start, 11);
