@@ -210,8 +210,6 @@ pub enum SafetyFault {
         /// Which input.
         what: &'static str,
     },
-    /// A tick arrived before `start`.
-    NotStarted,
 }
 
 impl SafetyFault {

@@ -108,7 +108,6 @@ impl TransitionReason {
             TransitionReason::Safety(SafetyFault::NonFiniteInput { .. }) => {
                 "safety:non_finite_input"
             }
-            TransitionReason::Safety(SafetyFault::NotStarted) => "safety:not_started",
         }
     }
 }
