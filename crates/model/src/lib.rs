@@ -1,0 +1,21 @@
+#![doc = include_str!("../README.md")]
+
+mod backend;
+mod config;
+pub mod config_file;
+pub mod decode;
+mod error;
+mod heads;
+mod io;
+pub mod loss;
+mod network;
+mod pih;
+pub mod resnet;
+
+pub use backend::Backend;
+pub use config::{HeadLayout, ModelConfig, Objective, Variant};
+pub use error::ModelError;
+pub use heads::{HeadOutputs, Heads};
+pub use io::{accepts_torchvision, write_atomic};
+pub use network::{LateFusion, Network, ParallelFusion, SingleStream};
+pub use pih::{INPUT_PLANES, PihModel, Prediction};

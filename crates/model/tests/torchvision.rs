@@ -1,0 +1,367 @@
+//! Importing a torchvision ResNet-18 state dict, checked against a forward pass computed
+//! independently here (naive convolutions in plain Rust, batch norm in eval mode).
+
+mod common;
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use burn::module::Module;
+use burn::prelude::*;
+use common::Rng;
+use model::{ModelConfig, ModelError, Network, PihModel, Variant};
+use safetensors::{Dtype, tensor::TensorView};
+
+/// A torchvision-layout state dict: name → (shape, values).
+type StateDict = Vec<(String, Vec<usize>, Vec<f32>)>;
+
+fn torchvision_state_dict(seed: u64) -> StateDict {
+    let mut rng = Rng(seed);
+    let mut dict = StateDict::new();
+    let mut conv = |dict: &mut StateDict, name: &str, out: usize, inp: usize, k: usize| {
+        let bound = (6.0 / (inp * k * k) as f32).sqrt();
+        let values = rng.vec(out * inp * k * k, -bound, bound);
+        dict.push((format!("{name}.weight"), vec![out, inp, k, k], values));
+    };
+    let mut bn_rng = Rng(seed ^ 0xB0B0);
+    let mut bn = |dict: &mut StateDict, name: &str, c: usize| {
+        dict.push((format!("{name}.weight"), vec![c], bn_rng.vec(c, 0.5, 1.5)));
+        dict.push((format!("{name}.bias"), vec![c], bn_rng.vec(c, -0.1, 0.1)));
+        dict.push((
+            format!("{name}.running_mean"),
+            vec![c],
+            bn_rng.vec(c, -0.1, 0.1),
+        ));
+        dict.push((
+            format!("{name}.running_var"),
+            vec![c],
+            bn_rng.vec(c, 0.5, 1.5),
+        ));
+    };
+    conv(&mut dict, "conv1", 64, 3, 7);
+    bn(&mut dict, "bn1", 64);
+    let widths = [64, 128, 256, 512];
+    let mut channels_in = 64;
+    for (stage, &width) in widths.iter().enumerate() {
+        for block in 0..2 {
+            let prefix = format!("layer{}.{block}", stage + 1);
+            let inp = if block == 0 { channels_in } else { width };
+            conv(&mut dict, &format!("{prefix}.conv1"), width, inp, 3);
+            bn(&mut dict, &format!("{prefix}.bn1"), width);
+            conv(&mut dict, &format!("{prefix}.conv2"), width, width, 3);
+            bn(&mut dict, &format!("{prefix}.bn2"), width);
+            if block == 0 && stage > 0 {
+                conv(&mut dict, &format!("{prefix}.downsample.0"), width, inp, 1);
+                bn(&mut dict, &format!("{prefix}.downsample.1"), width);
+            }
+        }
+        channels_in = width;
+    }
+    let mut fc_rng = Rng(seed ^ 0xFC);
+    dict.push((
+        "fc.weight".into(),
+        vec![1000, 512],
+        fc_rng.vec(512_000, -0.04, 0.04),
+    ));
+    dict.push(("fc.bias".into(), vec![1000], fc_rng.vec(1000, -0.04, 0.04)));
+    dict
+}
+
+fn write_safetensors(dict: &StateDict, path: &Path) {
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = dict
+        .iter()
+        .map(|(name, shape, values)| {
+            let raw = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+            (name.clone(), shape.clone(), raw)
+        })
+        .collect();
+    // torchvision also stores an int64 `num_batches_tracked` per batch norm; include them.
+    let tracked: Vec<(String, Vec<u8>)> = dict
+        .iter()
+        .filter_map(|(name, _, _)| name.strip_suffix(".running_mean"))
+        .map(|bn| {
+            (
+                format!("{bn}.num_batches_tracked"),
+                7i64.to_le_bytes().to_vec(),
+            )
+        })
+        .collect();
+    let mut views: Vec<(String, TensorView<'_>)> = bytes
+        .iter()
+        .map(|(name, shape, raw)| {
+            (
+                name.clone(),
+                TensorView::new(Dtype::F32, shape.clone(), raw).unwrap(),
+            )
+        })
+        .collect();
+    for (name, raw) in &tracked {
+        views.push((
+            name.clone(),
+            TensorView::new(Dtype::I64, vec![], raw).unwrap(),
+        ));
+    }
+    safetensors::serialize_to_file(views, None, path).unwrap();
+}
+
+// ---- The independent reference: NCHW, batch 1, f64 accumulation. ----
+
+struct Map {
+    c: usize,
+    h: usize,
+    w: usize,
+    v: Vec<f32>,
+}
+
+fn conv2d(x: &Map, weight: &[f32], out: usize, k: usize, stride: usize, pad: usize) -> Map {
+    let h = (x.h + 2 * pad - k) / stride + 1;
+    let w = (x.w + 2 * pad - k) / stride + 1;
+    let mut v = vec![0.0f32; out * h * w];
+    for o in 0..out {
+        for oy in 0..h {
+            for ox in 0..w {
+                let mut acc = 0.0f64;
+                for i in 0..x.c {
+                    for ky in 0..k {
+                        let iy = (oy * stride + ky) as isize - pad as isize;
+                        if iy < 0 || iy >= x.h as isize {
+                            continue;
+                        }
+                        for kx in 0..k {
+                            let ix = (ox * stride + kx) as isize - pad as isize;
+                            if ix < 0 || ix >= x.w as isize {
+                                continue;
+                            }
+                            let xv = x.v[(i * x.h + iy as usize) * x.w + ix as usize];
+                            let wv = weight[((o * x.c + i) * k + ky) * k + kx];
+                            acc += xv as f64 * wv as f64;
+                        }
+                    }
+                }
+                v[(o * h + oy) * w + ox] = acc as f32;
+            }
+        }
+    }
+    Map { c: out, h, w, v }
+}
+
+fn batch_norm(x: &mut Map, dict: &HashMap<&str, &Vec<f32>>, name: &str) {
+    let [g, b, m, var] = ["weight", "bias", "running_mean", "running_var"]
+        .map(|p| dict[format!("{name}.{p}").as_str()]);
+    let hw = x.h * x.w;
+    for c in 0..x.c {
+        let scale = g[c] / (var[c] + 1e-5).sqrt();
+        for v in &mut x.v[c * hw..(c + 1) * hw] {
+            *v = (*v - m[c]) * scale + b[c];
+        }
+    }
+}
+
+fn relu(x: &mut Map) {
+    x.v.iter_mut().for_each(|v| *v = v.max(0.0));
+}
+
+fn max_pool_3x3_s2_p1(x: &Map) -> Map {
+    let h = (x.h + 2 - 3) / 2 + 1;
+    let w = (x.w + 2 - 3) / 2 + 1;
+    let mut v = vec![f32::NEG_INFINITY; x.c * h * w];
+    for c in 0..x.c {
+        for oy in 0..h {
+            for ox in 0..w {
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        let iy = (oy * 2 + ky) as isize - 1;
+                        let ix = (ox * 2 + kx) as isize - 1;
+                        if iy >= 0 && ix >= 0 && (iy as usize) < x.h && (ix as usize) < x.w {
+                            let val = x.v[(c * x.h + iy as usize) * x.w + ix as usize];
+                            let slot = &mut v[(c * h + oy) * w + ox];
+                            *slot = slot.max(val);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Map { c: x.c, h, w, v }
+}
+
+fn reference_features(dict: &StateDict, image: &[f32], size: usize) -> Vec<f32> {
+    let d: HashMap<&str, &Vec<f32>> = dict.iter().map(|(n, _, v)| (n.as_str(), v)).collect();
+    let x = Map {
+        c: 3,
+        h: size,
+        w: size,
+        v: image.to_vec(),
+    };
+    let mut x = conv2d(&x, d["conv1.weight"], 64, 7, 2, 3);
+    batch_norm(&mut x, &d, "bn1");
+    relu(&mut x);
+    let mut x = max_pool_3x3_s2_p1(&x);
+    for (stage, width) in [64usize, 128, 256, 512].into_iter().enumerate() {
+        for block in 0..2 {
+            let p = format!("layer{}.{block}", stage + 1);
+            let stride = if block == 0 && stage > 0 { 2 } else { 1 };
+            let mut out = conv2d(
+                &x,
+                d[format!("{p}.conv1.weight").as_str()],
+                width,
+                3,
+                stride,
+                1,
+            );
+            batch_norm(&mut out, &d, &format!("{p}.bn1"));
+            relu(&mut out);
+            let mut out = conv2d(
+                &out,
+                d[format!("{p}.conv2.weight").as_str()],
+                width,
+                3,
+                1,
+                1,
+            );
+            batch_norm(&mut out, &d, &format!("{p}.bn2"));
+            let identity = if stride != 1 {
+                let mut s = conv2d(
+                    &x,
+                    d[format!("{p}.downsample.0.weight").as_str()],
+                    width,
+                    1,
+                    2,
+                    0,
+                );
+                batch_norm(&mut s, &d, &format!("{p}.downsample.1"));
+                s
+            } else {
+                x
+            };
+            for (o, i) in out.v.iter_mut().zip(&identity.v) {
+                *o += i;
+            }
+            relu(&mut out);
+            x = out;
+        }
+    }
+    let hw = (x.h * x.w) as f32;
+    (0..x.c)
+        .map(|c| x.v[c * x.h * x.w..(c + 1) * x.h * x.w].iter().sum::<f32>() / hw)
+        .collect()
+}
+
+fn rgb_model(device: &Device) -> PihModel {
+    let config = ModelConfig::new(Variant::Rgb).with_input_size(64);
+    PihModel::new(&config, device).unwrap()
+}
+
+fn rgb_features(model: &PihModel, image: &[f32], size: usize, device: &Device) -> Vec<f32> {
+    let Network::Single(net) = &model.net else {
+        panic!("rgb is a single stream");
+    };
+    let x = Tensor::<4>::from_data(TensorData::new(image.to_vec(), [1, 3, size, size]), device);
+    common::to_vec(net.backbone.forward(x))
+}
+
+#[test]
+fn imported_state_dict_reproduces_an_independent_forward_pass() {
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("resnet18.safetensors");
+    let dict = torchvision_state_dict(42);
+    write_safetensors(&dict, &path);
+
+    let model = rgb_model(&device)
+        .import_torchvision(&path)
+        .unwrap()
+        .valid();
+    let size = 64;
+    let image = Rng(9).vec(3 * size * size, -2.0, 2.0);
+    let got = rgb_features(&model, &image, size, &device);
+    let expected = reference_features(&dict, &image, size);
+    assert_eq!(got.len(), 512);
+    let scale = expected.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    assert!(scale > 1e-2, "reference features are degenerate ({scale})");
+    let worst = got
+        .iter()
+        .zip(&expected)
+        .map(|(g, e)| (g - e).abs())
+        .fold(0.0f32, f32::max);
+    // Tolerance: 1e-4 relative to the largest feature (f32 kernels vs f64 accumulation).
+    assert!(worst <= 1e-4 * scale, "max |diff| {worst} vs scale {scale}");
+
+    // The import really changed the weights: a fresh model gives other features.
+    let fresh = rgb_features(&rgb_model(&device).valid(), &image, size, &device);
+    assert!(
+        fresh
+            .iter()
+            .zip(&expected)
+            .any(|(f, e)| (f - e).abs() > 1e-2 * scale)
+    );
+    // Round trip through Burn's own format keeps the imported weights.
+    let saved = dir.path().join("imported.bpk");
+    model.save(&saved).unwrap();
+    let config = model.config().clone();
+    let reloaded = PihModel::load(&config, &saved, &device).unwrap().valid();
+    assert_eq!(rgb_features(&reloaded, &image, size, &device), got);
+    assert!(model.num_params() > 11_176_512);
+}
+
+#[test]
+fn missing_tensor_is_named() {
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("partial.safetensors");
+    let dict: StateDict = torchvision_state_dict(1)
+        .into_iter()
+        .filter(|(name, _, _)| name != "layer3.1.conv2.weight")
+        .collect();
+    write_safetensors(&dict, &path);
+    let err = rgb_model(&device).import_torchvision(&path).unwrap_err();
+    match &err {
+        ModelError::MissingTensors { names, .. } => {
+            assert_eq!(names, &["layer3.1.conv2.weight".to_owned()], "{err}")
+        }
+        other => panic!("expected MissingTensors, got {other}"),
+    }
+    assert!(err.to_string().contains("partial.safetensors"), "{err}");
+}
+
+#[test]
+fn misshaped_tensor_is_named() {
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.safetensors");
+    let mut dict = torchvision_state_dict(2);
+    for (name, shape, values) in &mut dict {
+        if name == "layer2.0.downsample.0.weight" {
+            *shape = vec![128, 64, 3, 3];
+            *values = vec![0.0; 128 * 64 * 9];
+        }
+    }
+    write_safetensors(&dict, &path);
+    let err = rgb_model(&device).import_torchvision(&path).unwrap_err();
+    let shown = err.to_string();
+    assert!(matches!(err, ModelError::BadTensor { .. }), "{shown}");
+    assert!(shown.contains("layer2.0.downsample.conv.weight"), "{shown}");
+    assert!(shown.contains("bad.safetensors"), "{shown}");
+}
+
+#[test]
+fn import_refuses_variants_without_an_rgb_backbone() {
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("resnet18.safetensors");
+    write_safetensors(&torchvision_state_dict(3), &path);
+    let depth = PihModel::new(
+        &ModelConfig::new(Variant::Depth).with_input_size(64),
+        &device,
+    )
+    .unwrap();
+    let err = depth.import_torchvision(&path).unwrap_err();
+    assert!(matches!(err, ModelError::ImportUnsupported { .. }), "{err}");
+    // Late fusion has an RGB backbone: the import goes into it.
+    let late = PihModel::new(
+        &ModelConfig::new(Variant::Late).with_input_size(64),
+        &device,
+    )
+    .unwrap();
+    late.import_torchvision(&path).unwrap();
+}

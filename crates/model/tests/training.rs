@@ -1,0 +1,127 @@
+//! A few Adam steps on a tiny config make the loss fall, on every backend in this build.
+
+mod common;
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use model::loss::{cross_entropy, mse};
+use model::{Backend, ModelConfig, Objective, PihModel, Prediction, Variant};
+
+const BATCH: usize = 8;
+const SIZE: usize = 32;
+
+fn one_hot(classes: &[usize], bins: usize, device: &Device) -> Tensor<2> {
+    let mut data = vec![0.0f32; classes.len() * bins];
+    for (row, &class) in classes.iter().enumerate() {
+        data[row * bins + class] = 1.0;
+    }
+    Tensor::from_data(TensorData::new(data, [classes.len(), bins]), device)
+}
+
+fn loss_of(prediction: Prediction, device: &Device) -> Tensor<1> {
+    match prediction {
+        Prediction::Bins {
+            angle_log_probs,
+            radius_log_probs,
+        } => {
+            let angle: Vec<usize> = (0..BATCH).map(|i| (i * 5) % 16).collect();
+            let radius: Vec<usize> = (0..BATCH).map(|i| (i * 3) % 8).collect();
+            cross_entropy(angle_log_probs, one_hot(&angle, 16, device))
+                + cross_entropy(radius_log_probs, one_hot(&radius, 8, device))
+        }
+        Prediction::Values {
+            angle_cos_sin,
+            radius_norm,
+        } => {
+            let angles: Vec<f32> = (0..BATCH)
+                .flat_map(|i| {
+                    let a = i as f32 * 0.7;
+                    [a.cos(), a.sin()]
+                })
+                .collect();
+            let radii: Vec<f32> = (0..BATCH).map(|i| i as f32 / BATCH as f32).collect();
+            mse(
+                angle_cos_sin,
+                Tensor::from_data(TensorData::new(angles, [BATCH, 2]), device),
+            ) + mse(
+                radius_norm,
+                Tensor::from_data(TensorData::new(radii, [BATCH, 1]), device),
+            )
+        }
+    }
+}
+
+/// Trains `steps` Adam steps on one fixed batch; returns the losses.
+fn train(backend: Backend, variant: Variant, objective: Objective, steps: usize) -> Vec<f32> {
+    let device = backend.training_device().unwrap();
+    device.seed(7);
+    let config = ModelConfig::new(variant)
+        .with_width(0.125)
+        .with_input_size(SIZE)
+        .with_bins(16, 8)
+        .with_objective(objective);
+    let mut model = PihModel::new(&config, &device).unwrap();
+    let mut optim = AdamConfig::new().init();
+    let x = common::input(BATCH, SIZE, 3, &device);
+    let mut losses = Vec::new();
+    for _ in 0..steps {
+        let loss = loss_of(model.forward(x.clone()).unwrap(), &device);
+        losses.push(common::to_vec(loss.clone())[0]);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(3e-3, model, grads);
+    }
+    losses
+}
+
+fn assert_falls(losses: &[f32], what: &str) {
+    let first = losses[0];
+    let last = *losses.last().unwrap();
+    assert!(losses.iter().all(|l| l.is_finite()), "{what}: {losses:?}");
+    assert!(last < 0.8 * first, "{what}: loss did not fall: {losses:?}");
+}
+
+#[test]
+fn loss_falls_on_flex_for_every_variant() {
+    for variant in Variant::ALL {
+        let losses = train(Backend::Flex, variant, Objective::Classification, 8);
+        assert_falls(&losses, &format!("flex {variant}"));
+    }
+}
+
+#[test]
+fn regression_loss_falls_on_flex() {
+    let losses = train(Backend::Flex, Variant::Late, Objective::Regression, 8);
+    assert_falls(&losses, "flex late regression");
+}
+
+#[test]
+fn loss_falls_on_ndarray() {
+    let losses = train(
+        Backend::Ndarray,
+        Variant::Early,
+        Objective::Classification,
+        8,
+    );
+    assert_falls(&losses, "ndarray early");
+}
+
+#[cfg(feature = "wgpu")]
+#[test]
+fn loss_falls_on_wgpu() {
+    // On a CPU-only machine this runs on Mesa's lavapipe Vulkan driver.
+    let losses = train(Backend::Wgpu, Variant::Early, Objective::Classification, 8);
+    assert_falls(&losses, "wgpu early");
+}
+
+#[test]
+fn backends_not_compiled_in_say_which_feature_to_enable() {
+    for backend in Backend::ALL {
+        match backend.device() {
+            Ok(_) => assert!(backend.is_compiled()),
+            Err(err) => {
+                assert!(!backend.is_compiled());
+                assert!(err.to_string().contains("--features"), "{err}");
+            }
+        }
+    }
+}

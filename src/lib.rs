@@ -1,0 +1,6 @@
+//! pih: a pure-Rust stack for robotic peg-in-hole insertion with a wrist RGB-D camera.
+//!
+//! This umbrella crate re-exports the workspace's crates so a robot program can depend on one
+//! crate; its `tests/` folder holds the end-to-end tests of the whole pipeline.
+
+pub use model;
