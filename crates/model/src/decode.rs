@@ -95,6 +95,84 @@ pub fn bin_of(value: f32, domain: f32, bins: usize, wrap: bool) -> usize {
     (i.max(0.0) as usize).min(bins.saturating_sub(1))
 }
 
+/// One decoded estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Decoded {
+    /// Angle by the circular decoder, degrees in `[0, 360)`.
+    pub alpha_deg: f32,
+    /// Angle by Eq 5.1, degrees (regression: equal to `alpha_deg`).
+    pub alpha_eq51_deg: f32,
+    /// Radius, mm (Eq 5.1 over `[0, r_max]`, or the regression value times `r_max`).
+    pub r_mm: f32,
+    /// Resultant length of the angle distribution in `[0, 1]` (regression: the length of the
+    /// predicted `(cos, sin)` vector, clamped to 1).
+    pub confidence: f32,
+}
+
+/// Decodes a batch of predictions. `r_max_mm` is the radius domain, `threshold` the
+/// probability threshold of Eq 5.1.
+pub fn decode_prediction(
+    prediction: crate::Prediction,
+    r_max_mm: f32,
+    threshold: f32,
+) -> Result<Vec<Decoded>, crate::ModelError> {
+    let read = |t: burn::tensor::Tensor<2>| {
+        let [rows, cols] = t.dims();
+        t.into_data()
+            .try_to_vec::<f32>()
+            .map(|v| (v, rows, cols))
+            .map_err(|e| crate::ModelError::Record {
+                path: std::path::PathBuf::from("<prediction>"),
+                reason: format!("{e:?}"),
+            })
+    };
+    match prediction {
+        crate::Prediction::Bins {
+            angle_log_probs,
+            radius_log_probs,
+        } => {
+            let (angle, rows, n) = read(angle_log_probs.exp())?;
+            let (radius, _, m) = read(radius_log_probs.exp())?;
+            let mut out = Vec::with_capacity(rows);
+            let mut a = vec![0.0f32; n];
+            for row in 0..rows {
+                a.copy_from_slice(&angle[row * n..(row + 1) * n]);
+                let (theta, confidence) = circular(&mut a, threshold);
+                a.copy_from_slice(&angle[row * n..(row + 1) * n]);
+                let alpha_eq51_deg = eq51(&mut a, 360.0, threshold);
+                let mut r = radius[row * m..(row + 1) * m].to_vec();
+                let r_mm = eq51(&mut r, r_max_mm, threshold);
+                out.push(Decoded {
+                    alpha_deg: theta.to_degrees(),
+                    alpha_eq51_deg,
+                    r_mm,
+                    confidence,
+                });
+            }
+            Ok(out)
+        }
+        crate::Prediction::Values {
+            angle_cos_sin,
+            radius_norm,
+        } => {
+            let (angle, rows, _) = read(angle_cos_sin)?;
+            let (radius, _, _) = read(radius_norm)?;
+            Ok((0..rows)
+                .map(|row| {
+                    let (c, s) = (angle[2 * row], angle[2 * row + 1]);
+                    let alpha_deg = s.atan2(c).to_degrees().rem_euclid(360.0) % 360.0;
+                    Decoded {
+                        alpha_deg,
+                        alpha_eq51_deg: alpha_deg,
+                        r_mm: (radius[row] * r_max_mm).clamp(0.0, r_max_mm),
+                        confidence: (c * c + s * s).sqrt().min(1.0),
+                    }
+                })
+                .collect())
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

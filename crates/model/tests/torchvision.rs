@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 //! Importing a torchvision ResNet-18 state dict, checked against a forward pass computed
 //! independently here (naive convolutions in plain Rust, batch norm in eval mode).
 

@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 //! A few Adam steps on a tiny config make the loss fall, on every backend in this build.
 
 mod common;

@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 //! Shapes, parameter counts and normalisation of every variant and head layout.
 
 mod common;

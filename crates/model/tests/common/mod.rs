@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 //! Helpers shared by the model crate's integration tests.
 #![allow(dead_code)]
 
@@ -33,5 +34,5 @@ pub fn input(batch: usize, size: usize, seed: u64, device: &Device) -> Tensor<4>
 }
 
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().to_vec::<f32>().unwrap()
+    t.into_data().try_to_vec::<f32>().unwrap()
 }

@@ -1,0 +1,471 @@
+//! The training config: one TOML file, parsed into serde structs with unknown keys refused.
+//!
+//! Every table and its defaults are documented in `configs/quickstart.toml`.
+
+use std::path::{Path, PathBuf};
+
+use data::{AugmentSpec, Background, CameraKind, PreprocessSpec, SynthConfig, Task};
+use model::decode::AngleDecoder;
+use model::{Backend, ModelConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::TrainError;
+use crate::labels::LabelConfig;
+use crate::plateau::PlateauConfig;
+
+/// A complete training run: data, preprocessing, model, loop and evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Run name: the run directory is `<runs_dir>/<name>`.
+    pub name: String,
+    /// Seed of model initialisation, shuffling, patches and augmentation.
+    #[serde(default)]
+    pub seed: u64,
+    /// Compute backend (`flex`, `ndarray`, `wgpu`, `cuda`); `--backend` overrides it.
+    #[serde(default)]
+    pub backend: Backend,
+    /// Where the data comes from.
+    pub data: DataConfig,
+    /// The preprocessing (saved with the model; `infer` applies exactly this).
+    #[serde(default)]
+    pub preprocess: PreprocessSpec,
+    /// Training-split augmentation.
+    #[serde(default)]
+    pub augment: AugmentConfig,
+    /// The network.
+    pub model: ModelConfig,
+    /// The optimisation loop.
+    pub train: LoopConfig,
+    /// Evaluation and decoding.
+    #[serde(default)]
+    pub eval: EvalConfig,
+}
+
+/// The `[data]` table: an existing dataset, or a synthetic one made (and cached) on first use.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// A dataset folder in the data crate's format (relative to the config file).
+    #[serde(default)]
+    pub path: Option<PathBuf>,
+    /// Or a synthetic dataset.
+    #[serde(default)]
+    pub synth: Option<SynthSection>,
+    /// An optional separate test set (e.g. new backgrounds, Table 6.2): a folder ...
+    #[serde(default)]
+    pub test_path: Option<PathBuf>,
+    /// ... or a synthetic one.
+    #[serde(default)]
+    pub test_synth: Option<SynthSection>,
+    /// The task the dataset must be of (checked against its `dataset.toml`).
+    #[serde(default)]
+    pub task: Option<Task>,
+    /// Loader worker threads.
+    #[serde(default = "default_workers")]
+    pub workers: usize,
+}
+
+fn default_workers() -> usize {
+    2
+}
+
+/// A synthetic dataset: the task, camera and background of the synthetic cell, and how many
+/// scenes; every other setting of `data::SynthConfig` keeps the task's default unless given.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SynthSection {
+    /// The task.
+    pub task: Task,
+    /// The simulated camera.
+    #[serde(default = "default_camera")]
+    pub camera: CameraKind,
+    /// The background.
+    #[serde(default = "default_background")]
+    pub background: Background,
+    /// Number of scenes.
+    pub n: usize,
+    /// Generator seed.
+    #[serde(default)]
+    pub seed: u64,
+    /// Frame width in pixels.
+    #[serde(default)]
+    pub width: Option<u32>,
+    /// Frame height in pixels.
+    #[serde(default)]
+    pub height: Option<u32>,
+    /// Peg diameter, mm (classic_pih sizes 4.5/6, 8/10, 16/20).
+    #[serde(default)]
+    pub peg_diameter_mm: Option<f32>,
+    /// Hole diameter, mm.
+    #[serde(default)]
+    pub hole_diameter_mm: Option<f32>,
+    /// Lower end of the radius labels, mm.
+    #[serde(default)]
+    pub r_min_mm: Option<f32>,
+    /// Upper end of the radius labels, mm.
+    #[serde(default)]
+    pub r_max_mm: Option<f32>,
+    /// In/out threshold, mm.
+    #[serde(default)]
+    pub in_threshold_mm: Option<f32>,
+}
+
+fn default_camera() -> CameraKind {
+    CameraKind::Stereo
+}
+fn default_background() -> Background {
+    Background::Flat
+}
+
+impl SynthSection {
+    /// The data crate's full generator config.
+    pub fn to_synth_config(&self) -> SynthConfig {
+        let mut cfg = SynthConfig::for_task(self.task, self.camera);
+        cfg.background = self.background;
+        cfg.n = self.n;
+        cfg.seed = self.seed;
+        if let Some(w) = self.width {
+            cfg.width = w;
+        }
+        if let Some(h) = self.height {
+            cfg.height = h;
+        }
+        if let Some(d) = self.peg_diameter_mm {
+            cfg.peg_diameter_mm = d;
+        }
+        if let Some(d) = self.hole_diameter_mm {
+            cfg.hole_diameter_mm = d;
+        }
+        cfg.r_min_mm = self.r_min_mm.or(cfg.r_min_mm);
+        cfg.r_max_mm = self.r_max_mm.or(cfg.r_max_mm);
+        cfg.in_threshold_mm = self.in_threshold_mm.or(cfg.in_threshold_mm);
+        cfg
+    }
+}
+
+/// The `[augment]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AugmentConfig {
+    /// Augment the training split.
+    #[serde(default = "yes")]
+    pub enabled: bool,
+    /// The augmentation ranges (the data crate's `AugmentSpec`).
+    #[serde(default)]
+    pub spec: AugmentSpec,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for AugmentConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            spec: AugmentSpec::default(),
+        }
+    }
+}
+
+/// The `[train]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoopConfig {
+    /// Number of epochs.
+    pub epochs: usize,
+    /// Batch size.
+    pub batch_size: usize,
+    /// Initial Adam learning rate (the thesis: 1e-4).
+    pub lr: f64,
+    /// Adam weight decay (L2), 0 = off.
+    #[serde(default)]
+    pub weight_decay: f64,
+    /// Patches per training scene (the thesis: 3).
+    #[serde(default = "default_patches")]
+    pub patches_per_scene: usize,
+    /// The plateau schedule.
+    #[serde(default)]
+    pub plateau: PlateauConfig,
+    /// Hard or soft bin labels.
+    #[serde(default)]
+    pub labels: LabelConfig,
+}
+
+fn default_patches() -> usize {
+    3
+}
+
+/// The `[eval]` table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// The angle decoder reported as the headline (both are always in the report).
+    #[serde(default)]
+    pub angle_decoder: AngleDecoder,
+    /// Probability threshold of Eq 5.1 (and of the circular decoder).
+    #[serde(default = "default_threshold")]
+    pub threshold: f32,
+    /// Consecutive "in" estimates before insertion (SPEC §7: 2).
+    #[serde(default = "default_gate")]
+    pub gate: usize,
+}
+
+fn default_threshold() -> f32 {
+    0.05
+}
+fn default_gate() -> usize {
+    2
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            angle_decoder: AngleDecoder::default(),
+            threshold: default_threshold(),
+            gate: default_gate(),
+        }
+    }
+}
+
+/// A config as read from disk, with the file it came from.
+#[derive(Debug, Clone)]
+pub struct LoadedConfig {
+    /// The config.
+    pub config: TrainConfig,
+    /// The file (relative paths inside it are relative to its folder).
+    pub path: PathBuf,
+}
+
+impl LoadedConfig {
+    /// Reads `path`, applies `--set key=value` overrides, and validates.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, TrainError> {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+        // Parse once as-is so schema errors point at lines of the file.
+        let mut config: TrainConfig = model::config_file::parse_toml(&text, path)?;
+        if !overrides.is_empty() {
+            let mut value: toml::Value =
+                toml::from_str(&text).map_err(|e| TrainError::InvalidConfig {
+                    path: path.to_path_buf(),
+                    key: String::new(),
+                    reason: e.to_string(),
+                })?;
+            for item in overrides {
+                apply_override(&mut value, item).map_err(|reason| TrainError::InvalidConfig {
+                    path: path.to_path_buf(),
+                    key: item.split('=').next().unwrap_or_default().to_owned(),
+                    reason,
+                })?;
+            }
+            let merged = toml::to_string(&value).map_err(|e| TrainError::InvalidConfig {
+                path: path.to_path_buf(),
+                key: String::new(),
+                reason: e.to_string(),
+            })?;
+            let shown = PathBuf::from(format!("{} (with --set)", path.display()));
+            config = model::config_file::parse_toml(&merged, &shown)?;
+        }
+        let loaded = Self {
+            config,
+            path: path.to_path_buf(),
+        };
+        loaded.validate()?;
+        Ok(loaded)
+    }
+
+    /// Resolves a path from the config against the config file's folder.
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() {
+            return p.to_path_buf();
+        }
+        match self.path.parent() {
+            Some(dir) => dir.join(p),
+            None => p.to_path_buf(),
+        }
+    }
+
+    /// Checks every value before any work starts; errors name the file and the key.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let c = &self.config;
+        let bad = |key: &str, reason: String| TrainError::InvalidConfig {
+            path: self.path.clone(),
+            key: key.to_owned(),
+            reason,
+        };
+        if c.name.is_empty() || c.name.contains(['/', '\\']) || c.name.starts_with('.') {
+            return Err(bad(
+                "name",
+                format!("must be a plain folder name, got {:?}", c.name),
+            ));
+        }
+        let t = &c.train;
+        if t.epochs == 0 {
+            return Err(bad("train.epochs", "must be at least 1, got 0".into()));
+        }
+        if t.batch_size == 0 {
+            return Err(bad("train.batch_size", "must be at least 1, got 0".into()));
+        }
+        if !(t.lr.is_finite() && t.lr > 0.0) {
+            return Err(bad("train.lr", format!("must be positive, got {}", t.lr)));
+        }
+        if !(t.weight_decay.is_finite() && t.weight_decay >= 0.0) {
+            return Err(bad(
+                "train.weight_decay",
+                format!("must be >= 0, got {}", t.weight_decay),
+            ));
+        }
+        if t.patches_per_scene == 0 {
+            return Err(bad("train.patches_per_scene", "must be at least 1".into()));
+        }
+        let p = &t.plateau;
+        if !(p.factor > 0.0 && p.factor < 1.0) {
+            return Err(bad(
+                "train.plateau.factor",
+                format!("must be in (0, 1), got {}", p.factor),
+            ));
+        }
+        if !(p.min_lr >= 0.0 && p.threshold >= 0.0) {
+            return Err(bad(
+                "train.plateau",
+                "min_lr and threshold must be >= 0".into(),
+            ));
+        }
+        if let Some(k) = t.labels.angle_kappa
+            && !(k.is_finite() && k >= 0.0)
+        {
+            return Err(bad(
+                "train.labels.angle_kappa",
+                format!("must be >= 0, got {k}"),
+            ));
+        }
+        if let Some(s) = t.labels.radius_sigma_bins
+            && !(s.is_finite() && s >= 0.0)
+        {
+            return Err(bad(
+                "train.labels.radius_sigma_bins",
+                format!("must be >= 0, got {s}"),
+            ));
+        }
+        c.model.validate().map_err(|e| match e {
+            model::ModelError::InvalidConfig { key, reason } => {
+                bad(&format!("model.{key}"), reason)
+            }
+            other => bad("model", other.to_string()),
+        })?;
+        c.preprocess
+            .validate()
+            .map_err(|e| bad("preprocess", e.to_string()))?;
+        if c.preprocess.input_size as usize != c.model.input_size {
+            return Err(bad(
+                "model.input_size",
+                format!(
+                    "is {} but preprocess.input_size is {}: they must be equal",
+                    c.model.input_size, c.preprocess.input_size
+                ),
+            ));
+        }
+        if c.augment.enabled {
+            c.augment
+                .spec
+                .validate()
+                .map_err(|e| bad("augment.spec", e.to_string()))?;
+        }
+        match (&c.data.path, &c.data.synth) {
+            (None, None) => {
+                return Err(bad("data", "needs `path` or a `[data.synth]` table".into()));
+            }
+            (Some(_), Some(_)) => {
+                return Err(bad(
+                    "data",
+                    "has both `path` and `[data.synth]`: pick one".into(),
+                ));
+            }
+            _ => {}
+        }
+        if c.data.test_path.is_some() && c.data.test_synth.is_some() {
+            return Err(bad(
+                "data",
+                "has both `test_path` and `[data.test_synth]`: pick one".into(),
+            ));
+        }
+        for (key, synth) in [
+            ("data.synth", &c.data.synth),
+            ("data.test_synth", &c.data.test_synth),
+        ] {
+            if let Some(s) = synth {
+                if s.n == 0 {
+                    return Err(bad(&format!("{key}.n"), "must be at least 1".into()));
+                }
+                data::SyntheticCell::new(s.to_synth_config())
+                    .map_err(|e| bad(key, e.to_string()))?;
+                if let Some(task) = c.data.task
+                    && task != s.task
+                {
+                    return Err(bad(
+                        &format!("{key}.task"),
+                        format!("is {:?} but data.task is {:?}", s.task, task),
+                    ));
+                }
+            }
+        }
+        if c.data.workers == 0 {
+            return Err(bad("data.workers", "must be at least 1".into()));
+        }
+        if !(c.eval.threshold >= 0.0 && c.eval.threshold < 1.0) {
+            return Err(bad(
+                "eval.threshold",
+                format!("must be in [0, 1), got {}", c.eval.threshold),
+            ));
+        }
+        if c.eval.gate == 0 {
+            return Err(bad("eval.gate", "must be at least 1".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Applies one `key.path=value` override to a TOML document. The value is parsed as TOML
+/// (`3`, `1e-4`, `true`, `"late"`, `[1, 2]`); anything else is taken as a string.
+fn apply_override(doc: &mut toml::Value, item: &str) -> Result<(), String> {
+    let (key, raw) = item
+        .split_once('=')
+        .ok_or_else(|| format!("`--set {item}`: expected key=value"))?;
+    let key = key.trim();
+    let value = toml::from_str::<toml::Table>(&format!("v = {}", raw.trim()))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.trim().to_owned()));
+    let mut node = doc;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let table = node
+            .as_table_mut()
+            .ok_or_else(|| format!("`{}` is not a table", parts[..i].join(".")))?;
+        if i + 1 == parts.len() {
+            table.insert((*part).to_owned(), value);
+            return Ok(());
+        }
+        node = table
+            .entry((*part).to_owned())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    }
+    Err(format!("`--set {item}`: empty key"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrides_set_nested_keys_with_toml_values() {
+        let mut doc: toml::Value = toml::from_str("[train]\nlr = 0.1\n").unwrap();
+        apply_override(&mut doc, "train.lr=1e-4").unwrap();
+        apply_override(&mut doc, "model.variant=late").unwrap();
+        apply_override(&mut doc, "train.plateau.patience=7").unwrap();
+        assert_eq!(doc["train"]["lr"].as_float(), Some(1e-4));
+        assert_eq!(doc["model"]["variant"].as_str(), Some("late"));
+        assert_eq!(doc["train"]["plateau"]["patience"].as_integer(), Some(7));
+        assert!(apply_override(&mut doc, "novalue").is_err());
+    }
+}

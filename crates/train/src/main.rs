@@ -1,0 +1,215 @@
+//! `cargo run --release -p train [-- --config configs/X.toml]`: train, evaluate, report.
+//!
+//! With no arguments it runs `configs/quickstart.toml`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use model::Backend;
+use train::config::LoadedConfig;
+use train::{RunDir, RunOptions};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "train",
+    version,
+    about = "Train pih's relative-position networks"
+)]
+#[command(args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    train: TrainArgs,
+}
+
+#[derive(Args, Debug)]
+struct Common {
+    /// Compute backend (overrides the config's `backend`).
+    #[arg(long, value_enum)]
+    backend: Option<Backend>,
+    /// Folder of run directories (and of the synthetic-data cache).
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Force the progress bar off (it is on when stdout is a terminal).
+    #[arg(long)]
+    no_progress: bool,
+}
+
+#[derive(Args, Debug)]
+struct TrainArgs {
+    /// The training config.
+    #[arg(long, default_value = "configs/quickstart.toml")]
+    config: PathBuf,
+    /// Override a config value, e.g. `--set train.epochs=3 --set model.variant=late`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Print the fully resolved config and exit.
+    #[arg(long)]
+    print_config: bool,
+    /// Continue the run in RUN_DIR from its last complete checkpoint (uses its config.toml).
+    #[arg(long, value_name = "RUN_DIR")]
+    resume: Option<PathBuf>,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Evaluate a trained run on any dataset in the data crate's format.
+    Eval {
+        /// The run directory.
+        #[arg(long)]
+        run: PathBuf,
+        /// The dataset folder.
+        #[arg(long)]
+        data: PathBuf,
+        /// Evaluate only this split (default: every sample).
+        #[arg(long, value_enum)]
+        split: Option<data::Split>,
+        /// Batch size.
+        #[arg(long, default_value_t = 16)]
+        batch_size: usize,
+        #[command(flatten)]
+        common: Common,
+    },
+    /// Run several configs one after another (resumable) and write one comparison table.
+    Matrix {
+        /// The configs, e.g. `configs/paper/*.toml`.
+        #[arg(long, num_args = 1.., required = true)]
+        configs: Vec<PathBuf>,
+        /// Where the table goes.
+        #[arg(long, default_value = "runs/matrix.md")]
+        out: PathBuf,
+        #[command(flatten)]
+        common: Common,
+    },
+}
+
+fn options(common: &Common) -> RunOptions {
+    let mut o = RunOptions {
+        runs_dir: common.runs_dir.clone(),
+        backend: common.backend,
+        ..RunOptions::default()
+    };
+    if common.no_progress {
+        o.progress = false;
+    }
+    o
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        None => train_cmd(cli.train),
+        Some(Command::Eval {
+            run,
+            data,
+            split,
+            batch_size,
+            common,
+        }) => eval_cmd(&run, &data, split, batch_size, &common),
+        Some(Command::Matrix {
+            configs,
+            out,
+            common,
+        }) => {
+            let table = train::matrix::run_matrix(&configs, &options(&common), &out)?;
+            println!("{table}\nwritten to {}", out.display());
+            Ok(())
+        }
+    }
+}
+
+fn train_cmd(args: TrainArgs) -> Result<()> {
+    let options = options(&args.common);
+    if let Some(run_dir) = &args.resume {
+        let config = run_dir.join("config.toml");
+        let loaded = LoadedConfig::load(&config, &args.overrides)?;
+        let runs_dir = run_dir
+            .parent()
+            .map(PathBuf::from)
+            .context("--resume needs a run directory inside a runs folder")?;
+        if run_dir.file_name().and_then(|n| n.to_str()) != Some(loaded.config.name.as_str()) {
+            bail!(
+                "{}: its config names the run `{}`; resume the directory of that name",
+                run_dir.display(),
+                loaded.config.name
+            );
+        }
+        let options = RunOptions {
+            runs_dir,
+            ..options
+        };
+        train::train(&loaded, &options, true)?;
+        return Ok(());
+    }
+    let loaded = LoadedConfig::load(&args.config, &args.overrides)?;
+    if args.print_config {
+        print!("{}", toml::to_string_pretty(&loaded.config)?);
+        return Ok(());
+    }
+    train::train(&loaded, &options, false)?;
+    Ok(())
+}
+
+fn eval_cmd(
+    run: &std::path::Path,
+    dataset: &std::path::Path,
+    split: Option<data::Split>,
+    batch_size: usize,
+    common: &Common,
+) -> Result<()> {
+    let run_dir = RunDir::at(run);
+    let manifest = run_dir.manifest()?;
+    let backend = common.backend.unwrap_or(Backend::Flex);
+    let device = backend.device()?;
+    let (manifest, model) = {
+        let (m, model) = run_dir.load_model(&device)?;
+        debug_assert_eq!(m, manifest);
+        (m, model)
+    };
+    let ds = data::Dataset::open(dataset)?;
+    if ds.meta().task != manifest.task {
+        bail!(
+            "dataset {} is task {:?} but run {} was trained for {:?}",
+            dataset.display(),
+            ds.meta().task,
+            run.display(),
+            manifest.task
+        );
+    }
+    let indices = match split {
+        Some(s) => ds.split_indices(s),
+        None => (0..ds.len()).collect(),
+    };
+    let records = train::eval::predict(
+        &model,
+        Arc::new(ds),
+        indices,
+        &manifest.preprocess,
+        1,
+        batch_size,
+        2,
+        manifest.r_max_mm,
+        manifest.eval.threshold,
+        &device,
+    )?;
+    let m = train::eval::metrics(&records, manifest.in_threshold_mm);
+    println!(
+        "{} on {} ({} samples): angle MAE {:.2} deg (circular) / {:.2} deg (Eq 5.1), radius MAE \
+         {:.3} mm, in/out accuracy {:.1} % (false in {}, false out {})",
+        run.display(),
+        dataset.display(),
+        m.n,
+        m.angle_mae_deg,
+        m.angle_mae_eq51_deg,
+        m.radius_mae_mm,
+        100.0 * m.inout.accuracy(),
+        m.inout.false_in,
+        m.inout.false_out
+    );
+    Ok(())
+}

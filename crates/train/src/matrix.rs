@@ -1,0 +1,115 @@
+//! `train matrix`: several configs one after another, resumable, and one comparison table.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use crate::config::LoadedConfig;
+use crate::run::RunDir;
+use crate::trainer::{RunOptions, train};
+use crate::{RunManifest, TrainError};
+
+/// The state of one config's run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunState {
+    /// Finished: `run.json` and `eval.json` exist.
+    Done,
+    /// Started: a checkpoint exists, resume it.
+    Partial,
+    /// Not started.
+    New,
+}
+
+/// Where a config's run stands in `runs_dir`.
+pub fn run_state(runs_dir: &Path, name: &str) -> RunState {
+    let run = RunDir::at(runs_dir.join(name));
+    if run.file("eval.json").exists() && run.manifest().is_ok() {
+        RunState::Done
+    } else if run.checkpoint_dir().join("state.json").exists() {
+        RunState::Partial
+    } else {
+        RunState::New
+    }
+}
+
+/// Runs every config (skipping finished runs, resuming partial ones) and writes the table to
+/// `out`. Returns the table.
+pub fn run_matrix(
+    configs: &[PathBuf],
+    options: &RunOptions,
+    out: &Path,
+) -> Result<String, TrainError> {
+    // Parse everything first: a typo in the tenth file should fail before hours of work.
+    let loaded: Vec<LoadedConfig> = configs
+        .iter()
+        .map(|p| LoadedConfig::load(p, &[]))
+        .collect::<Result<_, _>>()?;
+    for (i, l) in loaded.iter().enumerate() {
+        let name = &l.config.name;
+        match run_state(&options.runs_dir, name) {
+            RunState::Done => println!("[{}/{}] {name}: done, skipped", i + 1, loaded.len()),
+            state => {
+                println!("[{}/{}] {name}: {state:?}", i + 1, loaded.len());
+                train(l, options, state == RunState::Partial)?;
+            }
+        }
+    }
+    let runs: Vec<PathBuf> = loaded
+        .iter()
+        .map(|l| options.runs_dir.join(&l.config.name))
+        .collect();
+    let table = table(&runs)?;
+    model::write_atomic(out, table.as_bytes())?;
+    Ok(table)
+}
+
+/// A Table-6.4-style comparison: rows task, columns variant, cells angle MAE / radius MAE.
+pub fn table(runs: &[PathBuf]) -> Result<String, TrainError> {
+    let mut cells: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
+    let mut columns: Vec<String> = Vec::new();
+    for dir in runs {
+        let run = RunDir::at(dir);
+        let manifest: RunManifest = run.manifest()?;
+        let path = run.file("eval.json");
+        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+        let eval: serde_json::Value =
+            serde_json::from_slice(&bytes).map_err(|e| TrainError::Run {
+                dir: dir.clone(),
+                reason: format!("{}: {e}", path.display()),
+            })?;
+        let metric = |k: &str| eval["metrics"][k].as_f64().unwrap_or(f64::NAN);
+        let column = format!("{}", manifest.model.variant);
+        if !columns.contains(&column) {
+            columns.push(column.clone());
+        }
+        cells
+            .entry(format!("{:?}", manifest.task))
+            .or_default()
+            .insert(
+                column,
+                format!(
+                    "{:.2}° / {:.2} mm",
+                    metric("angle_mae_deg"),
+                    metric("radius_mae_mm")
+                ),
+            );
+    }
+    let mut s = String::from("| task |");
+    for c in &columns {
+        let _ = write!(s, " {c} |");
+    }
+    s.push_str("\n|---|");
+    for _ in &columns {
+        s.push_str("---|");
+    }
+    s.push('\n');
+    for (task, row) in &cells {
+        let _ = write!(s, "| {task} |");
+        for c in &columns {
+            let _ = write!(s, " {} |", row.get(c).map_or("–", |v| v.as_str()));
+        }
+        s.push('\n');
+    }
+    s.push_str("\nCells: angle MAE (circular decoder) / radius MAE on each run's test set.\n");
+    Ok(s)
+}

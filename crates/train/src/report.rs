@@ -1,0 +1,210 @@
+//! The evaluation report of a run: `report.md`, `eval.json`, `estimates.csv` and the plots.
+
+use std::fmt::Write as _;
+use std::sync::Arc;
+
+use burn::prelude::*;
+use data::Dataset;
+use model::PihModel;
+use serde::Serialize;
+
+use crate::TrainError;
+use crate::eval::{self, GateEffect, Metrics, Record};
+use crate::plots;
+use crate::run::{RunDir, RunManifest};
+use crate::trainer::EpochMetrics;
+
+/// Everything the report states, also written as `eval.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// The dataset evaluated.
+    pub dataset: String,
+    /// Metrics on the nominal patch (what `infer` sees).
+    pub metrics: Metrics,
+    /// The insertion gate on consecutive views.
+    pub gate: GateEffect,
+}
+
+/// Evaluates `model` on `indices` of `dataset` and writes the report files into `run`.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_and_report(
+    run: &RunDir,
+    manifest: &RunManifest,
+    model: &PihModel,
+    dataset: Arc<Dataset>,
+    indices: Vec<usize>,
+    workers: usize,
+    batch_size: usize,
+    history: &[EpochMetrics],
+    device: &Device,
+) -> Result<Metrics, TrainError> {
+    let threshold = manifest.eval.threshold;
+    let records = eval::predict(
+        model,
+        dataset.clone(),
+        indices.clone(),
+        &manifest.preprocess,
+        1,
+        batch_size,
+        workers,
+        manifest.r_max_mm,
+        threshold,
+        device,
+    )?;
+    let metrics = eval::metrics(&records, manifest.in_threshold_mm);
+    let frames = manifest.eval.gate.max(1);
+    let views = if frames > 1 {
+        eval::predict(
+            model,
+            dataset.clone(),
+            indices,
+            &manifest.preprocess,
+            frames,
+            batch_size,
+            workers,
+            manifest.r_max_mm,
+            threshold,
+            device,
+        )?
+    } else {
+        records.clone()
+    };
+    let gate = eval::gate_effect(&views, frames, manifest.in_threshold_mm);
+    let plot_files = plots::write_all(
+        &run.plots_dir(),
+        &records,
+        history,
+        manifest.r_max_mm,
+        manifest.in_threshold_mm,
+    )?;
+    let report = EvalReport {
+        dataset: dataset.root().display().to_string(),
+        metrics,
+        gate,
+    };
+    let json = serde_json::to_vec_pretty(&report).map_err(|e| TrainError::Run {
+        dir: run.root().to_path_buf(),
+        reason: format!("cannot serialise the report: {e}"),
+    })?;
+    run.write("eval.json", &json)?;
+    run.write("estimates.csv", estimates_csv(&records).as_bytes())?;
+    run.write(
+        "report.md",
+        markdown(manifest, &report, history, &plot_files).as_bytes(),
+    )?;
+    Ok(metrics)
+}
+
+fn estimates_csv(records: &[Record]) -> String {
+    let mut s =
+        String::from("index,alpha_true_deg,r_true_mm,alpha_deg,alpha_eq51_deg,r_mm,confidence\n");
+    for r in records {
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{}",
+            r.index,
+            r.alpha_true_deg,
+            r.r_true_mm,
+            r.alpha_deg,
+            r.alpha_eq51_deg,
+            r.r_mm,
+            r.confidence
+        );
+    }
+    s
+}
+
+fn pct(num: usize, den: usize) -> String {
+    if den == 0 {
+        "–".into()
+    } else {
+        format!("{:.1} % ({num}/{den})", 100.0 * num as f64 / den as f64)
+    }
+}
+
+fn markdown(
+    manifest: &RunManifest,
+    report: &EvalReport,
+    history: &[EpochMetrics],
+    plots: &[&str],
+) -> String {
+    let m = &report.metrics;
+    let g = &report.gate;
+    let mut s = String::new();
+    let _ = writeln!(s, "# Run `{}`\n", manifest.name);
+    let _ = writeln!(
+        s,
+        "Task `{:?}`, variant `{}`, objective `{:?}`, {}x{} input, {} angle / {} radius bins, \
+         width x{}, {} epochs on `{}`. Test set: `{}` ({} samples, nominal patch).\n",
+        manifest.task,
+        manifest.model.variant,
+        manifest.model.objective,
+        manifest.model.input_size,
+        manifest.model.input_size,
+        manifest.model.angle_bins,
+        manifest.model.radius_bins,
+        manifest.model.width,
+        manifest.epochs,
+        manifest.backend,
+        report.dataset,
+        m.n
+    );
+    let _ = writeln!(s, "## Accuracy\n");
+    let _ = writeln!(s, "| metric | circular decoder | Eq 5.1 |");
+    let _ = writeln!(s, "|---|---|---|");
+    let _ = writeln!(
+        s,
+        "| angle MAE (deg, on the circle) | {:.2} | {:.2} |",
+        m.angle_mae_deg, m.angle_mae_eq51_deg
+    );
+    let _ = writeln!(
+        s,
+        "| radius MAE (mm) | {:.3} | {:.3} |\n",
+        m.radius_mae_mm, m.radius_mae_mm
+    );
+    let io = &m.inout;
+    let _ = writeln!(
+        s,
+        "## In/out against {:.2} mm\n\n| | called in | called out |\n|---|---|---|\n| truly in | {} | {} (false out) |\n| truly out | {} (false in) | {} |\n\nAccuracy {:.1} %.\n",
+        manifest.in_threshold_mm,
+        io.true_in,
+        io.false_out,
+        io.false_in,
+        io.true_out,
+        100.0 * io.accuracy()
+    );
+    let _ = writeln!(
+        s,
+        "## The {}-consecutive-\"in\" rule\n\nEach test scene is seen through {} different \
+         patches, standing in for consecutive frames.\n\n| decision | wrong insertions (truly out, \
+         called in) | missed (truly in, not called in) |\n|---|---|---|\n| single estimate | {} | {} |\n| {} consecutive | {} | {} |\n",
+        g.frames,
+        g.frames,
+        pct(g.false_in_single, g.scenes_out),
+        pct(g.missed_single, g.scenes_in),
+        g.frames,
+        pct(g.false_in_gated, g.scenes_out),
+        pct(g.missed_gated, g.scenes_in)
+    );
+    if let Some(last) = history.last() {
+        let total: f64 = history.iter().map(|h| h.seconds).sum();
+        let wait: f64 = history.iter().map(|h| h.data_wait_s).sum();
+        let _ = writeln!(
+            s,
+            "## Training\n\n{} epochs, {:.0} s in all ({:.1} s waiting for data); last epoch: \
+             train loss {:.4}, val loss {:.4}, {:.1} samples/s, lr {:.1e}.\n",
+            history.len(),
+            total,
+            wait,
+            last.train_loss,
+            last.val_loss,
+            last.samples_per_s,
+            last.lr
+        );
+    }
+    let _ = writeln!(s, "## Plots\n");
+    for p in plots {
+        let _ = writeln!(s, "![{p}](plots/{p})");
+    }
+    s
+}

@@ -1,0 +1,697 @@
+//! The training loop: Adam, the plateau schedule, checkpoints every epoch, resume.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use data::{Batch, Dataset, Loader, LoaderConfig, Split};
+use indicatif::{ProgressBar, ProgressStyle};
+use model::decode::decode_prediction;
+use model::loss::{cross_entropy, mse};
+use model::{Backend, ModelConfig, Objective, PihModel, Prediction};
+use serde::{Deserialize, Serialize};
+
+use crate::TrainError;
+use crate::config::{LoadedConfig, SynthSection, TrainConfig};
+use crate::eval::{self, Metrics, Record};
+use crate::labels::{LabelConfig, angle_target, radius_target};
+use crate::plateau::Plateau;
+use crate::report;
+use crate::run::{MODEL_FILE, RUN_FORMAT, RunDir, RunManifest};
+
+/// The batch's images as a `[batch, 4, S, S]` tensor on `device`.
+pub fn batch_tensor(batch: &Batch, device: &Device) -> Tensor<4> {
+    let s = batch.input_size as usize;
+    let n = batch.images.len() / (4 * s * s).max(1);
+    Tensor::from_data(TensorData::new(batch.images.clone(), [n, 4, s, s]), device)
+}
+
+/// Training targets for a batch.
+struct Targets {
+    angle: Tensor<2>,
+    radius: Tensor<2>,
+}
+
+fn targets(
+    batch: &Batch,
+    config: &ModelConfig,
+    labels: &LabelConfig,
+    r_max_mm: f32,
+    device: &Device,
+) -> Targets {
+    let n = batch.alpha_deg.len();
+    match config.objective {
+        Objective::Classification => {
+            let (a_bins, r_bins) = (config.angle_bins, config.radius_bins);
+            let mut angle = vec![0.0f32; n * a_bins];
+            let mut radius = vec![0.0f32; n * r_bins];
+            for i in 0..n {
+                angle_target(
+                    batch.alpha_deg[i],
+                    a_bins,
+                    labels.angle_kappa,
+                    &mut angle[i * a_bins..(i + 1) * a_bins],
+                );
+                radius_target(
+                    batch.r_mm[i],
+                    r_max_mm,
+                    r_bins,
+                    labels.radius_sigma_bins,
+                    &mut radius[i * r_bins..(i + 1) * r_bins],
+                );
+            }
+            Targets {
+                angle: Tensor::from_data(TensorData::new(angle, [n, a_bins]), device),
+                radius: Tensor::from_data(TensorData::new(radius, [n, r_bins]), device),
+            }
+        }
+        Objective::Regression => {
+            let angle: Vec<f32> = batch
+                .alpha_deg
+                .iter()
+                .flat_map(|a| {
+                    let t = a.to_radians();
+                    [t.cos(), t.sin()]
+                })
+                .collect();
+            let radius: Vec<f32> = batch.r_mm.iter().map(|r| r / r_max_mm).collect();
+            Targets {
+                angle: Tensor::from_data(TensorData::new(angle, [n, 2]), device),
+                radius: Tensor::from_data(TensorData::new(radius, [n, 1]), device),
+            }
+        }
+    }
+}
+
+fn loss(prediction: Prediction, targets: Targets) -> Tensor<1> {
+    match prediction {
+        Prediction::Bins {
+            angle_log_probs,
+            radius_log_probs,
+        } => {
+            cross_entropy(angle_log_probs, targets.angle)
+                + cross_entropy(radius_log_probs, targets.radius)
+        }
+        Prediction::Values {
+            angle_cos_sin,
+            radius_norm,
+        } => mse(angle_cos_sin, targets.angle) + mse(radius_norm, targets.radius),
+    }
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .ok()
+        .and_then(|v| v.first().copied())
+        .map_or(f64::NAN, f64::from)
+}
+
+/// One epoch's record in `metrics.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochMetrics {
+    /// 1-based epoch.
+    pub epoch: usize,
+    /// Learning rate used in this epoch.
+    pub lr: f64,
+    /// Mean training loss.
+    pub train_loss: f64,
+    /// Mean validation loss.
+    pub val_loss: f64,
+    /// Validation angle MAE (circular decoder), degrees.
+    pub val_angle_mae_deg: f64,
+    /// Validation radius MAE, mm.
+    pub val_radius_mae_mm: f64,
+    /// Training samples per second (data loading included).
+    pub samples_per_s: f64,
+    /// Wall time of the epoch (training + validation), seconds.
+    pub seconds: f64,
+    /// Time the training loop waited for the loader, seconds.
+    pub data_wait_s: f64,
+}
+
+/// What `--resume` needs besides the weights and the optimiser.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct CheckpointState {
+    /// Epochs completed.
+    epoch: usize,
+    plateau: Plateau,
+    history: Vec<EpochMetrics>,
+    /// SHA-256 of the resolved config the run started with.
+    config_sha256: String,
+}
+
+const STATE_FILE: &str = "state.json";
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// Options of a training run that are not part of its config.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Folder holding run directories and the synthetic-data cache.
+    pub runs_dir: PathBuf,
+    /// Backend override (`--backend`).
+    pub backend: Option<Backend>,
+    /// Show a progress bar (default: when stdout is a terminal).
+    pub progress: bool,
+    /// Print per-epoch lines and summaries.
+    pub verbose: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            runs_dir: PathBuf::from("runs"),
+            backend: None,
+            progress: std::io::stdout().is_terminal(),
+            verbose: true,
+        }
+    }
+}
+
+/// The outcome of a finished run.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// Test metrics.
+    pub test: Metrics,
+    /// Per-epoch history.
+    pub history: Vec<EpochMetrics>,
+    /// Wall time of this invocation, seconds.
+    pub seconds: f64,
+}
+
+/// Synthesises (or reuses from the cache) the dataset of `section`.
+pub fn synthetic_dataset(
+    section: &SynthSection,
+    runs_dir: &Path,
+    progress: bool,
+) -> Result<PathBuf, TrainError> {
+    let cfg = section.to_synth_config();
+    let key = serde_json::to_vec(&cfg).unwrap_or_default();
+    let hash = sha256_hex(&key);
+    let name = format!(
+        "{:?}-{:?}-{:?}-n{}-{}",
+        cfg.task,
+        cfg.camera,
+        cfg.background,
+        cfg.n,
+        &hash[..12]
+    )
+    .to_lowercase();
+    let cache = runs_dir.join("datasets");
+    let dir = cache.join(&name);
+    if let Ok(ds) = Dataset::open(&dir)
+        && ds.len() == cfg.n
+    {
+        return Ok(dir);
+    }
+    std::fs::create_dir_all(&cache).map_err(|e| TrainError::io(&cache, e))?;
+    let partial = cache.join(format!(".{name}.partial-{}", std::process::id()));
+    let bar = progress_bar(progress, cfg.n as u64, "synth");
+    let started = Instant::now();
+    data::write_synthetic(&cfg, &partial, &|done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
+    }
+    std::fs::rename(&partial, &dir).map_err(|e| TrainError::io(&dir, e))?;
+    println!(
+        "synthesised {} scenes ({:?}, {:?}, {:?}) into {} in {:.1} s",
+        cfg.n,
+        cfg.task,
+        cfg.camera,
+        cfg.background,
+        dir.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(dir)
+}
+
+fn progress_bar(enabled: bool, len: u64, prefix: &str) -> ProgressBar {
+    if !enabled {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len);
+    if let Ok(style) =
+        ProgressStyle::with_template("{prefix:>9} [{bar:30}] {pos}/{len} {msg} ({elapsed} < {eta})")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_prefix(prefix.to_owned());
+    bar
+}
+
+/// The datasets of a config: (train/val source, test source).
+pub fn datasets(
+    loaded: &LoadedConfig,
+    runs_dir: &Path,
+    progress: bool,
+) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>), TrainError> {
+    let c = &loaded.config;
+    let main_dir = match (&c.data.path, &c.data.synth) {
+        (Some(p), _) => loaded.resolve(p),
+        (None, Some(s)) => synthetic_dataset(s, runs_dir, progress)?,
+        (None, None) => {
+            return Err(TrainError::InvalidConfig {
+                path: loaded.path.clone(),
+                key: "data".into(),
+                reason: "needs `path` or a `[data.synth]` table".into(),
+            });
+        }
+    };
+    let main = Arc::new(Dataset::open(&main_dir)?);
+    check_dataset(loaded, &main_dir, &main)?;
+    let test = match (&c.data.test_path, &c.data.test_synth) {
+        (Some(p), _) => Some(loaded.resolve(p)),
+        (None, Some(s)) => Some(synthetic_dataset(s, runs_dir, progress)?),
+        (None, None) => None,
+    };
+    let test = match test {
+        Some(dir) => {
+            let ds = Dataset::open(&dir)?;
+            check_dataset(loaded, &dir, &ds)?;
+            if ds.meta().task != main.meta().task {
+                return Err(TrainError::Mismatch {
+                    dataset: dir,
+                    config: loaded.path.clone(),
+                    reason: format!(
+                        "test task {:?} differs from training task {:?}",
+                        ds.meta().task,
+                        main.meta().task
+                    ),
+                });
+            }
+            Some(Arc::new(ds))
+        }
+        None => None,
+    };
+    Ok((main, test))
+}
+
+/// Checks that a dataset fits the config (task, radius domain).
+pub fn check_dataset(loaded: &LoadedConfig, dir: &Path, ds: &Dataset) -> Result<(), TrainError> {
+    let meta = ds.meta();
+    let mismatch = |reason: String| TrainError::Mismatch {
+        dataset: dir.to_path_buf(),
+        config: loaded.path.clone(),
+        reason,
+    };
+    if let Some(task) = loaded.config.data.task
+        && task != meta.task
+    {
+        return Err(mismatch(format!(
+            "config data.task is {task:?}, dataset task is {:?}",
+            meta.task
+        )));
+    }
+    if !(meta.r_max_mm > 0.0) {
+        return Err(mismatch(format!(
+            "dataset r_max_mm is {}, must be positive",
+            meta.r_max_mm
+        )));
+    }
+    if ds.is_empty() {
+        return Err(mismatch("dataset has no samples".into()));
+    }
+    Ok(())
+}
+
+/// Trains `loaded` into `<runs_dir>/<name>`, or continues the run in `resume`.
+pub fn train(
+    loaded: &LoadedConfig,
+    options: &RunOptions,
+    resume: bool,
+) -> Result<RunSummary, TrainError> {
+    let started = Instant::now();
+    let c: &TrainConfig = &loaded.config;
+    let run = RunDir::create(options.runs_dir.join(&c.name))?;
+    let resolved = toml::to_string_pretty(c).map_err(|e| TrainError::Run {
+        dir: run.root().to_path_buf(),
+        reason: format!("cannot serialise the config: {e}"),
+    })?;
+    let config_sha256 = sha256_hex(resolved.as_bytes());
+    let backend = options.backend.unwrap_or(c.backend);
+    let device = backend.training_device()?;
+    let (dataset, test_dataset) = datasets(loaded, &options.runs_dir, options.progress)?;
+    let meta = dataset.meta().clone();
+    let r_max_mm = meta.r_max_mm;
+
+    let train_idx = dataset.split_indices(Split::Train);
+    let val_idx = dataset.split_indices(Split::Val);
+    let test_idx = match &test_dataset {
+        Some(ds) => (0..ds.len()).collect(),
+        None => dataset.split_indices(Split::Test),
+    };
+    let train_samples = train_idx.len() * c.train.patches_per_scene;
+    if c.train.batch_size > train_samples {
+        return Err(TrainError::InvalidConfig {
+            path: loaded.path.clone(),
+            key: "train.batch_size".into(),
+            reason: format!(
+                "is {} but the training split has only {train_samples} samples ({} scenes x {} \
+                 patches)",
+                c.train.batch_size,
+                train_idx.len(),
+                c.train.patches_per_scene
+            ),
+        });
+    }
+    if val_idx.is_empty() || test_idx.is_empty() {
+        return Err(TrainError::Mismatch {
+            dataset: dataset.root().to_path_buf(),
+            config: loaded.path.clone(),
+            reason: format!(
+                "needs validation and test samples, has {} and {}",
+                val_idx.len(),
+                test_idx.len()
+            ),
+        });
+    }
+
+    let train_loader = Loader::new(
+        dataset.clone(),
+        train_idx.clone(),
+        c.preprocess.clone(),
+        c.augment.enabled.then(|| c.augment.spec.clone()),
+        LoaderConfig {
+            batch_size: c.train.batch_size,
+            workers: c.data.workers,
+            seed: c.seed,
+            patches_per_scene: c.train.patches_per_scene,
+            shuffle: true,
+            drop_last: true,
+        },
+    )?;
+    let val_loader = Loader::new(
+        dataset.clone(),
+        val_idx,
+        c.preprocess.clone(),
+        None,
+        LoaderConfig {
+            batch_size: c.train.batch_size,
+            workers: c.data.workers,
+            seed: 0,
+            patches_per_scene: 1,
+            shuffle: false,
+            drop_last: false,
+        },
+    )?;
+
+    device.seed(c.seed);
+    let mut model = PihModel::new(&c.model, &device)?;
+    let mut adam = AdamConfig::new();
+    if c.train.weight_decay > 0.0 {
+        adam = adam.with_weight_decay(Some(burn::optim::decay::WeightDecayConfig::new(
+            c.train.weight_decay as f32,
+        )));
+    }
+    let mut optim: ModuleOptimizer = adam.init();
+    let mut plateau = Plateau::new(c.train.plateau, c.train.lr);
+    let mut history: Vec<EpochMetrics> = Vec::new();
+    let mut start_epoch = 0;
+
+    let state_path = run.checkpoint_dir().join(STATE_FILE);
+    if resume {
+        let bytes = std::fs::read(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
+        let state: CheckpointState =
+            serde_json::from_slice(&bytes).map_err(|e| TrainError::Run {
+                dir: run.root().to_path_buf(),
+                reason: format!("{}: {e}", state_path.display()),
+            })?;
+        if state.config_sha256 != config_sha256 {
+            return Err(TrainError::Run {
+                dir: run.root().to_path_buf(),
+                reason: "the config differs from the one the run started with; resume with \
+                         the run's own config.toml"
+                    .into(),
+            });
+        }
+        let stem = run
+            .checkpoint_dir()
+            .join(format!("epoch-{:04}", state.epoch));
+        model = PihModel::load(&c.model, &stem.with_extension("model.bpk"), &device)?;
+        let optim_path = stem.with_extension("optim.bin");
+        let optim_bytes = std::fs::read(&optim_path).map_err(|e| TrainError::io(&optim_path, e))?;
+        optim = optim
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(optim_bytes))
+            .map_err(|e| TrainError::Run {
+                dir: run.root().to_path_buf(),
+                reason: format!("{}: {e}", optim_path.display()),
+            })?;
+        plateau = state.plateau;
+        history = state.history;
+        start_epoch = state.epoch;
+        if options.verbose {
+            println!(
+                "resuming {} after epoch {start_epoch}/{}",
+                run.root().display(),
+                c.train.epochs
+            );
+        }
+    } else {
+        run.write("config.toml", resolved.as_bytes())?;
+    }
+    if options.verbose && !resume {
+        println!(
+            "training {} ({}, {} scenes: {} train x {} patches, {} val, {} test) on {backend} \
+             for {} epochs -> {}",
+            c.name,
+            c.model.variant,
+            dataset.len(),
+            train_idx.len(),
+            c.train.patches_per_scene,
+            val_loader.len_samples(),
+            test_idx.len(),
+            c.train.epochs,
+            run.root().display()
+        );
+    }
+
+    let eval_device = device.clone().without_autodiff();
+    for epoch in start_epoch..c.train.epochs {
+        let epoch_start = Instant::now();
+        let lr = plateau.lr();
+        let bar = progress_bar(
+            options.progress,
+            train_loader.len_batches() as u64,
+            &format!("epoch {}", epoch + 1),
+        );
+        let mut loss_sum = 0.0;
+        let mut batches = 0usize;
+        let mut samples = 0usize;
+        let mut data_wait = 0.0;
+        let mut iter = train_loader.epoch(epoch as u64);
+        loop {
+            let wait = Instant::now();
+            let Some(batch) = iter.next() else { break };
+            data_wait += wait.elapsed().as_secs_f64();
+            let batch = batch?;
+            let x = batch_tensor(&batch, &device);
+            let t = targets(&batch, &c.model, &c.train.labels, r_max_mm, &device);
+            let l = loss(model.forward(x)?, t);
+            let grads = GradientsParams::from_grads(l.backward(), &model);
+            let value = scalar(l);
+            model = optim.step(lr, model, grads);
+            loss_sum += value;
+            batches += 1;
+            samples += batch.alpha_deg.len();
+            bar.inc(1);
+            let rate = samples as f64 / epoch_start.elapsed().as_secs_f64().max(1e-9);
+            bar.set_message(format!(
+                "loss {:.4} lr {lr:.1e} {rate:.1} samples/s",
+                loss_sum / batches as f64
+            ));
+        }
+        bar.finish_and_clear();
+        let train_seconds = epoch_start.elapsed().as_secs_f64();
+
+        // Validation on the nominal patch, the deployment view.
+        let valid = model.valid();
+        let mut val_loss_sum = 0.0;
+        let mut val_n = 0usize;
+        let mut records = Vec::new();
+        for batch in val_loader.epoch(0) {
+            let batch = batch?;
+            let x = batch_tensor(&batch, &eval_device);
+            let t = targets(&batch, &c.model, &c.train.labels, r_max_mm, &eval_device);
+            let prediction = valid.forward(x)?;
+            let n = batch.alpha_deg.len();
+            val_loss_sum += scalar(loss(prediction.clone(), t)) * n as f64;
+            val_n += n;
+            for (i, d) in decode_prediction(prediction, r_max_mm, c.eval.threshold)?
+                .into_iter()
+                .enumerate()
+            {
+                records.push(Record {
+                    index: batch.indices.get(i).copied().unwrap_or_default(),
+                    patch: 0,
+                    alpha_true_deg: batch.alpha_deg[i],
+                    r_true_mm: batch.r_mm[i],
+                    alpha_deg: d.alpha_deg,
+                    alpha_eq51_deg: d.alpha_eq51_deg,
+                    r_mm: d.r_mm,
+                    confidence: d.confidence,
+                });
+            }
+        }
+        let val_loss = val_loss_sum / val_n.max(1) as f64;
+        let val = eval::metrics(&records, meta.in_threshold_mm);
+        plateau.step(val_loss);
+        let m = EpochMetrics {
+            epoch: epoch + 1,
+            lr,
+            train_loss: loss_sum / batches.max(1) as f64,
+            val_loss,
+            val_angle_mae_deg: val.angle_mae_deg,
+            val_radius_mae_mm: val.radius_mae_mm,
+            samples_per_s: samples as f64 / train_seconds.max(1e-9),
+            seconds: epoch_start.elapsed().as_secs_f64(),
+            data_wait_s: data_wait,
+        };
+        if options.verbose {
+            println!(
+                "epoch {:>3}/{} train_loss {:.4} val_loss {:.4} val_angle_mae {:.2} deg \
+                 val_radius_mae {:.3} mm lr {:.1e} {:.1} samples/s ({:.0} s, data wait {:.1} s)",
+                m.epoch,
+                c.train.epochs,
+                m.train_loss,
+                m.val_loss,
+                m.val_angle_mae_deg,
+                m.val_radius_mae_mm,
+                m.lr,
+                m.samples_per_s,
+                m.seconds,
+                m.data_wait_s
+            );
+        }
+        history.push(m);
+        write_metrics(&run, &history)?;
+        checkpoint(
+            &run,
+            &model,
+            &optim,
+            epoch + 1,
+            &plateau,
+            &history,
+            &config_sha256,
+        )?;
+    }
+
+    // Final model and manifest.
+    model.save(&run.file(MODEL_FILE))?;
+    let manifest = RunManifest {
+        format: RUN_FORMAT,
+        name: c.name.clone(),
+        model: c.model.clone(),
+        preprocess: c.preprocess.clone(),
+        preprocess_sha256: c.preprocess.hash(),
+        task: meta.task,
+        r_max_mm,
+        in_threshold_mm: meta.in_threshold_mm,
+        eval: c.eval,
+        epochs: c.train.epochs,
+        backend,
+    };
+    run.write_manifest(&manifest)?;
+
+    let test_ds = test_dataset.unwrap_or_else(|| dataset.clone());
+    let valid = model.valid();
+    let report = report::evaluate_and_report(
+        &run,
+        &manifest,
+        &valid,
+        test_ds,
+        test_idx,
+        c.data.workers,
+        c.train.batch_size,
+        &history,
+        &eval_device,
+    )?;
+    let seconds = started.elapsed().as_secs_f64();
+    if options.verbose {
+        println!(
+            "test ({} samples): angle MAE {:.2} deg (Eq 5.1: {:.2} deg), radius MAE {:.3} mm, \
+             in/out accuracy {:.1} %  [{:.0} s] -> {}",
+            report.n,
+            report.angle_mae_deg,
+            report.angle_mae_eq51_deg,
+            report.radius_mae_mm,
+            100.0 * report.inout.accuracy(),
+            seconds,
+            run.file("report.md").display()
+        );
+    }
+    Ok(RunSummary {
+        dir: run.root().to_path_buf(),
+        test: report,
+        history,
+        seconds,
+    })
+}
+
+fn write_metrics(run: &RunDir, history: &[EpochMetrics]) -> Result<(), TrainError> {
+    let mut text = String::new();
+    for m in history {
+        let line = serde_json::to_string(m).map_err(|e| TrainError::Run {
+            dir: run.root().to_path_buf(),
+            reason: format!("cannot serialise metrics: {e}"),
+        })?;
+        text.push_str(&line);
+        text.push('\n');
+    }
+    run.write("metrics.jsonl", text.as_bytes())
+}
+
+/// Writes the epoch's weights and optimiser state, then the state file that points at them.
+/// Older checkpoints are removed only after the new state file is in place.
+fn checkpoint(
+    run: &RunDir,
+    model: &PihModel,
+    optim: &ModuleOptimizer,
+    epoch: usize,
+    plateau: &Plateau,
+    history: &[EpochMetrics],
+    config_sha256: &str,
+) -> Result<(), TrainError> {
+    let dir = run.checkpoint_dir();
+    let stem = dir.join(format!("epoch-{epoch:04}"));
+    model.save(&stem.with_extension("model.bpk"))?;
+    let optim_bytes = optim.into_bytes().map_err(|e| TrainError::Run {
+        dir: run.root().to_path_buf(),
+        reason: format!("cannot serialise the optimiser: {e}"),
+    })?;
+    model::write_atomic(&stem.with_extension("optim.bin"), &optim_bytes)?;
+    let state = CheckpointState {
+        epoch,
+        plateau: plateau.clone(),
+        history: history.to_vec(),
+        config_sha256: config_sha256.to_owned(),
+    };
+    let json = serde_json::to_vec_pretty(&state).map_err(|e| TrainError::Run {
+        dir: run.root().to_path_buf(),
+        reason: format!("cannot serialise the checkpoint state: {e}"),
+    })?;
+    model::write_atomic(&dir.join(STATE_FILE), &json)?;
+    // The state now points at this epoch: drop older ones.
+    if let Ok(entries) = std::fs::read_dir(&dir) {
+        let keep = format!("epoch-{epoch:04}.");
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name.starts_with("epoch-") && !name.starts_with(&keep) {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+    }
+    Ok(())
+}
