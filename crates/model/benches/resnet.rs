@@ -133,5 +133,9 @@ fn train_step(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, forward, train_step);
-criterion_main!(benches);
+#[allow(missing_docs)]
+mod harness {
+    use super::*;
+    criterion_group!(benches, forward, train_step);
+}
+criterion_main!(harness::benches);

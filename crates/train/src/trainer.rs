@@ -315,7 +315,7 @@ pub fn check_dataset(loaded: &LoadedConfig, dir: &Path, ds: &Dataset) -> Result<
             meta.task
         )));
     }
-    if !(meta.r_max_mm > 0.0) {
+    if meta.r_max_mm.is_nan() || meta.r_max_mm <= 0.0 {
         return Err(mismatch(format!(
             "dataset r_max_mm is {}, must be positive",
             meta.r_max_mm
@@ -383,7 +383,7 @@ pub fn train(
         dataset.clone(),
         train_idx.clone(),
         c.preprocess.clone(),
-        c.augment.enabled.then(|| c.augment.spec.clone()),
+        c.augment.enabled.then_some(c.augment.spec),
         LoaderConfig {
             batch_size: c.train.batch_size,
             workers: c.data.workers,
