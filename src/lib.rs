@@ -5,5 +5,6 @@
 
 pub use control;
 pub use data;
+pub use infer;
 pub use model;
 pub use train;

@@ -1,1 +1,14 @@
-//! placeholder
+#![doc = include_str!("../README.md")]
+//!
+//! pih inference: a trained run directory turned into relative-position estimates.
+//!
+//! [`Estimator::from_run`] rebuilds the network and the preprocessing from what `train` saved
+//! (refusing a run whose preprocessing hash does not match its spec) and
+//! [`Estimator::estimate`] maps one RGB-D frame to `(alpha, r)` through the data crate's one
+//! `preprocess` function. [`InsertGate`] opens after N consecutive "in" estimates (SPEC §7).
+
+mod estimator;
+mod gate;
+
+pub use estimator::{Estimate, Estimator, InferError};
+pub use gate::InsertGate;
