@@ -133,23 +133,16 @@ pub fn decode_prediction(
         } => {
             let (angle, rows, n) = read(angle_log_probs.exp())?;
             let (radius, _, m) = read(radius_log_probs.exp())?;
-            let mut out = Vec::with_capacity(rows);
-            let mut a = vec![0.0f32; n];
-            for row in 0..rows {
-                a.copy_from_slice(&angle[row * n..(row + 1) * n]);
-                let (theta, confidence) = circular(&mut a, threshold);
-                a.copy_from_slice(&angle[row * n..(row + 1) * n]);
-                let alpha_eq51_deg = eq51(&mut a, 360.0, threshold);
-                let mut r = radius[row * m..(row + 1) * m].to_vec();
-                let r_mm = eq51(&mut r, r_max_mm, threshold);
-                out.push(Decoded {
-                    alpha_deg: theta.to_degrees(),
-                    alpha_eq51_deg,
-                    r_mm,
-                    confidence,
-                });
-            }
-            Ok(out)
+            Ok((0..rows)
+                .map(|row| {
+                    decode_bins(
+                        &angle[row * n..(row + 1) * n],
+                        &radius[row * m..(row + 1) * m],
+                        r_max_mm,
+                        threshold,
+                    )
+                })
+                .collect())
         }
         crate::Prediction::Values {
             angle_cos_sin,
@@ -159,17 +152,44 @@ pub fn decode_prediction(
             let (radius, _, _) = read(radius_norm)?;
             Ok((0..rows)
                 .map(|row| {
-                    let (c, s) = (angle[2 * row], angle[2 * row + 1]);
-                    let alpha_deg = s.atan2(c).to_degrees().rem_euclid(360.0) % 360.0;
-                    Decoded {
-                        alpha_deg,
-                        alpha_eq51_deg: alpha_deg,
-                        r_mm: (radius[row] * r_max_mm).clamp(0.0, r_max_mm),
-                        confidence: (c * c + s * s).sqrt().min(1.0),
-                    }
+                    decode_values([angle[2 * row], angle[2 * row + 1]], radius[row], r_max_mm)
                 })
                 .collect())
         }
+    }
+}
+
+/// Decodes one sample's bin probabilities (not log-probabilities): the angle by both
+/// decoders, the radius by Eq 5.1 over `[0, r_max_mm]`, and the resultant length.
+pub fn decode_bins(
+    angle_probs: &[f32],
+    radius_probs: &[f32],
+    r_max_mm: f32,
+    threshold: f32,
+) -> Decoded {
+    let mut a = angle_probs.to_vec();
+    let (theta, confidence) = circular(&mut a, threshold);
+    a.copy_from_slice(angle_probs);
+    let alpha_eq51_deg = eq51(&mut a, 360.0, threshold);
+    let mut r = radius_probs.to_vec();
+    let r_mm = eq51(&mut r, r_max_mm, threshold);
+    Decoded {
+        alpha_deg: theta.to_degrees(),
+        alpha_eq51_deg,
+        r_mm,
+        confidence,
+    }
+}
+
+/// Decodes one sample of the regression baseline: `(cos α, sin α)` and `r / r_max`.
+pub fn decode_values(cos_sin: [f32; 2], radius_norm: f32, r_max_mm: f32) -> Decoded {
+    let [c, s] = cos_sin;
+    let alpha_deg = s.atan2(c).to_degrees().rem_euclid(360.0) % 360.0;
+    Decoded {
+        alpha_deg,
+        alpha_eq51_deg: alpha_deg,
+        r_mm: (radius_norm * r_max_mm).clamp(0.0, r_max_mm),
+        confidence: (c * c + s * s).sqrt().min(1.0),
     }
 }
 
