@@ -1,0 +1,477 @@
+//! The native inference engine: a trained [`PihModel`] compiled into plain loops for one
+//! frame at a time, on the CPU, without Burn at run time.
+//!
+//! Inference-only transformations, each kept within a stated tolerance of the training-time
+//! model (the tests measure them):
+//! - batch norm folded into the convolution before it (exact up to f32 rounding);
+//! - NHWC activations, every convolution one im2col + GEMM with bias, residual and ReLU
+//!   fused into its epilogue;
+//! - the GEMM on Intel AMX tiles with bf16 inputs and f32 accumulation ([`Kernel::AmxBf16`]),
+//!   or portable f32 loops ([`Kernel::F32`]) where the CPU has no AMX;
+//! - the two streams of `late` and `parallel` on two threads, a single stream's GEMMs split
+//!   over both cores.
+
+mod amx;
+mod layers;
+
+use burn::module::Param;
+use burn::nn::BatchNorm;
+use burn::nn::Linear;
+use burn::nn::conv::Conv2d;
+use burn::prelude::*;
+use model::resnet::{BasicBlock, ResNet18};
+use model::{Network, SingleStream};
+use model::{Objective, PihModel};
+
+pub use layers::Kernel;
+use layers::{Act, Conv, Dense, Scratch, global_avg_pool, log_softmax, max_pool_3x3_s2};
+
+/// Errors building the native engine from a model.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum NativeError {
+    /// A tensor could not be read back from the backend.
+    #[error("reading tensor {name}: {reason}")]
+    Read {
+        /// Which tensor.
+        name: String,
+        /// Why.
+        reason: String,
+    },
+    /// The model has a layer this engine does not implement.
+    #[error("unsupported layer {name}: {reason}")]
+    Unsupported {
+        /// Which layer.
+        name: String,
+        /// Why.
+        reason: String,
+    },
+    /// The requested kernel does not run on this machine.
+    #[error("the {0} kernel is not available on this CPU/OS")]
+    KernelUnavailable(&'static str),
+    /// The input has the wrong length.
+    #[error("input of {found} values, expected {expected} (4 planes of {size}x{size})")]
+    Input {
+        /// Values given.
+        found: usize,
+        /// Values expected.
+        expected: usize,
+        /// The model's input size.
+        size: usize,
+    },
+}
+
+fn read<const D: usize>(t: Tensor<D>, name: &str) -> Result<Vec<f32>, NativeError> {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| NativeError::Read {
+            name: name.to_owned(),
+            reason: format!("{e:?}"),
+        })
+}
+
+fn param<const D: usize>(p: &Param<Tensor<D>>, name: &str) -> Result<Vec<f32>, NativeError> {
+    read(p.val(), name)
+}
+
+fn conv_bn(conv: &Conv2d, bn: &BatchNorm, name: &str, amx: bool) -> Result<Conv, NativeError> {
+    let [cout, cin, kh, kw] = conv.weight.val().dims();
+    let unsupported = |reason: &str| NativeError::Unsupported {
+        name: name.to_owned(),
+        reason: reason.to_owned(),
+    };
+    if kh != kw || conv.groups != 1 || conv.dilation != [1, 1] || conv.stride[0] != conv.stride[1] {
+        return Err(unsupported(
+            "only square, ungrouped, undilated convolutions",
+        ));
+    }
+    let pad = match conv.padding {
+        burn::nn::PaddingConfig2d::Explicit(a, b, c, d) if a == b && b == c && c == d => a,
+        burn::nn::PaddingConfig2d::Valid => 0,
+        _ => return Err(unsupported("only symmetric explicit padding")),
+    };
+    let weight = param(&conv.weight, name)?;
+    let gamma = param(&bn.gamma, name)?;
+    let mut beta = param(&bn.beta, name)?;
+    let mean = read(bn.running_mean.value(), name)?;
+    let var = read(bn.running_var.value(), name)?;
+    if let Some(bias) = &conv.bias {
+        // conv bias b feeds the batch norm: β' = β + γ·b/√(σ²+ε), i.e. shift μ by −b.
+        let b = param(bias, name)?;
+        for o in 0..cout {
+            let scale = gamma[o] / (var[o] + bn.epsilon as f32).sqrt();
+            beta[o] += b[o] * scale;
+        }
+    }
+    if weight.len() != cout * cin * kh * kw || gamma.len() != cout || var.len() != cout {
+        return Err(unsupported("weight and batch-norm sizes disagree"));
+    }
+    Ok(Conv::folded(
+        &weight,
+        [cout, cin, kh],
+        conv.stride[0],
+        pad,
+        &gamma,
+        &beta,
+        &mean,
+        &var,
+        bn.epsilon,
+        amx,
+    ))
+}
+
+fn dense(linear: &Linear, name: &str) -> Result<Dense, NativeError> {
+    let [inputs, outputs] = linear.weight.val().dims();
+    Ok(Dense {
+        inputs,
+        outputs,
+        weight: param(&linear.weight, name)?,
+        bias: match &linear.bias {
+            Some(b) => param(b, name)?,
+            None => vec![0.0; outputs],
+        },
+    })
+}
+
+#[derive(Debug)]
+struct Block {
+    conv1: Conv,
+    conv2: Conv,
+    down: Option<Conv>,
+}
+
+/// One ResNet-18 backbone on a range of input planes, with its scratch buffers.
+#[derive(Debug)]
+struct Backbone {
+    first_plane: usize,
+    planes: usize,
+    stem: Conv,
+    blocks: Vec<Block>,
+    scratch: Scratch,
+    /// Activations reused from layer to layer: input, hidden, identity, output.
+    acts: [Act; 4],
+}
+
+impl Backbone {
+    fn new(net: &ResNet18, first_plane: usize, name: &str, amx: bool) -> Result<Self, NativeError> {
+        let stem = conv_bn(&net.conv1, &net.bn1, &format!("{name}.conv1"), amx)?;
+        let block = |b: &BasicBlock, n: String| -> Result<Block, NativeError> {
+            Ok(Block {
+                conv1: conv_bn(&b.conv1, &b.bn1, &format!("{n}.conv1"), amx)?,
+                conv2: conv_bn(&b.conv2, &b.bn2, &format!("{n}.conv2"), amx)?,
+                down: match &b.downsample {
+                    Some(d) => Some(conv_bn(&d.conv, &d.bn, &format!("{n}.downsample"), amx)?),
+                    None => None,
+                },
+            })
+        };
+        let mut blocks = Vec::new();
+        for (stage, layer) in [&net.layer1, &net.layer2, &net.layer3, &net.layer4]
+            .into_iter()
+            .enumerate()
+        {
+            for (i, b) in layer.iter().enumerate() {
+                blocks.push(block(b, format!("{name}.layer{}.{i}", stage + 1))?);
+            }
+        }
+        Ok(Self {
+            first_plane,
+            planes: stem.cin,
+            stem,
+            blocks,
+            scratch: Scratch::default(),
+            acts: Default::default(),
+        })
+    }
+
+    /// Pooled features of the planar RGB-D input `[4][size][size]`.
+    fn forward(&mut self, input: &[f32], size: usize, kernel: Kernel, threads: usize) -> Vec<f32> {
+        let plane = size * size;
+        let amx = kernel == Kernel::AmxBf16;
+        let [x, h, id, y] = &mut self.acts;
+        h.reshape(size, size, self.planes, false);
+        for p in 0..self.planes {
+            let src = &input[(self.first_plane + p) * plane..(self.first_plane + p + 1) * plane];
+            for (i, &v) in src.iter().enumerate() {
+                h.data[i * self.planes + p] = v;
+            }
+        }
+        if amx {
+            h.fill16();
+        }
+        let s = &mut self.scratch;
+        self.stem.forward(h, None, true, kernel, threads, s, y);
+        *x = max_pool_3x3_s2(y);
+        if amx {
+            x.fill16();
+        }
+        for b in &self.blocks {
+            let identity = match &b.down {
+                Some(d) => {
+                    d.forward(x, None, false, kernel, threads, s, id);
+                    &*id
+                }
+                None => &*x,
+            };
+            b.conv1.forward(x, None, true, kernel, threads, s, h);
+            b.conv2
+                .forward(h, Some(identity), true, kernel, threads, s, y);
+            std::mem::swap(x, y);
+        }
+        global_avg_pool(x)
+    }
+}
+
+#[derive(Debug)]
+struct Heads {
+    angle: Option<Dense>,
+    radius: Option<Dense>,
+}
+
+impl Heads {
+    fn new(heads: &model::Heads, name: &str) -> Result<Self, NativeError> {
+        Ok(Self {
+            angle: match &heads.angle {
+                Some(l) => Some(dense(l, &format!("{name}.angle"))?),
+                None => None,
+            },
+            radius: match &heads.radius {
+                Some(l) => Some(dense(l, &format!("{name}.radius"))?),
+                None => None,
+            },
+        })
+    }
+
+    /// Normalised outputs (log-probabilities for classification).
+    fn forward(&self, features: &[f32], classify: bool) -> Outputs {
+        let run = |d: &Option<Dense>| {
+            d.as_ref().map(|d| {
+                let mut out = d.forward(features);
+                if classify {
+                    log_softmax(&mut out);
+                }
+                out
+            })
+        };
+        Outputs {
+            angle: run(&self.angle),
+            radius: run(&self.radius),
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct Outputs {
+    angle: Option<Vec<f32>>,
+    radius: Option<Vec<f32>>,
+}
+
+#[derive(Debug)]
+enum Net {
+    Single(Backbone, Heads),
+    Late(Backbone, Backbone, Heads),
+    Parallel((Backbone, Heads), (Backbone, Heads)),
+}
+
+fn single(s: &SingleStream, name: &str, amx: bool) -> Result<(Backbone, Heads), NativeError> {
+    Ok((
+        Backbone::new(&s.backbone, s.first_plane, name, amx)?,
+        Heads::new(&s.heads, name)?,
+    ))
+}
+
+/// Runs two closures, the second on a scoped thread when `parallel`. A panic in either
+/// (a bug) is propagated, not swallowed.
+fn both<A: Send, B: Send>(
+    parallel: bool,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    if !parallel {
+        return (a(), b());
+    }
+    std::thread::scope(|s| {
+        let handle = s.spawn(b);
+        let a = a();
+        match handle.join() {
+            Ok(b) => (a, b),
+            Err(payload) => std::panic::resume_unwind(payload),
+        }
+    })
+}
+
+impl Net {
+    fn new(net: &Network, name: &str, amx: bool) -> Result<Self, NativeError> {
+        Ok(match net {
+            Network::Single(s) => {
+                let (b, h) = single(s, name, amx)?;
+                Net::Single(b, h)
+            }
+            Network::Late(l) => Net::Late(
+                Backbone::new(&l.rgb, 0, &format!("{name}.rgb"), amx)?,
+                Backbone::new(&l.depth, 3, &format!("{name}.depth"), amx)?,
+                Heads::new(&l.heads, name)?,
+            ),
+            Network::Parallel(p) => Net::Parallel(
+                single(&p.rgb, &format!("{name}.rgb"), amx)?,
+                single(&p.depth, &format!("{name}.depth"), amx)?,
+            ),
+        })
+    }
+
+    fn forward(&mut self, input: &[f32], size: usize, kernel: Kernel, classify: bool) -> Outputs {
+        match self {
+            Net::Single(b, h) => h.forward(&b.forward(input, size, kernel, 2), classify),
+            Net::Late(rgb, depth, h) => {
+                let (fr, fd) = both(
+                    true,
+                    || rgb.forward(input, size, kernel, 1),
+                    || depth.forward(input, size, kernel, 1),
+                );
+                let features: Vec<f32> = fr.into_iter().chain(fd).collect();
+                h.forward(&features, classify)
+            }
+            Net::Parallel((rb, rh), (db, dh)) => {
+                let (fr, fd) = both(
+                    true,
+                    || rb.forward(input, size, kernel, 1),
+                    || db.forward(input, size, kernel, 1),
+                );
+                let (a, b) = (rh.forward(&fr, classify), dh.forward(&fd, classify));
+                let combine = |a: Option<Vec<f32>>, b: Option<Vec<f32>>| match (a, b) {
+                    (Some(a), Some(b)) => Some(
+                        a.iter()
+                            .zip(&b)
+                            .map(|(&x, &y)| {
+                                if classify {
+                                    // log of the mean of the two probability vectors
+                                    let m = x.max(y);
+                                    m + ((x - m).exp() + (y - m).exp()).ln()
+                                        - std::f32::consts::LN_2
+                                } else {
+                                    (x + y) / 2.0
+                                }
+                            })
+                            .collect(),
+                    ),
+                    _ => None,
+                };
+                Outputs {
+                    angle: combine(a.angle, b.angle),
+                    radius: combine(a.radius, b.radius),
+                }
+            }
+        }
+    }
+}
+
+/// What the native engine returns for one frame, as [`model::Prediction`] holds it for a
+/// batch: log-probabilities over the bins, or the regression values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NativeOutput {
+    /// Angle log-probabilities `[angle_bins]`, or `(cos α, sin α)`.
+    pub angle: Vec<f32>,
+    /// Radius log-probabilities `[radius_bins]`, or `[r / r_max]`.
+    pub radius: Vec<f32>,
+    /// Classification (bins) or regression (values).
+    pub objective: Objective,
+}
+
+impl NativeOutput {
+    /// Decodes the output as [`model::decode::decode_prediction`] does.
+    pub fn decode(&self, r_max_mm: f32, threshold: f32) -> model::decode::Decoded {
+        match self.objective {
+            Objective::Classification => {
+                let angle: Vec<f32> = self.angle.iter().map(|v| v.exp()).collect();
+                let radius: Vec<f32> = self.radius.iter().map(|v| v.exp()).collect();
+                model::decode::decode_bins(&angle, &radius, r_max_mm, threshold)
+            }
+            Objective::Regression => model::decode::decode_values(
+                [
+                    self.angle.first().copied().unwrap_or(0.0),
+                    self.angle.get(1).copied().unwrap_or(0.0),
+                ],
+                self.radius.first().copied().unwrap_or(0.0),
+                r_max_mm,
+            ),
+        }
+    }
+}
+
+/// A [`PihModel`] compiled for batch-1 CPU inference. See the module docs.
+#[derive(Debug)]
+pub struct NativeModel {
+    net: Net,
+    radius_net: Option<Net>,
+    objective: Objective,
+    input_size: usize,
+    kernel: Kernel,
+}
+
+impl NativeModel {
+    /// Compiles `model` (read once from its backend) for `kernel`.
+    pub fn new(model: &PihModel, kernel: Kernel) -> Result<Self, NativeError> {
+        if !kernel.is_available() {
+            return Err(NativeError::KernelUnavailable(kernel.name()));
+        }
+        let amx = kernel == Kernel::AmxBf16;
+        Ok(Self {
+            net: Net::new(&model.net, "net", amx)?,
+            radius_net: match &model.radius_net {
+                Some(n) => Some(Net::new(n, "radius_net", amx)?),
+                None => None,
+            },
+            objective: model.config().objective,
+            input_size: model.config().input_size,
+            kernel,
+        })
+    }
+
+    /// The kernel the convolutions run on.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
+    }
+
+    /// Runs one planar RGB-D input `[4][input_size][input_size]` (what
+    /// [`data::preprocess_into`] writes).
+    pub fn forward(&mut self, input: &[f32]) -> Result<NativeOutput, NativeError> {
+        let size = self.input_size;
+        let expected = model::INPUT_PLANES * size * size;
+        if input.len() != expected {
+            return Err(NativeError::Input {
+                found: input.len(),
+                expected,
+                size,
+            });
+        }
+        let classify = self.objective == Objective::Classification;
+        let kernel = self.kernel;
+        let (out, radius_out) = match &mut self.radius_net {
+            None => (self.net.forward(input, size, kernel, classify), None),
+            Some(radius_net) => {
+                let net = &mut self.net;
+                let (a, r) = both(
+                    true,
+                    || net.forward(input, size, kernel, classify),
+                    || radius_net.forward(input, size, kernel, classify),
+                );
+                (a, Some(r))
+            }
+        };
+        let missing = |head: &str| NativeError::Unsupported {
+            name: head.to_owned(),
+            reason: "the network has no such head".into(),
+        };
+        let angle = out.angle.ok_or_else(|| missing("angle"))?;
+        let radius = match radius_out {
+            Some(r) => r.radius,
+            None => out.radius,
+        }
+        .ok_or_else(|| missing("radius"))?;
+        Ok(NativeOutput {
+            angle,
+            radius,
+            objective: self.objective,
+        })
+    }
+}
