@@ -44,6 +44,7 @@ patches_per_scene = 1
         backend: Some(Backend::Flex),
         progress: false,
         verbose: false,
+        max_train_batches: None,
     };
     let summary = train::train(&loaded, &options, false).unwrap();
     let mut estimator = Estimator::from_run(&summary.dir, Backend::Flex).unwrap();

@@ -13,5 +13,5 @@ pub mod trainer;
 
 pub use config::{LoadedConfig, TrainConfig};
 pub use error::TrainError;
-pub use run::{RunDir, RunManifest, latest_run};
+pub use run::{RunDir, RunManifest, latest_run, write_untrained};
 pub use trainer::{RunOptions, RunSummary, train};

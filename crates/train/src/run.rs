@@ -160,6 +160,35 @@ impl RunDir {
     }
 }
 
+/// Writes a run directory for a freshly initialised `model` (no training): the serving path's
+/// benchmarks and tests use it where the weights' values do not matter. The radius domain
+/// and in/out threshold are the task's defaults for the synthetic cell.
+pub fn write_untrained(
+    dir: &Path,
+    model: &ModelConfig,
+    preprocess: &PreprocessSpec,
+    task: Task,
+) -> Result<RunDir, TrainError> {
+    let run = RunDir::create(dir)?;
+    let device = Backend::Flex.device()?;
+    PihModel::new(model, &device)?.save(&run.file(MODEL_FILE))?;
+    let cell = data::SynthConfig::for_task(task, data::CameraKind::Stereo);
+    run.write_manifest(&RunManifest {
+        format: RUN_FORMAT,
+        name: format!("untrained-{}", model.variant.name()),
+        model: model.clone(),
+        preprocess: preprocess.clone(),
+        preprocess_sha256: preprocess.hash(),
+        task,
+        r_max_mm: cell.r_range_mm().1,
+        in_threshold_mm: cell.in_threshold(),
+        eval: EvalConfig::default(),
+        epochs: 0,
+        backend: Backend::Flex,
+    })?;
+    Ok(run)
+}
+
 /// The most recently modified run directory under `runs_dir` that has a model.
 pub fn latest_run(runs_dir: &Path) -> Result<PathBuf, TrainError> {
     let entries = std::fs::read_dir(runs_dir).map_err(|e| TrainError::io(runs_dir, e))?;

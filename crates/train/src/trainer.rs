@@ -165,6 +165,9 @@ pub struct RunOptions {
     pub progress: bool,
     /// Print per-epoch lines and summaries.
     pub verbose: bool,
+    /// End each training epoch after this many batches (benchmarks and smoke runs; `None` =
+    /// the whole split).
+    pub max_train_batches: Option<usize>,
 }
 
 impl Default for RunOptions {
@@ -174,6 +177,7 @@ impl Default for RunOptions {
             backend: None,
             progress: std::io::stdout().is_terminal(),
             verbose: true,
+            max_train_batches: None,
         }
     }
 }
@@ -493,6 +497,9 @@ pub fn train(
         let mut data_wait = 0.0;
         let mut iter = train_loader.epoch(epoch as u64);
         loop {
+            if options.max_train_batches.is_some_and(|max| batches >= max) {
+                break;
+            }
             let wait = Instant::now();
             let Some(batch) = iter.next() else { break };
             data_wait += wait.elapsed().as_secs_f64();

@@ -142,6 +142,7 @@ fn batch_larger_than_the_data_fails_naming_the_key() {
         backend: None,
         progress: false,
         verbose: false,
+        max_train_batches: None,
     };
     let err = train::train(&loaded, &options, false)
         .unwrap_err()

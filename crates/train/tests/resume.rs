@@ -117,3 +117,55 @@ fn resume_refuses_a_missing_checkpoint() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("config.toml"), "{err}");
 }
+
+#[test]
+fn disk_full_while_checkpointing_leaves_the_previous_checkpoint_intact() {
+    // The second epoch's weights are written to /dev/full: `write_atomic` creates its
+    // temporary file through a symlink planted at the name it will use, and every write to
+    // /dev/full fails with ENOSPC, as on a full disk.
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::tiny_config(dir.path(), "full", 2);
+    let runs = dir.path().join("runs");
+    let checkpoint = runs.join("full/checkpoint");
+    std::fs::create_dir_all(&checkpoint).unwrap();
+    let child = train_bin()
+        .args([
+            "--config",
+            config.to_str().unwrap(),
+            "--no-progress",
+            "--runs-dir",
+        ])
+        .arg(&runs)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let trap = checkpoint.join(format!(".epoch-0002.model.bpk.tmp-{}", child.id()));
+    std::os::unix::fs::symlink("/dev/full", &trap).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "the run did not hit the full disk");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("epoch-0002.model.bpk") && err.contains("No space left"),
+        "{err}"
+    );
+
+    // The previous checkpoint is whole and is the one the state points at.
+    let state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(checkpoint.join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["epoch"].as_u64(), Some(1));
+    assert!(!checkpoint.join("epoch-0002.model.bpk").exists());
+    assert!(checkpoint.join("epoch-0001.model.bpk").exists());
+    assert!(checkpoint.join("epoch-0001.optim.bin").exists());
+
+    // Disk freed: the run resumes from it and finishes.
+    let _ = std::fs::remove_file(&trap); // write_atomic already removed its temporary name
+    let status = train_bin()
+        .args(["--no-progress", "--resume"])
+        .arg(runs.join("full"))
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let metrics = std::fs::read_to_string(runs.join("full/metrics.jsonl")).unwrap();
+    assert_eq!(metrics.lines().count(), 2);
+}

@@ -1,0 +1,62 @@
+//! `cargo bench --workspace --features model/wgpu --bench train_loop`: throughput of the real
+//! training loop (loader workers, preprocessing, augmentation, forward, backward, Adam) in
+//! images/s for the quick-start config and a paper config, on the flex backend.
+//!
+//! Each case synthesises a small dataset of its own (cached under the system temp folder),
+//! trains one epoch cut to a fixed number of batches, and reports the loop's samples/s and the
+//! share of time spent waiting for data.
+
+use std::path::Path;
+
+use train::config::LoadedConfig;
+use train::{RunOptions, train};
+
+fn main() -> anyhow::Result<()> {
+    // Cargo passes `--bench`; ignore arguments.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    let runs = std::env::temp_dir().join("pih-bench-train-loop");
+    let cases = [
+        (
+            "quickstart",
+            root.join("quickstart.toml"),
+            40usize,
+            300usize,
+        ),
+        (
+            "paper medical_pipe_late",
+            root.join("paper/medical_pipe_late.toml"),
+            4,
+            120,
+        ),
+    ];
+    println!("case | batch | input | batches | images/s | data wait");
+    for (label, config, batches, scenes) in cases {
+        let overrides = vec![
+            "train.epochs=1".to_owned(),
+            format!("data.synth.n={scenes}"),
+            format!("name=bench_{}", label.replace(' ', "_")),
+        ];
+        let loaded = LoadedConfig::load(&config, &overrides)?;
+        let options = RunOptions {
+            runs_dir: runs.clone(),
+            backend: Some(model::Backend::Flex),
+            progress: false,
+            verbose: false,
+            max_train_batches: Some(batches),
+        };
+        let summary = train(&loaded, &options, false)?;
+        let Some(m) = summary.history.first() else {
+            continue;
+        };
+        let train_s = m.seconds.max(1e-9);
+        println!(
+            "{label} | {} | {}x{} | {batches} | {:.2} | {:.1} %",
+            loaded.config.train.batch_size,
+            loaded.config.model.input_size,
+            loaded.config.model.input_size,
+            m.samples_per_s,
+            100.0 * m.data_wait_s / train_s
+        );
+    }
+    Ok(())
+}
