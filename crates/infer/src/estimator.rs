@@ -5,8 +5,10 @@ use std::time::{Duration, Instant};
 
 use burn::prelude::*;
 use data::{Patch, PreprocessSpec, RgbdFrame, preprocess_into};
-use model::decode::{AngleDecoder, decode_prediction};
+use model::decode::{AngleDecoder, Decoded, decode_prediction};
 use model::{Backend, PihModel};
+
+use crate::native::{Kernel, NativeError, NativeModel};
 use serde::Serialize;
 use train::{RunDir, RunManifest};
 
@@ -23,6 +25,15 @@ pub enum InferError {
     /// The frame is unusable (wrong size, no depth, ...).
     #[error("frame rejected: {0}")]
     Frame(#[from] data::DataError),
+    /// The native engine could not be built or run.
+    #[error(transparent)]
+    Native(#[from] NativeError),
+    /// The network's output is not finite (e.g. a frame of NaN after preprocessing).
+    #[error("estimate rejected: the network output is not finite")]
+    NotFinite,
+    /// Writing the output stream failed.
+    #[error("writing the output: {0}")]
+    Output(std::io::Error),
     /// The frame's depth has no valid pixel.
     #[error("frame rejected: its depth image has no valid pixel")]
     NoDepth,
@@ -48,28 +59,88 @@ fn as_ms<S: serde::Serializer>(d: &Duration, s: S) -> Result<S::Ok, S::Error> {
     s.serialize_f64(d.as_secs_f64() * 1e3)
 }
 
+/// Where the network of an [`Estimator`] runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Engine {
+    /// The training-time Burn model on a backend.
+    Burn(Backend),
+    /// The [native engine](crate::native) on a kernel.
+    Native(Kernel),
+}
+
+impl Engine {
+    /// The fastest engine this machine runs: native on AMX when the CPU has it, else Burn
+    /// on flex (faster than the native engine's portable f32 kernel).
+    pub fn auto() -> Engine {
+        match Kernel::best() {
+            Kernel::AmxBf16 => Engine::Native(Kernel::AmxBf16),
+            Kernel::F32 => Engine::Burn(Backend::Flex),
+        }
+    }
+}
+
+impl std::fmt::Display for Engine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Engine::Burn(b) => write!(f, "burn/{b}"),
+            Engine::Native(k) => write!(f, "native/{}", k.name()),
+        }
+    }
+}
+
+enum Runner {
+    Burn {
+        model: Box<PihModel>,
+        device: Device,
+    },
+    Native(Box<NativeModel>),
+}
+
 /// A trained network with its preprocessing, ready for frames.
 pub struct Estimator {
-    model: PihModel,
+    runner: Runner,
+    engine: Engine,
     manifest: RunManifest,
-    device: Device,
     dir: PathBuf,
     input: Vec<f32>,
 }
 
 impl Estimator {
-    /// Loads the run in `dir` (manifest, spec hash check, weights) onto `backend`.
+    /// Loads the run in `dir` (manifest, spec hash check, weights) onto Burn's `backend`.
     pub fn from_run(dir: &Path, backend: Backend) -> Result<Self, InferError> {
+        Self::from_run_with(dir, Engine::Burn(backend))
+    }
+
+    /// Loads the run in `dir` for `engine`.
+    pub fn from_run_with(dir: &Path, engine: Engine) -> Result<Self, InferError> {
+        let backend = match engine {
+            Engine::Burn(b) => b,
+            Engine::Native(_) => Backend::Flex,
+        };
         let device = backend.device()?;
         let (manifest, model) = RunDir::at(dir).load_model(&device)?;
+        let model = model.valid();
+        let runner = match engine {
+            Engine::Burn(_) => Runner::Burn {
+                model: Box::new(model),
+                device,
+            },
+            Engine::Native(kernel) => Runner::Native(Box::new(NativeModel::new(&model, kernel)?)),
+        };
         let len = manifest.preprocess.tensor_len();
         Ok(Self {
-            model: model.valid(),
+            runner,
+            engine,
             manifest,
-            device,
             dir: dir.to_path_buf(),
             input: vec![0.0; len],
         })
+    }
+
+    /// Where the network runs.
+    pub fn engine(&self) -> Engine {
+        self.engine
     }
 
     /// The run's manifest (task, thresholds, preprocessing).
@@ -97,23 +168,10 @@ impl Estimator {
         let spec = &self.manifest.preprocess;
         let patch = Patch::nominal(spec, frame.width, frame.height);
         preprocess_into(spec, frame, &patch, &mut self.input)?;
-        let s = spec.input_size as usize;
-        let x = Tensor::<4>::from_data(
-            TensorData::new(self.input.clone(), [1, 4, s, s]),
-            &self.device,
-        );
-        let decoded = decode_prediction(
-            self.model.forward(x)?,
-            self.manifest.r_max_mm,
-            self.manifest.eval.threshold,
-        )?;
-        let d = decoded
-            .first()
-            .copied()
-            .ok_or_else(|| model::ModelError::InputShape {
-                found: vec![1, 4, s, s],
-                reason: "the network returned no estimate".into(),
-            })?;
+        let d = self.run_network()?;
+        if !(d.alpha_deg.is_finite() && d.r_mm.is_finite() && d.confidence.is_finite()) {
+            return Err(InferError::NotFinite);
+        }
         let alpha_deg = match self.manifest.eval.angle_decoder {
             AngleDecoder::Circular => d.alpha_deg,
             AngleDecoder::Eq51 => d.alpha_eq51_deg,
@@ -125,5 +183,30 @@ impl Estimator {
             confidence: d.confidence,
             latency: started.elapsed(),
         })
+    }
+
+    /// The network on the preprocessed input in `self.input`, decoded.
+    fn run_network(&mut self) -> Result<Decoded, InferError> {
+        let (r_max, threshold) = (self.manifest.r_max_mm, self.manifest.eval.threshold);
+        let s = self.manifest.preprocess.input_size as usize;
+        match &mut self.runner {
+            Runner::Native(net) => Ok(net.forward(&self.input)?.decode(r_max, threshold)),
+            Runner::Burn { model, device } => {
+                let x = Tensor::<4>::from_data(
+                    TensorData::new(self.input.clone(), [1, 4, s, s]),
+                    &*device,
+                );
+                decode_prediction(model.forward(x)?, r_max, threshold)?
+                    .first()
+                    .copied()
+                    .ok_or_else(|| {
+                        model::ModelError::InputShape {
+                            found: vec![1, 4, s, s],
+                            reason: "the network returned no estimate".into(),
+                        }
+                        .into()
+                    })
+            }
+        }
     }
 }

@@ -9,6 +9,12 @@
 
 mod estimator;
 mod gate;
+pub mod native;
+pub mod publish;
+pub mod source;
+pub mod stream;
 
-pub use estimator::{Estimate, Estimator, InferError};
+pub use estimator::{Engine, Estimate, Estimator, InferError};
 pub use gate::InsertGate;
+pub use publish::Publisher;
+pub use source::{DatasetReplay, FrameSource, SourceFrame, SyntheticCamera, Truth};

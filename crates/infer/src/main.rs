@@ -1,18 +1,33 @@
 //! `cargo run --release -p infer`: run a trained model on a stream of RGB-D frames and print
-//! one JSON line per frame (estimate, ground truth when known, latency).
+//! one JSON line per frame (estimate, ground truth when known, latency); `--tcp ADDR` also
+//! serves the lines to subscribers (the controller).
 //!
 //! With no arguments: the most recent run in `runs/`, against live scenes of the synthetic
 //! cell camera for the run's task, with a running summary on stderr.
 
 use std::path::PathBuf;
-use std::time::Instant;
 
 use anyhow::{Context, Result};
-use clap::Parser;
-use data::{CameraKind, Dataset, SynthConfig, SyntheticCell};
-use infer::{Estimator, InsertGate};
+use clap::{Parser, ValueEnum};
+use data::{CameraKind, SynthConfig};
+use infer::native::Kernel;
+use infer::{
+    DatasetReplay, Engine, Estimator, FrameSource, InsertGate, Publisher, SyntheticCamera,
+};
 use model::Backend;
-use model::decode::circular_error_deg;
+
+/// Which engine runs the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum EngineArg {
+    /// Native on AMX when the CPU has it, else Burn on `--backend`.
+    Auto,
+    /// The training-time Burn model on `--backend`.
+    Burn,
+    /// The native engine on AMX tiles (bf16 inputs, f32 accumulation).
+    Native,
+    /// The native engine's portable f32 kernel.
+    NativeF32,
+}
 
 #[derive(Parser, Debug)]
 #[command(
@@ -24,7 +39,10 @@ struct Cli {
     /// Run directory written by `train` (default: the most recent one in `runs/`).
     #[arg(long)]
     run: Option<PathBuf>,
-    /// Compute backend.
+    /// Engine for the network.
+    #[arg(long, value_enum, default_value_t = EngineArg::Auto)]
+    engine: EngineArg,
+    /// Burn backend (for `--engine burn`, and `auto` without AMX).
     #[arg(long, value_enum, default_value_t = Backend::Flex)]
     backend: Backend,
     /// Replay this dataset folder instead of the synthetic cell camera.
@@ -36,9 +54,15 @@ struct Cli {
     /// Number of frames (default: 100 synthetic, or the whole dataset).
     #[arg(long)]
     frames: Option<usize>,
+    /// Deliver frames at this rate, frames/s (default: as fast as they are estimated).
+    #[arg(long)]
+    rate: Option<f64>,
     /// Seed of the synthetic scenes (pick one the model was not trained on).
     #[arg(long, default_value_t = 1000)]
     seed: u64,
+    /// Also serve the JSON lines over TCP on this address (e.g. 127.0.0.1:7878).
+    #[arg(long)]
+    tcp: Option<String>,
 }
 
 fn main() -> Result<()> {
@@ -47,84 +71,49 @@ fn main() -> Result<()> {
         Some(run) => run,
         None => train::latest_run(&PathBuf::from("runs"))?,
     };
-    let mut estimator = Estimator::from_run(&run, cli.backend)
+    let engine = match cli.engine {
+        EngineArg::Auto if Kernel::AmxBf16.is_available() => Engine::Native(Kernel::AmxBf16),
+        EngineArg::Auto | EngineArg::Burn => Engine::Burn(cli.backend),
+        EngineArg::Native => Engine::Native(Kernel::AmxBf16),
+        EngineArg::NativeF32 => Engine::Native(Kernel::F32),
+    };
+    let mut estimator = Estimator::from_run_with(&run, engine)
         .with_context(|| format!("loading {}", run.display()))?;
     let manifest = estimator.manifest().clone();
     let mut gate = InsertGate::new(manifest.eval.gate);
-    eprintln!(
-        "infer: {} ({}, task {:?}) on {}",
-        run.display(),
-        manifest.model.variant,
-        manifest.task,
-        cli.backend
-    );
-
-    enum Source {
-        Cell(SyntheticCell),
-        Replay(Dataset),
-    }
-    let (source, frames) = match &cli.dataset {
-        Some(dir) => {
-            let ds = Dataset::open(dir)?;
-            let n = cli.frames.unwrap_or(ds.len()).min(ds.len());
-            (Source::Replay(ds), n)
-        }
+    let mut source: Box<dyn FrameSource> = match &cli.dataset {
+        Some(dir) => Box::new(DatasetReplay::open(dir, cli.frames, cli.rate)?),
         None => {
             let mut cfg = SynthConfig::for_task(manifest.task, cli.camera);
             cfg.seed = cli.seed;
-            (
-                Source::Cell(SyntheticCell::new(cfg)?),
-                cli.frames.unwrap_or(100),
-            )
+            let frames = cli.frames.unwrap_or(100) as u64;
+            Box::new(SyntheticCamera::new(cfg, Some(frames), cli.rate)?)
         }
     };
-    let started = Instant::now();
-    let (mut angle_err, mut radius_err, mut scored) = (0.0f64, 0.0f64, 0usize);
-    let mut latencies = Vec::with_capacity(frames);
-    for i in 0..frames {
-        let (frame, truth) = match &source {
-            Source::Cell(cell) => {
-                let (frame, label) = cell.scene(i as u64);
-                (frame, Some((label.alpha_deg, label.r_mm)))
-            }
-            Source::Replay(ds) => {
-                let s = &ds.samples()[i];
-                (ds.load_frame(i)?, Some((s.alpha_deg, s.r_mm)))
-            }
-        };
-        let line = match estimator.estimate(&frame) {
-            Ok(e) => {
-                latencies.push(e.latency.as_secs_f64() * 1e3);
-                let open = gate.update(e.inside);
-                let mut json = serde_json::json!({ "frame": i, "estimate": e, "insert": open });
-                if let Some((alpha, r)) = truth {
-                    angle_err += f64::from(circular_error_deg(e.alpha_deg, alpha));
-                    radius_err += f64::from((e.r_mm - r).abs());
-                    scored += 1;
-                    json["truth"] = serde_json::json!({ "alpha_deg": alpha, "r_mm": r });
-                }
-                json
-            }
-            Err(err) => {
-                gate.update(false);
-                serde_json::json!({ "frame": i, "error": err.to_string() })
-            }
-        };
-        println!("{line}");
-        if (i + 1) % 10 == 0 || i + 1 == frames {
-            let fps = (i + 1) as f64 / started.elapsed().as_secs_f64().max(1e-9);
-            eprintln!(
-                "infer: {} frames, {fps:.1} frames/s, running MAE {:.2} deg / {:.3} mm",
-                i + 1,
-                angle_err / scored.max(1) as f64,
-                radius_err / scored.max(1) as f64
-            );
-        }
-    }
-    latencies.sort_by(|a, b| a.total_cmp(b));
-    if let Some(p50) = latencies.get(latencies.len() / 2) {
-        let p99 = latencies[(latencies.len() * 99 / 100).min(latencies.len() - 1)];
-        eprintln!("infer: latency p50 {p50:.1} ms, p99 {p99:.1} ms (preprocessing included)");
-    }
+    let publisher = match &cli.tcp {
+        Some(addr) => Some(Publisher::bind(addr)?),
+        None => None,
+    };
+    eprintln!(
+        "infer: {} ({}, task {:?}) on {engine}, frames from {}{}",
+        run.display(),
+        manifest.model.variant,
+        manifest.task,
+        source.describe(),
+        publisher
+            .as_ref()
+            .map(|p| format!(", serving on tcp://{}", p.local_addr()))
+            .unwrap_or_default()
+    );
+
+    let summary = infer::stream::run(
+        &mut estimator,
+        source.as_mut(),
+        &mut gate,
+        &mut std::io::stdout().lock(),
+        publisher.as_ref(),
+        true,
+    )?;
+    eprintln!("infer: done, {summary}");
     Ok(())
 }

@@ -1,0 +1,116 @@
+//! `cargo bench -p infer` (in CI's feature set: `cargo bench --workspace --features
+//! model/wgpu --bench latency`): end-to-end frame-to-estimate latency of [`Estimator`] —
+//! preprocessing, network, decoding — for every variant at the paper's shape (ResNet-18,
+//! width 1, 240x240, batch 1) on every engine this machine runs. Prints frames/s, p50 and p99
+//! per case, one table, so that ratios come from one run.
+//!
+//! Frames are synthetic-cell scenes (320x240 stereo) of the medical-tube task; models are
+//! freshly initialised (latency does not depend on the weights' values).
+//!
+//! Environment: `PIH_BENCH_FRAMES` (default 40), `PIH_BENCH_SLOW=1` to include the slow
+//! engines (ndarray; wgpu when compiled in; the native portable f32 kernel),
+//! `PIH_BENCH_ORT=1` to run the ONNX Runtime anchor (`scripts/ort_baseline.py`, needs
+//! `pip install onnxruntime onnx numpy`) in the same run, before and after the Rust cases.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use data::{CameraKind, PreprocessSpec, SynthConfig, SyntheticCell, Task};
+use infer::native::Kernel;
+use infer::{Engine, Estimator};
+use model::{Backend, ModelConfig, Variant};
+
+fn run_dir(root: &std::path::Path, variant: Variant) -> Result<std::path::PathBuf> {
+    let dir = root.join(variant.name());
+    let config = ModelConfig::new(variant).with_input_size(240);
+    train::write_untrained(&dir, &config, &PreprocessSpec::default(), Task::MedicalPipe)?;
+    Ok(dir)
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted.get(i).copied().unwrap_or(f64::NAN)
+}
+
+fn main() -> Result<()> {
+    let frames: usize = std::env::var("PIH_BENCH_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(40);
+    let slow = std::env::var("PIH_BENCH_SLOW").is_ok_and(|v| v == "1");
+    let root = tempfile::tempdir()?;
+    let cell = SyntheticCell::new(SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo))?;
+    let scenes: Vec<_> = (0..8).map(|i| cell.scene(1000 + i).0).collect();
+
+    let mut engines = vec![Engine::Burn(Backend::Flex)];
+    if Kernel::AmxBf16.is_available() {
+        engines.insert(0, Engine::Native(Kernel::AmxBf16));
+    } else {
+        eprintln!("bench: no AMX on this CPU: the native bf16 engine is skipped");
+    }
+    if slow {
+        engines.push(Engine::Native(Kernel::F32));
+        engines.push(Engine::Burn(Backend::Ndarray));
+        if Backend::Wgpu.is_compiled() {
+            engines.push(Engine::Burn(Backend::Wgpu));
+        }
+    }
+    let ort = std::env::var("PIH_BENCH_ORT").is_ok_and(|v| v == "1");
+    println!("variant | engine | frames | frames/s | p50 ms | p99 ms");
+    println!("---|---|---|---|---|---");
+    if ort {
+        ort_anchor(frames)?;
+    }
+    for variant in Variant::ALL {
+        let dir = run_dir(root.path(), variant)?;
+        for &engine in &engines {
+            let mut estimator = Estimator::from_run_with(&dir, engine)?;
+            let n = match engine {
+                Engine::Native(Kernel::AmxBf16) | Engine::Burn(Backend::Flex) => frames,
+                _ => frames.min(5),
+            };
+            // Warm-up: first-call allocations, shader compilation on wgpu.
+            for frame in scenes.iter().take(2) {
+                estimator.estimate(frame)?;
+            }
+            let mut ms = Vec::with_capacity(n);
+            let started = Instant::now();
+            for i in 0..n {
+                let t = Instant::now();
+                estimator.estimate(&scenes[i % scenes.len()])?;
+                ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            let fps = n as f64 / started.elapsed().as_secs_f64();
+            ms.sort_by(f64::total_cmp);
+            println!(
+                "{} | {engine} | {n} | {fps:.1} | {:.1} | {:.1}",
+                variant.name(),
+                percentile(&ms, 0.5),
+                percentile(&ms, 0.99)
+            );
+        }
+    }
+    if ort {
+        ort_anchor(frames)?;
+    }
+    Ok(())
+}
+
+/// Runs the ONNX Runtime anchor script; its rows join the table.
+fn ort_anchor(frames: usize) -> Result<()> {
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/ort_baseline.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(frames.to_string())
+        .output()?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "{} failed: {}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    print!("{}", String::from_utf8_lossy(&out.stdout));
+    Ok(())
+}
