@@ -4,8 +4,11 @@
 
 use std::sync::Arc;
 
-use pih::data::{Dataset, Split};
+use pih::data::{CameraKind, Dataset, Split, SynthConfig, Task, write_synthetic};
+use pih::infer::native::Kernel;
+use pih::infer::{DatasetReplay, Engine, Estimator, InsertGate};
 use pih::model::Backend;
+use pih::model::decode::circular_error_deg;
 use pih::train::config::LoadedConfig;
 use pih::train::{RunDir, RunOptions};
 
@@ -45,6 +48,7 @@ fn train_two_epochs_evaluate_and_reload() {
         backend: Some(Backend::Flex),
         progress: false,
         verbose: false,
+        max_train_batches: None,
     };
     let summary = pih::train::train(&loaded, &options, false).unwrap();
     assert_eq!(summary.history.len(), 2);
@@ -111,6 +115,81 @@ fn train_two_epochs_evaluate_and_reload() {
     assert_eq!(again.n, test.n);
     assert!((again.angle_mae_deg - test.angle_mae_deg).abs() < 1e-6);
     assert!((again.radius_mae_mm - test.radius_mae_mm).abs() < 1e-6);
+
+    // Replay new scenes through `infer`'s stream loop, on Burn and on the native engine: every
+    // JSON line carries the estimate the training crate's evaluation gives for that frame,
+    // with the frame's ground truth.
+    let mut synth = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Lidar);
+    synth.n = 12;
+    synth.seed = 99;
+    let replay_dir = dir.path().join("replay");
+    let replay = Arc::new(write_synthetic(&synth, &replay_dir, &|_, _| {}).unwrap());
+    let all: Vec<usize> = (0..replay.len()).collect();
+    let expected = pih::train::eval::predict(
+        &model,
+        replay.clone(),
+        all,
+        &manifest.preprocess,
+        1,
+        4,
+        1,
+        manifest.r_max_mm,
+        manifest.eval.threshold,
+        &device,
+    )
+    .unwrap();
+    for (engine, tol_deg, tol_mm) in [
+        (Engine::Burn(Backend::Flex), 1e-3, 1e-4),
+        (Engine::Native(Kernel::F32), 1e-2, 1e-3),
+        (Engine::Native(Kernel::best()), 2.0, 0.1),
+    ] {
+        let mut estimator = Estimator::from_run_with(&summary.dir, engine).unwrap();
+        let mut source = DatasetReplay::open(&replay_dir, None, None).unwrap();
+        let mut gate = InsertGate::new(2);
+        let mut out = Vec::new();
+        let stream = pih::infer::stream::run(
+            &mut estimator,
+            &mut source,
+            &mut gate,
+            &mut out,
+            None,
+            false,
+        )
+        .unwrap();
+        assert_eq!((stream.frames, stream.scored, stream.rejected), (12, 12, 0));
+        let lines: Vec<serde_json::Value> = String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 12);
+        let (mut angle, mut radius) = (0.0, 0.0);
+        for (i, (line, want)) in lines.iter().zip(&expected).enumerate() {
+            let get = |a: &str, b: &str| line[a][b].as_f64().unwrap() as f32;
+            let sample = &replay.samples()[i];
+            assert_eq!(line["frame"].as_u64(), Some(i as u64));
+            assert!((get("truth", "alpha_deg") - sample.alpha_deg).abs() < 1e-4);
+            assert!((get("truth", "r_mm") - sample.r_mm).abs() < 1e-4);
+            let (a, r) = (get("estimate", "alpha_deg"), get("estimate", "r_mm"));
+            let confidence = get("estimate", "confidence");
+            // A barely trained model is often nearly uniform over the angle bins, where the
+            // angle is undefined (resultant length ~0) and any rounding moves it: compare
+            // the angle where the distribution has a direction (Burn and f32: always).
+            let angle_defined = want.confidence >= 0.3 || tol_deg < 1.0;
+            assert!(
+                (!angle_defined || circular_error_deg(a, want.alpha_deg) <= tol_deg)
+                    && (r - want.r_mm).abs() <= tol_mm
+                    && (confidence - want.confidence).abs() <= 0.05,
+                "{engine}: frame {i}: {line} vs {want:?}"
+            );
+            angle += f64::from(circular_error_deg(a, sample.alpha_deg)) / 12.0;
+            radius += f64::from((r - sample.r_mm).abs()) / 12.0;
+            assert!(line["estimate"]["latency"].as_f64().unwrap() > 0.0);
+        }
+        assert!((stream.angle_mae_deg - angle).abs() < 1e-3);
+        assert!((stream.radius_mae_mm - radius).abs() < 1e-4);
+        assert!(stream.radius_mae_mm < 4.5, "{engine}: {stream}");
+    }
 
     // A tampered preprocessing spec is refused.
     let manifest_path = run.file("run.json");
