@@ -93,6 +93,89 @@ fn main() -> Result<()> {
     if ort {
         ort_anchor(frames)?;
     }
+    steps(&scenes, frames)?;
+    Ok(())
+}
+
+/// One timed case: runs frame `i`.
+type Case = Box<dyn FnMut(usize) -> Result<()>>;
+
+/// What each inference-only step buys, network only (plus the preprocessing alone), for
+/// `rgb` and `late`.
+fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
+    use burn::prelude::*;
+    use infer::native::NativeModel;
+    let spec = PreprocessSpec::default();
+    let mut input = vec![0.0f32; spec.tensor_len()];
+    let time = |n: usize, f: &mut dyn FnMut(usize) -> Result<()>| -> Result<f64> {
+        f(0)?;
+        let mut ms = Vec::with_capacity(n);
+        for i in 0..n {
+            let t = Instant::now();
+            f(i)?;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        ms.sort_by(f64::total_cmp);
+        Ok(percentile(&ms, 0.5))
+    };
+    let patch = data::Patch::nominal(&spec, scenes[0].width, scenes[0].height);
+    let pre = time(frames, &mut |i| {
+        data::preprocess_into(&spec, &scenes[i % scenes.len()], &patch, &mut input)?;
+        Ok(())
+    })?;
+    println!();
+    println!("step (network only, p50 ms) | rgb | late");
+    println!("---|---|---");
+    println!("preprocessing alone (320x240 frame to 4x240x240) | {pre:.1} | {pre:.1}");
+    let device = Backend::Flex.device()?;
+    let mut rows: Vec<(String, [f64; 2])> = Vec::new();
+    for (col, variant) in [Variant::Rgb, Variant::Late].into_iter().enumerate() {
+        let model = model::PihModel::new(&ModelConfig::new(variant).with_input_size(240), &device)?;
+        let mut cases: Vec<(String, Case)> = Vec::new();
+        let x = input.clone();
+        let (m, d) = (model.clone(), device.clone());
+        cases.push((
+            "burn/flex (training-time model)".into(),
+            Box::new(move |_| {
+                let t = Tensor::<4>::from_data(TensorData::new(x.clone(), [1, 4, 240, 240]), &d);
+                m.forward(t)?;
+                Ok(())
+            }),
+        ));
+        let kernels = if Kernel::AmxBf16.is_available() {
+            vec![(Kernel::AmxBf16, 1), (Kernel::AmxBf16, 2)]
+        } else {
+            vec![]
+        };
+        for (kernel, threads) in kernels {
+            let mut native = NativeModel::new(&model, kernel)?.with_threads(threads);
+            let x = input.clone();
+            cases.push((
+                format!(
+                    "native {} (BN folded, NHWC, fused), {threads} thread(s)",
+                    kernel.name()
+                ),
+                Box::new(move |_| {
+                    native.forward(&x)?;
+                    Ok(())
+                }),
+            ));
+        }
+        for (name, mut f) in cases {
+            let ms = time(frames, &mut *f)?;
+            match rows.iter_mut().find(|(n, _)| *n == name) {
+                Some((_, v)) => v[col] = ms,
+                None => {
+                    let mut v = [f64::NAN; 2];
+                    v[col] = ms;
+                    rows.push((name, v));
+                }
+            }
+        }
+    }
+    for (name, [rgb, late]) in rows {
+        println!("{name} | {rgb:.1} | {late:.1}");
+    }
     Ok(())
 }
 

@@ -93,6 +93,9 @@ pub(crate) struct Conv {
     packed: Vec<u16>,
 }
 
+/// Output pixels below which a convolution is not split over threads.
+const MIN_ROWS_TO_SPLIT: usize = 512;
+
 fn round_up(x: usize, to: usize) -> usize {
     x.div_ceil(to) * to
 }
@@ -173,8 +176,10 @@ impl Conv {
         };
         let mp = if amx { round_up(m, 32) } else { m };
         out.reshape(ho, wo, n, amx);
-        // Rows per thread: a multiple of the 32-row AMX block.
-        let per = round_up(m.div_ceil(threads.max(1)), 32).max(32);
+        // Rows per thread: a multiple of the 32-row AMX block. Small outputs (stages 3-4)
+        // stay on one thread: a thread start costs more than their share of the work.
+        let threads = if m >= MIN_ROWS_TO_SPLIT { threads.max(1) } else { 1 };
+        let per = round_up(m.div_ceil(threads), 32).max(32);
         let a_len = if amx { mp * kp } else { m * kp };
         if amx {
             scratch.a16.resize(a_len, 0);

@@ -319,12 +319,20 @@ impl Net {
         })
     }
 
-    fn forward(&mut self, input: &[f32], size: usize, kernel: Kernel, classify: bool) -> Outputs {
+    fn forward(
+        &mut self,
+        input: &[f32],
+        size: usize,
+        kernel: Kernel,
+        threads: usize,
+        classify: bool,
+    ) -> Outputs {
+        let parallel = threads > 1;
         match self {
-            Net::Single(b, h) => h.forward(&b.forward(input, size, kernel, 2), classify),
+            Net::Single(b, h) => h.forward(&b.forward(input, size, kernel, threads), classify),
             Net::Late(rgb, depth, h) => {
                 let (fr, fd) = both(
-                    true,
+                    parallel,
                     || rgb.forward(input, size, kernel, 1),
                     || depth.forward(input, size, kernel, 1),
                 );
@@ -333,7 +341,7 @@ impl Net {
             }
             Net::Parallel((rb, rh), (db, dh)) => {
                 let (fr, fd) = both(
-                    true,
+                    parallel,
                     || rb.forward(input, size, kernel, 1),
                     || db.forward(input, size, kernel, 1),
                 );
@@ -406,6 +414,7 @@ pub struct NativeModel {
     objective: Objective,
     input_size: usize,
     kernel: Kernel,
+    threads: usize,
 }
 
 impl NativeModel {
@@ -424,12 +433,21 @@ impl NativeModel {
             objective: model.config().objective,
             input_size: model.config().input_size,
             kernel,
+            threads: 2,
         })
     }
 
     /// The kernel the convolutions run on.
     pub fn kernel(&self) -> Kernel {
         self.kernel
+    }
+
+    /// Threads per frame (default 2, this machine's cores): `late` and `parallel` run their
+    /// two streams side by side, single streams split each convolution's rows. 1 runs
+    /// everything on the calling thread.
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads.clamp(1, 2);
+        self
     }
 
     /// Runs one planar RGB-D input `[4][input_size][input_size]` (what
@@ -445,15 +463,18 @@ impl NativeModel {
             });
         }
         let classify = self.objective == Objective::Classification;
-        let kernel = self.kernel;
+        let (kernel, threads) = (self.kernel, self.threads);
         let (out, radius_out) = match &mut self.radius_net {
-            None => (self.net.forward(input, size, kernel, classify), None),
+            None => (
+                self.net.forward(input, size, kernel, threads, classify),
+                None,
+            ),
             Some(radius_net) => {
                 let net = &mut self.net;
                 let (a, r) = both(
-                    true,
-                    || net.forward(input, size, kernel, classify),
-                    || radius_net.forward(input, size, kernel, classify),
+                    threads > 1,
+                    || net.forward(input, size, kernel, 1, classify),
+                    || radius_net.forward(input, size, kernel, 1, classify),
                 );
                 (a, Some(r))
             }
