@@ -178,7 +178,11 @@ impl Conv {
         out.reshape(ho, wo, n, amx);
         // Rows per thread: a multiple of the 32-row AMX block. Small outputs (stages 3-4)
         // stay on one thread: a thread start costs more than their share of the work.
-        let threads = if m >= MIN_ROWS_TO_SPLIT { threads.max(1) } else { 1 };
+        let threads = if m >= MIN_ROWS_TO_SPLIT {
+            threads.max(1)
+        } else {
+            1
+        };
         let per = round_up(m.div_ceil(threads), 32).max(32);
         let a_len = if amx { mp * kp } else { m * kp };
         if amx {
