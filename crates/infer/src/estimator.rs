@@ -31,6 +31,9 @@ pub enum InferError {
     /// The network's output is not finite (e.g. a frame of NaN after preprocessing).
     #[error("estimate rejected: the network output is not finite")]
     NotFinite,
+    /// The camera failed or delivered an unusable frame.
+    #[error("{0}")]
+    Camera(String),
     /// Writing the output stream failed.
     #[error("writing the output: {0}")]
     Output(std::io::Error),

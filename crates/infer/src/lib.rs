@@ -11,6 +11,8 @@ mod estimator;
 mod gate;
 pub mod native;
 pub mod publish;
+#[cfg(feature = "realsense")]
+pub mod realsense;
 pub mod source;
 pub mod stream;
 

@@ -48,6 +48,9 @@ struct Cli {
     /// Replay this dataset folder instead of the synthetic cell camera.
     #[arg(long)]
     dataset: Option<PathBuf>,
+    /// Read frames from a RealSense camera (build with `--features realsense`).
+    #[arg(long, conflicts_with = "dataset")]
+    realsense: bool,
     /// Camera of the synthetic cell.
     #[arg(long, value_enum, default_value_t = CameraKind::Stereo)]
     camera: CameraKind,
@@ -82,6 +85,7 @@ fn main() -> Result<()> {
     let manifest = estimator.manifest().clone();
     let mut gate = InsertGate::new(manifest.eval.gate);
     let mut source: Box<dyn FrameSource> = match &cli.dataset {
+        _ if cli.realsense => realsense_source()?,
         Some(dir) => Box::new(DatasetReplay::open(dir, cli.frames, cli.rate)?),
         None => {
             let mut cfg = SynthConfig::for_task(manifest.task, cli.camera);
@@ -116,4 +120,19 @@ fn main() -> Result<()> {
     )?;
     eprintln!("infer: done, {summary}");
     Ok(())
+}
+
+#[cfg(feature = "realsense")]
+fn realsense_source() -> Result<Box<dyn FrameSource>> {
+    Ok(Box::new(infer::realsense::RealSense::open(
+        infer::realsense::RealSenseConfig::default(),
+    )?))
+}
+
+#[cfg(not(feature = "realsense"))]
+fn realsense_source() -> Result<Box<dyn FrameSource>> {
+    anyhow::bail!(
+        "this infer was built without the `realsense` feature: install librealsense2 and run \
+         `cargo run --release -p infer --features realsense -- --realsense` (see crates/infer/src/realsense.rs)"
+    )
 }
