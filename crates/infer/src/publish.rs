@@ -91,11 +91,10 @@ mod tests {
     use super::*;
     use std::io::{BufRead, BufReader};
 
-    #[test]
-    fn subscribers_receive_lines_published_after_they_connect() {
+    /// A publisher with one connected subscriber (the accept thread has taken it).
+    fn connected() -> (Publisher, TcpStream) {
         let publisher = Publisher::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
         let client = TcpStream::connect(publisher.local_addr()).unwrap_or_else(|e| panic!("{e}"));
-        // Wait for the accept thread.
         for _ in 0..200 {
             if publisher.subscribers() == 1 {
                 break;
@@ -103,6 +102,12 @@ mod tests {
             std::thread::sleep(Duration::from_millis(5));
         }
         assert_eq!(publisher.subscribers(), 1);
+        (publisher, client)
+    }
+
+    #[test]
+    fn subscribers_receive_lines_published_after_they_connect() {
+        let (publisher, client) = connected();
         publisher.publish(r#"{"frame":0}"#);
         publisher.publish(r#"{"frame":1}"#);
         let mut lines = BufReader::new(client).lines();
@@ -114,14 +119,7 @@ mod tests {
 
     #[test]
     fn a_disconnected_subscriber_is_dropped() {
-        let publisher = Publisher::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
-        let client = TcpStream::connect(publisher.local_addr()).unwrap_or_else(|e| panic!("{e}"));
-        for _ in 0..200 {
-            if publisher.subscribers() == 1 {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        let (publisher, client) = connected();
         drop(client);
         // The first write after a close may still succeed (the peer's RST comes back later).
         for _ in 0..50 {

@@ -104,21 +104,17 @@ fn synthetic_camera_and_dataset_replay_print_one_line_per_frame() {
 fn missing_or_corrupt_model_fails_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_run(dir.path());
+    let fails_naming_the_model = || {
+        let out = infer()
+            .args(["--run", run.to_str().unwrap(), "--frames", "1"])
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("model.bpk"), "{stderr}");
+    };
     std::fs::write(run.join("model.bpk"), b"not a model").unwrap();
-    let out = infer()
-        .args(["--run", run.to_str().unwrap(), "--frames", "1"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("model.bpk"), "{stderr}");
-
+    fails_naming_the_model();
     std::fs::remove_file(run.join("model.bpk")).unwrap();
-    let out = infer()
-        .args(["--run", run.to_str().unwrap(), "--frames", "1"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("model.bpk"), "{stderr}");
+    fails_naming_the_model();
 }

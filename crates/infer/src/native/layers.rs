@@ -215,13 +215,13 @@ impl Conv {
         }
         let run = |(r0, rows, a16, a32, c, o, o16): Job<'_>| {
             if amx {
-                self.im2col16(x, &geometry, r0, rows, a16);
+                self.im2col(x, &x.data16, &geometry, r0, rows, a16);
                 if !amx::gemm_rows(a16, &self.packed, c, kp, np) {
                     // Not reachable: AMX availability was checked when the model was built.
                     c.fill(f32::NAN);
                 }
             } else {
-                self.im2col32(x, &geometry, r0, rows, a32);
+                self.im2col(x, &x.data, &geometry, r0, rows, a32);
                 c.fill(0.0);
                 gemm_f32(a32, &self.weights, c, kp, np);
             }
@@ -279,14 +279,22 @@ impl Conv {
         }
     }
 
-    /// The bf16 patch rows `r0..r0+rows` of `x` into `a` (row stride `kp`), every element
-    /// written: out-of-image taps, K padding and the padding rows up to the 32-row block are
-    /// zeros.
-    fn im2col16(&self, x: &Act, g: &Rows, r0: usize, rows: usize, a: &mut [u16]) {
-        let (k, cin) = (self.kernel, self.cin);
+    /// The patch rows `r0..r0+rows` of `src` (the input's f32 or bf16 values) into `a` (row
+    /// stride `kp`), every element written: out-of-image taps, K padding and the padding rows
+    /// after `rows` (up to the 32-row AMX block) are zeros.
+    fn im2col<T: Copy + Default>(
+        &self,
+        x: &Act,
+        src: &[T],
+        g: &Rows,
+        r0: usize,
+        rows: usize,
+        a: &mut [T],
+    ) {
+        let (k, cin, zero) = (self.kernel, self.cin, T::default());
         for (i, row) in a.chunks_exact_mut(g.kp).enumerate() {
             if i >= rows {
-                row.fill(0);
+                row.fill(zero);
                 continue;
             }
             let (oy, ox) = ((r0 + i) / g.wo, (r0 + i) % g.wo);
@@ -296,35 +304,14 @@ impl Conv {
                     let ix = (ox * self.stride + kx) as isize - self.pad as isize;
                     let dst = &mut row[(ky * k + kx) * cin..(ky * k + kx + 1) * cin];
                     if iy < 0 || iy >= x.h as isize || ix < 0 || ix >= x.w as isize {
-                        dst.fill(0);
+                        dst.fill(zero);
                     } else {
-                        let src = (iy as usize * x.w + ix as usize) * cin;
-                        dst.copy_from_slice(&x.data16[src..src + cin]);
+                        let at = (iy as usize * x.w + ix as usize) * cin;
+                        dst.copy_from_slice(&src[at..at + cin]);
                     }
                 }
             }
-            row[k * k * cin..].fill(0);
-        }
-    }
-
-    /// The f32 patch rows `r0..r0+rows` of `x` into `a` (row stride `kp` = K).
-    fn im2col32(&self, x: &Act, g: &Rows, r0: usize, rows: usize, a: &mut [f32]) {
-        let (k, cin) = (self.kernel, self.cin);
-        for (i, row) in a.chunks_exact_mut(g.kp).enumerate().take(rows) {
-            let (oy, ox) = ((r0 + i) / g.wo, (r0 + i) % g.wo);
-            for ky in 0..k {
-                let iy = (oy * self.stride + ky) as isize - self.pad as isize;
-                for kx in 0..k {
-                    let ix = (ox * self.stride + kx) as isize - self.pad as isize;
-                    let dst = &mut row[(ky * k + kx) * cin..(ky * k + kx + 1) * cin];
-                    if iy < 0 || iy >= x.h as isize || ix < 0 || ix >= x.w as isize {
-                        dst.fill(0.0);
-                    } else {
-                        let src = (iy as usize * x.w + ix as usize) * cin;
-                        dst.copy_from_slice(&x.data[src..src + cin]);
-                    }
-                }
-            }
+            row[k * k * cin..].fill(zero);
         }
     }
 }
