@@ -105,6 +105,103 @@ fn write_safetensors(dict: &StateDict, path: &Path) {
     safetensors::serialize_to_file(views, None, path).unwrap();
 }
 
+/// Writes `dict` as `torch.save(state_dict)` does since PyTorch 1.6: a ZIP archive holding
+/// `<root>/data.pkl` (a protocol-2 pickle of an `OrderedDict` of tensors rebuilt by
+/// `torch._utils._rebuild_tensor_v2` from persistent storage ids), one little-endian storage
+/// per tensor under `<root>/data/<key>`, and `<root>/version`. Batch norms also get their
+/// int64 `num_batches_tracked` (a `LongStorage`), as torchvision's checkpoints have.
+fn write_pt(dict: &StateDict, path: &Path) {
+    use std::io::Write;
+    enum Data<'a> {
+        F32(&'a [f32]),
+        I64(i64),
+    }
+    let mut tensors: Vec<(String, Vec<usize>, Data<'_>)> = Vec::new();
+    for (name, shape, values) in dict {
+        tensors.push((name.clone(), shape.clone(), Data::F32(values)));
+        if let Some(bn) = name.strip_suffix(".running_var") {
+            tensors.push((format!("{bn}.num_batches_tracked"), vec![], Data::I64(7)));
+        }
+    }
+    let mut pkl: Vec<u8> = vec![0x80, 2]; // PROTO 2
+    let global = |pkl: &mut Vec<u8>, module: &str, name: &str| {
+        pkl.push(b'c');
+        pkl.extend_from_slice(format!("{module}\n{name}\n").as_bytes());
+    };
+    let string = |pkl: &mut Vec<u8>, s: &str| {
+        pkl.push(b'X'); // BINUNICODE
+        pkl.extend_from_slice(&(s.len() as u32).to_le_bytes());
+        pkl.extend_from_slice(s.as_bytes());
+    };
+    let int = |pkl: &mut Vec<u8>, v: usize| {
+        pkl.push(b'J'); // BININT
+        pkl.extend_from_slice(&(v as i32).to_le_bytes());
+    };
+    let tuple = |pkl: &mut Vec<u8>, items: &[usize]| {
+        pkl.push(b'(');
+        for &v in items {
+            int(pkl, v);
+        }
+        pkl.push(b't');
+    };
+    global(&mut pkl, "collections", "OrderedDict");
+    pkl.extend_from_slice(b")R"); // OrderedDict()
+    pkl.push(b'('); // MARK for SETITEMS
+    for (key, (name, shape, data)) in tensors.iter().enumerate() {
+        string(&mut pkl, name);
+        global(&mut pkl, "torch._utils", "_rebuild_tensor_v2");
+        pkl.push(b'(');
+        // Persistent id: ('storage', storage type, key, location, numel).
+        pkl.push(b'(');
+        string(&mut pkl, "storage");
+        let (storage, numel) = match data {
+            Data::F32(v) => ("FloatStorage", v.len()),
+            Data::I64(_) => ("LongStorage", 1),
+        };
+        global(&mut pkl, "torch", storage);
+        string(&mut pkl, &key.to_string());
+        string(&mut pkl, "cpu");
+        int(&mut pkl, numel);
+        pkl.extend_from_slice(b"tQ"); // TUPLE, BINPERSID
+        int(&mut pkl, 0); // storage offset
+        tuple(&mut pkl, shape);
+        let mut strides = vec![1usize; shape.len()];
+        for i in (0..shape.len().saturating_sub(1)).rev() {
+            strides[i] = strides[i + 1] * shape[i + 1];
+        }
+        tuple(&mut pkl, &strides);
+        pkl.push(0x89); // NEWFALSE: requires_grad
+        global(&mut pkl, "collections", "OrderedDict");
+        pkl.extend_from_slice(b")R"); // backward hooks
+        pkl.extend_from_slice(b"tR"); // TUPLE, REDUCE
+    }
+    pkl.extend_from_slice(b"u."); // SETITEMS, STOP
+
+    let file = std::fs::File::create(path).unwrap();
+    let mut zip = zip::ZipWriter::new(file);
+    let options =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    zip.start_file("resnet18/data.pkl", options).unwrap();
+    zip.write_all(&pkl).unwrap();
+    for (key, (_, _, data)) in tensors.iter().enumerate() {
+        zip.start_file(format!("resnet18/data/{key}"), options)
+            .unwrap();
+        match data {
+            Data::F32(v) => {
+                for x in v.iter() {
+                    zip.write_all(&x.to_le_bytes()).unwrap();
+                }
+            }
+            Data::I64(v) => zip.write_all(&v.to_le_bytes()).unwrap(),
+        }
+    }
+    zip.start_file("resnet18/version", options).unwrap();
+    zip.write_all(b"3\n").unwrap();
+    zip.start_file("resnet18/byteorder", options).unwrap();
+    zip.write_all(b"little").unwrap();
+    zip.finish().unwrap();
+}
+
 // ---- The independent reference: NCHW, batch 1, f64 accumulation. ----
 
 struct Map {
@@ -303,6 +400,48 @@ fn imported_state_dict_reproduces_an_independent_forward_pass() {
     let reloaded = PihModel::load(&config, &saved, &device).unwrap().valid();
     assert_eq!(rgb_features(&reloaded, &image, size, &device), got);
     assert!(model.num_params() > 11_176_512);
+}
+
+#[test]
+fn imported_pt_state_dict_equals_the_safetensors_import() {
+    // The same state dict as `torch.save` writes it (.pt) and as safetensors: both imports
+    // give the same features, which the test above checks against the reference.
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    let dict = torchvision_state_dict(42);
+    let (pt, st) = (
+        dir.path().join("resnet18.pt"),
+        dir.path().join("resnet18.safetensors"),
+    );
+    write_pt(&dict, &pt);
+    write_safetensors(&dict, &st);
+    let size = 64;
+    let image = Rng(9).vec(3 * size * size, -2.0, 2.0);
+    let from_pt = rgb_model(&device).import_torchvision(&pt).unwrap().valid();
+    let from_st = rgb_model(&device).import_torchvision(&st).unwrap().valid();
+    let a = rgb_features(&from_pt, &image, size, &device);
+    let b = rgb_features(&from_st, &image, size, &device);
+    assert_eq!(a, b);
+    let expected = reference_features(&dict, &image, size);
+    let scale = expected.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let worst = a
+        .iter()
+        .zip(&expected)
+        .map(|(g, e)| (g - e).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst <= 1e-4 * scale, "max |diff| {worst} vs scale {scale}");
+
+    // A .pt missing a tensor is refused naming it and the file.
+    let partial: StateDict = dict
+        .into_iter()
+        .filter(|(name, _, _)| name != "layer1.0.bn2.running_var")
+        .collect();
+    let bad = dir.path().join("partial.pt");
+    write_pt(&partial, &bad);
+    let err = rgb_model(&device).import_torchvision(&bad).unwrap_err();
+    let shown = err.to_string();
+    assert!(shown.contains("partial.pt"), "{shown}");
+    assert!(shown.contains("layer1.0.bn2"), "{shown}");
 }
 
 #[test]
