@@ -2,12 +2,14 @@
 #![warn(missing_docs)]
 
 mod admittance;
+pub mod cell;
 mod config;
 mod controller;
 mod error;
 mod expm;
 mod filter;
 pub mod friction;
+pub mod rtde;
 mod safety;
 pub mod sim;
 mod state_machine;

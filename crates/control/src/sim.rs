@@ -453,6 +453,19 @@ impl ContactSim {
         }
     }
 
+    /// Puts the robot's tip (its TCP) at `world_from_tip`: the low-level servo of a simulated
+    /// arm driven over a network protocol, where the lag is the caller's (see
+    /// [`crate::cell::SimCell`]). Cancels a pending [`SafeCommand`].
+    pub fn servo_to(&mut self, world_from_tip: &Isometry3<f64>) {
+        self.pending_command = None;
+        self.world_from_tip = *world_from_tip;
+    }
+
+    /// The task simulated.
+    pub fn task(&self) -> &SimTask {
+        &self.task
+    }
+
     /// Offset of the true tip centre from the true hole centre in the hole plane (m).
     pub fn true_offset_m(&self) -> Vector2<f64> {
         let t = self.true_hole_from_true_tip().translation.vector;

@@ -1,0 +1,109 @@
+//! One insertion on a robot (real or simulated) over RTDE: bias zeroing, the controller at
+//! the robot's rate, vision estimates from any [`EstimateSource`], and loop-timing figures.
+
+use nalgebra::Isometry3;
+
+use super::{RobotError, UrRobot};
+use crate::config::ControlConfig;
+use crate::controller::{InsertionController, TickInput};
+use crate::safety::CommandKind;
+use crate::sim::BIAS_SAMPLES;
+use crate::state_machine::{Phase, TransitionReason};
+use crate::vision::EstimateSource;
+use crate::{ControlError, LateralSource, Wrench};
+
+/// Errors of an insertion run.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum InsertionError {
+    /// The robot link failed or the robot stopped.
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    /// The controller refused its inputs.
+    #[error(transparent)]
+    Control(#[from] ControlError),
+}
+
+/// How an insertion run went, as the controller saw it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InsertionRun {
+    /// Final phase (`Done`, `Failed`, or the phase at the time limit).
+    pub phase: Phase,
+    /// Reason of the last transition.
+    pub last_reason: Option<TransitionReason>,
+    /// Controller time from start to the end (s, robot clock).
+    pub time_s: f64,
+    /// Control cycles run.
+    pub ticks: u64,
+    /// Cycles whose lateral input was the visual friction.
+    pub visual_ticks: u64,
+    /// Wall-clock period between consecutive samples (s), one per cycle.
+    pub periods_s: Vec<f64>,
+}
+
+/// Runs one insertion: zeroes the sensor bias over [`BIAS_SAMPLES`] samples holding still,
+/// starts the controller toward `world_from_hole`, and ticks it on every sample until it
+/// finishes or `timeout_s` of robot time pass. The robot holds at the end.
+pub fn run_insertion(
+    robot: &mut UrRobot,
+    config: &ControlConfig,
+    vision: &mut dyn EstimateSource,
+    world_from_hole: &Isometry3<f64>,
+    timeout_s: f64,
+) -> Result<InsertionRun, InsertionError> {
+    let mut controller = InsertionController::new(config)?;
+    let mut sum = [0.0f64; 6];
+    let mut sample = robot.read()?;
+    for _ in 0..BIAS_SAMPLES {
+        robot.hold()?;
+        sample = robot.read()?;
+        for (s, v) in sum.iter_mut().zip(sample.wrench_sensor.to_array()) {
+            *s += v;
+        }
+    }
+    let bias = Wrench::from_array(sum.map(|s| s / f64::from(BIAS_SAMPLES)));
+    controller.zero_sensor_bias(&bias, &sample.world_from_tip)?;
+    let t0 = sample.time_s;
+    controller.start(0.0, &sample.world_from_tip, world_from_hole)?;
+    let mut run = InsertionRun {
+        phase: controller.phase(),
+        last_reason: None,
+        time_s: 0.0,
+        ticks: 0,
+        visual_ticks: 0,
+        periods_s: Vec::new(),
+    };
+    robot.hold()?;
+    let mut last = std::time::Instant::now();
+    loop {
+        let sample = robot.read()?;
+        let now = std::time::Instant::now();
+        run.periods_s.push((now - last).as_secs_f64());
+        last = now;
+        let t = sample.time_s - t0;
+        let out = controller.tick(&TickInput {
+            stamp_s: t,
+            wrench_sensor: sample.wrench_sensor,
+            world_from_tip: sample.world_from_tip,
+            estimate: vision.latest(t),
+        });
+        run.ticks += 1;
+        if matches!(out.lateral_source, LateralSource::VisualFriction { .. }) {
+            run.visual_ticks += 1;
+        }
+        match out.command.kind() {
+            CommandKind::Stop => robot.stop()?,
+            CommandKind::Move | CommandKind::Hold | CommandKind::Retreat => {
+                robot.servo(out.command.world_from_tip())?
+            }
+        }
+        run.phase = out.phase;
+        run.time_s = t;
+        if out.phase.is_terminal() || t >= timeout_s {
+            break;
+        }
+    }
+    robot.hold()?;
+    run.last_reason = controller.transitions().last().map(|e| e.reason);
+    Ok(run)
+}

@@ -1,0 +1,110 @@
+//! The simulated UR5e cell: the robot and task ([`SimCell`]), and the non-RTDE ports with
+//! their client sides: the dashboard server (29999, a line protocol) and the script ports
+//! (30002/30003, URScript text).
+//!
+//! Both listen on a given address (loopback in tests; port 0 picks a free one) and run one
+//! thread per connection. What the robot's state is lives in [`CellStatus`], shared with the
+//! simulator: the dashboard reports and changes it, an uploaded program starts it.
+
+mod dashboard;
+mod insertion;
+mod robot;
+mod script;
+mod server;
+mod sim_cell;
+
+pub use dashboard::{DashboardClient, DashboardServer};
+pub use insertion::{InsertionError, InsertionRun, run_insertion};
+pub use robot::{DRIVER_INPUTS, DRIVER_OUTPUTS, RobotAddress, RobotError, RobotSample, UrRobot};
+pub use script::{PIH_SERVO_SCRIPT, ScriptServer, upload_script};
+pub use server::{CellAddresses, CellOptions, CellServer};
+pub use sim_cell::{SERVO_LAG_S, SimCell, SimReading, TrialCase, pose_from_vector, pose_to_vector};
+
+use std::sync::{Arc, Mutex};
+
+/// Errors of the cell's servers and clients.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CellError {
+    /// A socket could not be opened, read or written.
+    #[error("{what} {addr}: {source}")]
+    Io {
+        /// What was being done.
+        what: &'static str,
+        /// The peer or local address.
+        addr: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The peer answered something unexpected.
+    #[error("{addr}: unexpected answer {answer:?} to {request:?}")]
+    Protocol {
+        /// The peer.
+        addr: String,
+        /// What was sent.
+        request: String,
+        /// What came back.
+        answer: String,
+    },
+}
+
+/// The robot's mode as the dashboard reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RobotMode {
+    /// Powered off.
+    PowerOff,
+    /// Powered, brakes engaged.
+    Idle,
+    /// Brakes released, ready to move.
+    Running,
+}
+
+/// The shared state the dashboard and script ports read and change.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellState {
+    /// Power and brakes.
+    pub mode: RobotMode,
+    /// A protective stop is latched (cleared by `unlock protective stop`).
+    pub protective_stop: bool,
+    /// The last program uploaded to a script port.
+    pub program: Option<String>,
+    /// Whether the program runs.
+    pub program_running: bool,
+    /// A trial the simulator is asked to set up: `(seed, vision)` (sim-only dashboard
+    /// command `pih trial SEED VISION`).
+    pub trial_request: Option<(u64, bool)>,
+    /// The current trial, as the simulator last reported it.
+    pub trial: Option<TrialReport>,
+}
+
+/// What the simulator knows of the current trial (its ground truth; sim-only dashboard
+/// command `pih outcome`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrialReport {
+    /// The trial's seed.
+    pub seed: u64,
+    /// Whether the peg is really in the bore to half the insertion depth.
+    pub inserted: bool,
+    /// Simulated time since the trial started (s).
+    pub time_s: f64,
+    /// Largest contact force (N).
+    pub max_force_n: f64,
+    /// Initial radial error (m).
+    pub radial_error_m: f64,
+}
+
+impl Default for CellState {
+    fn default() -> Self {
+        Self {
+            mode: RobotMode::Running,
+            protective_stop: false,
+            program: None,
+            program_running: false,
+            trial_request: None,
+            trial: None,
+        }
+    }
+}
+
+/// [`CellState`] shared between the servers and the simulator.
+pub type CellStatus = Arc<Mutex<CellState>>;

@@ -1,0 +1,166 @@
+//! The script ports (30002 secondary, 30003 real-time): a client sends URScript text; the
+//! controller compiles and runs it. The simulated cell stores the program and marks it
+//! running; its servo behaviour is the simulator's (see `PIH_SERVO_SCRIPT`).
+
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::time::Duration;
+
+use super::{CellError, CellStatus};
+
+/// pih's own URScript program, uploaded by the driver: servo the tool to the pose streamed
+/// over RTDE input registers (`crates/control/urscript/pih_servo.script`).
+pub const PIH_SERVO_SCRIPT: &str = include_str!("../../urscript/pih_servo.script");
+
+/// Longest program accepted (a real controller's limit is of this order).
+const MAX_PROGRAM_BYTES: usize = 1 << 20;
+
+/// A script-port server on a background thread.
+#[derive(Debug)]
+pub struct ScriptServer {
+    addr: SocketAddr,
+}
+
+impl ScriptServer {
+    /// Listens on `addr`; every program received is stored in `status` and started.
+    pub fn bind(addr: &str, status: CellStatus) -> Result<Self, CellError> {
+        let io = |what, source| CellError::Io {
+            what,
+            addr: addr.to_owned(),
+            source,
+        };
+        let listener = TcpListener::bind(addr).map_err(|e| io("cannot listen on", e))?;
+        let local = listener
+            .local_addr()
+            .map_err(|e| io("cannot listen on", e))?;
+        std::thread::Builder::new()
+            .name("script-port".into())
+            .spawn(move || {
+                for stream in listener.incoming().flatten() {
+                    let status = status.clone();
+                    let _ = std::thread::Builder::new()
+                        .name("script-client".into())
+                        .spawn(move || receive(stream, &status));
+                }
+            })
+            .map_err(|e| io("cannot start the server for", e))?;
+        Ok(Self { addr: local })
+    }
+
+    /// The address clients connect to.
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+}
+
+/// Reads one program: the text up to the `end` that closes its top-level `def`, or up to
+/// the client closing the connection.
+fn receive(mut stream: TcpStream, status: &CellStatus) {
+    let _ = stream.set_read_timeout(Some(Duration::from_secs(5)));
+    let mut text = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        match stream.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => {
+                text.extend_from_slice(&buf[..n]);
+                if text.len() > MAX_PROGRAM_BYTES || program_complete(&text) {
+                    break;
+                }
+            }
+        }
+    }
+    let program = String::from_utf8_lossy(&text).into_owned();
+    if program.trim().is_empty() || text.len() > MAX_PROGRAM_BYTES {
+        return;
+    }
+    if let Ok(mut s) = status.lock() {
+        s.program = Some(program);
+        s.program_running = s.mode == super::RobotMode::Running && !s.protective_stop;
+    }
+}
+
+/// Whether `text` holds a whole `def ... end` program (its top-level `end` reached).
+fn program_complete(text: &[u8]) -> bool {
+    let text = String::from_utf8_lossy(text);
+    let mut depth = 0i32;
+    let mut seen_def = false;
+    for line in text.lines() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        let first = line.split_whitespace().next().unwrap_or("");
+        match first {
+            "def" | "thread" => {
+                depth += 1;
+                seen_def = true;
+            }
+            "while" | "if" | "for" => depth += 1,
+            "end" => {
+                depth -= 1;
+                if seen_def && depth == 0 {
+                    return true;
+                }
+            }
+            _ => {}
+        }
+    }
+    false
+}
+
+/// Sends `program` to a script port (`addr`, e.g. `ROBOT:30002`).
+pub fn upload_script(addr: &str, program: &str, timeout: Duration) -> Result<(), CellError> {
+    let io = |what, source| CellError::Io {
+        what,
+        addr: addr.to_owned(),
+        source,
+    };
+    let mut stream = TcpStream::connect(addr).map_err(|e| io("cannot connect to", e))?;
+    stream
+        .set_write_timeout(Some(timeout))
+        .map_err(|e| io("cannot configure", e))?;
+    stream
+        .write_all(program.as_bytes())
+        .and_then(|()| stream.write_all(b"\n"))
+        .and_then(|()| stream.flush())
+        .map_err(|e| io("cannot send the program to", e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::CellState;
+    use std::sync::{Arc, Mutex};
+
+    #[test]
+    fn the_servo_program_is_whole_and_balanced() {
+        assert!(program_complete(PIH_SERVO_SCRIPT.as_bytes()));
+        assert!(!program_complete(
+            b"def f():\n  while True:\n    sync()\n  end\n"
+        ));
+        assert!(PIH_SERVO_SCRIPT.contains("rtde_set_watchdog"));
+    }
+
+    #[test]
+    fn an_uploaded_program_is_stored_and_started() {
+        let status = Arc::new(Mutex::new(CellState::default()));
+        let server =
+            ScriptServer::bind("127.0.0.1:0", status.clone()).unwrap_or_else(|e| panic!("{e}"));
+        upload_script(
+            &server.local_addr().to_string(),
+            PIH_SERVO_SCRIPT,
+            Duration::from_secs(2),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        for _ in 0..200 {
+            if status.lock().map(|s| s.program_running).unwrap_or(false) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let s = status.lock().unwrap_or_else(|e| panic!("{e}"));
+        assert!(s.program_running);
+        assert_eq!(
+            s.program.as_deref().map(str::trim),
+            Some(PIH_SERVO_SCRIPT.trim())
+        );
+    }
+}
