@@ -15,6 +15,7 @@ pub mod publish;
 pub mod realsense;
 pub mod source;
 pub mod stream;
+pub mod trials;
 
 pub use estimator::{Engine, Estimate, Estimator, InferError};
 pub use gate::InsertGate;
