@@ -43,13 +43,7 @@ struct Cli {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    let case = TrialCase::named(&cli.case).ok_or_else(|| {
-        anyhow::anyhow!(
-            "unknown case `{}`: expected one of {:?}",
-            cli.case,
-            TrialCase::NAMES
-        )
-    })?;
+    let case = TrialCase::parse(&cli.case).map_err(anyhow::Error::msg)?;
     let options = CellOptions {
         rtde_port: cli.rtde_port,
         dashboard_port: cli.dashboard_port,

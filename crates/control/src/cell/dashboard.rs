@@ -2,7 +2,7 @@
 //! wording of UR's e-Series dashboard for the commands a driver uses.
 
 use std::io::{BufRead, BufReader, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpStream};
 use std::time::Duration;
 
 use super::{CellError, CellStatus, RobotMode};
@@ -19,27 +19,8 @@ pub struct DashboardServer {
 impl DashboardServer {
     /// Listens on `addr` and serves `status`.
     pub fn bind(addr: &str, status: CellStatus) -> Result<Self, CellError> {
-        let io = |what, source| CellError::Io {
-            what,
-            addr: addr.to_owned(),
-            source,
-        };
-        let listener = TcpListener::bind(addr).map_err(|e| io("cannot listen on", e))?;
-        let local = listener
-            .local_addr()
-            .map_err(|e| io("cannot listen on", e))?;
-        std::thread::Builder::new()
-            .name("dashboard".into())
-            .spawn(move || {
-                for stream in listener.incoming().flatten() {
-                    let status = status.clone();
-                    let _ = std::thread::Builder::new()
-                        .name("dashboard-client".into())
-                        .spawn(move || serve(stream, &status));
-                }
-            })
-            .map_err(|e| io("cannot start the server for", e))?;
-        Ok(Self { addr: local })
+        let addr = super::spawn_server(addr, "dashboard", move |stream| serve(stream, &status))?;
+        Ok(Self { addr })
     }
 
     /// The address clients connect to.

@@ -20,7 +20,39 @@ pub use script::{PIH_SERVO_SCRIPT, ScriptServer, upload_script};
 pub use server::{CellAddresses, CellOptions, CellServer};
 pub use sim_cell::{SERVO_LAG_S, SimCell, SimReading, TrialCase, pose_from_vector, pose_to_vector};
 
+use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::{Arc, Mutex};
+
+/// Listens on `addr` and hands every connection to `handle` on a thread of its own
+/// (named `name`); returns the bound address.
+pub(crate) fn spawn_server(
+    addr: &str,
+    name: &str,
+    handle: impl Fn(TcpStream) + Clone + Send + 'static,
+) -> Result<SocketAddr, CellError> {
+    let io = |what, source| CellError::Io {
+        what,
+        addr: addr.to_owned(),
+        source,
+    };
+    let listener = TcpListener::bind(addr).map_err(|e| io("cannot listen on", e))?;
+    let local = listener
+        .local_addr()
+        .map_err(|e| io("cannot listen on", e))?;
+    let client_name = format!("{name}-client");
+    std::thread::Builder::new()
+        .name(name.to_owned())
+        .spawn(move || {
+            for stream in listener.incoming().flatten() {
+                let handle = handle.clone();
+                let _ = std::thread::Builder::new()
+                    .name(client_name.clone())
+                    .spawn(move || handle(stream));
+            }
+        })
+        .map_err(|e| io("cannot start the server for", e))?;
+    Ok(local)
+}
 
 /// Errors of the cell's servers and clients.
 #[derive(Debug, thiserror::Error)]

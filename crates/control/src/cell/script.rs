@@ -3,7 +3,7 @@
 //! running; its servo behaviour is the simulator's (see `PIH_SERVO_SCRIPT`).
 
 use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpStream};
 use std::time::Duration;
 
 use super::{CellError, CellStatus};
@@ -24,27 +24,9 @@ pub struct ScriptServer {
 impl ScriptServer {
     /// Listens on `addr`; every program received is stored in `status` and started.
     pub fn bind(addr: &str, status: CellStatus) -> Result<Self, CellError> {
-        let io = |what, source| CellError::Io {
-            what,
-            addr: addr.to_owned(),
-            source,
-        };
-        let listener = TcpListener::bind(addr).map_err(|e| io("cannot listen on", e))?;
-        let local = listener
-            .local_addr()
-            .map_err(|e| io("cannot listen on", e))?;
-        std::thread::Builder::new()
-            .name("script-port".into())
-            .spawn(move || {
-                for stream in listener.incoming().flatten() {
-                    let status = status.clone();
-                    let _ = std::thread::Builder::new()
-                        .name("script-client".into())
-                        .spawn(move || receive(stream, &status));
-                }
-            })
-            .map_err(|e| io("cannot start the server for", e))?;
-        Ok(Self { addr: local })
+        let addr =
+            super::spawn_server(addr, "script-port", move |stream| receive(stream, &status))?;
+        Ok(Self { addr })
     }
 
     /// The address clients connect to.

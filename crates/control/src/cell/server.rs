@@ -13,7 +13,7 @@
 //! relative position of the simulated tip.
 
 use std::io::{BufRead, BufReader, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -147,31 +147,16 @@ impl CellServer {
         let script = ScriptServer::bind(&at(options.script_port), status.clone())?;
         let realtime = ScriptServer::bind(&at(options.realtime_port), status.clone())?;
         let view = Arc::new(Mutex::new(CameraView::default()));
-        let camera = TcpListener::bind(at(options.camera_port))
-            .map_err(|e| io("cannot listen for the camera on", e))?;
-        let camera_addr = camera
-            .local_addr()
-            .map_err(|e| io("cannot listen for the camera on", e))?;
         let synth = camera_config(&options.case);
         let cell_camera = SyntheticCell::new(synth).map_err(|e| CellError::Io {
             what: "cannot build the camera of",
             addr: at(options.camera_port),
             source: std::io::Error::other(e.to_string()),
         })?;
-        {
-            let view = view.clone();
-            std::thread::Builder::new()
-                .name("cell-camera".into())
-                .spawn(move || {
-                    for stream in camera.incoming().flatten() {
-                        let (view, cam) = (view.clone(), cell_camera.clone());
-                        let _ = std::thread::Builder::new()
-                            .name("cell-camera-client".into())
-                            .spawn(move || serve_camera(stream, &view, &cam));
-                    }
-                })
-                .map_err(|e| io("cannot start the camera on", e))?;
-        }
+        let camera_view = view.clone();
+        let camera_addr = super::spawn_server(&at(options.camera_port), "cell-camera", move |s| {
+            serve_camera(s, &camera_view, &cell_camera)
+        })?;
         let addresses = CellAddresses {
             rtde: rtde.local_addr(),
             dashboard: dashboard.local_addr(),

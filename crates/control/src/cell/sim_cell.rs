@@ -88,6 +88,12 @@ impl TrialCase {
         })
     }
 
+    /// [`TrialCase::named`], or an error that lists the cases.
+    pub fn parse(name: &str) -> Result<TrialCase, String> {
+        Self::named(name)
+            .ok_or_else(|| format!("unknown case `{name}`: expected one of {:?}", Self::NAMES))
+    }
+
     /// Every case, in the order of the thesis's table.
     pub const NAMES: [&'static str; 4] = ["8/10", "16/20", "4.5/6", "medical_tube"];
 

@@ -78,13 +78,7 @@ fn row(s: &TrialSummary) -> String {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    let case = TrialCase::named(&cli.case).ok_or_else(|| {
-        anyhow::anyhow!(
-            "unknown case `{}`: expected one of {:?}",
-            cli.case,
-            TrialCase::NAMES
-        )
-    })?;
+    let case = TrialCase::parse(&cli.case).map_err(anyhow::Error::msg)?;
     let mut settings = TrialSettings {
         n: cli.trials,
         first_seed: cli.seed,
