@@ -43,8 +43,25 @@ pub struct InsertionRun {
 
 /// Runs one insertion: zeroes the sensor bias over [`BIAS_SAMPLES`] samples holding still,
 /// starts the controller toward `world_from_hole`, and ticks it on every sample until it
-/// finishes or `timeout_s` of robot time pass. The robot holds at the end.
+/// finishes or `timeout_s` of robot time pass. The robot holds at the end. On any error
+/// (a stop in the safety bits, a robot that stops answering, a controller fault) the servo
+/// program is told to stop before the error is returned; if the link itself is gone, the
+/// program's own RTDE watchdog stops it.
 pub fn run_insertion(
+    robot: &mut UrRobot,
+    config: &ControlConfig,
+    vision: &mut dyn EstimateSource,
+    world_from_hole: &Isometry3<f64>,
+    timeout_s: f64,
+) -> Result<InsertionRun, InsertionError> {
+    let result = insert(robot, config, vision, world_from_hole, timeout_s);
+    if result.is_err() {
+        let _ = robot.stop();
+    }
+    result
+}
+
+fn insert(
     robot: &mut UrRobot,
     config: &ControlConfig,
     vision: &mut dyn EstimateSource,
