@@ -78,10 +78,11 @@ pub enum HeadLayout {
 ///     variant = "late"
 ///     width = 0.25
 ///     input_size = 64
-/// "#).unwrap();
+/// "#)?;
 /// assert_eq!(config.variant, Variant::Late);
 /// assert_eq!(config.angle_bins, 16);
-/// config.validate().unwrap();
+/// config.validate()?;
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -35,12 +35,13 @@ pub enum Prediction {
 ///
 /// let device = Device::flex();
 /// let config = ModelConfig::new(Variant::Late).with_width(0.125).with_input_size(32);
-/// let model = PihModel::new(&config, &device).unwrap();
+/// let model = PihModel::new(&config, &device)?;
 /// let x = Tensor::<4>::zeros([2, 4, 32, 32], &device);
-/// match model.forward(x).unwrap() {
+/// match model.forward(x)? {
 ///     Prediction::Bins { angle_log_probs, .. } => assert_eq!(angle_log_probs.dims(), [2, 16]),
 ///     Prediction::Values { .. } => unreachable!(),
 /// }
+/// # Ok::<(), model::ModelError>(())
 /// ```
 #[derive(Module, Debug)]
 pub struct PihModel {

@@ -94,11 +94,12 @@
 //! let options = ServerOptions { mode: StreamMode::LockStep, ..ServerOptions::default() };
 //! let server = RtdeServer::bind_with("127.0.0.1:0", FieldRegistry::ur_e_series(), options)?;
 //! let state = server.state();
-//! // Each simulation step:
-//! state.lock().unwrap().set("timestamp", Value::Double(0.002))?;
+//! // Each simulation step (a poisoned lock means the simulator thread panicked):
+//! let poisoned = |_| std::io::Error::other("state table poisoned");
+//! state.lock().map_err(poisoned)?.set("timestamp", Value::Double(0.002))?;
 //! server.publish(); // one 'U' package to every started client
-//! let command = state.lock().unwrap().get_f64("input_double_register_0");
-//! # Ok::<(), control::rtde::RtdeError>(())
+//! let command = state.lock().map_err(poisoned)?.get_f64("input_double_register_0");
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 pub mod client;
