@@ -66,11 +66,9 @@ pub const DRIVER_OUTPUTS: [&str; 7] = [
     "output_int_register_1",
 ];
 
-/// The inputs the driver writes: the mode register, a sequence counter (a lock-step
-/// simulator steps once per new value; the servo program ignores it) and the target pose.
-pub const DRIVER_INPUTS: [&str; 8] = [
+/// The inputs the driver writes: the mode register and the target pose.
+pub const DRIVER_INPUTS: [&str; 7] = [
     "input_int_register_0",
-    "input_int_register_1",
     "input_double_register_0",
     "input_double_register_1",
     "input_double_register_2",
@@ -103,7 +101,6 @@ pub struct RobotSample {
 pub struct UrRobot {
     rtde: RtdeClient,
     last_pose: [f64; 6],
-    seq: i32,
     script_addr: String,
     timeout: Duration,
 }
@@ -128,7 +125,6 @@ impl UrRobot {
         let mut robot = Self {
             rtde,
             last_pose: [0.0; 6],
-            seq: 0,
             script_addr: format!("{}:{}", addr.host, addr.script_port),
             timeout,
         };
@@ -196,11 +192,16 @@ impl UrRobot {
     }
 
     fn write(&mut self, mode: i32, pose: [f64; 6]) -> Result<(), RobotError> {
-        self.seq = self.seq.wrapping_add(1);
-        let mut values = Vec::with_capacity(8);
-        values.push(Value::Int32(mode));
-        values.push(Value::Int32(self.seq));
-        values.extend(pose.iter().map(|&v| Value::Double(v)));
+        // Once per control tick: a fixed array, no allocation.
+        let values = [
+            Value::Int32(mode),
+            Value::Double(pose[0]),
+            Value::Double(pose[1]),
+            Value::Double(pose[2]),
+            Value::Double(pose[3]),
+            Value::Double(pose[4]),
+            Value::Double(pose[5]),
+        ];
         self.rtde.send(&values)?;
         Ok(())
     }

@@ -2,9 +2,9 @@
 //! port around one [`SimCell`] stepped by its own thread.
 //!
 //! Stepping: [`StreamMode::FreeRunning`] steps every 2 ms of wall time (the real robot's
-//! clock); [`StreamMode::LockStep`] steps once per input package (the driver's sequence
-//! counter `input_int_register_1` changes) and publishes one data package per step, so trials
-//! run faster than real time. With no input for 50 ms, a lock-step cell republishes its state
+//! clock); [`StreamMode::LockStep`] steps once per input package the RTDE server receives
+//! ([`crate::rtde::StateTable::inputs_received`]) and publishes one data package per step, so
+//! trials run faster than real time. With no input for 50 ms, a lock-step cell republishes its state
 //! (a heartbeat, without stepping) so a newly connected driver gets its first sample.
 //!
 //! The camera port (sim-only, newline protocol): `frame\n` answers one JSON header line
@@ -258,6 +258,16 @@ fn set(table: &SharedState, values: &[(&str, Value)]) {
     }
 }
 
+/// The registers pih's servo program reads its target pose from.
+const TARGET_REGISTERS: [&str; 6] = [
+    "input_double_register_0",
+    "input_double_register_1",
+    "input_double_register_2",
+    "input_double_register_3",
+    "input_double_register_4",
+    "input_double_register_5",
+];
+
 /// Robot-mode and status values a running UR e-Series reports.
 const ROBOT_MODE_RUNNING: i32 = 7;
 const SAFETY_MODE_NORMAL: i32 = 1;
@@ -276,11 +286,7 @@ fn simulate(
     let mut vision = false;
     let mut seed = 0u64;
     let mut cell = SimCell::new(&case.task(vision), config, seed);
-    let mut last_seq = table
-        .lock()
-        .ok()
-        .and_then(|t| t.get_i32("input_int_register_1"))
-        .unwrap_or(0);
+    let mut last_seq = table.lock().map(|t| t.inputs_received()).unwrap_or(0);
     let period = Duration::from_secs_f64(config.timing.period_s);
     let mut next = Instant::now();
     let mut last_publish = Instant::now();
@@ -299,14 +305,11 @@ fn simulate(
                 Ok(t) => t,
                 Err(_) => return,
             };
-            let target = [0, 1, 2, 3, 4, 5].map(|i| {
-                t.get_f64(&format!("input_double_register_{i}"))
-                    .unwrap_or(0.0)
-            });
+            let target = TARGET_REGISTERS.map(|name| t.get_f64(name).unwrap_or(0.0));
             (
                 t.get_i32("input_int_register_0").unwrap_or(0),
                 target,
-                t.get_i32("input_int_register_1").unwrap_or(0),
+                t.inputs_received(),
             )
         };
         let step = match options.mode {

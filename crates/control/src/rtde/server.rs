@@ -31,6 +31,7 @@ const POLL: Duration = Duration::from_millis(20);
 #[derive(Debug, Clone, PartialEq)]
 pub struct StateTable {
     values: HashMap<String, Value>,
+    inputs_received: u64,
 }
 
 impl StateTable {
@@ -40,7 +41,16 @@ impl StateTable {
             .iter()
             .map(|(n, t)| (n.to_owned(), Value::zero(t)))
             .collect();
-        Self { values }
+        Self {
+            values,
+            inputs_received: 0,
+        }
+    }
+
+    /// Input data packages written into the table so far: a lock-step simulator steps once
+    /// each time this grows.
+    pub fn inputs_received(&self) -> u64 {
+        self.inputs_received
     }
 
     /// A variable's current value.
@@ -587,6 +597,7 @@ fn receive_inputs(shared: &Shared, conn: &Conn, data: &DataPackage) {
                 // Cannot fail: the recipe's types come from the registry the table was built from.
                 let _ = state.set(name, value);
             }
+            state.inputs_received += 1;
         }
         Err(message) => send_text(conn, MessageLevel::Error, &message),
     }
