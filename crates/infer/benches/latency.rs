@@ -17,6 +17,7 @@ use std::time::Instant;
 use anyhow::Result;
 use data::{CameraKind, PreprocessSpec, SynthConfig, SyntheticCell, Task};
 use infer::native::Kernel;
+use infer::stream::percentile;
 use infer::{Engine, Estimator};
 use model::{Backend, ModelConfig, Variant};
 
@@ -25,11 +26,6 @@ fn run_dir(root: &std::path::Path, variant: Variant) -> Result<std::path::PathBu
     let config = ModelConfig::new(variant).with_input_size(240);
     train::write_untrained(&dir, &config, &PreprocessSpec::default(), Task::MedicalPipe)?;
     Ok(dir)
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
-    sorted.get(i).copied().unwrap_or(f64::NAN)
 }
 
 fn main() -> Result<()> {

@@ -47,6 +47,12 @@ impl std::fmt::Display for StreamSummary {
     }
 }
 
+/// The `p`-quantile (`0..=1`, nearest rank) of `sorted` (ascending); NaN when empty.
+pub fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let i = ((sorted.len() as f64 - 1.0) * p).round().max(0.0) as usize;
+    sorted.get(i).copied().unwrap_or(f64::NAN)
+}
+
 /// Runs `source` to its end: one JSON line per frame to `out` and `publisher`:
 /// `{"frame", "estimate": {alpha_deg, r_mm, inside, confidence, latency}, "insert", "truth"?}`
 /// or `{"frame", "error"}` for a rejected frame (the gate sees it as "out"). With
@@ -101,12 +107,7 @@ pub fn run(
     }
     out.flush().map_err(InferError::Output)?;
     latencies.sort_by(f64::total_cmp);
-    let pct = |p: f64| {
-        latencies
-            .get(((latencies.len() as f64 - 1.0) * p).round().max(0.0) as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
-    };
+    let pct = |p: f64| percentile(&latencies, p);
     Ok(StreamSummary {
         frames,
         rejected,

@@ -368,11 +368,7 @@ pub fn run_trials(
     let peaks: Vec<f64> = trials.iter().map(|t| t.peak_force_n).collect();
     let range = task.radial_error_m;
     periods.sort_by(f64::total_cmp);
-    let pct = |p: f64| {
-        periods
-            .get(((periods.len() as f64 - 1.0) * p).round().max(0.0) as usize)
-            .map_or(f64::NAN, |v| v * 1e3)
-    };
+    let pct = |p: f64| crate::stream::percentile(&periods, p) * 1e3;
     let period_s = config.timing.period_s;
     Ok(TrialSummary {
         loop_timing: LoopTiming {

@@ -8,10 +8,8 @@ use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use control::cell::TrialCase;
 use control::rtde::StreamMode;
-use infer::native::Kernel;
 use infer::trials::{TrialSettings, TrialSummary, run_trials};
 use infer::{Engine, Estimator};
-use model::Backend;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum VisionArg {
@@ -104,12 +102,7 @@ fn main() -> Result<()> {
             .run
             .clone()
             .unwrap_or_else(|| PathBuf::from(format!("runs/trial_{}", case.camera_task)));
-        let engine = if Kernel::AmxBf16.is_available() {
-            Engine::Native(Kernel::AmxBf16)
-        } else {
-            Engine::Burn(Backend::Flex)
-        };
-        let mut estimator = Estimator::from_run_with(&run, engine)
+        let mut estimator = Estimator::from_run_with(&run, Engine::auto())
             .with_context(|| format!("loading the camera's model from {}", run.display()))?;
         summaries.push(run_trials(&case, &settings, Some(&mut estimator))?);
     }

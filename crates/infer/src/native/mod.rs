@@ -144,7 +144,6 @@ struct Block {
 #[derive(Debug)]
 struct Backbone {
     first_plane: usize,
-    planes: usize,
     stem: Conv,
     blocks: Vec<Block>,
     scratch: Scratch,
@@ -176,7 +175,6 @@ impl Backbone {
         }
         Ok(Self {
             first_plane,
-            planes: stem.cin,
             stem,
             blocks,
             scratch: Scratch::default(),
@@ -186,14 +184,14 @@ impl Backbone {
 
     /// Pooled features of the planar RGB-D input `[4][size][size]`.
     fn forward(&mut self, input: &[f32], size: usize, kernel: Kernel, threads: usize) -> Vec<f32> {
-        let plane = size * size;
+        let (plane, planes) = (size * size, self.stem.cin);
         let amx = kernel == Kernel::AmxBf16;
         let [x, h, id, y] = &mut self.acts;
-        h.reshape(size, size, self.planes, false);
-        for p in 0..self.planes {
+        h.reshape(size, size, planes, false);
+        for p in 0..planes {
             let src = &input[(self.first_plane + p) * plane..(self.first_plane + p + 1) * plane];
             for (i, &v) in src.iter().enumerate() {
-                h.data[i * self.planes + p] = v;
+                h.data[i * planes + p] = v;
             }
         }
         if amx {
