@@ -7,4 +7,7 @@ pub use control;
 pub use data;
 pub use infer;
 pub use model;
+pub use rundir;
+pub use sim;
 pub use train;
+pub use ur;

@@ -2,55 +2,37 @@
 //! End to end: synthesise data, train a tiny model for two epochs, evaluate it, and reload the
 //! run directory into a model that gives the same estimates.
 
+mod common;
+
 use std::sync::Arc;
+
+use common::Tiny;
 
 use pih::data::{CameraKind, Dataset, Split, SynthConfig, Task, write_synthetic};
 use pih::infer::native::Kernel;
 use pih::infer::{DatasetReplay, Engine, Estimator, InsertGate};
 use pih::model::Backend;
 use pih::model::decode::circular_error_deg;
+use pih::train::RunDir;
 use pih::train::config::LoadedConfig;
-use pih::train::{RunDir, RunOptions};
-
-const CONFIG: &str = r#"
-name = "e2e"
-seed = 5
-[data]
-task = "medical_pipe"
-workers = 2
-[data.synth]
-task = "medical_pipe"
-camera = "lidar"
-n = 80
-seed = 2
-[preprocess]
-input_size = 32
-roi = { x_frac = 0.5, y_frac = 0.5, size_frac = 0.4 }
-[model]
-variant = "late"
-width = 0.125
-input_size = 32
-[train]
-epochs = 2
-batch_size = 8
-lr = 2e-3
-patches_per_scene = 2
-"#;
 
 #[test]
 fn train_two_epochs_evaluate_and_reload() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("e2e.toml");
-    std::fs::write(&config, CONFIG).unwrap();
-    let loaded = LoadedConfig::load(&config, &[]).unwrap();
-    let options = RunOptions {
-        runs_dir: dir.path().join("runs"),
-        backend: Some(Backend::Flex),
-        progress: false,
-        verbose: false,
-        max_train_batches: None,
-    };
-    let summary = pih::train::train(&loaded, &options, false).unwrap();
+    let summary = Tiny {
+        name: "e2e",
+        seed: 5,
+        task: "medical_pipe",
+        camera: Some("lidar"),
+        scenes: 80,
+        synth_seed: 2,
+        variant: "late",
+        epochs: 2,
+        batch_size: 8,
+        lr: 2e-3,
+        patches: 2,
+    }
+    .train(dir.path());
     assert_eq!(summary.history.len(), 2);
     assert!(summary.history.iter().all(|m| m.train_loss.is_finite()));
     // medical_pipe radii lie in [1.5, 6] mm: even a barely trained model must be inside the
@@ -90,6 +72,7 @@ fn train_two_epochs_evaluate_and_reload() {
     // Reload from the run directory alone and evaluate the test split again: same numbers.
     let device = Backend::Flex.device().unwrap();
     let (manifest, model) = run.load_model(&device).unwrap();
+    let loaded = LoadedConfig::load(&dir.path().join("e2e.toml"), &[]).unwrap();
     assert_eq!(manifest.preprocess, loaded.config.preprocess);
     let dataset_dir = std::fs::read_dir(dir.path().join("runs/datasets"))
         .unwrap()

@@ -1,4 +1,4 @@
-//! The 6-DoF impedance model `M ẍ + C ẋ + K x = F`, discretised exactly (SPEC §8, Appendix D Eq 1–7).
+//! The 6-DoF impedance model `M ẍ + C ẋ + K x = F`, discretised exactly (`docs/SPEC.md` §8, Appendix D Eq 1–7).
 //!
 //! `x` is the deviation of the compliant from the desired trajectory, expressed in the desired
 //! frame: `[p_x, p_y, p_z, o_x, o_y, o_z]` (m, m, m, rad, rad, rad; `o` is a small rotation vector).
@@ -231,13 +231,7 @@ impl AxisModel {
                 });
             }
         }
-        if !(period_s.is_finite() && period_s > 0.0) {
-            return Err(ControlError::InvalidParameter {
-                name: "period_s",
-                value: period_s,
-                reason: "must be finite and > 0",
-            });
-        }
+        crate::error::positive("period_s", period_s)?;
         if mass <= 0.0 {
             return Err(ControlError::NonPositiveMass { axis, mass });
         }

@@ -227,16 +227,8 @@ impl ControlConfig {
             ("min_axial_force_n", f.min_axial_force_n),
             ("min_lever_m", f.min_lever_m),
         ] {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(value_error(
-                    path,
-                    "friction",
-                    ControlError::InvalidParameter {
-                        name,
-                        value,
-                        reason: "must be finite and >= 0",
-                    },
-                ));
+            if let Err(e) = crate::error::non_negative(name, value) {
+                return Err(value_error(path, "friction", e));
             }
         }
         Ok(())

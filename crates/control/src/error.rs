@@ -107,3 +107,30 @@ pub enum ControlError {
         reason: String,
     },
 }
+
+/// `Ok(value)` when `value` is finite and > 0, else [`ControlError::InvalidParameter`] naming
+/// `name` (with its unit).
+pub(crate) fn positive(name: &'static str, value: f64) -> Result<f64, ControlError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(value)
+    } else {
+        Err(ControlError::InvalidParameter {
+            name,
+            value,
+            reason: "must be finite and > 0",
+        })
+    }
+}
+
+/// `Ok(value)` when `value` is finite and >= 0, else [`ControlError::InvalidParameter`].
+pub(crate) fn non_negative(name: &'static str, value: f64) -> Result<f64, ControlError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(value)
+    } else {
+        Err(ControlError::InvalidParameter {
+            name,
+            value,
+            reason: "must be finite and >= 0",
+        })
+    }
+}

@@ -1,5 +1,6 @@
 //! First-order low-pass filter for the wrench.
 
+use crate::error::positive;
 use crate::{ControlError, Wrench};
 
 /// Discrete first-order low-pass `y += a (u − y)` with `a = 1 − e^{−2π f_c ΔT}`: the exact
@@ -18,20 +19,8 @@ impl LowPassFilter {
     /// A filter with cutoff `cutoff_hz` (typical 20–50 Hz for an F/T sensor at 500 Hz) sampled
     /// every `period_s`.
     pub fn new(cutoff_hz: f64, period_s: f64) -> Result<Self, ControlError> {
-        if !(cutoff_hz.is_finite() && cutoff_hz > 0.0) {
-            return Err(ControlError::InvalidParameter {
-                name: "cutoff_hz",
-                value: cutoff_hz,
-                reason: "must be finite and > 0",
-            });
-        }
-        if !(period_s.is_finite() && period_s > 0.0) {
-            return Err(ControlError::InvalidParameter {
-                name: "period_s",
-                value: period_s,
-                reason: "must be finite and > 0",
-            });
-        }
+        positive("cutoff_hz", cutoff_hz)?;
+        positive("period_s", period_s)?;
         Ok(Self {
             cutoff_hz,
             gain: 1.0 - (-2.0 * std::f64::consts::PI * cutoff_hz * period_s).exp(),

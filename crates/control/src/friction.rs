@@ -1,6 +1,6 @@
-//! Virtual friction (Appendix D §III-C, Eq 13) and visual friction (§III-F, SPEC §7).
+//! Virtual friction (Appendix D §III-C, Eq 13) and visual friction (§III-F, `docs/SPEC.md` §7).
 //!
-//! # The alpha convention (SPEC §1), stated once
+//! # The alpha convention (`docs/SPEC.md` §1), stated once
 //!
 //! `alpha` is the angle of the vector **from the hole centre to the peg centre**, in the
 //! insertion frame's x-y plane, measured from the frame's +x axis towards +y (counter-clockwise

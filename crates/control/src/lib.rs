@@ -2,19 +2,19 @@
 #![warn(missing_docs)]
 
 mod admittance;
-pub mod cell;
 mod config;
 mod controller;
 mod error;
 mod expm;
 mod filter;
 pub mod friction;
-pub mod rtde;
+mod insertion;
+mod robot;
 mod safety;
-pub mod sim;
 mod state_machine;
 mod trajectory;
-pub mod tuning;
+#[cfg(feature = "ur")]
+pub mod ur;
 mod virtual_sensor;
 mod vision;
 mod wrench;
@@ -25,6 +25,8 @@ pub use controller::{InsertionController, TickInput, TickOutput};
 pub use error::ControlError;
 pub use filter::LowPassFilter;
 pub use friction::FrictionConfig;
+pub use insertion::{BIAS_SAMPLES, InsertionError, InsertionRun, run_insertion};
+pub use robot::{Robot, RobotState};
 pub use safety::{
     CommandKind, GuardMode, LimitsApplied, SafeCommand, SafetyFault, SafetyGuard, SafetyLimits,
 };

@@ -1,5 +1,9 @@
 //! Safety layers, as a wrapper every command passes through.
 //!
+//! (Over 700 lines with a reason: `SafeCommand`'s constructor is private to this module, so
+//! every layer that builds one lives here; some 550 lines are code, the rest are the tests
+//! that fire each layer.)
+//!
 //! A [`SafeCommand`] can only be built inside this module, by [`SafetyGuard`]; the controller's
 //! tick returns nothing else. So whatever a caller does, a pose reaches the robot only after:
 //!
@@ -117,13 +121,7 @@ impl SafetyLimits {
             ("retreat_speed_m_per_s", self.retreat_speed_m_per_s),
         ];
         for (name, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(ControlError::InvalidParameter {
-                    name,
-                    value,
-                    reason: "safety limit must be finite and > 0",
-                });
-            }
+            crate::error::positive(name, value)?;
         }
         if !(0.0..=1.0).contains(&self.min_estimate_confidence) {
             return Err(ControlError::InvalidParameter {
@@ -258,13 +256,7 @@ impl SafetyGuard {
     /// [`SafetyGuard::reseed`].
     pub fn new(limits: SafetyLimits, period_s: f64) -> Result<Self, ControlError> {
         limits.validate()?;
-        if !(period_s.is_finite() && period_s > 0.0) {
-            return Err(ControlError::InvalidParameter {
-                name: "period_s",
-                value: period_s,
-                reason: "must be finite and > 0",
-            });
-        }
+        crate::error::positive("period_s", period_s)?;
         Ok(Self {
             limits,
             period_s,

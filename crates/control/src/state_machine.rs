@@ -1,4 +1,7 @@
-//! The insertion state machine of SPEC §7: approach → search → insert → done / failed.
+//! The insertion state machine of `docs/SPEC.md` §7: approach → search → insert → done / failed.
+//!
+//! (Over 700 lines with a reason: one machine, its transition log and the tests of every
+//! transition, some 520 lines of code.)
 //!
 //! ```text
 //! Approach ──(axial contact force ≥ contact_force_n)──▶ Search
@@ -237,13 +240,7 @@ impl InsertionConfig {
             ("insert_timeout_s", self.insert_timeout_s),
         ];
         for (name, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(ControlError::InvalidParameter {
-                    name,
-                    value,
-                    reason: "must be finite and > 0",
-                });
-            }
+            crate::error::positive(name, value)?;
         }
         if self.gate_count == 0 {
             return Err(ControlError::InvalidParameter {

@@ -41,13 +41,7 @@ impl MinJerk {
         goal: Isometry3<f64>,
         duration_s: f64,
     ) -> Result<Self, ControlError> {
-        if !(duration_s.is_finite() && duration_s >= 0.0) {
-            return Err(ControlError::InvalidParameter {
-                name: "duration_s",
-                value: duration_s,
-                reason: "must be finite and >= 0",
-            });
-        }
+        crate::error::non_negative("duration_s", duration_s)?;
         if !(is_finite_pose(&start) && is_finite_pose(&goal)) {
             return Err(ControlError::NonFinite {
                 what: "trajectory start or goal pose",

@@ -54,13 +54,7 @@ impl VirtualSensor {
                 what: "virtual sensor calibration",
             });
         }
-        if !(calibration.payload_mass_kg.is_finite() && calibration.payload_mass_kg >= 0.0) {
-            return Err(ControlError::InvalidParameter {
-                name: "payload_mass_kg",
-                value: calibration.payload_mass_kg,
-                reason: "must be finite and >= 0",
-            });
-        }
+        crate::error::non_negative("payload_mass_kg", calibration.payload_mass_kg)?;
         Ok(Self {
             tip_from_sensor_rotation: calibration
                 .sensor_from_tip

@@ -1,6 +1,6 @@
 //! Vision estimates, as the controller sees them. Any estimator (or none) can feed the loop.
 
-/// One estimate of the peg's position relative to the hole (SPEC §1), from a camera frame.
+/// One estimate of the peg's position relative to the hole (`docs/SPEC.md` §1), from a camera frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VisionEstimate {
     /// Capture time of the frame the estimate comes from (s, same clock as the control ticks).

@@ -1,4 +1,4 @@
-//! Training-split augmentation (SPEC §3): colour, lighting, translation, rotation, zoom and
+//! Training-split augmentation (`docs/SPEC.md` §3): colour, lighting, translation, rotation, zoom and
 //! depth-noise corruption.
 //!
 //! # Geometry: why every augmentation here leaves the label unchanged

@@ -229,3 +229,9 @@ mod tests {
         assert!(msg.contains("bogus"), "{msg}");
     }
 }
+
+/// Whether `v` is a finite number > 0: the check behind every "must be > 0" of this crate.
+pub(crate) fn is_positive(v: impl Into<f64>) -> bool {
+    let v = v.into();
+    v.is_finite() && v > 0.0
+}

@@ -55,7 +55,7 @@ impl RgbdFrame {
                 ),
             });
         }
-        if !(self.depth_scale_m.is_finite() && self.depth_scale_m > 0.0) {
+        if !crate::error::is_positive(self.depth_scale_m) {
             return Err(DataError::Frame {
                 message: format!("depth_scale_m must be > 0, got {}", self.depth_scale_m),
             });

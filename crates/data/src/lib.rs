@@ -1,5 +1,6 @@
 #![doc = include_str!("../README.md")]
 
+mod atomic;
 mod augment;
 mod check;
 mod dataset;
@@ -12,13 +13,14 @@ mod meta;
 mod preprocess;
 mod synth;
 
+pub use atomic::write_atomic;
 pub use augment::{AugmentParams, AugmentSpec};
 pub use check::check;
 pub use dataset::{Dataset, META_FILE, SAMPLES_FILE, Sample, samples_csv, split_for_id};
 pub use error::DataError;
 pub use format::{
     decode_depth_png, decode_rgb_png, encode_depth_png, encode_rgb_png, read_depth_png,
-    read_rgb_png, write_atomic,
+    read_rgb_png,
 };
 pub use frame::RgbdFrame;
 pub use kinds::{Background, CameraKind, Split, Task};

@@ -58,7 +58,7 @@ pub struct DatasetMeta {
     pub r_min_mm: f32,
     /// Largest radial offset present in the labels, millimetres.
     pub r_max_mm: f32,
-    /// Radial offset below which the peg counts as "in" (SPEC §2), millimetres.
+    /// Radial offset below which the peg counts as "in" (`docs/SPEC.md` §2), millimetres.
     pub in_threshold_mm: f32,
     /// Free text: where the data came from.
     #[serde(default)]
@@ -103,7 +103,7 @@ impl DatasetMeta {
             ("intrinsics.fy", self.intrinsics.fy),
         ];
         for (key, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
+            if !crate::error::is_positive(v) {
                 return bad(key, format!("must be a finite number > 0, got {v}"));
             }
         }

@@ -1,4 +1,4 @@
-//! THE preprocessing path, shared bit for bit by training and inference (SPEC §3).
+//! THE preprocessing path, shared bit for bit by training and inference (`docs/SPEC.md` §3).
 //!
 //! One [`PreprocessSpec`] configures it; [`preprocess`] / [`preprocess_into`] run it. The
 //! training loader calls the same inner function, with an identity augmentation when
@@ -189,14 +189,14 @@ impl PreprocessSpec {
             );
         }
         for (i, (&m, &s)) in self.rgb_mean.iter().zip(&self.rgb_std).enumerate() {
-            if !(m.is_finite() && s.is_finite() && s > 0.0) {
+            if !(m.is_finite() && crate::error::is_positive(s)) {
                 return bad(
                     &format!("rgb_std[{i}]"),
                     format!("mean {m} / std {s}: std must be > 0, both finite"),
                 );
             }
         }
-        if !(self.depth_mean.is_finite() && self.depth_std.is_finite() && self.depth_std > 0.0) {
+        if !(self.depth_mean.is_finite() && crate::error::is_positive(self.depth_std)) {
             return bad("depth_std", format!("must be > 0, got {}", self.depth_std));
         }
         let p = self.patches;

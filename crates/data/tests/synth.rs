@@ -54,7 +54,7 @@ fn label_stats(cfg: SynthConfig, lo: f32, hi: f32) {
 
 #[test]
 fn labels_are_uniform_over_the_configured_ranges() {
-    // SPEC §2 defaults.
+    // `docs/SPEC.md` §2 defaults.
     label_stats(
         SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo),
         0.0,

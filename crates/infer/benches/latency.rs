@@ -24,7 +24,7 @@ use model::{Backend, ModelConfig, Variant};
 fn run_dir(root: &std::path::Path, variant: Variant) -> Result<std::path::PathBuf> {
     let dir = root.join(variant.name());
     let config = ModelConfig::new(variant).with_input_size(240);
-    train::write_untrained(&dir, &config, &PreprocessSpec::default(), Task::MedicalPipe)?;
+    rundir::write_untrained(&dir, &config, &PreprocessSpec::default(), Task::MedicalPipe)?;
     Ok(dir)
 }
 

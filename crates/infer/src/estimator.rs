@@ -9,8 +9,8 @@ use model::decode::{AngleDecoder, Decoded, decode_prediction};
 use model::{Backend, PihModel};
 
 use crate::native::{Kernel, NativeError, NativeModel};
+use rundir::{RunDir, RunManifest};
 use serde::Serialize;
-use train::{RunDir, RunManifest};
 
 /// Errors of the estimator.
 #[derive(Debug, thiserror::Error)]
@@ -18,7 +18,7 @@ use train::{RunDir, RunManifest};
 pub enum InferError {
     /// The run directory could not be loaded.
     #[error(transparent)]
-    Run(#[from] train::TrainError),
+    Run(#[from] rundir::RunError),
     /// The backend or the network failed.
     #[error(transparent)]
     Model(#[from] model::ModelError),
@@ -42,7 +42,7 @@ pub enum InferError {
     NoDepth,
 }
 
-/// One estimate of the peg's position relative to the hole (SPEC §1 conventions).
+/// One estimate of the peg's position relative to the hole (`docs/SPEC.md` §1 conventions).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Estimate {
     /// Angle from the insertion frame's +x axis, counter-clockwise, degrees in `[0, 360)`.

@@ -1,4 +1,4 @@
-//! The insertion decision of SPEC §7: insert only after N consecutive "in" estimates.
+//! The insertion decision of `docs/SPEC.md` §7: insert only after N consecutive "in" estimates.
 
 /// Counts consecutive "in" estimates; opens at `required` of them (2 by default: §6.2.2 shows
 /// it drops wrong insertions below 1 %).

@@ -5,7 +5,7 @@
 //! [`Estimator::from_run`] rebuilds the network and the preprocessing from what `train` saved
 //! (refusing a run whose preprocessing hash does not match its spec) and
 //! [`Estimator::estimate`] maps one RGB-D frame to `(alpha, r)` through the data crate's one
-//! `preprocess` function. [`InsertGate`] opens after N consecutive "in" estimates (SPEC §7).
+//! `preprocess` function. [`InsertGate`] opens after N consecutive "in" estimates (`docs/SPEC.md` §7).
 
 mod estimator;
 mod gate;
@@ -15,7 +15,6 @@ pub mod publish;
 pub mod realsense;
 pub mod source;
 pub mod stream;
-pub mod trials;
 
 pub use estimator::{Engine, Estimate, Estimator, InferError};
 pub use gate::InsertGate;

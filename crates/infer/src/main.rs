@@ -69,10 +69,18 @@ struct Cli {
 }
 
 fn main() -> Result<()> {
+    // The library reports progress through `log`; RUST_LOG=warn quietens it.
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info"))
+        .format(|f, record| {
+            use std::io::Write;
+            writeln!(f, "{}", record.args())
+        })
+        .target(env_logger::Target::Stderr)
+        .init();
     let cli = Cli::parse();
     let run = match cli.run {
         Some(run) => run,
-        None => train::latest_run(&PathBuf::from("runs"))?,
+        None => rundir::latest_run(&PathBuf::from("runs"))?,
     };
     let engine = match cli.engine {
         EngineArg::Auto if Kernel::AmxBf16.is_available() => Engine::Native(Kernel::AmxBf16),

@@ -8,7 +8,7 @@
 //! `realsense-viewer`, then `cargo run --release -p infer --features realsense -- --realsense`.
 //!
 //! The frames must be registered pixel for pixel, as the data crate's [`RgbdFrame`] is: the
-//! D405 (the stereo camera of SPEC §2) delivers colour from its left imager, registered with
+//! D405 (the stereo camera of `docs/SPEC.md` §2) delivers colour from its left imager, registered with
 //! depth by construction, so both streams are opened at the same resolution. A camera whose
 //! streams come back at different sizes is refused with a typed error.
 //!

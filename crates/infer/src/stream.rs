@@ -98,7 +98,7 @@ pub fn run(
         frames += 1;
         if progress && frames % 10 == 0 {
             let fps = frames as f64 / started.elapsed().as_secs_f64().max(1e-9);
-            eprintln!(
+            log::info!(
                 "infer: {frames} frames, {fps:.1} frames/s, running MAE {:.2} deg / {:.3} mm",
                 angle_err / scored.max(1) as f64,
                 radius_err / scored.max(1) as f64

@@ -25,7 +25,7 @@ fn tiny_run(dir: &std::path::Path) -> std::path::PathBuf {
         },
         ..PreprocessSpec::default()
     };
-    train::write_untrained(&run, &model, &preprocess, Task::MedicalPipe).unwrap();
+    rundir::write_untrained(&run, &model, &preprocess, Task::MedicalPipe).unwrap();
     run
 }
 

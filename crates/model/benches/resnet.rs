@@ -89,7 +89,7 @@ fn train_step(c: &mut Criterion) {
     group.warm_up_time(Duration::from_secs(1));
     group.measurement_time(Duration::from_secs(20));
     for backend in backends() {
-        let Ok(device) = backend.training_device() else {
+        let Ok(device) = backend.device().map(|d| d.autodiff()) else {
             continue;
         };
         for (batch, size) in [(16usize, 240usize), (64, 64)] {

@@ -77,7 +77,8 @@ impl Backend {
         }
     }
 
-    /// The device of this backend with autodiff, for training.
+    /// The device of this backend with autodiff, for training (feature `autodiff`).
+    #[cfg(feature = "autodiff")]
     pub fn training_device(self) -> Result<Device, ModelError> {
         Ok(self.device()?.autodiff())
     }

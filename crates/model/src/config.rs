@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
 
-/// Which inputs a network sees and where RGB and depth are fused (SPEC §4).
+/// Which inputs a network sees and where RGB and depth are fused (`docs/SPEC.md` §4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Variant {
@@ -52,7 +52,7 @@ impl std::fmt::Display for Variant {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Objective {
-    /// Bins over the angle and the radius, trained with cross-entropy (SPEC §5).
+    /// Bins over the angle and the radius, trained with cross-entropy (`docs/SPEC.md` §5).
     #[default]
     Classification,
     /// The regression baseline of Table 6.5: `(cos α, sin α)` and `r / r_max`, trained with MSE.

@@ -1,4 +1,4 @@
-//! From bin probabilities to continuous values (SPEC §5).
+//! From bin probabilities to continuous values (`docs/SPEC.md` §5).
 //!
 //! Bins split a domain `D` (360° for the angle, `r_max` for the radius) into `n` equal bins;
 //! bin `i` (0-based) covers `[i·D/n, (i+1)·D/n)` and has centre `c_i = (i + ½)·D/n`.

@@ -6,6 +6,9 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ModelError {
+    /// Writing a file failed (named in the error).
+    #[error(transparent)]
+    Write(#[from] data::DataError),
     /// A config value is out of range.
     #[error("invalid model config: `{key}` {reason}")]
     InvalidConfig {

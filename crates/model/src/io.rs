@@ -1,7 +1,6 @@
 //! Saving and loading weights: Burn's own record format, and torchvision state dicts.
 
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
@@ -10,40 +9,6 @@ use burn::store::ModuleRecord;
 use burn::store::{ApplyResult, ModuleSnapshot, PytorchStore, SafetensorsStore};
 
 use crate::{ModelConfig, ModelError, PihModel, Variant};
-
-/// Writes `bytes` to `path` atomically: a temporary file in the same folder, fsync, rename,
-/// fsync of the folder. A crash leaves either the old file or the new one, never a torn file.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ModelError> {
-    let io = |source| ModelError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let dir = match path.parent() {
-        Some(dir) if !dir.as_os_str().is_empty() => dir.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "file".to_owned());
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut file = fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        drop(file);
-        fs::rename(&tmp, path)?;
-        if let Ok(dir) = fs::File::open(&dir) {
-            // Directory fsync is best effort: not every filesystem supports it.
-            let _ = dir.sync_all();
-        }
-        Ok(())
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result.map_err(io)
-}
 
 impl PihModel {
     /// The weights in Burn's record format (burnpack), as bytes.
@@ -65,7 +30,7 @@ impl PihModel {
             },
             other => other,
         })?;
-        write_atomic(path, &bytes)
+        Ok(data::write_atomic(path, &bytes)?)
     }
 
     /// Builds a model from `config` and loads its weights from `path`.

@@ -16,6 +16,6 @@ pub use backend::Backend;
 pub use config::{HeadLayout, ModelConfig, Objective, Variant};
 pub use error::ModelError;
 pub use heads::{HeadOutputs, Heads};
-pub use io::{accepts_torchvision, write_atomic};
+pub use io::accepts_torchvision;
 pub use network::{LateFusion, Network, ParallelFusion, SingleStream};
 pub use pih::{INPUT_PLANES, PihModel, Prediction};

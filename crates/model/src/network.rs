@@ -1,4 +1,4 @@
-//! The five networks of SPEC §4 as one enum module.
+//! The five networks of `docs/SPEC.md` §4 as one enum module.
 
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;

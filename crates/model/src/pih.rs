@@ -27,7 +27,7 @@ pub enum Prediction {
     },
 }
 
-/// The relative-position estimator network of SPEC §4 with its heads.
+/// The relative-position estimator network of `docs/SPEC.md` §4 with its heads.
 ///
 /// ```
 /// use burn::prelude::*;

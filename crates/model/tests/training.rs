@@ -54,7 +54,7 @@ fn loss_of(prediction: Prediction, device: &Device) -> Tensor<1> {
 
 /// Trains `steps` Adam steps on one fixed batch; returns the losses.
 fn train(backend: Backend, variant: Variant, objective: Objective, steps: usize) -> Vec<f32> {
-    let device = backend.training_device().unwrap();
+    let device = backend.device().map(|d| d.autodiff()).unwrap();
     device.seed(7);
     let config = ModelConfig::new(variant)
         .with_width(0.125)

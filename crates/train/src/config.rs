@@ -5,8 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use data::{AugmentSpec, Background, CameraKind, PreprocessSpec, SynthConfig, Task};
-use model::decode::AngleDecoder;
 use model::{Backend, ModelConfig};
+pub use rundir::EvalConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::TrainError;
@@ -195,38 +195,6 @@ pub struct LoopConfig {
 
 fn default_patches() -> usize {
     3
-}
-
-/// The `[eval]` table.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EvalConfig {
-    /// The angle decoder reported as the headline (both are always in the report).
-    #[serde(default)]
-    pub angle_decoder: AngleDecoder,
-    /// Probability threshold of Eq 5.1 (and of the circular decoder).
-    #[serde(default = "default_threshold")]
-    pub threshold: f32,
-    /// Consecutive "in" estimates before insertion (SPEC §7: 2).
-    #[serde(default = "default_gate")]
-    pub gate: usize,
-}
-
-fn default_threshold() -> f32 {
-    0.05
-}
-fn default_gate() -> usize {
-    2
-}
-
-impl Default for EvalConfig {
-    fn default() -> Self {
-        Self {
-            angle_decoder: AngleDecoder::default(),
-            threshold: default_threshold(),
-            gate: default_gate(),
-        }
-    }
 }
 
 /// A config as read from disk, with the file it came from.

@@ -35,6 +35,9 @@ pub enum TrainError {
     /// A model-crate error (network, backend, weights).
     #[error(transparent)]
     Model(#[from] model::ModelError),
+    /// Reading or writing the run directory failed.
+    #[error(transparent)]
+    RunDir(#[from] rundir::RunError),
     /// A run directory is missing something or is inconsistent.
     #[error("run {}: {reason}", dir.display())]
     Run {

@@ -116,7 +116,7 @@ impl InOut {
     }
 }
 
-/// Metrics of one evaluation (SPEC §6).
+/// Metrics of one evaluation (`docs/SPEC.md` §6).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     /// Number of samples.
@@ -159,7 +159,7 @@ pub fn metrics(records: &[Record], in_threshold_mm: f32) -> Metrics {
     }
 }
 
-/// The effect of requiring `frames` consecutive "in" estimates (SPEC §7) on views of the same
+/// The effect of requiring `frames` consecutive "in" estimates (`docs/SPEC.md` §7) on views of the same
 /// scene: the patches of a multi-patch pass stand in for consecutive camera frames.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GateEffect {

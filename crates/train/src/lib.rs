@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 
 pub mod config;
+pub mod datasets;
 mod error;
 pub mod eval;
 pub mod labels;
@@ -8,10 +9,9 @@ pub mod matrix;
 pub mod plateau;
 pub mod plots;
 pub mod report;
-pub mod run;
 pub mod trainer;
 
 pub use config::{LoadedConfig, TrainConfig};
 pub use error::TrainError;
-pub use run::{RunDir, RunManifest, latest_run, write_untrained};
+pub use rundir::{RunDir, RunManifest, latest_run, write_untrained};
 pub use trainer::{RunOptions, RunSummary, train};

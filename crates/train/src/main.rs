@@ -101,6 +101,14 @@ fn options(common: &Common) -> RunOptions {
 }
 
 fn main() -> Result<()> {
+    // The library reports progress through `log`; RUST_LOG=warn quietens it.
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info"))
+        .format(|f, record| {
+            use std::io::Write;
+            writeln!(f, "{}", record.args())
+        })
+        .target(env_logger::Target::Stdout)
+        .init();
     let cli = Cli::parse();
     match cli.command {
         None => train_cmd(cli.train),

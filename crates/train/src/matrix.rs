@@ -5,9 +5,9 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::config::LoadedConfig;
-use crate::run::RunDir;
 use crate::trainer::{RunOptions, train};
 use crate::{RunManifest, TrainError};
+use rundir::RunDir;
 
 /// The state of one config's run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -47,9 +47,9 @@ pub fn run_matrix(
     for (i, l) in loaded.iter().enumerate() {
         let name = &l.config.name;
         match run_state(&options.runs_dir, name) {
-            RunState::Done => println!("[{}/{}] {name}: done, skipped", i + 1, loaded.len()),
+            RunState::Done => log::info!("[{}/{}] {name}: done, skipped", i + 1, loaded.len()),
             state => {
-                println!("[{}/{}] {name}: {state:?}", i + 1, loaded.len());
+                log::info!("[{}/{}] {name}: {state:?}", i + 1, loaded.len());
                 train(l, options, state == RunState::Partial)?;
             }
         }
@@ -59,7 +59,7 @@ pub fn run_matrix(
         .map(|l| options.runs_dir.join(&l.config.name))
         .collect();
     let table = table(&runs)?;
-    model::write_atomic(out, table.as_bytes())?;
+    data::write_atomic(out, table.as_bytes())?;
     Ok(table)
 }
 

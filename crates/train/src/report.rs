@@ -11,8 +11,8 @@ use serde::Serialize;
 use crate::TrainError;
 use crate::eval::{self, GateEffect, Metrics, Record};
 use crate::plots;
-use crate::run::{RunDir, RunManifest};
 use crate::trainer::EpochMetrics;
+use rundir::{RunDir, RunManifest};
 
 /// Everything the report states, also written as `eval.json`.
 #[derive(Debug, Clone, Serialize)]

@@ -1,13 +1,12 @@
 //! The training loop: Adam, the plateau schedule, checkpoints every epoch, resume.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::path::PathBuf;
 use std::time::Instant;
 
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
-use data::{Batch, Dataset, Loader, LoaderConfig, Split};
+use data::{Batch, Loader, LoaderConfig, Split};
 use indicatif::{ProgressBar, ProgressStyle};
 use model::decode::decode_prediction;
 use model::loss::{cross_entropy, mse};
@@ -15,12 +14,13 @@ use model::{Backend, ModelConfig, Objective, PihModel, Prediction};
 use serde::{Deserialize, Serialize};
 
 use crate::TrainError;
-use crate::config::{LoadedConfig, SynthSection, TrainConfig};
+use crate::config::{LoadedConfig, TrainConfig};
+use crate::datasets::datasets;
 use crate::eval::{self, Metrics, Record};
 use crate::labels::{LabelConfig, angle_target, radius_target};
 use crate::plateau::Plateau;
 use crate::report;
-use crate::run::{MODEL_FILE, RUN_FORMAT, RunDir, RunManifest};
+use rundir::{MODEL_FILE, RUN_FORMAT, RunDir, RunManifest};
 
 /// The batch's images as a `[batch, 4, S, S]` tensor on `device`.
 pub fn batch_tensor(batch: &Batch, device: &Device) -> Tensor<4> {
@@ -146,7 +146,7 @@ struct CheckpointState {
 
 const STATE_FILE: &str = "state.json";
 
-fn sha256_hex(bytes: &[u8]) -> String {
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::{Digest, Sha256};
     Sha256::digest(bytes)
         .iter()
@@ -195,54 +195,7 @@ pub struct RunSummary {
     pub seconds: f64,
 }
 
-/// Synthesises (or reuses from the cache) the dataset of `section`.
-pub fn synthetic_dataset(
-    section: &SynthSection,
-    runs_dir: &Path,
-    progress: bool,
-) -> Result<PathBuf, TrainError> {
-    let cfg = section.to_synth_config();
-    let key = serde_json::to_vec(&cfg).unwrap_or_default();
-    let hash = sha256_hex(&key);
-    let name = format!(
-        "{:?}-{:?}-{:?}-n{}-{}",
-        cfg.task,
-        cfg.camera,
-        cfg.background,
-        cfg.n,
-        &hash[..12]
-    )
-    .to_lowercase();
-    let cache = runs_dir.join("datasets");
-    let dir = cache.join(&name);
-    if let Ok(ds) = Dataset::open(&dir)
-        && ds.len() == cfg.n
-    {
-        return Ok(dir);
-    }
-    std::fs::create_dir_all(&cache).map_err(|e| TrainError::io(&cache, e))?;
-    let partial = cache.join(format!(".{name}.partial-{}", std::process::id()));
-    let bar = progress_bar(progress, cfg.n as u64, "synth");
-    let started = Instant::now();
-    data::write_synthetic(&cfg, &partial, &|done, _| bar.set_position(done as u64))?;
-    bar.finish_and_clear();
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
-    }
-    std::fs::rename(&partial, &dir).map_err(|e| TrainError::io(&dir, e))?;
-    println!(
-        "synthesised {} scenes ({:?}, {:?}, {:?}) into {} in {:.1} s",
-        cfg.n,
-        cfg.task,
-        cfg.camera,
-        cfg.background,
-        dir.display(),
-        started.elapsed().as_secs_f64()
-    );
-    Ok(dir)
-}
-
-fn progress_bar(enabled: bool, len: u64, prefix: &str) -> ProgressBar {
+pub(crate) fn progress_bar(enabled: bool, len: u64, prefix: &str) -> ProgressBar {
     if !enabled {
         return ProgressBar::hidden();
     }
@@ -254,81 +207,6 @@ fn progress_bar(enabled: bool, len: u64, prefix: &str) -> ProgressBar {
     }
     bar.set_prefix(prefix.to_owned());
     bar
-}
-
-/// The datasets of a config: (train/val source, test source).
-pub fn datasets(
-    loaded: &LoadedConfig,
-    runs_dir: &Path,
-    progress: bool,
-) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>), TrainError> {
-    let c = &loaded.config;
-    let main_dir = match (&c.data.path, &c.data.synth) {
-        (Some(p), _) => loaded.resolve(p),
-        (None, Some(s)) => synthetic_dataset(s, runs_dir, progress)?,
-        (None, None) => {
-            return Err(TrainError::InvalidConfig {
-                path: loaded.path.clone(),
-                key: "data".into(),
-                reason: "needs `path` or a `[data.synth]` table".into(),
-            });
-        }
-    };
-    let main = Arc::new(Dataset::open(&main_dir)?);
-    check_dataset(loaded, &main_dir, &main)?;
-    let test = match (&c.data.test_path, &c.data.test_synth) {
-        (Some(p), _) => Some(loaded.resolve(p)),
-        (None, Some(s)) => Some(synthetic_dataset(s, runs_dir, progress)?),
-        (None, None) => None,
-    };
-    let test = match test {
-        Some(dir) => {
-            let ds = Dataset::open(&dir)?;
-            check_dataset(loaded, &dir, &ds)?;
-            if ds.meta().task != main.meta().task {
-                return Err(TrainError::Mismatch {
-                    dataset: dir,
-                    config: loaded.path.clone(),
-                    reason: format!(
-                        "test task {:?} differs from training task {:?}",
-                        ds.meta().task,
-                        main.meta().task
-                    ),
-                });
-            }
-            Some(Arc::new(ds))
-        }
-        None => None,
-    };
-    Ok((main, test))
-}
-
-/// Checks that a dataset fits the config (task, radius domain).
-pub fn check_dataset(loaded: &LoadedConfig, dir: &Path, ds: &Dataset) -> Result<(), TrainError> {
-    let meta = ds.meta();
-    let mismatch = |reason: String| TrainError::Mismatch {
-        dataset: dir.to_path_buf(),
-        config: loaded.path.clone(),
-        reason,
-    };
-    if let Some(task) = loaded.config.data.task
-        && task != meta.task
-    {
-        return Err(mismatch(format!(
-            "config data.task is {task:?}, dataset task is {:?}",
-            meta.task
-        )));
-    }
-    if meta.r_max_mm.is_nan() || meta.r_max_mm <= 0.0 {
-        return Err(mismatch(format!(
-            "dataset r_max_mm is {}, must be positive",
-            meta.r_max_mm
-        )));
-    }
-    if ds.is_empty() {
-        return Err(mismatch("dataset has no samples".into()));
-    }
-    Ok(())
 }
 
 /// Trains `loaded` into `<runs_dir>/<name>`, or continues the run in `resume`.
@@ -457,7 +335,7 @@ pub fn train(
         history = state.history;
         start_epoch = state.epoch;
         if options.verbose {
-            println!(
+            log::info!(
                 "resuming {} after epoch {start_epoch}/{}",
                 run.root().display(),
                 c.train.epochs
@@ -467,7 +345,7 @@ pub fn train(
         run.write("config.toml", resolved.as_bytes())?;
     }
     if options.verbose && !resume {
-        println!(
+        log::info!(
             "training {} ({}, {} scenes: {} train x {} patches, {} val, {} test) on {backend} \
              for {} epochs -> {}",
             c.name,
@@ -567,7 +445,7 @@ pub fn train(
             data_wait_s: data_wait,
         };
         if options.verbose {
-            println!(
+            log::info!(
                 "epoch {:>3}/{} train_loss {:.4} val_loss {:.4} val_angle_mae {:.2} deg \
                  val_radius_mae {:.3} mm lr {:.1e} {:.1} samples/s ({:.0} s, data wait {:.1} s)",
                 m.epoch,
@@ -627,7 +505,7 @@ pub fn train(
     )?;
     let seconds = started.elapsed().as_secs_f64();
     if options.verbose {
-        println!(
+        log::info!(
             "test ({} samples): angle MAE {:.2} deg (Eq 5.1: {:.2} deg), radius MAE {:.3} mm, \
              in/out accuracy {:.1} %  [{:.0} s] -> {}",
             report.n,
@@ -657,7 +535,7 @@ fn write_metrics(run: &RunDir, history: &[EpochMetrics]) -> Result<(), TrainErro
         text.push_str(&line);
         text.push('\n');
     }
-    run.write("metrics.jsonl", text.as_bytes())
+    Ok(run.write("metrics.jsonl", text.as_bytes())?)
 }
 
 /// Writes the epoch's weights and optimiser state, then the state file that points at them.
@@ -678,7 +556,7 @@ fn checkpoint(
         dir: run.root().to_path_buf(),
         reason: format!("cannot serialise the optimiser: {e}"),
     })?;
-    model::write_atomic(&stem.with_extension("optim.bin"), &optim_bytes)?;
+    data::write_atomic(&stem.with_extension("optim.bin"), &optim_bytes)?;
     let state = CheckpointState {
         epoch,
         plateau: plateau.clone(),
@@ -689,7 +567,7 @@ fn checkpoint(
         dir: run.root().to_path_buf(),
         reason: format!("cannot serialise the checkpoint state: {e}"),
     })?;
-    model::write_atomic(&dir.join(STATE_FILE), &json)?;
+    data::write_atomic(&dir.join(STATE_FILE), &json)?;
     // The state now points at this epoch: drop older ones.
     if let Ok(entries) = std::fs::read_dir(&dir) {
         let keep = format!("epoch-{epoch:04}.");

@@ -30,7 +30,7 @@ pub struct SynthConfig {
     pub peg_diameter_mm: f32,
     /// Hole / connector opening diameter, mm.
     pub hole_diameter_mm: f32,
-    /// Smallest r of the labels, mm; `None` = the task's (SPEC §2).
+    /// Smallest r of the labels, mm; `None` = the task's (`docs/SPEC.md` §2).
     pub r_min_mm: Option<f32>,
     /// Largest r of the labels, mm; `None` = the task's: classic (D_hole + D_peg)/2,
     /// electric_wire 3 mm, medical_pipe 6 mm.
@@ -54,7 +54,7 @@ pub struct SynthConfig {
 
 impl SynthConfig {
     /// The defaults of `task` seen by `camera`: 2500 scenes, 320x240, flat background,
-    /// seed 0, SPEC §2 sizes and label ranges.
+    /// seed 0, `docs/SPEC.md` §2 sizes and label ranges.
     pub fn for_task(task: Task, camera: CameraKind) -> SynthConfig {
         let d = defaults(task);
         SynthConfig {

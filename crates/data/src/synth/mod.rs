@@ -27,7 +27,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use task::PartGeometry;
 
-/// The true relative position of a scene (SPEC §1).
+/// The true relative position of a scene (`docs/SPEC.md` §1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Label {
     /// Angle of the vector hole centre → peg tip centre, from the insertion frame's +x axis,

@@ -1,4 +1,4 @@
-//! Per-task geometry of the synthetic cell (SPEC §2).
+//! Per-task geometry of the synthetic cell (`docs/SPEC.md` §2).
 
 use crate::kinds::Task;
 
@@ -8,7 +8,7 @@ pub(crate) struct TaskDefaults {
     pub peg_diameter_mm: f32,
     pub hole_diameter_mm: f32,
     pub r_min_mm: f32,
-    /// `None` = derived: (D_hole + D_peg) / 2 (classic peg-in-hole, SPEC §2).
+    /// `None` = derived: (D_hole + D_peg) / 2 (classic peg-in-hole, `docs/SPEC.md` §2).
     pub r_max_mm: Option<f32>,
     /// `None` = derived: R_hole − R_peg (Eq 5.3).
     pub in_threshold_mm: Option<f32>,

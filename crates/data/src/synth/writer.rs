@@ -1,9 +1,10 @@
 //! [`write_synthetic`]: render a whole dataset in parallel and write it atomically.
 
 use super::{SynthConfig, SyntheticCell};
+use crate::atomic::write_atomic;
 use crate::dataset::{Dataset, META_FILE, SAMPLES_FILE, Sample, samples_csv, split_for_id};
 use crate::error::DataError;
-use crate::format::{encode_depth_png, encode_rgb_png, write_atomic};
+use crate::format::{encode_depth_png, encode_rgb_png};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 

@@ -1,0 +1,130 @@
+//! One insertion on any [`Robot`], real or simulated: bias zeroing, the controller ticked on
+//! every sample, vision estimates from any [`EstimateSource`], and loop-timing figures.
+
+use std::time::Instant;
+
+use nalgebra::Isometry3;
+
+use crate::config::ControlConfig;
+use crate::controller::{InsertionController, TickInput};
+use crate::robot::Robot;
+use crate::state_machine::{Phase, TransitionReason};
+use crate::vision::EstimateSource;
+use crate::{CommandKind, ControlError, LateralSource, Wrench};
+
+/// Readings averaged to zero the sensor bias before each insertion (0.2 s at 500 Hz).
+pub const BIAS_SAMPLES: u32 = 100;
+
+/// Errors of an insertion run: the robot's own, or the controller's (exhaustive, so a robot
+/// that cannot fail, `E = Infallible`, leaves only the controller's).
+#[derive(Debug, thiserror::Error)]
+pub enum InsertionError<E: std::error::Error + 'static> {
+    /// The robot link failed or the robot stopped.
+    #[error("robot: {0}")]
+    Robot(#[source] E),
+    /// The controller refused its inputs.
+    #[error(transparent)]
+    Control(#[from] ControlError),
+}
+
+/// How an insertion run went, as the controller saw it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InsertionRun {
+    /// Final phase (`Done`, `Failed`, or the phase at the time limit).
+    pub phase: Phase,
+    /// Reason of the last transition.
+    pub last_reason: Option<TransitionReason>,
+    /// Controller time from start to the end (s, robot clock).
+    pub time_s: f64,
+    /// Control cycles run.
+    pub ticks: u64,
+    /// Cycles whose lateral input was the visual friction.
+    pub visual_ticks: u64,
+    /// Wall-clock period between consecutive samples (s), one per cycle.
+    pub periods_s: Vec<f64>,
+}
+
+/// Runs one insertion: zeroes the sensor bias over [`BIAS_SAMPLES`] samples holding still,
+/// starts the controller toward `world_from_hole`, and ticks it on every sample until it
+/// finishes or `timeout_s` of robot time pass. The robot holds at the end. On any error
+/// (a stop reported by the robot, a robot that stops answering, a controller fault) the
+/// robot is told to stop before the error is returned.
+pub fn run_insertion<R: Robot + ?Sized>(
+    robot: &mut R,
+    config: &ControlConfig,
+    vision: &mut dyn EstimateSource,
+    world_from_hole: &Isometry3<f64>,
+    timeout_s: f64,
+) -> Result<InsertionRun, InsertionError<R::Error>> {
+    let result = insert(robot, config, vision, world_from_hole, timeout_s);
+    if result.is_err() {
+        // Best effort: the link may be what failed.
+        let _ = robot.stop();
+    }
+    result
+}
+
+fn insert<R: Robot + ?Sized>(
+    robot: &mut R,
+    config: &ControlConfig,
+    vision: &mut dyn EstimateSource,
+    world_from_hole: &Isometry3<f64>,
+    timeout_s: f64,
+) -> Result<InsertionRun, InsertionError<R::Error>> {
+    let mut controller = InsertionController::new(config)?;
+    let mut sum = [0.0f64; 6];
+    let mut sample = robot.read().map_err(InsertionError::Robot)?;
+    for _ in 0..BIAS_SAMPLES {
+        robot.hold().map_err(InsertionError::Robot)?;
+        sample = robot.read().map_err(InsertionError::Robot)?;
+        for (s, v) in sum.iter_mut().zip(sample.wrench_sensor.to_array()) {
+            *s += v;
+        }
+    }
+    let bias = Wrench::from_array(sum.map(|s| s / f64::from(BIAS_SAMPLES)));
+    controller.zero_sensor_bias(&bias, &sample.world_from_tip)?;
+    let t0 = sample.time_s;
+    controller.start(0.0, &sample.world_from_tip, world_from_hole)?;
+    let mut run = InsertionRun {
+        phase: controller.phase(),
+        last_reason: None,
+        time_s: 0.0,
+        ticks: 0,
+        visual_ticks: 0,
+        periods_s: Vec::new(),
+    };
+    robot.hold().map_err(InsertionError::Robot)?;
+    let mut last = Instant::now();
+    loop {
+        let sample = robot.read().map_err(InsertionError::Robot)?;
+        let now = Instant::now();
+        run.periods_s.push((now - last).as_secs_f64());
+        last = now;
+        let t = sample.time_s - t0;
+        let out = controller.tick(&TickInput {
+            stamp_s: t,
+            wrench_sensor: sample.wrench_sensor,
+            world_from_tip: sample.world_from_tip,
+            estimate: vision.latest(t),
+        });
+        run.ticks += 1;
+        if matches!(out.lateral_source, LateralSource::VisualFriction { .. }) {
+            run.visual_ticks += 1;
+        }
+        match out.command.kind() {
+            CommandKind::Stop => robot.stop(),
+            CommandKind::Move | CommandKind::Hold | CommandKind::Retreat => {
+                robot.servo(&out.command)
+            }
+        }
+        .map_err(InsertionError::Robot)?;
+        run.phase = out.phase;
+        run.time_s = t;
+        if out.phase.is_terminal() || t >= timeout_s {
+            break;
+        }
+    }
+    robot.hold().map_err(InsertionError::Robot)?;
+    run.last_reason = controller.transitions().last().map(|e| e.reason);
+    Ok(run)
+}

@@ -1,0 +1,69 @@
+//! `cargo run --release -p sim --bin sim-cell`: a simulated UR5e cell on loopback that
+//! speaks the robot's protocols (RTDE 30004, dashboard 29999, script ports 30002/30003) plus
+//! a wrist RGB-D camera port (30010), for the driver, `infer`'s trials, or any RTDE client
+//! (e.g. SDU's ur-rtde).
+
+use anyhow::Result;
+use clap::Parser;
+use sim::{CellOptions, CellServer, TrialCase};
+use ur::rtde::StreamMode;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "sim-cell",
+    version,
+    about = "A simulated UR5e peg-in-hole cell"
+)]
+struct Cli {
+    /// Address to bind.
+    #[arg(long, default_value = "127.0.0.1")]
+    host: String,
+    /// Thesis case: 8/10, 16/20, 4.5/6 or medical_tube.
+    #[arg(long, default_value = "8/10")]
+    case: String,
+    /// Step once per driver command (faster than real time) instead of every 2 ms.
+    #[arg(long)]
+    lockstep: bool,
+    /// RTDE port.
+    #[arg(long, default_value_t = 30004)]
+    rtde_port: u16,
+    /// Dashboard port.
+    #[arg(long, default_value_t = 29999)]
+    dashboard_port: u16,
+    /// Secondary script port.
+    #[arg(long, default_value_t = 30002)]
+    script_port: u16,
+    /// Real-time script port.
+    #[arg(long, default_value_t = 30003)]
+    realtime_port: u16,
+    /// Wrist camera port.
+    #[arg(long, default_value_t = 30010)]
+    camera_port: u16,
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    let case = TrialCase::parse(&cli.case).map_err(anyhow::Error::msg)?;
+    let options = CellOptions {
+        rtde_port: cli.rtde_port,
+        dashboard_port: cli.dashboard_port,
+        script_port: cli.script_port,
+        realtime_port: cli.realtime_port,
+        camera_port: cli.camera_port,
+        mode: if cli.lockstep {
+            StreamMode::LockStep
+        } else {
+            StreamMode::FreeRunning
+        },
+        ..CellOptions::standard(&cli.host, case)
+    };
+    let cell = CellServer::start(options)?;
+    let a = cell.addresses();
+    eprintln!(
+        "sim-cell: RTDE {}, dashboard {}, script {} / {}, camera {}; Ctrl-C to stop",
+        a.rtde, a.dashboard, a.script, a.realtime, a.camera
+    );
+    loop {
+        std::thread::park();
+    }
+}

@@ -1,0 +1,144 @@
+//! `cargo run --release -p sim --bin trials`: closed-loop insertion trials of a thesis case
+//! in the simulated cell, over RTDE, with vision (synthetic wrist camera → estimator) and
+//! without (virtual friction only); prints the Table 6.6-style rows.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use infer::{Engine, Estimator};
+use sim::TrialCase;
+use sim::trials::{TrialResult, TrialSettings, TrialSummary, run_trials};
+use ur::rtde::StreamMode;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum VisionArg {
+    /// Vision on and off, one set each.
+    Both,
+    /// Vision only.
+    On,
+    /// Virtual friction only.
+    Off,
+}
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "trials",
+    version,
+    about = "Closed-loop insertion trials in the simulated cell"
+)]
+struct Cli {
+    /// Thesis case: 8/10, 16/20, 4.5/6 or medical_tube.
+    #[arg(long, default_value = "8/10")]
+    case: String,
+    /// Trials per set.
+    #[arg(long, default_value_t = 100)]
+    trials: usize,
+    /// Which sets to run.
+    #[arg(long, value_enum, default_value_t = VisionArg::Both)]
+    vision: VisionArg,
+    /// The trained run for the camera (default: runs/trial_<camera task>).
+    #[arg(long)]
+    run: Option<PathBuf>,
+    /// First trial seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Also run the no-vision set on the with-vision (wider) radial error range.
+    #[arg(long)]
+    wide_off: bool,
+    /// Run in real time (free-running cell at 500 Hz) and report the loop's timing, instead
+    /// of lock-step.
+    #[arg(long)]
+    real_time: bool,
+    /// Write every trial and the summaries as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+fn row(s: &TrialSummary) -> String {
+    format!(
+        "| {} | {} | {:.1}–{:.1} mm | {} | {}/{} = {:.0} % [{:.0}, {:.0}] | {:.2} s | {:.1} N (max {:.1}) |",
+        s.case,
+        if s.vision { "on" } else { "off" },
+        s.radial_error_mm.0,
+        s.radial_error_mm.1,
+        s.n,
+        s.successes,
+        s.n,
+        100.0 * s.successes as f64 / s.n.max(1) as f64,
+        100.0 * s.wilson_95.0,
+        100.0 * s.wilson_95.1,
+        s.mean_time_s,
+        s.mean_peak_force_n,
+        s.max_peak_force_n
+    )
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    let case = TrialCase::parse(&cli.case).map_err(anyhow::Error::msg)?;
+    let mut settings = TrialSettings {
+        n: cli.trials,
+        first_seed: cli.seed,
+        wide_range: false,
+        mode: if cli.real_time {
+            StreamMode::FreeRunning
+        } else {
+            StreamMode::LockStep
+        },
+    };
+    let progress = |vision: bool| {
+        let name = case.task(vision).name;
+        move |t: &TrialResult| {
+            eprintln!(
+                "trials: {name} {} seed {}: {} in {:.2} s, peak {:.1} N, error {:.2} mm",
+                if vision { "vision" } else { "no vision" },
+                t.seed,
+                if t.success { "inserted" } else { "FAILED" },
+                t.time_s,
+                t.peak_force_n,
+                t.radial_error_mm
+            )
+        }
+    };
+    let mut summaries = Vec::new();
+    if matches!(cli.vision, VisionArg::Both | VisionArg::Off) {
+        summaries.push(run_trials(&case, &settings, None, &mut progress(false))?);
+        if cli.wide_off {
+            settings.wide_range = true;
+            summaries.push(run_trials(&case, &settings, None, &mut progress(true))?);
+            settings.wide_range = false;
+        }
+    }
+    if matches!(cli.vision, VisionArg::Both | VisionArg::On) {
+        let run = cli
+            .run
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("runs/trial_{}", case.camera_task)));
+        let mut estimator = Estimator::from_run_with(&run, Engine::auto())
+            .with_context(|| format!("loading the camera's model from {}", run.display()))?;
+        summaries.push(run_trials(
+            &case,
+            &settings,
+            Some(&mut estimator),
+            &mut progress(true),
+        )?);
+    }
+    println!(
+        "| case | vision | radial error | trials | success [Wilson 95 %] | mean time to insert | mean peak force |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for s in &summaries {
+        println!("{}", row(s));
+        let t = s.loop_timing;
+        eprintln!(
+            "trials: {} (vision {}) took {:.0} s of wall time; loop period p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, {} of {} cycles missed",
+            s.case, s.vision, s.wall_s, t.p50_ms, t.p99_ms, t.max_ms, t.missed, t.cycles
+        );
+    }
+    if let Some(out) = &cli.out {
+        let json = serde_json::to_vec_pretty(&summaries)?;
+        data::write_atomic(out, &json)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,425 @@
+//! The whole simulated cell on loopback: RTDE, dashboard, script ports and a wrist camera
+//! port around one [`SimCell`] stepped by its own thread.
+//!
+//! Stepping: [`StreamMode::FreeRunning`] steps every 2 ms of wall time (the real robot's
+//! clock); [`StreamMode::LockStep`] steps once per input package the RTDE server receives
+//! ([`ur::rtde::StateTable::inputs_received`]) and publishes one data package per step, so
+//! trials run faster than real time. With no input for 50 ms, a lock-step cell republishes its state
+//! (a heartbeat, without stepping) so a newly connected driver gets its first sample.
+//!
+//! The camera port (sim-only, newline protocol): `frame\n` answers one JSON header line
+//! `{"width","height","depth_scale_m","time_s"}` followed by `3·w·h` RGB bytes and `w·h`
+//! little-endian u16 depth values: the data crate's synthetic cell rendered at the true
+//! relative position of the simulated tip.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use data::{CameraKind, SynthConfig, SyntheticCell, Task};
+
+use super::{
+    CellState, CellStatus, DashboardServer, PortError, ScriptServer, SimCell, TrialCase,
+    TrialReport,
+};
+use control::ControlConfig;
+use control::ur::{pose_from_vector, pose_to_vector};
+use ur::registers::{MODE_INPUT, RUNNING_OUTPUT, ServoMode, TARGET_INPUTS, TRIAL_OUTPUT};
+use ur::rtde::{FieldRegistry, RtdeServer, ServerOptions, SharedState, StreamMode, Value};
+
+/// Settings of a simulated cell.
+#[derive(Debug, Clone)]
+pub struct CellOptions {
+    /// Host to bind (loopback).
+    pub host: String,
+    /// RTDE port (30004 on a robot; 0 picks a free one).
+    pub rtde_port: u16,
+    /// Dashboard port (29999).
+    pub dashboard_port: u16,
+    /// Secondary script port (30002).
+    pub script_port: u16,
+    /// Real-time script port (30003).
+    pub realtime_port: u16,
+    /// Wrist camera port (sim-only).
+    pub camera_port: u16,
+    /// Free-running (real time) or lock-step (as fast as the driver goes).
+    pub mode: StreamMode,
+    /// The thesis case simulated.
+    pub case: TrialCase,
+    /// Controller settings the simulated task uses (period, insertion depth).
+    pub config: ControlConfig,
+}
+
+impl CellOptions {
+    /// A cell on the robot's standard ports at `host`.
+    pub fn standard(host: &str, case: TrialCase) -> Self {
+        Self {
+            host: host.to_owned(),
+            rtde_port: 30004,
+            dashboard_port: 29999,
+            script_port: 30002,
+            realtime_port: 30003,
+            camera_port: 30010,
+            mode: StreamMode::FreeRunning,
+            case,
+            config: ControlConfig::default(),
+        }
+    }
+
+    /// The same with every port 0 (tests, in-process trials).
+    pub fn ephemeral(case: TrialCase, mode: StreamMode) -> Self {
+        Self {
+            rtde_port: 0,
+            dashboard_port: 0,
+            script_port: 0,
+            realtime_port: 0,
+            camera_port: 0,
+            mode,
+            ..Self::standard("127.0.0.1", case)
+        }
+    }
+}
+
+/// Where a running cell listens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CellAddresses {
+    /// RTDE.
+    pub rtde: SocketAddr,
+    /// Dashboard.
+    pub dashboard: SocketAddr,
+    /// Secondary script port.
+    pub script: SocketAddr,
+    /// Real-time script port.
+    pub realtime: SocketAddr,
+    /// Wrist camera.
+    pub camera: SocketAddr,
+}
+
+/// A running simulated cell. Dropping it stops the simulator thread.
+#[derive(Debug)]
+pub struct CellServer {
+    addresses: CellAddresses,
+    status: CellStatus,
+    stop: Arc<AtomicBool>,
+    sim_thread: Option<JoinHandle<()>>,
+    _rtde: Arc<RtdeServer>,
+    _dashboard: DashboardServer,
+    _script: ScriptServer,
+    _realtime: ScriptServer,
+}
+
+/// What the camera thread needs of the simulator.
+#[derive(Debug, Clone, Copy, Default)]
+struct CameraView {
+    alpha_deg: f32,
+    r_mm: f32,
+    time_s: f64,
+    frame: u64,
+}
+
+impl CellServer {
+    /// Starts the cell: binds every port and the simulator thread.
+    pub fn start(options: CellOptions) -> Result<Self, PortError> {
+        let host = options.host.clone();
+        let io = |what: &'static str, source: std::io::Error| PortError::Io {
+            what,
+            addr: host.clone(),
+            source,
+        };
+        let at = |port: u16| format!("{host}:{port}");
+        let rtde = RtdeServer::bind_with(
+            at(options.rtde_port),
+            FieldRegistry::ur_e_series(),
+            ServerOptions {
+                mode: options.mode,
+                ..ServerOptions::default()
+            },
+        )
+        .map_err(|e| PortError::Io {
+            what: "cannot start RTDE on",
+            addr: at(options.rtde_port),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+        let rtde = Arc::new(rtde);
+        let status: CellStatus = Arc::new(Mutex::new(CellState::default()));
+        let dashboard = DashboardServer::bind(&at(options.dashboard_port), status.clone())?;
+        let script = ScriptServer::bind(&at(options.script_port), status.clone())?;
+        let realtime = ScriptServer::bind(&at(options.realtime_port), status.clone())?;
+        let view = Arc::new(Mutex::new(CameraView::default()));
+        let synth = camera_config(&options.case);
+        let cell_camera = SyntheticCell::new(synth).map_err(|e| PortError::Io {
+            what: "cannot build the camera of",
+            addr: at(options.camera_port),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+        let camera_view = view.clone();
+        let camera_addr = super::spawn_server(&at(options.camera_port), "cell-camera", move |s| {
+            serve_camera(s, &camera_view, &cell_camera)
+        })?;
+        let addresses = CellAddresses {
+            rtde: rtde.local_addr(),
+            dashboard: dashboard.local_addr(),
+            script: script.local_addr(),
+            realtime: realtime.local_addr(),
+            camera: camera_addr,
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let sim_thread = {
+            let (rtde, status, stop, view) = (rtde.clone(), status.clone(), stop.clone(), view);
+            std::thread::Builder::new()
+                .name("cell-sim".into())
+                .spawn(move || simulate(&options, &rtde, &status, &stop, &view))
+                .map_err(|e| io("cannot start the simulator of", e))?
+        };
+        Ok(Self {
+            addresses,
+            status,
+            stop,
+            sim_thread: Some(sim_thread),
+            _rtde: rtde,
+            _dashboard: dashboard,
+            _script: script,
+            _realtime: realtime,
+        })
+    }
+
+    /// Where the cell listens.
+    pub fn addresses(&self) -> &CellAddresses {
+        &self.addresses
+    }
+
+    /// The shared robot state (mode, program, trial).
+    pub fn status(&self) -> &CellStatus {
+        &self.status
+    }
+}
+
+impl Drop for CellServer {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.sim_thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The synthetic-cell camera for a case: its task, sizes, a stereo camera.
+fn camera_config(case: &TrialCase) -> SynthConfig {
+    let task = match case.camera_task {
+        "medical_pipe" => Task::MedicalPipe,
+        "electric_wire" => Task::ElectricWire,
+        _ => Task::ClassicPih,
+    };
+    let mut cfg = SynthConfig::for_task(task, CameraKind::Stereo);
+    if task == Task::ClassicPih {
+        cfg.peg_diameter_mm = case.camera_sizes_mm.0;
+        cfg.hole_diameter_mm = case.camera_sizes_mm.1;
+    }
+    cfg
+}
+
+fn serve_camera(stream: TcpStream, view: &Mutex<CameraView>, camera: &SyntheticCell) {
+    let Ok(mut writer) = stream.try_clone() else {
+        return;
+    };
+    for line in BufReader::new(stream).lines() {
+        let Ok(line) = line else { return };
+        if line.trim() != "frame" {
+            let _ = writeln!(writer, "{{\"error\":\"unknown request\"}}");
+            continue;
+        }
+        let v = view.lock().map(|v| *v).unwrap_or_default();
+        let frame = camera.render_at(v.alpha_deg, v.r_mm, v.frame);
+        let header = format!(
+            "{{\"width\":{},\"height\":{},\"depth_scale_m\":{},\"time_s\":{}}}\n",
+            frame.width, frame.height, frame.depth_scale_m, v.time_s
+        );
+        let depth: Vec<u8> = frame
+            .depth
+            .unwrap_or_default()
+            .iter()
+            .flat_map(|d| d.to_le_bytes())
+            .collect();
+        if writer.write_all(header.as_bytes()).is_err()
+            || writer.write_all(&frame.rgb).is_err()
+            || writer.write_all(&depth).is_err()
+        {
+            return;
+        }
+    }
+}
+
+fn set(table: &SharedState, values: &[(&str, Value)]) {
+    if let Ok(mut t) = table.lock() {
+        for (name, value) in values {
+            let _ = t.set(name, *value);
+        }
+    }
+}
+
+/// Robot-mode and status values a running UR e-Series reports.
+const ROBOT_MODE_RUNNING: i32 = 7;
+const SAFETY_MODE_NORMAL: i32 = 1;
+const RUNTIME_PLAYING: u32 = 2;
+const RUNTIME_STOPPED: u32 = 1;
+
+fn simulate(
+    options: &CellOptions,
+    rtde: &RtdeServer,
+    status: &CellStatus,
+    stop: &AtomicBool,
+    view: &Mutex<CameraView>,
+) {
+    let table = rtde.state();
+    let (case, config) = (&options.case, &options.config);
+    let mut vision = false;
+    let mut seed = 0u64;
+    let mut cell = SimCell::new(&case.task(vision), config, seed);
+    let mut last_seq = table.lock().map(|t| t.inputs_received()).unwrap_or(0);
+    let period = Duration::from_secs_f64(config.timing.period_s);
+    let mut next = Instant::now();
+    let mut last_publish = Instant::now();
+    let mut frame = 0u64;
+    let radial_error = |c: &SimCell| c.errors().peg_from_hole_m.norm();
+    while !stop.load(Ordering::SeqCst) {
+        // A new trial?
+        let request = status.lock().ok().and_then(|mut s| s.trial_request.take());
+        if let Some((s, v)) = request {
+            (seed, vision) = (s, v);
+            cell = SimCell::new(&case.task(vision), config, seed);
+        }
+        // Wait for the step trigger.
+        let (mode, target, seq) = {
+            let t = match table.lock() {
+                Ok(t) => t,
+                Err(_) => return,
+            };
+            let target = TARGET_INPUTS.map(|name| t.get_f64(name).unwrap_or(0.0));
+            (
+                ServoMode::from_register(t.get_i32(MODE_INPUT).unwrap_or(0)),
+                target,
+                t.inputs_received(),
+            )
+        };
+        let step = match options.mode {
+            StreamMode::FreeRunning => {
+                let now = Instant::now();
+                if now < next {
+                    std::thread::sleep(next - now);
+                }
+                next += period;
+                true
+            }
+            StreamMode::LockStep => {
+                if seq != last_seq || request.is_some() {
+                    last_seq = seq;
+                    true
+                } else {
+                    if last_publish.elapsed() > Duration::from_millis(50) {
+                        publish(&table, &cell, status, seed);
+                        rtde.publish();
+                        last_publish = Instant::now();
+                    }
+                    std::thread::sleep(Duration::from_micros(20));
+                    false
+                }
+            }
+        };
+        if !step {
+            continue;
+        }
+        let running = status.lock().map(|s| s.program_running).unwrap_or(false);
+        if running
+            && mode == ServoMode::Stop
+            && let Ok(mut s) = status.lock()
+        {
+            s.program_running = false;
+        }
+        let target = (running && mode == ServoMode::Servo).then(|| pose_from_vector(&target));
+        cell.step(target.as_ref());
+        let (alpha, r) = cell.truth();
+        if let Ok(mut v) = view.lock() {
+            frame += 1;
+            *v = CameraView {
+                alpha_deg: alpha.to_degrees() as f32,
+                r_mm: (r * 1e3) as f32,
+                time_s: cell.time_s(),
+                frame: seed.wrapping_mul(1_000_003).wrapping_add(frame),
+            };
+        }
+        if let Ok(mut s) = status.lock() {
+            s.trial = Some(TrialReport {
+                seed,
+                inserted: cell.inserted(),
+                time_s: cell.time_s(),
+                max_force_n: cell.max_force_n(),
+                radial_error_m: radial_error(&cell),
+            });
+        }
+        publish(&table, &cell, status, seed);
+        if options.mode == StreamMode::LockStep {
+            rtde.publish();
+        }
+        last_publish = Instant::now();
+    }
+}
+
+/// Writes the robot's outputs for the current state.
+fn publish(table: &SharedState, cell: &SimCell, status: &CellStatus, seed: u64) {
+    let running = status.lock().map(|s| s.program_running).unwrap_or(false);
+    let Some(reading) = cell.last().copied() else {
+        set(
+            table,
+            &[
+                (TRIAL_OUTPUT, Value::Int32(seed as i32)),
+                ("safety_status_bits", Value::Uint32(1)),
+                (
+                    "robot_status_bits",
+                    Value::Uint32(1 | (u32::from(running) << 1)),
+                ),
+            ],
+        );
+        return;
+    };
+    let pose = pose_to_vector(&reading.world_from_tip);
+    let w = reading.wrench_sensor;
+    let raw = w.to_array();
+    // The wrench in the base frame at the TCP (UR's actual_TCP_force).
+    let r = reading.world_from_tip.rotation;
+    let f = r * w.force_n;
+    let t = r * w.torque_nm;
+    set(
+        table,
+        &[
+            ("timestamp", Value::Double(reading.time_s)),
+            ("actual_TCP_pose", Value::Vector6d(pose)),
+            ("target_TCP_pose", Value::Vector6d(pose)),
+            ("ft_raw_wrench", Value::Vector6d(raw)),
+            (
+                "actual_TCP_force",
+                Value::Vector6d([f.x, f.y, f.z, t.x, t.y, t.z]),
+            ),
+            ("robot_mode", Value::Int32(ROBOT_MODE_RUNNING)),
+            ("safety_mode", Value::Int32(SAFETY_MODE_NORMAL)),
+            ("safety_status_bits", Value::Uint32(1)),
+            (
+                "robot_status_bits",
+                Value::Uint32(1 | (u32::from(running) << 1)),
+            ),
+            (
+                "runtime_state",
+                Value::Uint32(if running {
+                    RUNTIME_PLAYING
+                } else {
+                    RUNTIME_STOPPED
+                }),
+            ),
+            ("speed_scaling", Value::Double(1.0)),
+            (RUNNING_OUTPUT, Value::Int32(i32::from(running))),
+            (TRIAL_OUTPUT, Value::Int32(seed as i32)),
+        ],
+    );
+}

@@ -1,0 +1,14 @@
+#![doc = include_str!("../README.md")]
+#![warn(missing_docs)]
+
+pub mod cell;
+mod contact;
+mod episode;
+mod noise;
+pub mod trials;
+pub mod tuning;
+
+pub use cell::{CellAddresses, CellOptions, CellServer, SimCell, TrialCase};
+pub use contact::{ContactSim, SimTask, TaskErrors};
+pub use episode::{ContactRobot, EpisodeOutcome, OffsetEstimates, run_episode, run_episode_with};
+pub use noise::{EstimateNoise, NoisyEstimates};

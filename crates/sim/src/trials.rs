@@ -1,0 +1,408 @@
+//! Closed-loop insertion trials with the full stack: the simulated cell's wrist camera →
+//! [`Estimator`] → `control`'s insertion controller → RTDE → the simulated UR5e
+//! (`docs/SPEC.md` §9, Appendix D Tables II–III).
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+
+use control::{
+    ControlConfig, EstimateSource, InsertionError, NoVision, Phase, VisionEstimate, run_insertion,
+};
+use data::RgbdFrame;
+use infer::{Estimator, InferError};
+use serde::Serialize;
+use ur::rtde::StreamMode;
+use ur::{DashboardClient, PortError, RobotAddress, RobotError, UrRobot};
+
+use crate::{CellOptions, CellServer, SimTask, TrialCase};
+
+/// The client of a simulated cell's camera port (sim-only): frames rendered at the true tip.
+#[derive(Debug)]
+pub struct CameraPortClient {
+    reader: BufReader<TcpStream>,
+    writer: TcpStream,
+}
+
+fn camera_error(e: impl std::fmt::Display) -> InferError {
+    InferError::Camera(format!("cell camera: {e}"))
+}
+
+impl CameraPortClient {
+    /// Connects to the camera port at `addr`.
+    pub fn connect(addr: &str) -> Result<Self, InferError> {
+        let stream = TcpStream::connect(addr).map_err(camera_error)?;
+        stream
+            .set_read_timeout(Some(Duration::from_secs(10)))
+            .map_err(camera_error)?;
+        let writer = stream.try_clone().map_err(camera_error)?;
+        Ok(Self {
+            reader: BufReader::new(stream),
+            writer,
+        })
+    }
+
+    /// Renders and returns the current frame.
+    pub fn frame(&mut self) -> Result<RgbdFrame, InferError> {
+        self.writer.write_all(b"frame\n").map_err(camera_error)?;
+        let mut header = String::new();
+        self.reader.read_line(&mut header).map_err(camera_error)?;
+        let h: serde_json::Value = serde_json::from_str(&header).map_err(camera_error)?;
+        let dim = |k: &str| {
+            h[k].as_u64()
+                .filter(|&v| (1..=8192).contains(&v))
+                .ok_or_else(|| camera_error(format!("bad header {header:?}")))
+        };
+        let (w, hh) = (dim("width")? as u32, dim("height")? as u32);
+        let n = (w * hh) as usize;
+        let mut rgb = vec![0u8; 3 * n];
+        self.reader.read_exact(&mut rgb).map_err(camera_error)?;
+        let mut raw = vec![0u8; 2 * n];
+        self.reader.read_exact(&mut raw).map_err(camera_error)?;
+        let depth = raw
+            .chunks_exact(2)
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .collect();
+        Ok(RgbdFrame {
+            width: w,
+            height: hh,
+            rgb,
+            depth: Some(depth),
+            depth_scale_m: h["depth_scale_m"].as_f64().unwrap_or(1e-4) as f32,
+        })
+    }
+}
+
+/// Vision for the controller: a camera frame every `period_s` of robot time through the
+/// estimator, delivered after the estimator's measured latency (robot clock), as the real
+/// cell would see it.
+pub struct CameraVision<'a> {
+    camera: CameraPortClient,
+    estimator: &'a mut Estimator,
+    period_s: f64,
+    next_capture_s: f64,
+    pending: Option<(f64, VisionEstimate)>,
+    latest: Option<VisionEstimate>,
+    /// Estimates made.
+    pub estimates: usize,
+    /// Estimator failures (frames rejected).
+    pub failures: usize,
+}
+
+impl<'a> CameraVision<'a> {
+    /// Vision from `camera` through `estimator` at `rate_hz`.
+    pub fn new(camera: CameraPortClient, estimator: &'a mut Estimator, rate_hz: f64) -> Self {
+        Self {
+            camera,
+            estimator,
+            period_s: 1.0 / rate_hz.max(1e-3),
+            next_capture_s: 0.0,
+            pending: None,
+            latest: None,
+            estimates: 0,
+            failures: 0,
+        }
+    }
+}
+
+impl EstimateSource for CameraVision<'_> {
+    fn latest(&mut self, now_s: f64) -> Option<VisionEstimate> {
+        if let Some((ready, e)) = self.pending
+            && now_s >= ready
+        {
+            self.latest = Some(e);
+            self.pending = None;
+        }
+        if now_s >= self.next_capture_s {
+            self.next_capture_s = now_s + self.period_s;
+            let started = Instant::now();
+            let estimate = self
+                .camera
+                .frame()
+                .and_then(|frame| self.estimator.estimate(&frame));
+            match estimate {
+                Ok(e) => {
+                    self.estimates += 1;
+                    let latency = started.elapsed().as_secs_f64();
+                    self.pending = Some((
+                        now_s + latency,
+                        VisionEstimate {
+                            stamp_s: now_s,
+                            alpha_rad: f64::from(e.alpha_deg).to_radians(),
+                            r_mm: f64::from(e.r_mm),
+                            confidence: f64::from(e.confidence),
+                        },
+                    ));
+                }
+                Err(_) => self.failures += 1,
+            }
+        }
+        self.latest
+    }
+}
+
+/// One trial's result.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TrialResult {
+    /// Seed of the trial's errors.
+    pub seed: u64,
+    /// Controller reached `Done` and the simulator confirms the peg is in the bore.
+    pub success: bool,
+    /// Robot time from start to the end of the insertion (s).
+    pub time_s: f64,
+    /// Largest contact force (N).
+    pub peak_force_n: f64,
+    /// Initial radial error (mm).
+    pub radial_error_mm: f64,
+    /// Vision estimates made.
+    pub estimates: usize,
+}
+
+/// A set of trials, summarised as the thesis's Table 6.6.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrialSummary {
+    /// The case.
+    pub case: String,
+    /// Vision on.
+    pub vision: bool,
+    /// Radial error range (mm).
+    pub radial_error_mm: (f64, f64),
+    /// Trials run.
+    pub n: usize,
+    /// Successes.
+    pub successes: usize,
+    /// Wilson 95 % interval of the success rate.
+    pub wilson_95: (f64, f64),
+    /// Mean time to insert over the successes (s).
+    pub mean_time_s: f64,
+    /// Mean of the trials' peak forces (N).
+    pub mean_peak_force_n: f64,
+    /// Largest peak force (N).
+    pub max_peak_force_n: f64,
+    /// Wall time of the whole set (s).
+    pub wall_s: f64,
+    /// Period between consecutive robot samples seen by the control loop (wall clock;
+    /// meaningful in free-running mode).
+    pub loop_timing: LoopTiming,
+    /// Every trial.
+    pub trials: Vec<TrialResult>,
+}
+
+/// Wall-clock periods of the control loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LoopTiming {
+    /// Cycles measured.
+    pub cycles: usize,
+    /// Median period (ms).
+    pub p50_ms: f64,
+    /// 99th percentile (ms).
+    pub p99_ms: f64,
+    /// Longest (ms).
+    pub max_ms: f64,
+    /// Periods longer than 1.5 robot periods (a missed cycle).
+    pub missed: usize,
+}
+
+/// The Wilson score interval of `k` successes in `n` trials at 95 %.
+pub fn wilson_95(k: usize, n: usize) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let (z, n, p) = (1.959_964, n as f64, k as f64 / n as f64);
+    let denominator = 1.0 + z * z / n;
+    let centre = (p + z * z / (2.0 * n)) / denominator;
+    let half = z / denominator * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt();
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// Errors of a trial set.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrialError {
+    /// The simulated cell could not start, or its dashboard link failed.
+    #[error(transparent)]
+    Port(#[from] PortError),
+    /// The robot failed.
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    /// The insertion failed to run.
+    #[error(transparent)]
+    Insertion(#[from] InsertionError<RobotError>),
+    /// The estimator or camera failed.
+    #[error(transparent)]
+    Infer(#[from] InferError),
+    /// The simulator did not answer as expected.
+    #[error("simulated cell: {0}")]
+    Simulator(String),
+}
+
+/// How a set of trials runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrialSettings {
+    /// Trials.
+    pub n: usize,
+    /// Seed of the first trial (the others follow).
+    pub first_seed: u64,
+    /// Draw the radial errors from the with-vision range (wider) even without vision.
+    pub wide_range: bool,
+    /// Lock-step (faster than real time) or free-running (real time, for loop timing).
+    pub mode: StreamMode,
+}
+
+/// Runs `settings.n` trials of `case` in a simulated cell started here, with vision from
+/// `estimator` or without (virtual friction only); `on_trial` sees each result as it comes.
+pub fn run_trials(
+    case: &TrialCase,
+    settings: &TrialSettings,
+    mut estimator: Option<&mut Estimator>,
+    on_trial: &mut dyn FnMut(&TrialResult),
+) -> Result<TrialSummary, TrialError> {
+    let TrialSettings {
+        n,
+        first_seed,
+        wide_range,
+        mode,
+    } = *settings;
+    let started = Instant::now();
+    let vision = estimator.is_some();
+    let range_vision = vision || wide_range;
+    let cell = CellServer::start(CellOptions::ephemeral(case.clone(), mode))?;
+    let a = *cell.addresses();
+    let timeout = Duration::from_secs(10);
+    let mut robot = UrRobot::connect(
+        &RobotAddress {
+            host: "127.0.0.1".into(),
+            rtde_port: a.rtde.port(),
+            script_port: a.script.port(),
+        },
+        timeout,
+    )?;
+    let mut dashboard = DashboardClient::connect(&a.dashboard.to_string(), timeout)?;
+    let config = ControlConfig::default();
+    let task = case.task(range_vision);
+    let mut periods = Vec::new();
+    let mut trials = Vec::with_capacity(n);
+    for seed in first_seed..first_seed + n as u64 {
+        dashboard.command(&format!("pih trial {seed} {}", u8::from(range_vision)))?;
+        let mut ready = false;
+        for _ in 0..50_000 {
+            let s = UrRobot::read(&mut robot)?;
+            UrRobot::hold(&mut robot)?;
+            if s.trial == seed as i32 && s.time_s < 0.1 {
+                ready = true;
+                break;
+            }
+        }
+        if !ready {
+            return Err(TrialError::Simulator(format!("trial {seed} never started")));
+        }
+        let (run, estimates) = match estimator.as_deref_mut() {
+            Some(est) => {
+                let camera = CameraPortClient::connect(&a.camera.to_string())?;
+                let mut source = CameraVision::new(camera, est, 30.0);
+                let run = run_insertion(
+                    &mut robot,
+                    &config,
+                    &mut source,
+                    &SimTask::world_from_presumed_hole(),
+                    task.episode_timeout_s,
+                )?;
+                (run, source.estimates)
+            }
+            None => (
+                run_insertion(
+                    &mut robot,
+                    &config,
+                    &mut NoVision,
+                    &SimTask::world_from_presumed_hole(),
+                    task.episode_timeout_s,
+                )?,
+                0,
+            ),
+        };
+        periods.extend_from_slice(&run.periods_s);
+        let outcome = dashboard.command("pih outcome")?;
+        let field = |key: &str| -> Option<String> {
+            outcome
+                .split_whitespace()
+                .find_map(|w| w.strip_prefix(&format!("{key}=")).map(str::to_owned))
+        };
+        let inserted = field("inserted").is_some_and(|v| v == "true");
+        let result = TrialResult {
+            seed,
+            success: run.phase == Phase::Done && inserted,
+            time_s: run.time_s,
+            peak_force_n: field("max_force_n")
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(f64::NAN),
+            radial_error_mm: field("radial_error_mm")
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(f64::NAN),
+            estimates,
+        };
+        on_trial(&result);
+        if !robot_program_running(&mut robot)? {
+            robot.start_program()?;
+        }
+        trials.push(result);
+    }
+    let successes = trials.iter().filter(|t| t.success).count();
+    let times: Vec<f64> = trials
+        .iter()
+        .filter(|t| t.success)
+        .map(|t| t.time_s)
+        .collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let peaks: Vec<f64> = trials.iter().map(|t| t.peak_force_n).collect();
+    let range = task.radial_error_m;
+    periods.sort_by(f64::total_cmp);
+    let pct = |p: f64| infer::stream::percentile(&periods, p) * 1e3;
+    let period_s = config.timing.period_s;
+    Ok(TrialSummary {
+        loop_timing: LoopTiming {
+            cycles: periods.len(),
+            p50_ms: pct(0.5),
+            p99_ms: pct(0.99),
+            max_ms: pct(1.0),
+            missed: periods.iter().filter(|&&p| p > 1.5 * period_s).count(),
+        },
+        case: task.name.clone(),
+        vision,
+        radial_error_mm: (range.0 * 1e3, range.1 * 1e3),
+        n,
+        successes,
+        wilson_95: wilson_95(successes, n),
+        mean_time_s: mean(&times),
+        mean_peak_force_n: mean(&peaks),
+        max_peak_force_n: peaks.iter().copied().fold(0.0, f64::max),
+        wall_s: started.elapsed().as_secs_f64(),
+        trials,
+    })
+}
+
+fn robot_program_running(robot: &mut UrRobot) -> Result<bool, TrialError> {
+    let s = UrRobot::read(robot)?;
+    UrRobot::hold(robot)?;
+    Ok(s.program_running)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_interval_by_hand() {
+        // 83/100: p = 0.83, the textbook interval [0.744, 0.891].
+        let (lo, hi) = wilson_95(83, 100);
+        assert!(
+            (lo - 0.7437).abs() < 1e-3 && (hi - 0.8908).abs() < 1e-3,
+            "{lo} {hi}"
+        );
+        let (lo, hi) = wilson_95(10, 10);
+        assert!(
+            (lo - 0.7225).abs() < 1e-3 && (hi - 1.0).abs() < 1e-9,
+            "{lo} {hi}"
+        );
+        assert_eq!(wilson_95(0, 0), (0.0, 1.0));
+    }
+}

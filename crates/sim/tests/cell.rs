@@ -1,0 +1,76 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! The simulated cell over its own protocols: the driver connects over RTDE, uploads pih's
+//! servo program to the script port, and the controller inserts the peg in lock-step; the
+//! dashboard reports the simulator's ground truth.
+
+use std::time::Duration;
+
+use control::{ControlConfig, NoVision, Phase, run_insertion};
+use sim::{CellOptions, CellServer, SimTask, TrialCase};
+use ur::rtde::StreamMode;
+use ur::{DashboardClient, RobotAddress, UrRobot};
+
+fn robot(cell: &CellServer) -> UrRobot {
+    let a = cell.addresses();
+    UrRobot::connect(
+        &RobotAddress {
+            host: "127.0.0.1".into(),
+            rtde_port: a.rtde.port(),
+            script_port: a.script.port(),
+        },
+        Duration::from_secs(5),
+    )
+    .unwrap()
+}
+
+fn load_trial(dashboard: &mut DashboardClient, robot: &mut UrRobot, seed: u64, vision: bool) {
+    let answer = dashboard
+        .command(&format!("pih trial {seed} {}", u8::from(vision)))
+        .unwrap();
+    assert_eq!(answer, format!("Loading trial {seed}"));
+    // Hold until the simulator reports the new trial.
+    for _ in 0..10_000 {
+        let s = robot.read().unwrap();
+        robot.hold().unwrap();
+        if s.trial == seed as i32 && s.time_s < 0.1 {
+            return;
+        }
+    }
+    panic!("trial {seed} never started");
+}
+
+#[test]
+fn lockstep_insertions_over_rtde_without_vision() {
+    let case = TrialCase::named("8/10").unwrap();
+    let cell = CellServer::start(CellOptions::ephemeral(case, StreamMode::LockStep)).unwrap();
+    let mut robot = robot(&cell);
+    let mut dashboard = DashboardClient::connect(
+        &cell.addresses().dashboard.to_string(),
+        Duration::from_secs(5),
+    )
+    .unwrap();
+    assert_eq!(
+        dashboard.command("robotmode").unwrap(),
+        "Robotmode: RUNNING"
+    );
+    let config = ControlConfig::default();
+    let mut inserted = 0;
+    for seed in 1..=3 {
+        load_trial(&mut dashboard, &mut robot, seed, false);
+        let run = run_insertion(
+            &mut robot,
+            &config,
+            &mut NoVision,
+            &SimTask::world_from_presumed_hole(),
+            20.0,
+        )
+        .unwrap();
+        let outcome = dashboard.command("pih outcome").unwrap();
+        assert!(outcome.starts_with(&format!("Trial {seed} ")), "{outcome}");
+        if run.phase == Phase::Done && outcome.contains("inserted=true") {
+            inserted += 1;
+        }
+        assert!(run.ticks > 100, "{run:?}");
+    }
+    assert!(inserted >= 2, "{inserted} of 3 inserted");
+}

@@ -1,0 +1,134 @@
+//! The datasets a config trains on: synthesised into the cache or read from disk, checked
+//! against the config.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use data::Dataset;
+
+use crate::TrainError;
+use crate::config::{LoadedConfig, SynthSection};
+use crate::trainer::{progress_bar, sha256_hex};
+
+/// Synthesises (or reuses from the cache) the dataset of `section`.
+pub fn synthetic_dataset(
+    section: &SynthSection,
+    runs_dir: &Path,
+    progress: bool,
+) -> Result<PathBuf, TrainError> {
+    let cfg = section.to_synth_config();
+    let key = serde_json::to_vec(&cfg).unwrap_or_default();
+    let hash = sha256_hex(&key);
+    let name = format!(
+        "{:?}-{:?}-{:?}-n{}-{}",
+        cfg.task,
+        cfg.camera,
+        cfg.background,
+        cfg.n,
+        &hash[..12]
+    )
+    .to_lowercase();
+    let cache = runs_dir.join("datasets");
+    let dir = cache.join(&name);
+    if let Ok(ds) = Dataset::open(&dir)
+        && ds.len() == cfg.n
+    {
+        return Ok(dir);
+    }
+    std::fs::create_dir_all(&cache).map_err(|e| TrainError::io(&cache, e))?;
+    let partial = cache.join(format!(".{name}.partial-{}", std::process::id()));
+    let bar = progress_bar(progress, cfg.n as u64, "synth");
+    let started = Instant::now();
+    data::write_synthetic(&cfg, &partial, &|done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
+    }
+    std::fs::rename(&partial, &dir).map_err(|e| TrainError::io(&dir, e))?;
+    log::info!(
+        "synthesised {} scenes ({:?}, {:?}, {:?}) into {} in {:.1} s",
+        cfg.n,
+        cfg.task,
+        cfg.camera,
+        cfg.background,
+        dir.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(dir)
+}
+
+/// The datasets of a config: (train/val source, test source).
+pub fn datasets(
+    loaded: &LoadedConfig,
+    runs_dir: &Path,
+    progress: bool,
+) -> Result<(Arc<Dataset>, Option<Arc<Dataset>>), TrainError> {
+    let c = &loaded.config;
+    let main_dir = match (&c.data.path, &c.data.synth) {
+        (Some(p), _) => loaded.resolve(p),
+        (None, Some(s)) => synthetic_dataset(s, runs_dir, progress)?,
+        (None, None) => {
+            return Err(TrainError::InvalidConfig {
+                path: loaded.path.clone(),
+                key: "data".into(),
+                reason: "needs `path` or a `[data.synth]` table".into(),
+            });
+        }
+    };
+    let main = Arc::new(Dataset::open(&main_dir)?);
+    check_dataset(loaded, &main_dir, &main)?;
+    let test = match (&c.data.test_path, &c.data.test_synth) {
+        (Some(p), _) => Some(loaded.resolve(p)),
+        (None, Some(s)) => Some(synthetic_dataset(s, runs_dir, progress)?),
+        (None, None) => None,
+    };
+    let test = match test {
+        Some(dir) => {
+            let ds = Dataset::open(&dir)?;
+            check_dataset(loaded, &dir, &ds)?;
+            if ds.meta().task != main.meta().task {
+                return Err(TrainError::Mismatch {
+                    dataset: dir,
+                    config: loaded.path.clone(),
+                    reason: format!(
+                        "test task {:?} differs from training task {:?}",
+                        ds.meta().task,
+                        main.meta().task
+                    ),
+                });
+            }
+            Some(Arc::new(ds))
+        }
+        None => None,
+    };
+    Ok((main, test))
+}
+
+/// Checks that a dataset fits the config (task, radius domain).
+pub fn check_dataset(loaded: &LoadedConfig, dir: &Path, ds: &Dataset) -> Result<(), TrainError> {
+    let meta = ds.meta();
+    let mismatch = |reason: String| TrainError::Mismatch {
+        dataset: dir.to_path_buf(),
+        config: loaded.path.clone(),
+        reason,
+    };
+    if let Some(task) = loaded.config.data.task
+        && task != meta.task
+    {
+        return Err(mismatch(format!(
+            "config data.task is {task:?}, dataset task is {:?}",
+            meta.task
+        )));
+    }
+    if meta.r_max_mm.is_nan() || meta.r_max_mm <= 0.0 {
+        return Err(mismatch(format!(
+            "dataset r_max_mm is {}, must be positive",
+            meta.r_max_mm
+        )));
+    }
+    if ds.is_empty() {
+        return Err(mismatch("dataset has no samples".into()));
+    }
+    Ok(())
+}

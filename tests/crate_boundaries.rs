@@ -1,0 +1,107 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! The dependency rules of ARCHITECTURE.md, checked on the real dependency graph
+//! (`cargo tree`, normal dependencies, default features of the crate alone): the robot's
+//! inference binary links no training code, the controller no Burn, data or rand, and the UR
+//! driver no other workspace crate.
+
+use std::process::Command;
+
+/// The names of every package in `package`'s normal dependency tree.
+fn tree(package: &str, features: &[&str]) -> Vec<String> {
+    let mut cmd = Command::new(env!("CARGO"));
+    cmd.current_dir(env!("CARGO_MANIFEST_DIR")).args([
+        "tree",
+        "--offline",
+        "-e",
+        "normal",
+        "--prefix",
+        "none",
+        "-p",
+        package,
+    ]);
+    for f in features {
+        cmd.args(["--features", f]);
+    }
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "cargo tree -p {package}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+        .collect()
+}
+
+fn assert_absent(package: &str, features: &[&str], forbidden: &[&str]) {
+    let deps = tree(package, features);
+    assert!(
+        deps.iter().any(|d| d == package),
+        "{package} not in its own tree: {deps:?}"
+    );
+    for f in forbidden {
+        assert!(
+            !deps.iter().any(|d| d == f),
+            "{package} (features {features:?}) depends on {f}"
+        );
+    }
+}
+
+#[test]
+fn infer_links_no_training_code() {
+    assert_absent(
+        "infer",
+        &[],
+        &[
+            "train",
+            "plotters",
+            "indicatif",
+            "burn-autodiff",
+            "burn-optim",
+            "control",
+            "sim",
+        ],
+    );
+}
+
+#[test]
+fn control_knows_nothing_of_burn_data_or_rand() {
+    for features in [&[][..], &["ur"][..]] {
+        assert_absent(
+            "control",
+            features,
+            &[
+                "burn",
+                "data",
+                "model",
+                "infer",
+                "rand",
+                "rand_chacha",
+                "sim",
+            ],
+        );
+    }
+}
+
+#[test]
+fn the_ur_driver_depends_on_no_workspace_crate() {
+    assert_absent(
+        "ur",
+        &[],
+        &[
+            "control", "data", "model", "rundir", "train", "infer", "sim", "nalgebra",
+        ],
+    );
+}
+
+#[test]
+fn data_and_model_know_nothing_of_the_crates_above_them() {
+    for package in ["data", "model"] {
+        assert_absent(
+            package,
+            &[],
+            &["rundir", "train", "infer", "control", "ur", "sim"],
+        );
+    }
+}

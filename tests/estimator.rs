@@ -1,0 +1,90 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! Train a tiny model, then estimate frames of its test split through `Estimator`: the
+//! estimates equal the training crate's evaluation of the same frames (one preprocessing path).
+
+mod common;
+
+use std::sync::Arc;
+
+use common::Tiny;
+
+use burn::module::Module;
+use pih::data::{Dataset, Split};
+use pih::infer::{Estimator, InferError};
+use pih::model::Backend;
+use pih::train;
+
+#[test]
+fn estimator_matches_training_evaluation_and_rejects_bad_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let summary = Tiny {
+        name: "inf",
+        seed: 0,
+        task: "medical_pipe",
+        camera: None,
+        scenes: 40,
+        synth_seed: 0,
+        variant: "rgb",
+        epochs: 1,
+        batch_size: 8,
+        lr: 1e-3,
+        patches: 1,
+    }
+    .train(dir.path());
+    let mut estimator = Estimator::from_run(&summary.dir, Backend::Flex).unwrap();
+
+    let ds_dir = std::fs::read_dir(dir.path().join("runs/datasets"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+        .unwrap();
+    let dataset = Arc::new(Dataset::open(&ds_dir).unwrap());
+    let test = dataset.split_indices(Split::Test);
+    let manifest = estimator.manifest().clone();
+    let records = train::eval::predict(
+        &train::RunDir::at(&summary.dir)
+            .load_model(&Backend::Flex.device().unwrap())
+            .unwrap()
+            .1
+            .valid(),
+        dataset.clone(),
+        test.clone(),
+        &manifest.preprocess,
+        1,
+        4,
+        1,
+        manifest.r_max_mm,
+        manifest.eval.threshold,
+        &Backend::Flex.device().unwrap(),
+    )
+    .unwrap();
+    for (record, &index) in records.iter().zip(&test) {
+        let e = estimator
+            .estimate(&dataset.load_frame(index).unwrap())
+            .unwrap();
+        assert!(
+            (e.alpha_deg - record.alpha_deg).abs() < 1e-3,
+            "{e:?} vs {record:?}"
+        );
+        assert!((e.r_mm - record.r_mm).abs() < 1e-4);
+        assert_eq!(e.inside, e.r_mm <= manifest.in_threshold_mm);
+        assert!((0.0..=1.0).contains(&e.confidence));
+    }
+
+    // Bad frames are typed errors, not panics.
+    let mut frame = dataset.load_frame(0).unwrap();
+    frame.depth = None;
+    assert!(matches!(
+        estimator.estimate(&frame),
+        Err(InferError::NoDepth)
+    ));
+    let mut frame = dataset.load_frame(0).unwrap();
+    frame.depth = Some(vec![0; (frame.width * frame.height) as usize]);
+    assert!(matches!(
+        estimator.estimate(&frame),
+        Err(InferError::NoDepth)
+    ));
+    let mut frame = dataset.load_frame(0).unwrap();
+    frame.rgb.truncate(10);
+    assert!(estimator.estimate(&frame).is_err());
+}
