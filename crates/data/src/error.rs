@@ -199,6 +199,12 @@ pub(crate) fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, col)
 }
 
+/// Whether `v` is a finite number > 0: the check behind every "must be > 0" of this crate.
+pub(crate) fn is_positive(v: impl Into<f64>) -> bool {
+    let v = v.into();
+    v.is_finite() && v > 0.0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -228,10 +234,4 @@ mod tests {
         assert!(msg.starts_with("x.toml:2:1:"), "{msg}");
         assert!(msg.contains("bogus"), "{msg}");
     }
-}
-
-/// Whether `v` is a finite number > 0: the check behind every "must be > 0" of this crate.
-pub(crate) fn is_positive(v: impl Into<f64>) -> bool {
-    let v = v.into();
-    v.is_finite() && v > 0.0
 }
