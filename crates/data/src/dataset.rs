@@ -373,6 +373,19 @@ fn parse_row(
                 format!("`{s}` is absolute; paths are relative to the dataset folder"),
             ));
         }
+        // Only plain names below the dataset folder: no `..`, no Windows prefix, so a row can
+        // never point outside it.
+        if !p.components().all(|c| {
+            matches!(
+                c,
+                std::path::Component::Normal(_) | std::path::Component::CurDir
+            )
+        }) {
+            return Err((
+                name,
+                format!("`{s}` leaves the dataset folder; paths must stay inside it (no `..`)"),
+            ));
+        }
         Ok(p)
     };
     let rgb = path(c.rgb, "rgb")?;
@@ -514,6 +527,33 @@ mod tests {
         assert!(
             msg.contains("ds") && msg.contains("line 3") && msg.contains("`b`"),
             "{msg}"
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn paths_that_leave_the_dataset_folder_are_rejected() -> Result<(), DataError> {
+        // Regression: `..` was accepted, so a row could read any file on the machine.
+        let text = "id,rgb,depth,alpha_deg,r_mm\n\
+                    a,../secret/a.png,depth/a.png,10,1\n\
+                    b,rgb/b.png,depth/../../b.png,10,1\n\
+                    c,./rgb/c.png,depth/c.png,10,1\n";
+        let rows = parse(text)?;
+        let ids: Vec<_> = rows.rows.iter().map(|(_, s)| s.id.as_str()).collect();
+        assert_eq!(ids, vec!["c"]);
+        let columns: Vec<String> = rows
+            .errors
+            .iter()
+            .map(|e| match e {
+                DataError::Row { line, column, .. } => format!("{line}:{column}"),
+                other => other.to_string(),
+            })
+            .collect();
+        assert_eq!(columns, vec!["2:rgb", "3:depth"]);
+        assert!(
+            rows.errors[0]
+                .to_string()
+                .contains("leaves the dataset folder")
         );
         Ok(())
     }

@@ -6,7 +6,7 @@
 
 use crate::error::DataError;
 use image::codecs::png::{CompressionType, FilterType, PngDecoder, PngEncoder};
-use image::{ColorType, DynamicImage, ExtendedColorType, ImageDecoder, ImageEncoder};
+use image::{ColorType, DynamicImage, ExtendedColorType, ImageDecoder, ImageEncoder, Limits};
 use std::io::Cursor;
 use std::path::Path;
 
@@ -15,6 +15,24 @@ fn png_err(file: &Path, e: impl std::fmt::Display) -> DataError {
         file: file.to_path_buf(),
         message: e.to_string(),
     }
+}
+
+/// Largest width or height a PNG may declare (an 8K camera frame; pih's are 320x240).
+pub const MAX_PNG_SIDE: u32 = 8_192;
+/// Most memory one decode may allocate (an 8K x 8K RGB8 frame is 192 MiB).
+const MAX_PNG_ALLOC: u64 = 512 << 20;
+
+/// A decoder whose declared size is checked before anything is allocated: a few hundred
+/// bytes claiming 60000x60000 pixels are an error, not an allocation that kills the process.
+fn png_decoder<'a>(
+    bytes: &'a [u8],
+    file: &Path,
+) -> Result<PngDecoder<Cursor<&'a [u8]>>, DataError> {
+    let mut limits = Limits::default();
+    limits.max_image_width = Some(MAX_PNG_SIDE);
+    limits.max_image_height = Some(MAX_PNG_SIDE);
+    limits.max_alloc = Some(MAX_PNG_ALLOC);
+    PngDecoder::with_limits(Cursor::new(bytes), limits).map_err(|e| png_err(file, e))
 }
 
 fn read_bytes(file: &Path) -> Result<Vec<u8>, DataError> {
@@ -42,7 +60,7 @@ pub fn read_rgb_png(file: &Path) -> Result<(u32, u32, Vec<u8>), DataError> {
 
 /// Decodes colour PNG bytes; `file` is only used in error messages.
 pub fn decode_rgb_png(bytes: &[u8], file: &Path) -> Result<(u32, u32, Vec<u8>), DataError> {
-    let decoder = PngDecoder::new(Cursor::new(bytes)).map_err(|e| png_err(file, e))?;
+    let decoder = png_decoder(bytes, file)?;
     let (w, h) = decoder.dimensions();
     let img = DynamicImage::from_decoder(decoder).map_err(|e| png_err(file, e))?;
     let rgb = match img {
@@ -59,7 +77,7 @@ pub fn read_depth_png(file: &Path) -> Result<(u32, u32, Vec<u16>), DataError> {
 
 /// Decodes 16-bit grayscale depth PNG bytes; `file` is only used in error messages.
 pub fn decode_depth_png(bytes: &[u8], file: &Path) -> Result<(u32, u32, Vec<u16>), DataError> {
-    let decoder = PngDecoder::new(Cursor::new(bytes)).map_err(|e| png_err(file, e))?;
+    let decoder = png_decoder(bytes, file)?;
     let (w, h) = decoder.dimensions();
     let color = decoder.color_type();
     if color != ColorType::L16 {
@@ -67,6 +85,12 @@ pub fn decode_depth_png(bytes: &[u8], file: &Path) -> Result<(u32, u32, Vec<u16>
             file: file.to_path_buf(),
             found: describe(color),
         });
+    }
+    if decoder.total_bytes() > MAX_PNG_ALLOC {
+        return Err(png_err(
+            file,
+            format!("{w}x{h} depth image is too large to decode"),
+        ));
     }
     let total = usize::try_from(decoder.total_bytes()).map_err(|e| png_err(file, e))?;
     let mut buf = vec![0u8; total];

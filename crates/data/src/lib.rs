@@ -19,8 +19,8 @@ pub use check::check;
 pub use dataset::{Dataset, META_FILE, SAMPLES_FILE, Sample, samples_csv, split_for_id};
 pub use error::DataError;
 pub use format::{
-    decode_depth_png, decode_rgb_png, encode_depth_png, encode_rgb_png, read_depth_png,
-    read_rgb_png,
+    MAX_PNG_SIDE, decode_depth_png, decode_rgb_png, encode_depth_png, encode_rgb_png,
+    read_depth_png, read_rgb_png,
 };
 pub use frame::RgbdFrame;
 pub use kinds::{Background, CameraKind, Split, Task};

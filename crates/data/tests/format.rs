@@ -551,6 +551,67 @@ fn garbage_and_truncated_pngs_are_errors_not_panics() {
     ));
 }
 
+/// CRC-32 (ISO-HDLC), as PNG chunks carry it.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = 0xFFFF_FFFFu32;
+    for &b in bytes {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
+}
+
+fn chunk(kind: &[u8; 4], data: &[u8]) -> Vec<u8> {
+    let mut out = (data.len() as u32).to_be_bytes().to_vec();
+    let mut body = kind.to_vec();
+    body.extend_from_slice(data);
+    out.extend_from_slice(&body);
+    out.extend_from_slice(&crc32(&body).to_be_bytes());
+    out
+}
+
+/// A few dozen bytes whose IHDR claims `w`x`h` pixels of `color` (2 RGB, 0 gray) at `depth`
+/// bits, with an empty stored zlib stream as its only image data.
+fn header_bomb(w: u32, h: u32, color: u8, depth: u8) -> Vec<u8> {
+    let mut ihdr = w.to_be_bytes().to_vec();
+    ihdr.extend_from_slice(&h.to_be_bytes());
+    ihdr.extend_from_slice(&[depth, color, 0, 0, 0]);
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    out.extend(chunk(b"IHDR", &ihdr));
+    out.extend(chunk(
+        b"IDAT",
+        &[
+            0x78, 0x01, 0x01, 0x00, 0x00, 0xFF, 0xFF, 0x00, 0x00, 0x00, 0x01,
+        ],
+    ));
+    out.extend(chunk(b"IEND", &[]));
+    out
+}
+
+#[test]
+fn a_png_declaring_huge_dimensions_is_refused_before_allocating() {
+    // Regression: the decoder ran without limits, so a 60000x60000 header made it allocate
+    // until the process was killed.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let p = dir.path().join("bomb.png");
+    write(&p, &header_bomb(60_000, 60_000, 2, 8));
+    let err = read_rgb_png(&p).expect_err("a header bomb decoded");
+    assert!(matches!(err, DataError::Png { .. }), "{err:?}");
+    assert!(err.to_string().contains("bomb.png"), "{err}");
+    write(&p, &header_bomb(60_000, 60_000, 0, 16));
+    let err = read_depth_png(&p).expect_err("a depth header bomb decoded");
+    assert!(err.to_string().contains("bomb.png"), "{err}");
+    // Just inside the side limit, but truncated: an error, and no 8K x 8K buffer is kept.
+    write(&p, &header_bomb(data::MAX_PNG_SIDE, 16, 2, 8));
+    assert!(read_rgb_png(&p).is_err());
+}
+
 #[test]
 fn dataset_toml_errors_name_file_line_and_key() {
     let dir = tempfile::tempdir().expect("tempdir");
