@@ -40,6 +40,24 @@ pub enum InferError {
     /// The frame's depth has no valid pixel.
     #[error("frame rejected: its depth image has no valid pixel")]
     NoDepth,
+    /// One frame of a source could not be read (a corrupt PNG, say); the stream goes on.
+    #[error("frame {index} unreadable: {reason}")]
+    UnreadableFrame {
+        /// The frame's position in the stream.
+        index: u64,
+        /// What was wrong, naming the file.
+        reason: String,
+    },
+    /// A setting is out of range.
+    #[error("{name} = {value}: {reason}")]
+    InvalidSetting {
+        /// The setting (a CLI flag or a field).
+        name: &'static str,
+        /// Its value.
+        value: String,
+        /// What it must be.
+        reason: &'static str,
+    },
 }
 
 /// One estimate of the peg's position relative to the hole (`docs/SPEC.md` §1 conventions).

@@ -46,13 +46,26 @@ struct Pacer {
 }
 
 impl Pacer {
-    fn new(rate_hz: Option<f64>) -> Self {
-        Self {
-            period: rate_hz
-                .filter(|r| r.is_finite() && *r > 0.0)
-                .map(|r| Duration::from_secs_f64(1.0 / r)),
+    /// A pacer at `rate_hz`: finite, > 0 and at least one frame a day (1/86400 Hz), so that
+    /// the period is a representable duration.
+    fn new(rate_hz: Option<f64>) -> Result<Self, InferError> {
+        let period = match rate_hz {
+            None => None,
+            Some(r) => Some(
+                (r.is_finite() && r >= 1.0 / 86_400.0)
+                    .then(|| Duration::try_from_secs_f64(1.0 / r).ok())
+                    .flatten()
+                    .ok_or(InferError::InvalidSetting {
+                        name: "rate",
+                        value: r.to_string(),
+                        reason: "must be a finite number of frames/s, at least one a day",
+                    })?,
+            ),
+        };
+        Ok(Self {
+            period,
             started: None,
-        }
+        })
     }
 
     /// Sleeps until frame `index` is due.
@@ -89,7 +102,7 @@ impl DatasetReplay {
             dataset,
             next: 0,
             end,
-            pacer: Pacer::new(rate_hz),
+            pacer: Pacer::new(rate_hz)?,
         })
     }
 
@@ -107,7 +120,13 @@ impl FrameSource for DatasetReplay {
         let i = self.next;
         self.next += 1;
         self.pacer.wait(i as u64);
-        let frame = self.dataset.load_frame(i)?;
+        let frame = self
+            .dataset
+            .load_frame(i)
+            .map_err(|e| InferError::UnreadableFrame {
+                index: i as u64,
+                reason: e.to_string(),
+            })?;
         let truth = self.dataset.samples().get(i).map(|s| Truth {
             alpha_deg: s.alpha_deg,
             r_mm: s.r_mm,
@@ -154,7 +173,7 @@ impl SyntheticCamera {
             cell: SyntheticCell::new(config)?,
             next: 0,
             frames,
-            pacer: Pacer::new(rate_hz),
+            pacer: Pacer::new(rate_hz)?,
             describe,
         })
     }
@@ -212,8 +231,21 @@ mod tests {
     }
 
     #[test]
+    fn absurd_rates_are_errors_not_panics() {
+        // Regression: `--rate 1e-300` panicked in `Duration::from_secs_f64`.
+        for rate in [1e-300, 0.0, -5.0, f64::NAN, f64::INFINITY] {
+            match Pacer::new(Some(rate)) {
+                Err(InferError::InvalidSetting { name: "rate", .. }) => {}
+                other => panic!("rate {rate}: {other:?}"),
+            }
+        }
+        assert!(Pacer::new(None).unwrap().period.is_none());
+        assert!(Pacer::new(Some(1e9)).unwrap().period.is_some());
+    }
+
+    #[test]
     fn pacer_holds_the_rate() {
-        let mut pacer = Pacer::new(Some(200.0));
+        let mut pacer = Pacer::new(Some(200.0)).unwrap();
         let t = Instant::now();
         for i in 0..5 {
             pacer.wait(i);

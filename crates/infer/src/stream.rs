@@ -69,7 +69,26 @@ pub fn run(
     let (mut angle_err, mut radius_err) = (0.0f64, 0.0f64);
     let (mut frames, mut scored, mut rejected) = (0usize, 0usize, 0usize);
     let mut latencies = Vec::new();
-    while let Some(item) = source.next_frame()? {
+    loop {
+        let item = match source.next_frame() {
+            Ok(Some(item)) => item,
+            Ok(None) => break,
+            // One unreadable frame is a line of its own, as a rejected one is; the stream
+            // goes on.
+            Err(err @ InferError::UnreadableFrame { index, .. }) => {
+                gate.update(false);
+                rejected += 1;
+                frames += 1;
+                let line =
+                    serde_json::json!({ "frame": index, "error": err.to_string() }).to_string();
+                writeln!(out, "{line}").map_err(InferError::Output)?;
+                if let Some(p) = publisher {
+                    p.publish(&line);
+                }
+                continue;
+            }
+            Err(err) => return Err(err),
+        };
         let line = match estimator.estimate(&item.frame) {
             Ok(e) => {
                 latencies.push(e.latency.as_secs_f64() * 1e3);

@@ -118,3 +118,62 @@ fn missing_or_corrupt_model_fails_naming_the_file() {
     std::fs::remove_file(run.join("model.bpk")).unwrap();
     fails_naming_the_model();
 }
+
+#[test]
+fn a_corrupt_png_in_a_replay_is_an_error_line_and_the_stream_goes_on() {
+    // Regression: one unreadable frame aborted the whole replay.
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let mut synth = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+    synth.n = 3;
+    let ds = dir.path().join("ds");
+    let dataset = write_synthetic(&synth, &ds, &|_, _| {}).unwrap();
+    let victim = ds.join(&dataset.samples()[1].rgb);
+    std::fs::write(&victim, b"\x89PNG\r\n\x1a\n truncated").unwrap();
+    let out = infer()
+        .args([
+            "--run",
+            run.to_str().unwrap(),
+            "--dataset",
+            ds.to_str().unwrap(),
+        ])
+        .args(["--engine", "burn"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines = json_lines(&out.stdout);
+    assert_eq!(lines.len(), 3, "{lines:?}");
+    assert!(lines[0]["estimate"].is_object() && lines[2]["estimate"].is_object());
+    assert_eq!(lines[1]["frame"].as_u64(), Some(1));
+    let error = lines[1]["error"].as_str().unwrap();
+    let name = victim.file_name().unwrap().to_string_lossy();
+    assert!(error.contains(name.as_ref()), "{error}");
+}
+
+#[test]
+fn an_absurd_rate_is_a_clear_error() {
+    // Regression: `--rate 1e-300` panicked in `Duration::from_secs_f64`.
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let out = infer()
+        .args([
+            "--run",
+            run.to_str().unwrap(),
+            "--frames",
+            "1",
+            "--rate",
+            "1e-300",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("rate") && !stderr.contains("panicked"),
+        "{stderr}"
+    );
+}
