@@ -124,6 +124,14 @@ pub struct EpisodeOutcome {
     pub visual_ticks: u64,
 }
 
+/// The seeds of `n` evaluation episodes for a user's `seed`: `seed · 1000003 + i`, wrapping,
+/// so any `u64` is a valid seed and distinct seeds give disjoint sets for small `n`.
+pub fn evaluation_seeds(seed: u64, n: u64) -> Vec<u64> {
+    (0..n)
+        .map(|i| seed.wrapping_mul(1_000_003).wrapping_add(i))
+        .collect()
+}
+
 /// Runs one insertion in the simulated cell: draws the errors from `seed`, then
 /// [`run_episode_with`].
 pub fn run_episode(
@@ -189,6 +197,20 @@ pub fn run_episode_with(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn evaluation_seeds_never_overflow() {
+        // Regression: `tune --seed` near u64::MAX overflowed `seed * 1_000_003 + i`.
+        let seeds = evaluation_seeds(u64::MAX, 4);
+        assert_eq!(seeds.len(), 4);
+        let mut unique = seeds.clone();
+        unique.dedup();
+        assert_eq!(unique.len(), 4);
+        assert_eq!(
+            evaluation_seeds(2, 3),
+            vec![2_000_006, 2_000_007, 2_000_008]
+        );
+    }
 
     #[test]
     fn episode_with_no_error_succeeds() {

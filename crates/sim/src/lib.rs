@@ -10,5 +10,7 @@ pub mod tuning;
 
 pub use cell::{CellAddresses, CellOptions, CellServer, SimCell, TrialCase};
 pub use contact::{ContactSim, SimTask, TaskErrors};
-pub use episode::{ContactRobot, EpisodeOutcome, OffsetEstimates, run_episode, run_episode_with};
+pub use episode::{
+    ContactRobot, EpisodeOutcome, OffsetEstimates, evaluation_seeds, run_episode, run_episode_with,
+};
 pub use noise::{EstimateNoise, NoisyEstimates};

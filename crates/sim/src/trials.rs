@@ -234,6 +234,9 @@ pub enum TrialError {
     /// The simulator did not answer as expected.
     #[error("simulated cell: {0}")]
     Simulator(String),
+    /// The settings ask for something impossible.
+    #[error("trial settings: {0}")]
+    Settings(String),
 }
 
 /// How a set of trials runs.
@@ -263,6 +266,15 @@ pub fn run_trials(
         wide_range,
         mode,
     } = *settings;
+    let end_seed = u64::try_from(n)
+        .ok()
+        .and_then(|n| first_seed.checked_add(n))
+        .ok_or_else(|| {
+            TrialError::Settings(format!(
+                "{n} trials from seed {first_seed} run past the largest seed ({})",
+                u64::MAX
+            ))
+        })?;
     let started = Instant::now();
     let vision = estimator.is_some();
     let range_vision = vision || wide_range;
@@ -282,7 +294,7 @@ pub fn run_trials(
     let task = case.task(range_vision);
     let mut periods = Vec::new();
     let mut trials = Vec::with_capacity(n);
-    for seed in first_seed..first_seed + n as u64 {
+    for seed in first_seed..end_seed {
         dashboard.command(&format!("pih trial {seed} {}", u8::from(range_vision)))?;
         let mut ready = false;
         for _ in 0..50_000 {
@@ -389,6 +401,22 @@ fn robot_program_running(robot: &mut UrRobot) -> Result<bool, TrialError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seeds_past_u64_max_are_refused_before_any_trial() {
+        // Regression: `first_seed + n` wrapped to an empty range, reported as 0/n.
+        let case = TrialCase::named("8/10").unwrap_or_else(|| panic!("case"));
+        let settings = TrialSettings {
+            n: 3,
+            first_seed: u64::MAX - 1,
+            wide_range: false,
+            mode: StreamMode::LockStep,
+        };
+        match run_trials(&case, &settings, None, &mut |_| {}) {
+            Err(TrialError::Settings(msg)) => assert!(msg.contains("largest seed"), "{msg}"),
+            other => panic!("{other:?}"),
+        }
+    }
 
     #[test]
     fn wilson_interval_by_hand() {

@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use control::ControlConfig;
 use sim::tuning::{CemConfig, Objective, SimObjective, cross_entropy};
-use sim::{SimTask, run_episode};
+use sim::{SimTask, evaluation_seeds, run_episode};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum Task {
@@ -86,9 +86,7 @@ fn evaluate(path: &std::path::Path, task: &SimTask, episodes: u32, seed: u64) ->
             vision,
             time_weight: 0.1,
         };
-        let seeds: Vec<u64> = (0..u64::from(episodes))
-            .map(|i| seed * 1_000_003 + i)
-            .collect();
+        let seeds = evaluation_seeds(seed, u64::from(episodes));
         let e = objective.evaluate(&config.admittance, &seeds)?;
         println!(
             "{}: vision {:5}: success {:.1} % over {} episodes, mean success time {:.2} s",
