@@ -54,6 +54,20 @@ pub enum TrainError {
         /// The underlying error.
         source: std::io::Error,
     },
+    /// The training loss became NaN or infinite: the run diverged (a learning rate too
+    /// high, bad labels). Nothing of the diverged step was saved.
+    #[error(
+        "training diverged: loss {value} at epoch {epoch}, batch {batch}; nothing was saved \
+         from this epoch (lower train.lr, or check the labels)"
+    )]
+    NonFiniteLoss {
+        /// The epoch (from 1).
+        epoch: usize,
+        /// The batch within the epoch (from 1).
+        batch: usize,
+        /// The loss.
+        value: f64,
+    },
     /// Writing a plot failed.
     #[error("plot {}: {reason}", path.display())]
     Plot {

@@ -387,6 +387,15 @@ pub fn train(
             let l = loss(model.forward(x)?, t);
             let grads = GradientsParams::from_grads(l.backward(), &model);
             let value = scalar(l);
+            if !value.is_finite() {
+                // Diverged: stop before the step, so no NaN weight is ever checkpointed; the
+                // last complete epoch's checkpoint stays the one `--resume` continues from.
+                return Err(TrainError::NonFiniteLoss {
+                    epoch: epoch + 1,
+                    batch: batches + 1,
+                    value,
+                });
+            }
             model = optim.step(lr, model, grads);
             loss_sum += value;
             batches += 1;
