@@ -38,6 +38,8 @@ fn ur_rtde_reads_the_pose_and_force_of_the_simulated_cell() {
     let json: serde_json::Value = serde_json::from_str(line).unwrap();
     assert_eq!(json["connected"], true);
     let pose: Vec<f64> = serde_json::from_value(json["pose"].clone()).unwrap();
+    // Regression: `zip` over an empty pose compared nothing and passed.
+    assert_eq!(pose.len(), 6, "{pose:?}");
     let want = pose_to_vector(&start);
     for (got, want) in pose.iter().zip(want) {
         assert!((got - want).abs() < 1e-6, "{pose:?} vs {want:?}");

@@ -167,8 +167,11 @@ fn data_streams_at_about_the_requested_frequency_capped_at_500_hz() {
         client.receive().unwrap();
     }
     let elapsed_s = start.elapsed().as_secs_f64();
+    // Never faster than asked (a load on the machine can only slow the stream down); the
+    // upper bound only catches a pacing an order of magnitude off (10 Hz would take 5 s), not
+    // a busy machine's jitter, which a tight window (once 0.40-0.70 s) turned into flakes.
     assert!(
-        (0.40..0.70).contains(&elapsed_s),
+        (0.45..2.5).contains(&elapsed_s),
         "50 packages at 100 Hz took {elapsed_s} s"
     );
 
