@@ -91,6 +91,7 @@ patches_per_scene = {patches}
             progress: false,
             verbose: false,
             max_train_batches: None,
+            force: false,
         };
         pih::train::train(&loaded, &options, false).unwrap()
     }

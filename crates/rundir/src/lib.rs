@@ -37,6 +37,19 @@ pub enum RunError {
         /// What is wrong.
         reason: String,
     },
+    /// Another process is writing this run.
+    #[error(
+        "run {} is being written by process {holder} (lock file {}); wait for it, or \
+         remove the lock file if no such process runs",
+        dir.display(),
+        dir.join(LOCK_FILE).display()
+    )]
+    Locked {
+        /// The run directory.
+        dir: PathBuf,
+        /// The holder's process id.
+        holder: u32,
+    },
     /// An I/O error on a file.
     #[error("{}: {source}", path.display())]
     Io {
@@ -100,6 +113,8 @@ pub const RUN_FORMAT: u32 = 1;
 pub const MANIFEST_FILE: &str = "run.json";
 /// The final weights' file name.
 pub const MODEL_FILE: &str = "model.bpk";
+/// The lock file of a run being written.
+pub const LOCK_FILE: &str = "lock";
 
 /// What a run directory says about its model: enough to rebuild it and its preprocessing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -230,6 +245,155 @@ impl RunDir {
     }
 }
 
+/// The exclusive right to write one run directory, held from [`RunDir::lock`] until dropped
+/// (the lock file is removed then). A lock left by a process that no longer runs (killed, a
+/// crashed machine) is taken over.
+#[derive(Debug)]
+pub struct RunLock {
+    path: PathBuf,
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Whether process `pid` runs (Linux: `/proc`; elsewhere every holder is taken as alive and
+/// the error says how to clear a stale lock).
+fn process_alive(pid: u32) -> bool {
+    let proc = Path::new("/proc");
+    if proc.is_dir() {
+        proc.join(pid.to_string()).exists()
+    } else {
+        true
+    }
+}
+
+impl RunDir {
+    /// Takes the run's lock: fails at once with [`RunError::Locked`], naming the holder, when
+    /// another live process (or this one) writes the run.
+    pub fn lock(&self) -> Result<RunLock, RunError> {
+        std::fs::create_dir_all(&self.root).map_err(|e| RunError::io(&self.root, e))?;
+        let path = self.file(LOCK_FILE);
+        let me = std::process::id();
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut file) => {
+                    use std::io::Write;
+                    writeln!(file, "{me}")
+                        .and_then(|()| file.sync_all())
+                        .map_err(|e| RunError::io(&path, e))?;
+                    return Ok(RunLock { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path)
+                        .ok()
+                        .and_then(|t| t.trim().parse::<u32>().ok());
+                    match holder {
+                        Some(pid) if pid == me || process_alive(pid) => {
+                            return Err(RunError::Locked {
+                                dir: self.root.clone(),
+                                holder: pid,
+                            });
+                        }
+                        // Stale (or half-written by a process killed while taking it).
+                        _ => {
+                            let _ = std::fs::remove_file(&path);
+                        }
+                    }
+                }
+                Err(e) => return Err(RunError::io(&path, e)),
+            }
+        }
+        Err(RunError::Invalid {
+            dir: self.root.clone(),
+            reason: format!("cannot take the lock {}", path.display()),
+        })
+    }
+
+    /// Whether the run holds results that a fresh start would destroy: a finished run's
+    /// manifest, or a checkpoint to resume.
+    pub fn has_results(&self) -> bool {
+        self.file(MANIFEST_FILE).exists() || self.checkpoint_dir().join("state.json").exists()
+    }
+
+    /// Empties the run directory for a fresh start (everything but the lock), then recreates
+    /// its sub-folders. Only with the lock held.
+    pub fn clear(&self, _lock: &RunLock) -> Result<(), RunError> {
+        let entries = std::fs::read_dir(&self.root).map_err(|e| RunError::io(&self.root, e))?;
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if entry.file_name() == LOCK_FILE {
+                continue;
+            }
+            let result = if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            result.map_err(|e| RunError::io(&path, e))?;
+        }
+        for d in [self.checkpoint_dir(), self.plots_dir()] {
+            std::fs::create_dir_all(&d).map_err(|e| RunError::io(&d, e))?;
+        }
+        Ok(())
+    }
+
+    /// Removes the manifest (the commit point) before anything of a new result is written,
+    /// so a crash never pairs new weights with an old manifest.
+    pub fn uncommit(&self) -> Result<(), RunError> {
+        let path = self.file(MANIFEST_FILE);
+        match std::fs::remove_file(&path) {
+            Ok(()) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(e) => Err(RunError::io(&path, e)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_lock_fails_naming_the_holder_and_a_stale_one_is_taken_over() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::at(dir.path().join("r"));
+        let lock = run.lock().unwrap();
+        match run.lock() {
+            Err(RunError::Locked { holder, .. }) => assert_eq!(holder, std::process::id()),
+            other => panic!("{other:?}"),
+        }
+        drop(lock);
+        assert!(!run.file(LOCK_FILE).exists());
+        // A lock of a process that is gone (pid beyond Linux's pid_max) is stale.
+        std::fs::write(run.file(LOCK_FILE), "4194305\n").unwrap();
+        let _lock = run.lock().unwrap();
+        let text = std::fs::read_to_string(run.file(LOCK_FILE)).unwrap();
+        assert_eq!(text.trim(), std::process::id().to_string());
+    }
+
+    #[test]
+    fn only_a_manifest_or_a_checkpoint_counts_as_results() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::create(dir.path().join("r")).unwrap();
+        assert!(!run.has_results());
+        run.write("config.toml", b"x").unwrap();
+        assert!(!run.has_results());
+        run.write(MANIFEST_FILE, b"{}").unwrap();
+        assert!(run.has_results());
+        let lock = run.lock().unwrap();
+        run.clear(&lock).unwrap();
+        assert!(!run.has_results() && run.file(LOCK_FILE).exists());
+        assert!(run.checkpoint_dir().is_dir());
+    }
+}
+
 /// Writes a run directory for a freshly initialised `model` (no training): the serving path's
 /// benchmarks and tests use it where the weights' values do not matter. The radius domain
 /// and in/out threshold are the task's defaults for the synthetic cell.
@@ -265,8 +429,10 @@ pub fn latest_run(runs_dir: &Path) -> Result<PathBuf, RunError> {
     let mut best: Option<(std::time::SystemTime, PathBuf)> = None;
     for entry in entries.flatten() {
         let dir = entry.path();
-        let model = dir.join(MODEL_FILE);
-        if let Ok(meta) = std::fs::metadata(&model)
+        // The manifest is written last: a run without one never finished.
+        let manifest = dir.join(MANIFEST_FILE);
+        if dir.join(MODEL_FILE).exists()
+            && let Ok(meta) = std::fs::metadata(&manifest)
             && let Ok(time) = meta.modified()
             && best.as_ref().is_none_or(|(t, _)| time > *t)
         {
@@ -275,7 +441,7 @@ pub fn latest_run(runs_dir: &Path) -> Result<PathBuf, RunError> {
     }
     best.map(|(_, dir)| dir).ok_or_else(|| RunError::Invalid {
         dir: runs_dir.to_path_buf(),
-        reason: "no run with a model.bpk here: train one first (`cargo run --release -p train`)"
+        reason: "no finished run (run.json and model.bpk) here: train one first (`cargo run --release -p train`)"
             .into(),
     })
 }

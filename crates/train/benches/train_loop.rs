@@ -43,6 +43,7 @@ fn main() -> anyhow::Result<()> {
             progress: false,
             verbose: false,
             max_train_batches: Some(batches),
+            force: false,
         };
         let summary = train(&loaded, &options, false)?;
         let Some(m) = summary.history.first() else {

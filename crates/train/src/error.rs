@@ -35,6 +35,21 @@ pub enum TrainError {
     /// A model-crate error (network, backend, weights).
     #[error(transparent)]
     Model(#[from] model::ModelError),
+    /// A run of this name already has results, and neither `--resume` nor `--force` was
+    /// given.
+    #[error(
+        "run {} already exists ({}): resume it with --resume {}, overwrite it with --force, or \
+         choose another name (--set name=...)",
+        dir.display(),
+        if *finished { "finished" } else { "a partial run with a checkpoint" },
+        dir.display()
+    )]
+    RunExists {
+        /// The run directory.
+        dir: PathBuf,
+        /// It has a manifest (it finished), not only a checkpoint.
+        finished: bool,
+    },
     /// Reading or writing the run directory failed.
     #[error(transparent)]
     RunDir(#[from] rundir::RunError),

@@ -36,6 +36,10 @@ struct Common {
     /// Force the progress bar off (it is on when stdout is a terminal).
     #[arg(long)]
     no_progress: bool,
+    /// Start afresh over a run of the same name that already has results (a finished run or
+    /// a checkpoint); without it such a run is refused.
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Args, Debug)]
@@ -92,6 +96,7 @@ fn options(common: &Common) -> RunOptions {
     let mut o = RunOptions {
         runs_dir: common.runs_dir.clone(),
         backend: common.backend,
+        force: common.force,
         ..RunOptions::default()
     };
     if common.no_progress {

@@ -12,19 +12,28 @@ use rundir::RunDir;
 /// The state of one config's run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RunState {
-    /// Finished: `run.json` and `eval.json` exist.
+    /// Finished with this very config: its manifest (written last) is valid and its
+    /// `config.toml` is the config's resolved text.
     Done,
+    /// Finished, but with another config than this one.
+    Stale,
     /// Started: a checkpoint exists, resume it.
     Partial,
     /// Not started.
     New,
 }
 
-/// Where a config's run stands in `runs_dir`.
-pub fn run_state(runs_dir: &Path, name: &str) -> RunState {
-    let run = RunDir::at(runs_dir.join(name));
-    if run.file("eval.json").exists() && run.manifest().is_ok() {
-        RunState::Done
+/// Where `loaded`'s run stands in `runs_dir`.
+pub fn run_state(runs_dir: &Path, loaded: &LoadedConfig) -> RunState {
+    let run = RunDir::at(runs_dir.join(&loaded.config.name));
+    if run.manifest().is_ok() {
+        let saved = std::fs::read_to_string(run.file("config.toml")).ok();
+        let current = toml::to_string_pretty(&loaded.config).ok();
+        if saved.is_some() && saved == current {
+            RunState::Done
+        } else {
+            RunState::Stale
+        }
     } else if run.checkpoint_dir().join("state.json").exists() {
         RunState::Partial
     } else {
@@ -46,8 +55,18 @@ pub fn run_matrix(
         .collect::<Result<_, _>>()?;
     for (i, l) in loaded.iter().enumerate() {
         let name = &l.config.name;
-        match run_state(&options.runs_dir, name) {
+        match run_state(&options.runs_dir, l) {
             RunState::Done => log::info!("[{}/{}] {name}: done, skipped", i + 1, loaded.len()),
+            RunState::Stale if !options.force => {
+                return Err(TrainError::Run {
+                    dir: options.runs_dir.join(name),
+                    reason: format!(
+                        "was trained with another config than {}: pass --force to retrain it, \
+                         or give the config another name",
+                        l.path.display()
+                    ),
+                });
+            }
             state => {
                 log::info!("[{}/{}] {name}: {state:?}", i + 1, loaded.len());
                 train(l, options, state == RunState::Partial)?;

@@ -1,7 +1,7 @@
 //! The training loop: Adam, the plateau schedule, checkpoints every epoch, resume.
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -142,6 +142,36 @@ struct CheckpointState {
     history: Vec<EpochMetrics>,
     /// SHA-256 of the resolved config the run started with.
     config_sha256: String,
+    /// SHA-256 of the checkpoint's files by name (`epoch-NNNN.model.bpk`, `...optim.bin`),
+    /// checked before resuming from them.
+    #[serde(default)]
+    files: std::collections::BTreeMap<String, String>,
+}
+
+/// Checks a checkpoint file against the hash its state recorded.
+fn verify_checkpoint_file(
+    run: &RunDir,
+    path: &Path,
+    bytes: &[u8],
+    state: &CheckpointState,
+) -> Result<(), TrainError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    match state.files.get(&name) {
+        Some(expected) if *expected != sha256_hex(bytes) => Err(TrainError::Run {
+            dir: run.root().to_path_buf(),
+            reason: format!(
+                "checkpoint {} is truncated or corrupt ({} bytes; its SHA-256 differs from the \
+                 one state.json recorded): this run cannot resume from it; start it again with \
+                 --force",
+                path.display(),
+                bytes.len()
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 const STATE_FILE: &str = "state.json";
@@ -168,6 +198,9 @@ pub struct RunOptions {
     /// End each training epoch after this many batches (benchmarks and smoke runs; `None` =
     /// the whole split).
     pub max_train_batches: Option<usize>,
+    /// Start afresh over a run of the same name that has results (`--force`); without it such
+    /// a run is refused.
+    pub force: bool,
 }
 
 impl Default for RunOptions {
@@ -178,6 +211,7 @@ impl Default for RunOptions {
             progress: std::io::stdout().is_terminal(),
             verbose: true,
             max_train_batches: None,
+            force: false,
         }
     }
 }
@@ -218,6 +252,19 @@ pub fn train(
     let started = Instant::now();
     let c: &TrainConfig = &loaded.config;
     let run = RunDir::create(options.runs_dir.join(&c.name))?;
+    // One writer per run; a second training of the same name fails here, naming the holder.
+    let lock = run.lock()?;
+    if !resume && run.has_results() {
+        if !options.force {
+            return Err(TrainError::RunExists {
+                dir: run.root().to_path_buf(),
+                finished: run.file(rundir::MANIFEST_FILE).exists(),
+            });
+        }
+        run.clear(&lock)?;
+    }
+    // The manifest is the commit point: gone before anything new is written, back last.
+    run.uncommit()?;
     let resolved = toml::to_string_pretty(c).map_err(|e| TrainError::Run {
         dir: run.root().to_path_buf(),
         reason: format!("cannot serialise the config: {e}"),
@@ -322,9 +369,13 @@ pub fn train(
         let stem = run
             .checkpoint_dir()
             .join(format!("epoch-{:04}", state.epoch));
-        model = PihModel::load(&c.model, &stem.with_extension("model.bpk"), &device)?;
+        let model_path = stem.with_extension("model.bpk");
+        let model_bytes = std::fs::read(&model_path).map_err(|e| TrainError::io(&model_path, e))?;
+        verify_checkpoint_file(&run, &model_path, &model_bytes, &state)?;
+        model = PihModel::load(&c.model, &model_path, &device)?;
         let optim_path = stem.with_extension("optim.bin");
         let optim_bytes = std::fs::read(&optim_path).map_err(|e| TrainError::io(&optim_path, e))?;
+        verify_checkpoint_file(&run, &optim_path, &optim_bytes, &state)?;
         optim = optim
             .from_bytes(burn::tensor::Bytes::from_bytes_vec(optim_bytes))
             .map_err(|e| TrainError::Run {
@@ -482,7 +533,7 @@ pub fn train(
         )?;
     }
 
-    // Final model and manifest.
+    // Final model, evaluation, and the manifest last: a run without one never finished.
     model.save(&run.file(MODEL_FILE))?;
     let manifest = RunManifest {
         format: RUN_FORMAT,
@@ -497,7 +548,6 @@ pub fn train(
         epochs: c.train.epochs,
         backend,
     };
-    run.write_manifest(&manifest)?;
 
     let test_ds = test_dataset.unwrap_or_else(|| dataset.clone());
     let valid = model.valid();
@@ -512,6 +562,8 @@ pub fn train(
         &history,
         &eval_device,
     )?;
+    run.write_manifest(&manifest)?;
+    drop(lock);
     let seconds = started.elapsed().as_secs_f64();
     if options.verbose {
         log::info!(
@@ -560,17 +612,32 @@ fn checkpoint(
 ) -> Result<(), TrainError> {
     let dir = run.checkpoint_dir();
     let stem = dir.join(format!("epoch-{epoch:04}"));
-    model.save(&stem.with_extension("model.bpk"))?;
+    let model_path = stem.with_extension("model.bpk");
+    model.save(&model_path)?;
+    let model_bytes = std::fs::read(&model_path).map_err(|e| TrainError::io(&model_path, e))?;
     let optim_bytes = optim.into_bytes().map_err(|e| TrainError::Run {
         dir: run.root().to_path_buf(),
         reason: format!("cannot serialise the optimiser: {e}"),
     })?;
     data::write_atomic(&stem.with_extension("optim.bin"), &optim_bytes)?;
+    let files = [
+        (
+            format!("epoch-{epoch:04}.model.bpk"),
+            sha256_hex(&model_bytes),
+        ),
+        (
+            format!("epoch-{epoch:04}.optim.bin"),
+            sha256_hex(&optim_bytes),
+        ),
+    ]
+    .into_iter()
+    .collect();
     let state = CheckpointState {
         epoch,
         plateau: plateau.clone(),
         history: history.to_vec(),
         config_sha256: config_sha256.to_owned(),
+        files,
     };
     let json = serde_json::to_vec_pretty(&state).map_err(|e| TrainError::Run {
         dir: run.root().to_path_buf(),

@@ -35,6 +35,30 @@ fn matrix_trains_skips_finished_runs_and_writes_a_table_then_eval_reads_any_data
     };
     matrix(false);
     matrix(true);
+    // The same name with a changed config is not "done": refused without --force.
+    // (Regression: a finished run counted as done whatever config it was trained with.)
+    let changed = dir.path().join("changed");
+    std::fs::create_dir_all(&changed).unwrap();
+    let text = std::fs::read_to_string(&config)
+        .unwrap()
+        .replace("lr = 2e-3", "lr = 1e-3");
+    let changed = changed.join("tiny.toml");
+    std::fs::write(&changed, text).unwrap();
+    let out = train_bin()
+        .args(["matrix", "--no-progress", "--configs"])
+        .arg(&changed)
+        .arg("--runs-dir")
+        .arg(&runs)
+        .arg("--out")
+        .arg(&table)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("another config") && stderr.contains("--force"),
+        "{stderr}"
+    );
     let text = std::fs::read_to_string(&table).unwrap();
     assert!(text.contains("| task | early |"), "{text}");
     assert!(
@@ -61,9 +85,43 @@ fn matrix_trains_skips_finished_runs_and_writes_a_table_then_eval_reads_any_data
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(
-        stdout.contains("angle MAE") && stdout.contains("radius MAE"),
+    // Regression: this once only looked for the words. The test split of the training data,
+    // evaluated again through `eval`, must give the numbers the run's report recorded.
+    let eval: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(runs.join("tiny/eval.json")).unwrap()).unwrap();
+    let m = &eval["metrics"];
+    let number_before = |unit: &str| -> f64 {
+        let i = stdout
+            .find(unit)
+            .unwrap_or_else(|| panic!("no {unit:?} in {stdout}"));
+        stdout[..i]
+            .split_whitespace()
+            .last()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let samples = stdout
+        .split('(')
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap();
+    assert_eq!(
+        samples.parse::<u64>().unwrap(),
+        m["n"].as_u64().unwrap(),
         "{stdout}"
+    );
+    let angle = number_before("deg (circular)");
+    let radius = number_before("mm, in/out");
+    assert!(
+        (angle - m["angle_mae_deg"].as_f64().unwrap()).abs() < 0.006,
+        "{stdout} vs {m}"
+    );
+    assert!(
+        (radius - m["radius_mae_mm"].as_f64().unwrap()).abs() < 6e-4,
+        "{stdout} vs {m}"
     );
 
     // A dataset of another task is refused, naming both.

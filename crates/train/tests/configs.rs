@@ -143,6 +143,7 @@ fn batch_larger_than_the_data_fails_naming_the_key() {
         progress: false,
         verbose: false,
         max_train_batches: None,
+        force: false,
     };
     let err = train::train(&loaded, &options, false)
         .unwrap_err()

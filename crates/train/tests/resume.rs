@@ -84,23 +84,129 @@ fn sigkilled_and_resumed_run_matches_an_uninterrupted_one() {
         .unwrap();
     assert!(status.success());
 
-    let (a_metrics, a_eval) = metrics(&dir.path().join("a/tiny"));
-    let (b_metrics, b_eval) = metrics(&runs.join("tiny"));
     // Wall-clock fields differ; everything learned must not.
-    let strip = |jsonl: &str| -> Vec<serde_json::Value> {
-        jsonl
-            .lines()
-            .map(|l| {
-                let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-                for k in ["samples_per_s", "seconds", "data_wait_s"] {
-                    v.as_object_mut().unwrap().remove(k);
-                }
-                v
-            })
-            .collect()
+    assert_eq!(
+        learned(&dir.path().join("a/tiny")),
+        learned(&runs.join("tiny"))
+    );
+}
+
+/// Learned numbers of a run: metrics.jsonl without its wall-clock fields, and eval.json's
+/// metrics.
+fn learned(run: &Path) -> (Vec<serde_json::Value>, serde_json::Value) {
+    let (jsonl, eval) = metrics(run);
+    let lines = jsonl
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            for k in ["samples_per_s", "seconds", "data_wait_s"] {
+                v.as_object_mut().unwrap().remove(k);
+            }
+            v
+        })
+        .collect();
+    (lines, eval)
+}
+
+#[test]
+fn killed_ten_times_at_random_points_the_resumed_run_matches_an_uninterrupted_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let epochs = 16;
+    let runs = dir.path().join("runs");
+    // The reference run and the interrupted one share the runs folder, so the interrupted
+    // one finds the synthetic data cached and every kill lands in training, checkpointing or
+    // the final report.
+    let reference = common::tiny_config(dir.path(), "reference", epochs);
+    let status = train_bin()
+        .args([
+            "--config",
+            reference.to_str().unwrap(),
+            "--no-progress",
+            "--runs-dir",
+        ])
+        .arg(&runs)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+
+    let config = common::tiny_config(dir.path(), "tiny", epochs);
+    let run = runs.join("tiny");
+    let state = run.join("checkpoint/state.json");
+    let start = |resume: bool| {
+        let mut cmd = train_bin();
+        if resume {
+            cmd.args(["--no-progress", "--resume"]).arg(&run);
+        } else {
+            cmd.args([
+                "--config",
+                config.to_str().unwrap(),
+                "--no-progress",
+                "--runs-dir",
+            ])
+            .arg(&runs);
+        }
+        cmd.stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
     };
-    assert_eq!(strip(&a_metrics), strip(&b_metrics));
-    assert_eq!(a_eval, b_eval);
+    let epoch_saved = || -> u64 {
+        std::fs::read(&state)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .and_then(|v| v["epoch"].as_u64())
+            .unwrap_or(0)
+    };
+    // Kill points from a fixed LCG, 20-620 ms after each start.
+    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+    let mut kills = Vec::new();
+    let mut finished = false;
+    while kills.len() < 10 {
+        let mut child = start(state.exists());
+        seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+        let delay = Duration::from_millis(20 + (seed >> 33) % 600);
+        let t = Instant::now();
+        while t.elapsed() < delay && child.try_wait().unwrap().is_none() {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let _ = child.kill();
+        let out = child.wait_with_output().unwrap();
+        if out.status.success() {
+            finished = true;
+            break;
+        }
+        // Killed (no exit code), never a failure of its own.
+        assert!(
+            out.status.code().is_none(),
+            "a run failed by itself after {} kills: {}",
+            kills.len(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        kills.push((delay, epoch_saved()));
+    }
+    eprintln!("kills (delay, epochs saved after it): {kills:?}");
+    assert_eq!(kills.len(), 10, "the run finished after only {kills:?}");
+    // The kills interrupted training itself, not only its start-up.
+    let progressed = kills.last().map_or(0, |k| k.1);
+    assert!(
+        progressed >= 2,
+        "no checkpoint between the kills: {kills:?}"
+    );
+    if !finished {
+        let out = start(state.exists()).wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    assert_eq!(
+        learned(&runs.join("reference")),
+        learned(&run),
+        "after {kills:?}"
+    );
+    assert!(!run.join("lock").exists());
 }
 
 #[test]
