@@ -258,3 +258,31 @@ fn a_depth_band_separates_the_part_from_a_cluttered_background() {
         );
     }
 }
+
+#[test]
+fn rewriting_a_dataset_interrupted_never_leaves_old_labels_beside_new_images() {
+    // Regression: `synth --out` onto an existing dataset wrote in place, so a crash left the
+    // old samples.csv describing new PNGs.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("ds");
+    let mut cfg = SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo);
+    (cfg.width, cfg.height, cfg.n, cfg.seed) = (64, 48, 70, 1);
+    write_synthetic(&cfg, &out, &|_, _| {}).expect("first write");
+    cfg.seed = 2;
+    // "Crash" after the first chunk of 64 new scenes is on disk.
+    let crashed = std::panic::catch_unwind(|| {
+        write_synthetic(&cfg, &out, &|done, _| assert!(done < 64, "crash"))
+    });
+    assert!(crashed.is_err());
+    assert!(
+        !out.join("samples.csv").exists(),
+        "old labels survived next to new images"
+    );
+    assert!(Dataset::open(&out).is_err());
+    // Run again to the end: a whole, consistent dataset of the new seed.
+    let ds = write_synthetic(&cfg, &out, &|_, _| {}).expect("rewrite");
+    let fresh = dir.path().join("fresh");
+    let reference = write_synthetic(&cfg, &fresh, &|_, _| {}).expect("reference");
+    assert_eq!(ds.samples(), reference.samples());
+    assert_eq!(files(&out), files(&fresh));
+}

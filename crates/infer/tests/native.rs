@@ -6,7 +6,7 @@
 use burn::module::{Module, ModuleMapper, Param};
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use infer::native::{Kernel, NativeModel};
+use infer::native::{Kernel, NativeError, NativeModel};
 use model::{HeadLayout, ModelConfig, Objective, PihModel, Prediction, Variant};
 
 /// Replaces every 1-D float (batch-norm γ, β, running mean and variance; biases) with
@@ -68,7 +68,20 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
 
 fn compare(kernel: Kernel, tolerance: f32) {
     if !kernel.is_available() {
-        eprintln!("{} not available here: skipped", kernel.name());
+        // This CPU lacks the kernel: check the fallback instead of passing silently — the
+        // engine refuses the kernel with a typed error and auto-selection never picks it.
+        eprintln!(
+            "{} not available on this CPU: checking the refusal and the fallback",
+            kernel.name()
+        );
+        let m = model(Variant::Rgb, HeadLayout::Shared, Objective::Classification);
+        match NativeModel::new(&m, kernel) {
+            Err(NativeError::KernelUnavailable(name)) => assert_eq!(name, kernel.name()),
+            Err(other) => panic!("wrong error for an unavailable kernel: {other}"),
+            Ok(_) => panic!("{} built on a CPU without it", kernel.name()),
+        }
+        assert_ne!(Kernel::best(), kernel);
+        assert_ne!(infer::Engine::auto(), infer::Engine::Native(kernel));
         return;
     }
     let cases = [

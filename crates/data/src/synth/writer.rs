@@ -15,7 +15,10 @@ const CHUNK: usize = 64;
 /// `depth/`, `samples.csv` (with a split column from [`split_for_id`]) and `dataset.toml`.
 /// Scenes render in parallel (rayon); the files are identical whatever the thread count.
 /// Every file is written atomically, `samples.csv` last. `progress(done, total)` is called
-/// on the calling thread. Existing files of the same names are replaced.
+/// on the calling thread. Existing files of the same names are replaced; if `out` already
+/// holds a dataset, its `samples.csv` (the dataset's commit point) is removed before the
+/// first scene is written, so an interrupted run leaves a folder [`Dataset::open`] refuses,
+/// never the old labels beside new images.
 pub fn write_synthetic(
     cfg: &SynthConfig,
     out: &Path,
@@ -25,6 +28,12 @@ pub fn write_synthetic(
     let (rgb_dir, depth_dir) = (out.join("rgb"), out.join("depth"));
     for d in [out, rgb_dir.as_path(), depth_dir.as_path()] {
         std::fs::create_dir_all(d).map_err(|e| DataError::io(d, e))?;
+    }
+    let samples_path = out.join(SAMPLES_FILE);
+    match std::fs::remove_file(&samples_path) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(DataError::io(&samples_path, e)),
     }
     let n = cfg.n;
     let digits = n.saturating_sub(1).to_string().len().max(5);
@@ -65,6 +74,6 @@ pub fn write_synthetic(
         start = end;
     }
     write_atomic(&out.join(META_FILE), cell.meta().to_toml().as_bytes())?;
-    write_atomic(&out.join(SAMPLES_FILE), samples_csv(&samples).as_bytes())?;
+    write_atomic(&samples_path, samples_csv(&samples).as_bytes())?;
     Dataset::open(out)
 }

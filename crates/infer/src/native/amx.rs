@@ -51,12 +51,20 @@ pub(crate) fn pack_b(w: &[f32], k: usize, n: usize, kp: usize, np: usize) -> Vec
     packed
 }
 
-/// Whether this CPU and OS can run the AMX kernel. Asks the kernel for the tile state once.
+/// Set (to anything) to run as if the CPU had no AMX: the fallback paths are then measured and
+/// tested on an AMX machine too.
+pub const NO_AMX_ENV: &str = "PIH_NO_AMX";
+
+/// Whether this CPU and OS can run the AMX kernel (and [`NO_AMX_ENV`] is unset). Asks the
+/// kernel for the tile state once.
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
 pub(crate) fn available() -> bool {
     use std::sync::OnceLock;
     static AVAILABLE: OnceLock<bool> = OnceLock::new();
     *AVAILABLE.get_or_init(|| {
+        if std::env::var_os(NO_AMX_ENV).is_some() {
+            return false;
+        }
         // CPUID.(EAX=7, ECX=0): EDX bit 22 = AMX-BF16, bit 24 = AMX-TILE.
         #[allow(unused_unsafe)]
         // SAFETY: CPUID is available on every x86-64 CPU.
@@ -210,10 +218,6 @@ mod tests {
 
     #[test]
     fn amx_matches_a_scalar_product_on_bf16_inputs() {
-        if !available() {
-            eprintln!("AMX not available on this CPU: skipped");
-            return;
-        }
         let (m, k, n) = (64, 70, 48);
         let (kp, np) = (96, 64);
         let value = |i: usize, j: usize, s: usize| ((i * 31 + j * 17 + s) % 23) as f32 / 8.0 - 1.0;
@@ -226,6 +230,14 @@ mod tests {
         }
         let b = pack_b(&w, k, n, kp, np);
         let mut c = vec![f32::NAN; m * np];
+        if !available() {
+            // No AMX on this CPU: what is checked here is the refusal — the kernel reports
+            // it did not run and leaves `c` untouched, so callers fall back to f32.
+            eprintln!("no AMX on this CPU: checked that the kernel refuses to run");
+            assert!(!gemm_rows(&a, &b, &mut c, kp, np));
+            assert!(c.iter().all(|v| v.is_nan()));
+            return;
+        }
         assert!(gemm_rows(&a, &b, &mut c, kp, np));
         for i in 0..m {
             for j in 0..n {

@@ -23,6 +23,7 @@ use model::resnet::{BasicBlock, ResNet18};
 use model::{Network, SingleStream};
 use model::{Objective, PihModel};
 
+pub use amx::NO_AMX_ENV;
 pub use layers::Kernel;
 use layers::{Act, Conv, Dense, Scratch, global_avg_pool, log_softmax, max_pool_3x3_s2};
 
