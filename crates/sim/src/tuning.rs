@@ -3,7 +3,7 @@
 //! The article learned them with PPO in simulation (Appendix D §III-E). Here: the cross-entropy
 //! method (CEM) over the parameters in log₁₀ space, against a pluggable [`Objective`]. The
 //! shipped objective, [`SimObjective`], runs insertions in the in-crate contact simulation
-//! ([`crate::sim`]) and scores success rate and time.
+//! ([`crate::run_episode`]) and scores success rate and time.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

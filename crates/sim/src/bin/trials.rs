@@ -37,7 +37,7 @@ struct Cli {
     /// Which sets to run.
     #[arg(long, value_enum, default_value_t = VisionArg::Both)]
     vision: VisionArg,
-    /// The trained run for the camera (default: runs/trial_<camera task>).
+    /// The trained run for the camera (default: `runs/trial_<camera task>`).
     #[arg(long)]
     run: Option<PathBuf>,
     /// First trial seed.

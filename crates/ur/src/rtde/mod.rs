@@ -105,6 +105,7 @@
 pub mod client;
 mod error;
 pub mod fields;
+pub mod fuzz;
 pub mod protocol;
 pub mod server;
 
