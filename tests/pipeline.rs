@@ -1,6 +1,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
-//! End to end: synthesise data, train a tiny model for two epochs, evaluate it, and reload the
-//! run directory into a model that gives the same estimates.
+//! End to end: synthesise data, train a tiny model for six epochs, check that its angle beats
+//! the best constant guess, evaluate it, and reload the run directory into a model that gives
+//! the same estimates.
 
 mod common;
 
@@ -17,30 +18,26 @@ use pih::train::RunDir;
 use pih::train::config::LoadedConfig;
 
 #[test]
-fn train_two_epochs_evaluate_and_reload() {
+fn train_evaluate_beat_a_constant_guess_and_reload() {
     let dir = tempfile::tempdir().unwrap();
     let summary = Tiny {
         name: "e2e",
         seed: 5,
         task: "medical_pipe",
         camera: Some("lidar"),
-        scenes: 80,
+        scenes: 240,
         synth_seed: 2,
         variant: "late",
-        epochs: 2,
+        epochs: 6,
         batch_size: 8,
         lr: 2e-3,
         patches: 2,
     }
     .train(dir.path());
-    assert_eq!(summary.history.len(), 2);
+    assert_eq!(summary.history.len(), 6);
     assert!(summary.history.iter().all(|m| m.train_loss.is_finite()));
-    // medical_pipe radii lie in [1.5, 6] mm: even a barely trained model must be inside the
-    // domain, and an untrained guess of the middle would be ~1.1 mm off on average.
     let test = summary.test;
     assert!(test.n > 0);
-    assert!(test.radius_mae_mm < 4.5, "{test:?}");
-    assert!(test.angle_mae_deg <= 180.0);
 
     let run = RunDir::at(&summary.dir);
     for file in [
@@ -95,6 +92,31 @@ fn train_two_epochs_evaluate_and_reload() {
     )
     .unwrap();
     let again = pih::train::eval::metrics(&records, manifest.in_threshold_mm);
+    // Regression: this test once accepted any angle MAE <= 180 deg and any radius in the
+    // label range. Six epochs on 240 scenes teach a 1/8-width network the angle, not yet the
+    // radius (the quick start's scale does: 0.31 mm). So the bound is on the angle, against
+    // the best constant guess on this very split: what a model that ignores its input, or a
+    // pipeline that scrambles labels, cannot beat.
+    let circular = |a: f32, b: f32| pih::model::decode::circular_error_deg(a, b);
+    let constant_mae = (0..360)
+        .map(|guess| {
+            records
+                .iter()
+                .map(|r| circular(guess as f32, r.alpha_true_deg))
+                .sum::<f32>()
+                / records.len() as f32
+        })
+        .fold(f32::INFINITY, f32::min);
+    eprintln!(
+        "angle MAE {:.1} deg vs the best constant guess's {constant_mae:.1} deg; radius MAE \
+         {:.3} mm",
+        test.angle_mae_deg, test.radius_mae_mm
+    );
+    assert!(
+        test.angle_mae_deg < 0.8 * f64::from(constant_mae),
+        "angle MAE {} deg does not clearly beat the constant guess ({constant_mae} deg)",
+        test.angle_mae_deg
+    );
     assert_eq!(again.n, test.n);
     assert!((again.angle_mae_deg - test.angle_mae_deg).abs() < 1e-6);
     assert!((again.radius_mae_mm - test.radius_mae_mm).abs() < 1e-6);
