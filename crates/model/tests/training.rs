@@ -106,10 +106,49 @@ fn loss_falls_on_ndarray() {
     assert_falls(&losses, "ndarray early");
 }
 
+/// Polls a future that resolves without waiting (wgpu's native adapter enumeration).
+#[cfg(feature = "wgpu")]
+fn ready<F: std::future::Future>(future: F) -> F::Output {
+    let mut future = std::pin::pin!(future);
+    let mut cx = std::task::Context::from_waker(std::task::Waker::noop());
+    loop {
+        if let std::task::Poll::Ready(v) = future.as_mut().poll(&mut cx) {
+            return v;
+        }
+        std::thread::yield_now();
+    }
+}
+
 #[cfg(feature = "wgpu")]
 #[test]
 fn loss_falls_on_wgpu() {
-    // On a CPU-only machine this runs on Mesa's lavapipe Vulkan driver.
+    use burn::backend::wgpu::graphics::{AutoGraphicsApi, GraphicsApi};
+    use burn::backend::wgpu::wgpu;
+    // Regression: this passed on whatever adapter wgpu found, OpenGL's llvmpipe included, so
+    // "trains on lavapipe" was never what it checked. The default device must come up on
+    // Vulkan (on a CPU-only machine: Mesa's lavapipe, a CPU adapter named llvmpipe).
+    let api = AutoGraphicsApi::backend();
+    assert_eq!(
+        api,
+        wgpu::Backend::Vulkan,
+        "the default wgpu device is not on Vulkan"
+    );
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+        backends: api.into(),
+        ..wgpu::InstanceDescriptor::new_without_display_handle()
+    });
+    let adapters = ready(instance.enumerate_adapters(api.into()));
+    let info = adapters.first().expect("no Vulkan adapter").get_info();
+    eprintln!(
+        "wgpu trains on {:?} {} ({:?}, driver {})",
+        info.backend, info.name, info.device_type, info.driver
+    );
+    if info.device_type == wgpu::DeviceType::Cpu {
+        assert!(
+            info.name.contains("llvmpipe"),
+            "a CPU Vulkan adapter that is not lavapipe: {info:?}"
+        );
+    }
     let losses = train(Backend::Wgpu, Variant::Early, Objective::Classification, 8);
     assert_falls(&losses, "wgpu early");
 }

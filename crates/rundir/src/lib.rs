@@ -356,44 +356,6 @@ impl RunDir {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_second_lock_fails_naming_the_holder_and_a_stale_one_is_taken_over() {
-        let dir = tempfile::tempdir().unwrap();
-        let run = RunDir::at(dir.path().join("r"));
-        let lock = run.lock().unwrap();
-        match run.lock() {
-            Err(RunError::Locked { holder, .. }) => assert_eq!(holder, std::process::id()),
-            other => panic!("{other:?}"),
-        }
-        drop(lock);
-        assert!(!run.file(LOCK_FILE).exists());
-        // A lock of a process that is gone (pid beyond Linux's pid_max) is stale.
-        std::fs::write(run.file(LOCK_FILE), "4194305\n").unwrap();
-        let _lock = run.lock().unwrap();
-        let text = std::fs::read_to_string(run.file(LOCK_FILE)).unwrap();
-        assert_eq!(text.trim(), std::process::id().to_string());
-    }
-
-    #[test]
-    fn only_a_manifest_or_a_checkpoint_counts_as_results() {
-        let dir = tempfile::tempdir().unwrap();
-        let run = RunDir::create(dir.path().join("r")).unwrap();
-        assert!(!run.has_results());
-        run.write("config.toml", b"x").unwrap();
-        assert!(!run.has_results());
-        run.write(MANIFEST_FILE, b"{}").unwrap();
-        assert!(run.has_results());
-        let lock = run.lock().unwrap();
-        run.clear(&lock).unwrap();
-        assert!(!run.has_results() && run.file(LOCK_FILE).exists());
-        assert!(run.checkpoint_dir().is_dir());
-    }
-}
-
 /// Writes a run directory for a freshly initialised `model` (no training): the serving path's
 /// benchmarks and tests use it where the weights' values do not matter. The radius domain
 /// and in/out threshold are the task's defaults for the synthetic cell.
@@ -444,4 +406,42 @@ pub fn latest_run(runs_dir: &Path) -> Result<PathBuf, RunError> {
         reason: "no finished run (run.json and model.bpk) here: train one first (`cargo run --release -p train`)"
             .into(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_lock_fails_naming_the_holder_and_a_stale_one_is_taken_over() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::at(dir.path().join("r"));
+        let lock = run.lock().unwrap();
+        match run.lock() {
+            Err(RunError::Locked { holder, .. }) => assert_eq!(holder, std::process::id()),
+            other => panic!("{other:?}"),
+        }
+        drop(lock);
+        assert!(!run.file(LOCK_FILE).exists());
+        // A lock of a process that is gone (pid beyond Linux's pid_max) is stale.
+        std::fs::write(run.file(LOCK_FILE), "4194305\n").unwrap();
+        let _lock = run.lock().unwrap();
+        let text = std::fs::read_to_string(run.file(LOCK_FILE)).unwrap();
+        assert_eq!(text.trim(), std::process::id().to_string());
+    }
+
+    #[test]
+    fn only_a_manifest_or_a_checkpoint_counts_as_results() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::create(dir.path().join("r")).unwrap();
+        assert!(!run.has_results());
+        run.write("config.toml", b"x").unwrap();
+        assert!(!run.has_results());
+        run.write(MANIFEST_FILE, b"{}").unwrap();
+        assert!(run.has_results());
+        let lock = run.lock().unwrap();
+        run.clear(&lock).unwrap();
+        assert!(!run.has_results() && run.file(LOCK_FILE).exists());
+        assert!(run.checkpoint_dir().is_dir());
+    }
 }

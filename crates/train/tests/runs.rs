@@ -97,7 +97,7 @@ fn a_forced_run_killed_mid_training_leaves_no_stale_manifest() {
     let state = runs.join("commit/checkpoint/state.json");
     let started = Instant::now();
     // The forced run clears the old checkpoint first; wait for its own first one.
-    while !(state.exists() && !runs.join("commit/run.json").exists()) {
+    while !state.exists() || runs.join("commit/run.json").exists() {
         assert!(
             started.elapsed() < Duration::from_secs(300),
             "no new checkpoint"
