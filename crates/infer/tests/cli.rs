@@ -29,6 +29,14 @@ fn tiny_run(dir: &std::path::Path) -> std::path::PathBuf {
     run
 }
 
+fn assert_success(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 fn json_lines(stdout: &[u8]) -> Vec<serde_json::Value> {
     String::from_utf8_lossy(stdout)
         .lines()
@@ -52,11 +60,7 @@ fn synthetic_camera_and_dataset_replay_print_one_line_per_frame() {
             ])
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert_success(&out);
         let lines = json_lines(&out.stdout);
         assert_eq!(lines.len(), 3, "{engine}");
         for (i, line) in lines.iter().enumerate() {
@@ -87,11 +91,7 @@ fn synthetic_camera_and_dataset_replay_print_one_line_per_frame() {
         .args(["--rate", "100", "--engine", "burn"])
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let lines = json_lines(&out.stdout);
     assert_eq!(lines.len(), 4);
     for (line, sample) in lines.iter().zip(dataset.samples()) {
@@ -140,11 +140,7 @@ fn a_corrupt_png_in_a_replay_is_an_error_line_and_the_stream_goes_on() {
         .args(["--engine", "burn"])
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let lines = json_lines(&out.stdout);
     assert_eq!(lines.len(), 3, "{lines:?}");
     assert!(lines[0]["estimate"].is_object() && lines[2]["estimate"].is_object());

@@ -15,16 +15,19 @@ fn matrix_trains_skips_finished_runs_and_writes_a_table_then_eval_reads_any_data
     let config = common::tiny_config(dir.path(), "tiny", 1);
     let runs = dir.path().join("runs");
     let table = dir.path().join("table.md");
-    let matrix = |expect_skip: bool| {
-        let out = train_bin()
+    let run_matrix = |config: &std::path::Path| {
+        train_bin()
             .args(["matrix", "--no-progress", "--configs"])
-            .arg(&config)
+            .arg(config)
             .arg("--runs-dir")
             .arg(&runs)
             .arg("--out")
             .arg(&table)
             .output()
-            .unwrap();
+            .unwrap()
+    };
+    let matrix = |expect_skip: bool| {
+        let out = run_matrix(&config);
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(
             out.status.success(),
@@ -44,15 +47,7 @@ fn matrix_trains_skips_finished_runs_and_writes_a_table_then_eval_reads_any_data
         .replace("lr = 2e-3", "lr = 1e-3");
     let changed = changed.join("tiny.toml");
     std::fs::write(&changed, text).unwrap();
-    let out = train_bin()
-        .args(["matrix", "--no-progress", "--configs"])
-        .arg(&changed)
-        .arg("--runs-dir")
-        .arg(&runs)
-        .arg("--out")
-        .arg(&table)
-        .output()
-        .unwrap();
+    let out = run_matrix(&changed);
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
