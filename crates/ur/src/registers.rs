@@ -6,17 +6,6 @@
 /// servoes the tool to the pose streamed over the input registers of this table.
 pub const PIH_SERVO_SCRIPT: &str = include_str!("../urscript/pih_servo.script");
 
-/// Index of the input integer register that holds the [`ServoMode`].
-pub const MODE_REGISTER: usize = 0;
-/// Index of the first of the six input double registers holding the target TCP pose
-/// `[x, y, z, rx, ry, rz]` (m, rotation vector in rad, base frame).
-pub const TARGET_FIRST_REGISTER: usize = 0;
-/// Index of the output integer register the program sets to 1 while it runs.
-pub const RUNNING_REGISTER: usize = 0;
-/// Index of the output integer register a simulated cell uses for its trial number (a real
-/// controller leaves it 0).
-pub const TRIAL_REGISTER: usize = 1;
-
 /// The RTDE name of the mode input (`input_int_register_0`).
 pub const MODE_INPUT: &str = "input_int_register_0";
 /// The RTDE names of the target-pose inputs, in pose order.
@@ -107,38 +96,30 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn names_match_indices() {
-        assert_eq!(MODE_INPUT, format!("input_int_register_{MODE_REGISTER}"));
-        for (i, name) in TARGET_INPUTS.iter().enumerate() {
-            assert_eq!(
-                *name,
-                format!("input_double_register_{}", TARGET_FIRST_REGISTER + i)
-            );
-        }
-        assert_eq!(
-            RUNNING_OUTPUT,
-            format!("output_int_register_{RUNNING_REGISTER}")
-        );
-        assert_eq!(
-            TRIAL_OUTPUT,
-            format!("output_int_register_{TRIAL_REGISTER}")
-        );
+    /// The register number at the end of an RTDE register name.
+    fn index(name: &str) -> String {
+        name.rsplit('_').next().unwrap_or("").to_owned()
     }
 
     #[test]
     fn the_script_reads_and_writes_exactly_the_table() {
         let code = code();
+        assert!(MODE_INPUT.starts_with("input_int_register_"));
         let ints = calls(&code, "read_input_integer_register");
-        assert_eq!(ints, vec![MODE_REGISTER.to_string()]);
+        assert_eq!(ints, vec![index(MODE_INPUT)]);
         let floats = calls(&code, "read_input_float_register");
-        let expected: Vec<String> = (0..6)
-            .map(|i| (TARGET_FIRST_REGISTER + i).to_string())
+        let expected: Vec<String> = TARGET_INPUTS
+            .iter()
+            .inspect(|n| assert!(n.starts_with("input_double_register_")))
+            .map(|n| index(n))
             .collect();
         assert_eq!(floats, expected, "target pose registers, in pose order");
-        for write in calls(&code, "write_output_integer_register") {
+        assert!(RUNNING_OUTPUT.starts_with("output_int_register_"));
+        let writes = calls(&code, "write_output_integer_register");
+        assert!(!writes.is_empty());
+        for write in writes {
             assert!(
-                write.starts_with(&format!("{RUNNING_REGISTER},")),
+                write.starts_with(&format!("{},", index(RUNNING_OUTPUT))),
                 "the program writes only its running flag: {write}"
             );
         }

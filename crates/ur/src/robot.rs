@@ -6,7 +6,9 @@
 
 use std::time::{Duration, Instant};
 
-use crate::registers::{DRIVER_INPUTS, DRIVER_OUTPUTS, PIH_SERVO_SCRIPT, ServoMode};
+use crate::registers::{
+    DRIVER_INPUTS, DRIVER_OUTPUTS, PIH_SERVO_SCRIPT, RUNNING_OUTPUT, ServoMode, TRIAL_OUTPUT,
+};
 use crate::rtde::{ConnectOptions, RobotStatus, RtdeClient, RtdeError, SafetyStatus, Value};
 use crate::{PortError, upload_script};
 
@@ -166,10 +168,9 @@ impl UrRobot {
                 .robot_status()
                 .ok_or(RobotError::MissingField("robot_status_bits"))?,
             safety,
-            program_running: s.output_int_register(crate::registers::RUNNING_REGISTER) == Some(1),
-            trial: s
-                .output_int_register(crate::registers::TRIAL_REGISTER)
-                .unwrap_or(0),
+            // By the table's names: `output_int_register(n)` would format a name per tick.
+            program_running: s.get_i32(RUNNING_OUTPUT).ok() == Some(1),
+            trial: s.get_i32(TRIAL_OUTPUT).unwrap_or(0),
         })
     }
 
