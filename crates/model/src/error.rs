@@ -74,3 +74,16 @@ pub enum ModelError {
         source: std::io::Error,
     },
 }
+
+impl ModelError {
+    /// A record error of in-memory bytes, now naming the file they came from or go to.
+    pub(crate) fn at(self, path: &std::path::Path) -> Self {
+        match self {
+            ModelError::Record { reason, .. } => ModelError::Record {
+                path: path.to_path_buf(),
+                reason,
+            },
+            other => other,
+        }
+    }
+}

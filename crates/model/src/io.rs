@@ -23,14 +23,14 @@ impl PihModel {
 
     /// Saves the weights atomically to `path` (Burn's record format).
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
-        let bytes = self.to_bytes().map_err(|e| match e {
-            ModelError::Record { reason, .. } => ModelError::Record {
-                path: path.to_path_buf(),
-                reason,
-            },
-            other => other,
-        })?;
-        Ok(data::write_atomic(path, &bytes)?)
+        self.save_bytes(path).map(drop)
+    }
+
+    /// [`save`](Self::save), returning the bytes written (e.g. to hash them).
+    pub fn save_bytes(&self, path: &Path) -> Result<Vec<u8>, ModelError> {
+        let bytes = self.to_bytes().map_err(|e| e.at(path))?;
+        data::write_atomic(path, &bytes)?;
+        Ok(bytes)
     }
 
     /// Builds a model from `config` and loads its weights from `path`.
@@ -39,13 +39,17 @@ impl PihModel {
             path: path.to_path_buf(),
             source,
         })?;
-        Self::from_bytes(config, bytes, device).map_err(|e| match e {
-            ModelError::Record { reason, .. } => ModelError::Record {
-                path: path.to_path_buf(),
-                reason,
-            },
-            other => other,
-        })
+        Self::from_file_bytes(config, bytes, path, device)
+    }
+
+    /// [`from_bytes`](Self::from_bytes) of bytes read from `path`, which errors name.
+    pub fn from_file_bytes(
+        config: &ModelConfig,
+        bytes: Vec<u8>,
+        path: &Path,
+        device: &Device,
+    ) -> Result<Self, ModelError> {
+        Self::from_bytes(config, bytes, device).map_err(|e| e.at(path))
     }
 
     /// Builds a model from `config` and loads weights from burnpack `bytes`.

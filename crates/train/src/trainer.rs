@@ -372,7 +372,7 @@ pub fn train(
         let model_path = stem.with_extension("model.bpk");
         let model_bytes = std::fs::read(&model_path).map_err(|e| TrainError::io(&model_path, e))?;
         verify_checkpoint_file(&run, &model_path, &model_bytes, &state)?;
-        model = PihModel::load(&c.model, &model_path, &device)?;
+        model = PihModel::from_file_bytes(&c.model, model_bytes, &model_path, &device)?;
         let optim_path = stem.with_extension("optim.bin");
         let optim_bytes = std::fs::read(&optim_path).map_err(|e| TrainError::io(&optim_path, e))?;
         verify_checkpoint_file(&run, &optim_path, &optim_bytes, &state)?;
@@ -613,8 +613,7 @@ fn checkpoint(
     let dir = run.checkpoint_dir();
     let stem = dir.join(format!("epoch-{epoch:04}"));
     let model_path = stem.with_extension("model.bpk");
-    model.save(&model_path)?;
-    let model_bytes = std::fs::read(&model_path).map_err(|e| TrainError::io(&model_path, e))?;
+    let model_bytes = model.save_bytes(&model_path)?;
     let optim_bytes = optim.into_bytes().map_err(|e| TrainError::Run {
         dir: run.root().to_path_buf(),
         reason: format!("cannot serialise the optimiser: {e}"),
