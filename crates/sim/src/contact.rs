@@ -426,7 +426,14 @@ impl ContactSim {
 
     /// Hands the robot a command; it is reached one period later (a `Stop` freezes the arm).
     pub fn command(&mut self, command: &SafeCommand) {
-        if let Some(previous) = self.pending_command.replace(*command)
+        self.advance(Some(*command));
+    }
+
+    /// The arm reaches the pending move (a pending `Stop` freezes it) and `next` becomes
+    /// the pending command.
+    fn advance(&mut self, next: Option<SafeCommand>) {
+        let previous = std::mem::replace(&mut self.pending_command, next);
+        if let Some(previous) = previous
             && previous.kind() != CommandKind::Stop
         {
             self.world_from_tip = *previous.world_from_tip();
@@ -444,11 +451,7 @@ impl ContactSim {
     /// Stops the arm where its last target put it: a pending move is reached, nothing
     /// after it until the next command.
     pub fn stop(&mut self) {
-        if let Some(previous) = self.pending_command.take()
-            && previous.kind() != CommandKind::Stop
-        {
-            self.world_from_tip = *previous.world_from_tip();
-        }
+        self.advance(None);
     }
 
     /// The task simulated.
