@@ -91,7 +91,13 @@ fn insert<R: Robot + ?Sized>(
         time_s: 0.0,
         ticks: 0,
         visual_ticks: 0,
-        periods_s: Vec::new(),
+        // One entry per tick up to the time limit, allocated once (capped: a limit of hours
+        // grows the vector instead).
+        periods_s: Vec::with_capacity(
+            ((timeout_s / config.timing.period_s).ceil() as usize)
+                .saturating_add(1)
+                .min(1 << 20),
+        ),
     };
     robot.hold().map_err(InsertionError::Robot)?;
     let mut last = Instant::now();
