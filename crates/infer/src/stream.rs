@@ -70,32 +70,20 @@ pub fn run(
     let (mut frames, mut scored, mut rejected) = (0usize, 0usize, 0usize);
     let mut latencies = Vec::new();
     loop {
-        let item = match source.next_frame() {
-            Ok(Some(item)) => item,
+        // One unreadable frame is a rejected frame like any other: a line of its own, and the
+        // stream goes on.
+        let (index, estimate, truth) = match source.next_frame() {
+            Ok(Some(item)) => (item.index, estimator.estimate(&item.frame), item.truth),
             Ok(None) => break,
-            // One unreadable frame is a line of its own, as a rejected one is; the stream
-            // goes on.
-            Err(err @ InferError::UnreadableFrame { index, .. }) => {
-                gate.update(false);
-                rejected += 1;
-                frames += 1;
-                let line =
-                    serde_json::json!({ "frame": index, "error": err.to_string() }).to_string();
-                writeln!(out, "{line}").map_err(InferError::Output)?;
-                if let Some(p) = publisher {
-                    p.publish(&line);
-                }
-                continue;
-            }
+            Err(err @ InferError::UnreadableFrame { index, .. }) => (index, Err(err), None),
             Err(err) => return Err(err),
         };
-        let line = match estimator.estimate(&item.frame) {
+        let line = match estimate {
             Ok(e) => {
                 latencies.push(e.latency.as_secs_f64() * 1e3);
                 let open = gate.update(e.inside);
-                let mut json =
-                    serde_json::json!({ "frame": item.index, "estimate": e, "insert": open });
-                if let Some(truth) = item.truth {
+                let mut json = serde_json::json!({ "frame": index, "estimate": e, "insert": open });
+                if let Some(truth) = truth {
                     angle_err += f64::from(circular_error_deg(e.alpha_deg, truth.alpha_deg));
                     radius_err += f64::from((e.r_mm - truth.r_mm).abs());
                     scored += 1;
@@ -106,7 +94,7 @@ pub fn run(
             Err(err) => {
                 gate.update(false);
                 rejected += 1;
-                serde_json::json!({ "frame": item.index, "error": err.to_string() })
+                serde_json::json!({ "frame": index, "error": err.to_string() })
             }
         }
         .to_string();
