@@ -52,6 +52,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     result
 }
 
+/// Removes `path`; a file that is not there is no error.
+pub fn remove_file_if_exists(path: &Path) -> Result<(), DataError> {
+    match fs::remove_file(path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(DataError::io(path, e)),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

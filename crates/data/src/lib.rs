@@ -13,7 +13,7 @@ mod meta;
 mod preprocess;
 mod synth;
 
-pub use atomic::write_atomic;
+pub use atomic::{remove_file_if_exists, write_atomic};
 pub use augment::{AugmentParams, AugmentSpec};
 pub use check::check;
 pub use dataset::{Dataset, META_FILE, SAMPLES_FILE, Sample, samples_csv, split_for_id};

@@ -347,12 +347,7 @@ impl RunDir {
     /// Removes the manifest (the commit point) before anything of a new result is written,
     /// so a crash never pairs new weights with an old manifest.
     pub fn uncommit(&self) -> Result<(), RunError> {
-        let path = self.file(MANIFEST_FILE);
-        match std::fs::remove_file(&path) {
-            Ok(()) => Ok(()),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-            Err(e) => Err(RunError::io(&path, e)),
-        }
+        Ok(data::remove_file_if_exists(&self.file(MANIFEST_FILE))?)
     }
 }
 

@@ -1,7 +1,7 @@
 //! [`write_synthetic`]: render a whole dataset in parallel and write it atomically.
 
 use super::{SynthConfig, SyntheticCell};
-use crate::atomic::write_atomic;
+use crate::atomic::{remove_file_if_exists, write_atomic};
 use crate::dataset::{Dataset, META_FILE, SAMPLES_FILE, Sample, samples_csv, split_for_id};
 use crate::error::DataError;
 use crate::format::{encode_depth_png, encode_rgb_png};
@@ -30,11 +30,7 @@ pub fn write_synthetic(
         std::fs::create_dir_all(d).map_err(|e| DataError::io(d, e))?;
     }
     let samples_path = out.join(SAMPLES_FILE);
-    match std::fs::remove_file(&samples_path) {
-        Ok(()) => {}
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-        Err(e) => return Err(DataError::io(&samples_path, e)),
-    }
+    remove_file_if_exists(&samples_path)?;
     let n = cfg.n;
     let digits = n.saturating_sub(1).to_string().len().max(5);
     let mut samples = Vec::with_capacity(n);
