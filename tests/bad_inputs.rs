@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use pih::data::{self, DataError, Dataset};
 use pih::model::{Backend, ModelConfig, ModelError, PihModel, Variant};
 use pih::train::config::LoadedConfig;
-use pih::ur::rtde::protocol::{Direction, MAX_PACKAGE_SIZE, decode};
+use pih::ur::rtde::protocol::{Direction, MAX_PACKAGE_SIZE, decode, encode};
 
 fn corpus(sub: &str) -> Vec<PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -148,20 +148,30 @@ fn every_rtde_package_type_truncated_or_oversized_is_a_typed_error() {
                 .expect_err("an oversized package was accepted")
                 .to_string();
             assert!(err.contains(&size.to_string()), "{}: {err}", letter as char);
-            // Truncated: a whole package (by its size field) with one byte of a payload that
-            // needs more, or none where one is needed.
+            // Truncated: a whole package (by its size field) with no payload or one byte of
+            // one. Where that is a valid package (an empty request, a one-byte answer) it
+            // must round-trip; everywhere else a typed error naming the package type.
             for payload in [&[][..], &[1u8][..]] {
                 let mut pkg = ((3 + payload.len()) as u16).to_be_bytes().to_vec();
                 pkg.push(letter);
                 pkg.extend_from_slice(payload);
-                let result = no_panic("truncated", || decode(&pkg, direction));
-                if let Err(err) = result {
-                    let text = err.to_string();
-                    assert!(
-                        text.contains(letter as char) || text.contains("package"),
-                        "{}: {text}",
+                match no_panic("truncated", || decode(&pkg, direction)) {
+                    Ok(Some((package, used))) => {
+                        assert_eq!(used, pkg.len(), "{}", letter as char);
+                        assert_eq!(encode(&package).unwrap(), pkg, "{}", letter as char);
+                    }
+                    Ok(None) => panic!(
+                        "{}: a whole package by its size field was taken as incomplete",
                         letter as char
-                    );
+                    ),
+                    Err(err) => {
+                        let text = err.to_string();
+                        assert!(
+                            text.contains(&format!("package '{}'", letter as char)),
+                            "{}: {text}",
+                            letter as char
+                        );
+                    }
                 }
             }
         }
