@@ -35,4 +35,4 @@ pub use synth::noise::{
     STEREO_SIGMA_DISPARITY_PX,
 };
 pub use synth::writer::write_synthetic;
-pub use synth::{Label, SynthConfig, SyntheticCell, intrinsics_for};
+pub use synth::{Label, PegState, SynthConfig, SyntheticCell, TrialCamera, intrinsics_for};

@@ -140,5 +140,5 @@ fn golden_hash_of_one_preprocessed_synthetic_frame() {
 
 const GOLDEN_LABEL: (f32, f32) = (235.69096, 4.6908393);
 const GOLDEN_SPEC: &str = "e2c386ca6cb861044109e7287b61244e94c818202692373515cb58323b1b6829";
-const GOLDEN_FRAME: &str = "1fc28d3baa4dcead5851a2ea78293bdd11f309eb5eb23bb1dd5a80cafd457371";
-const GOLDEN_TENSOR: &str = "0d87464382b3bd0a85967df14b40177f32b540995146993995a25d6d833bff07";
+const GOLDEN_FRAME: &str = "b1d5a7429730958d97b5a074cdacce1b027785594f75741cdb80db614ce7a0e7";
+const GOLDEN_TENSOR: &str = "ba97a2655e8ad66bac1709ddefae45e57903023a2b028ac10c1c3c24455ec361";

@@ -286,3 +286,92 @@ fn rewriting_a_dataset_interrupted_never_leaves_old_labels_beside_new_images() {
     assert_eq!(ds.samples(), reference.samples());
     assert_eq!(files(&out), files(&fresh));
 }
+
+/// The robot at `height_mm` above the surface, `(x, y)` mm off the hole in the insertion
+/// frame, tool aligned with the hole, the peg tip exactly at the tool.
+fn state_at(x_mm: f64, y_mm: f64, height_mm: f64) -> data::PegState {
+    let pose = nalgebra::Isometry3::translation(x_mm * 1e-3, y_mm * 1e-3, -height_mm * 1e-3);
+    data::PegState {
+        hole_from_tool: pose,
+        hole_from_tip: pose,
+    }
+}
+
+fn mean_abs_diff(a: &[u8], b: &[u8]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(&x, &y)| f64::from(x.abs_diff(y)))
+        .sum::<f64>()
+        / a.len() as f64
+}
+
+fn median_depth_mm(f: &data::RgbdFrame) -> f64 {
+    let mut d: Vec<u16> = f
+        .depth
+        .as_deref()
+        .expect("depth")
+        .iter()
+        .copied()
+        .filter(|&v| v > 0)
+        .collect();
+    d.sort_unstable();
+    f64::from(d[d.len() / 2]) * f64::from(f.depth_scale_m) * 1e3
+}
+
+#[test]
+fn a_trial_keeps_one_scene_and_frames_differ_by_noise_and_pose_only() {
+    for task in [Task::ClassicPih, Task::MedicalPipe] {
+        let mut cfg = SynthConfig::for_task(task, CameraKind::Stereo);
+        cfg.background = Background::Cluttered;
+        let cell = SyntheticCell::new(cfg).expect("cfg");
+        let trial = cell.trial_camera(5);
+        let here = state_at(2.0, -1.0, 0.0);
+        let (f0, f1) = (trial.render(&here, 0), trial.render(&here, 1));
+        assert_eq!(f0, trial.render(&here, 0), "deterministic per frame");
+        assert_ne!(f0.rgb, f1.rgb, "every frame has its own sensor noise");
+        // Consecutive frames: noise and a ±3 % exposure flicker only.
+        let same_scene = mean_abs_diff(&f0.rgb, &f1.rgb);
+        // Another trial: another part, light, colours, clutter and mount.
+        let other = mean_abs_diff(&f0.rgb, &cell.trial_camera(6).render(&here, 0).rgb);
+        assert!(
+            same_scene < 6.0,
+            "{task}: consecutive frames differ by {same_scene}"
+        );
+        assert!(
+            other > 4.0 * same_scene,
+            "{task}: another trial {other} vs the same {same_scene}"
+        );
+        // A 1 mm move of the robot changes the image more than the noise does.
+        let moved = mean_abs_diff(&f0.rgb, &trial.render(&state_at(3.0, -1.0, 0.0), 1).rgb);
+        assert!(moved > same_scene, "{task}: moved {moved} vs {same_scene}");
+    }
+}
+
+#[test]
+fn the_rendered_tip_height_follows_the_robot() {
+    let mut cfg = SynthConfig::for_task(Task::ClassicPih, CameraKind::Lidar);
+    cfg.pose_jitter_deg = 0.0;
+    cfg.pose_jitter_mm = 0.0;
+    let tilt = f64::from(cfg.camera_tilt_deg).to_radians();
+    let cell = SyntheticCell::new(cfg).expect("cfg");
+    let trial = cell.trial_camera(3);
+    let low = state_at(3.0, 1.0, 0.5);
+    let high = state_at(3.0, 1.0, 5.5);
+    // The camera rides on the tool: raising the robot 5 mm moves the part and the table (most
+    // of the image) farther. A pixel whose ray meets them at an angle φ from their normal sees
+    // them 5 / cos φ mm deeper: 5 / cos(tilt) = 5.8 mm on the optical axis, within 5..6.5 mm
+    // over the frame.
+    let rise = median_depth_mm(&trial.render(&high, 0)) - median_depth_mm(&trial.render(&low, 0));
+    assert!((5.0..6.5).contains(&rise), "rise {rise} mm");
+    // The surface point under the tip is 0.5 mm resp. 5.5 mm below it, seen as such.
+    for (state, h) in [(low, 0.5), (high, 5.5)] {
+        let tip = state.hole_from_tip.translation.vector;
+        let (_, _, z_tip) = trial.project(&state, &tip).expect("tip in view");
+        let below = nalgebra::Vector3::new(tip.x, tip.y, 0.0);
+        let (_, _, z_surface) = trial.project(&state, &below).expect("surface in view");
+        assert!(
+            (f64::from(z_surface - z_tip) - h * tilt.cos()).abs() < 0.05,
+            "{h} mm: {z_tip} → {z_surface}"
+        );
+    }
+}

@@ -50,6 +50,20 @@ pub struct SynthConfig {
     pub free_length_mm: f32,
     /// Largest bend of a flexible peg (tangent turn gripper → tip), degrees; 0 for rigid.
     pub max_bend_deg: f32,
+    /// Hand-eye error: every scene's camera is off its (jittered) mount by this distance, mm,
+    /// in a random direction (0 = none; optional in TOML).
+    #[serde(default)]
+    pub hand_eye_error_mm: f32,
+    /// Hand-eye error: and turned by this angle about a random axis, degrees (optional).
+    #[serde(default)]
+    pub hand_eye_error_deg: f32,
+    /// Range of the key light's intensity, uniform (optional; default `[0.8, 1.3]`).
+    #[serde(default = "default_light_intensity")]
+    pub light_intensity: [f32; 2],
+}
+
+fn default_light_intensity() -> [f32; 2] {
+    [0.8, 1.3]
 }
 
 impl SynthConfig {
@@ -76,6 +90,9 @@ impl SynthConfig {
             pose_jitter_mm: 1.0,
             free_length_mm: d.free_length_mm,
             max_bend_deg: d.max_bend_deg,
+            hand_eye_error_mm: 0.0,
+            hand_eye_error_deg: 0.0,
+            light_intensity: default_light_intensity(),
         }
     }
 
@@ -128,6 +145,10 @@ impl SynthConfig {
             ("pose_jitter_mm", self.pose_jitter_mm, 0.0, 10.0),
             ("max_bend_deg", self.max_bend_deg, 0.0, 80.0),
             ("free_length_mm", self.free_length_mm, 0.0, 200.0),
+            ("hand_eye_error_mm", self.hand_eye_error_mm, 0.0, 50.0),
+            ("hand_eye_error_deg", self.hand_eye_error_deg, 0.0, 30.0),
+            ("light_intensity", self.light_intensity[0], 0.0, 5.0),
+            ("light_intensity", self.light_intensity[1], 0.0, 5.0),
         ] {
             if !(v.is_finite() && v >= lo && v <= hi) {
                 return bad(k, format!("must be in [{lo}, {hi}], got {v}"));
@@ -140,6 +161,12 @@ impl SynthConfig {
                     "({}) must be at least peg_diameter_mm ({})",
                     self.hole_diameter_mm, self.peg_diameter_mm
                 ),
+            );
+        }
+        if self.light_intensity[0] > self.light_intensity[1] {
+            return bad(
+                "light_intensity",
+                format!("needs low <= high, got {:?}", self.light_intensity),
             );
         }
         let flexible = self.task.is_flexible();
@@ -186,6 +213,9 @@ impl SynthConfig {
             jitter_rad: self.pose_jitter_deg.to_radians(),
             jitter_mm: self.pose_jitter_mm,
             free_length_mm: self.free_length_mm,
+            hand_eye_error_mm: self.hand_eye_error_mm,
+            hand_eye_error_rad: self.hand_eye_error_deg.to_radians(),
+            light_intensity: self.light_intensity,
             max_bend_rad: if flexible {
                 self.max_bend_deg.to_radians()
             } else {

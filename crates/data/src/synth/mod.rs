@@ -23,6 +23,7 @@ use crate::error::DataError;
 use crate::frame::RgbdFrame;
 use crate::kinds::{Background, CameraKind, Task};
 use crate::meta::{DatasetMeta, FORMAT_VERSION, Intrinsics};
+use nalgebra::{Isometry3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use task::PartGeometry;
@@ -54,6 +55,9 @@ pub(crate) struct Resolved {
     pub jitter_rad: f32,
     pub jitter_mm: f32,
     pub free_length_mm: f32,
+    pub hand_eye_error_mm: f32,
+    pub hand_eye_error_rad: f32,
+    pub light_intensity: [f32; 2],
     pub max_bend_rad: f32,
     pub depth_scale_m: f32,
 }
@@ -67,6 +71,139 @@ pub struct SyntheticCell {
 
 /// Stream used by [`SyntheticCell::render_at`], apart from every scene index.
 const RENDER_AT_STREAM: u64 = u64::MAX;
+/// Stream of a trial camera's look, and (xored with the frame number) of its frames' noise.
+const TRIAL_STREAM: u64 = u64::MAX - 1;
+
+/// Renders `scene` and passes it through the depth sensor's noise model.
+fn render_scene(p: &Resolved, cfg: &SynthConfig, scene: &scene::Scene, seed: u64) -> RgbdFrame {
+    let (w, h) = (cfg.width as usize, cfg.height as usize);
+    let img = render::render(scene, cfg.width, cfg.height);
+    let unit_mm = p.depth_scale_m * 1000.0;
+    let depth = match p.camera {
+        CameraKind::Stereo => noise::stereo(
+            &img.z_mm,
+            &img.lum,
+            &img.spec,
+            (w, h),
+            p.intr.fx,
+            unit_mm,
+            seed,
+        ),
+        CameraKind::Lidar => noise::lidar(&img.z_mm, &img.lum, (w, h), unit_mm, seed),
+    };
+    RgbdFrame {
+        width: cfg.width,
+        height: cfg.height,
+        rgb: img.rgb,
+        depth: Some(depth),
+        depth_scale_m: p.depth_scale_m,
+    }
+}
+
+/// Where the tool and the peg are, in the insertion frame of [`frames`] (metres), as a
+/// simulator knows it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PegState {
+    /// The tool (TCP) frame, on which the camera is mounted.
+    pub hole_from_tool: Isometry3<f64>,
+    /// The peg's real tip: origin at the tip face's centre, z along the peg axis toward the
+    /// hole. It differs from the tool by the grip's tilt and calibration error, and for a
+    /// flexible peg by its bend.
+    pub hole_from_tip: Isometry3<f64>,
+}
+
+/// The wrist camera of one simulated trial ([`SyntheticCell::trial_camera`]): the scene's look
+/// is fixed; each frame changes only the pose, the sensor noise and a ±3 % exposure flicker.
+#[derive(Clone, Debug)]
+pub struct TrialCamera {
+    cfg: SynthConfig,
+    p: Resolved,
+    look: scene::Look,
+    seed: u64,
+}
+
+impl TrialCamera {
+    /// The camera's actual mount on the tool (the nominal one jittered, plus the hand-eye error).
+    pub fn hand_eye(&self) -> frames::HandEye {
+        self.look.hand_eye
+    }
+
+    /// Where `point` (insertion frame, m) appears in this camera's image with the robot at
+    /// `state`: pixel `(u, v)` and depth (mm); `None` behind the camera.
+    pub fn project(&self, state: &PegState, point: &Vector3<f64>) -> Option<(f32, f32, f32)> {
+        project(
+            &self.p.intr,
+            &self.look.hand_eye,
+            &state.hole_from_tool,
+            point,
+        )
+    }
+
+    /// Frame `frame` of the trial with the robot at `state`. Deterministic in
+    /// `(trial seed, frame, state)`.
+    pub fn render(&self, state: &PegState, frame: u64) -> RgbdFrame {
+        let part = frames::part_from_insertion();
+        let mut part_from_tool = part * state.hole_from_tool;
+        part_from_tool.translation.vector *= 1e3;
+        let tip = scene::v3(&(part.rotation * state.hole_from_tip.translation.vector * 1e3));
+        let tool_up = part_from_tool.rotation * Vector3::new(0.0, 0.0, -1.0);
+        let pose = if self.p.flexible {
+            // Bend the free length so the tip lands where the simulator put it.
+            let d = part * state.hole_from_tip.translation.vector * 1e3
+                - part_from_tool.translation.vector;
+            let lateral = d - tool_up * d.dot(&tool_up);
+            let theta = bend_for(f64::from(self.p.free_length_mm), lateral.norm());
+            let b = if lateral.norm() > 1e-9 {
+                lateral / lateral.norm()
+            } else {
+                Vector3::x()
+            };
+            scene::PegPose {
+                part_from_tool,
+                tip,
+                axis: scene::v3(&tool_up),
+                bend: Some((theta as f32, scene::v3(&b))),
+            }
+        } else {
+            let axis = part.rotation * state.hole_from_tip.rotation * Vector3::new(0.0, 0.0, -1.0);
+            scene::PegPose {
+                part_from_tool,
+                tip,
+                axis: scene::v3(&axis),
+                bend: None,
+            }
+        };
+        let mut rng = SyntheticCell::rng(
+            self.seed ^ frame.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            TRIAL_STREAM,
+        );
+        let flicker = 1.0 + 0.03 * (2.0 * rng.random::<f32>() - 1.0);
+        let scene = scene::compose(&self.p, &self.look, &pose, flicker, rng.random());
+        render_scene(&self.p, &self.cfg, &scene, rng.random())
+    }
+}
+
+/// The tangent turn `theta` of a circular arc of length `len` whose end is `lateral` off its
+/// start's tangent: `len (1 − cos θ) / θ = lateral`, by bisection on `[0, π]` (clamped there).
+fn bend_for(len: f64, lateral: f64) -> f64 {
+    if len <= 0.0 || lateral <= 0.0 {
+        return 0.0;
+    }
+    let off = |t: f64| len * (1.0 - t.cos()) / t;
+    let (mut lo, mut hi) = (1e-9, std::f64::consts::PI);
+    if off(hi) <= lateral {
+        return hi;
+    }
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if off(mid) < lateral {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
 
 impl SyntheticCell {
     /// Validates `cfg` and prepares the generator.
@@ -151,53 +288,66 @@ impl SyntheticCell {
 
     fn render_with(&self, label: Label, rng: &mut ChaCha8Rng) -> RgbdFrame {
         let scene = scene::build(&self.p, label.alpha_deg.to_radians(), label.r_mm, rng);
-        let (w, h) = (self.cfg.width as usize, self.cfg.height as usize);
-        let img = render::render(&scene, self.cfg.width, self.cfg.height);
-        let unit_mm = self.p.depth_scale_m * 1000.0;
-        let seed = rng.random::<u64>();
-        let depth = match self.p.camera {
-            CameraKind::Stereo => noise::stereo(
-                &img.z_mm,
-                &img.lum,
-                &img.spec,
-                (w, h),
-                self.p.intr.fx,
-                unit_mm,
-                seed,
-            ),
-            CameraKind::Lidar => noise::lidar(&img.z_mm, &img.lum, (w, h), unit_mm, seed),
-        };
-        RgbdFrame {
-            width: self.cfg.width,
-            height: self.cfg.height,
-            rgb: img.rgb,
-            depth: Some(depth),
-            depth_scale_m: self.p.depth_scale_m,
+        let sensor_seed = rng.random::<u64>();
+        render_scene(&self.p, &self.cfg, &scene, sensor_seed)
+    }
+
+    /// The camera of one simulated trial: one look (part, materials, clutter, light, camera
+    /// mount with its jitter and hand-eye error, drawn from `seed`) kept for every frame, which
+    /// [`TrialCamera::render`] composes with the simulated robot's pose.
+    pub fn trial_camera(&self, seed: u64) -> TrialCamera {
+        let mut rng = Self::rng(seed, TRIAL_STREAM);
+        let look = scene::draw_look(&self.p, &mut rng);
+        TrialCamera {
+            cfg: self.cfg.clone(),
+            p: self.p,
+            look,
+            seed,
         }
     }
 
-    /// Where the peg tip of a scene with label `label` would project, and where the hole
-    /// centre projects, for the *unjittered* camera and an unbent peg: `((u, v), (u, v))`.
-    /// Shows how many pixels a millimetre of offset moves the image.
+    /// Where the peg tip of a scene with label `label` projects, and where the hole centre
+    /// projects, for the nominal (unjittered) mount, an unbent peg touching the surface and the
+    /// tool aligned with the hole: `((u, v), (u, v))`. Shows how many pixels a millimetre of
+    /// offset moves the image, and which way.
     pub fn nominal_projection(&self, label: Label) -> ((f32, f32), (f32, f32)) {
         let p = &self.p;
-        let a = label.alpha_deg.to_radians();
-        let tip = geom::V3::new(label.r_mm * a.cos(), label.r_mm * a.sin(), 0.0);
-        let psi = -std::f32::consts::FRAC_PI_2;
-        let offset = geom::V3::new(0.0, -p.tilt_rad.sin(), p.tilt_rad.cos());
-        let cam = camera::Camera::look_at(
-            tip + offset * p.camera_distance_mm,
-            tip,
-            geom::V3::new((psi + std::f32::consts::FRAC_PI_2).cos(), 0.0, 0.0),
-            0.0,
-            p.intr,
-        );
-        let proj = |q: geom::V3| {
-            cam.project(q)
+        let polar = frames::Polar {
+            alpha_rad: f64::from(label.alpha_deg).to_radians(),
+            r: f64::from(label.r_mm) * 1e-3,
+        };
+        let o = polar.offset();
+        let hole_from_tool = Isometry3::translation(o.x, o.y, 0.0);
+        let hand_eye = frames::HandEye::from_mount(&frames::Mount::nominal(
+            f64::from(p.camera_distance_mm) * 1e-3,
+            f64::from(p.tilt_rad),
+        ));
+        let proj = |q: Vector3<f64>| {
+            project(&p.intr, &hand_eye, &hole_from_tool, &q)
                 .map_or((f32::NAN, f32::NAN), |(u, v, _)| (u, v))
         };
-        (proj(tip), proj(geom::V3::default()))
+        (proj(Vector3::new(o.x, o.y, 0.0)), proj(Vector3::zeros()))
     }
+}
+
+/// Pixel `(u, v)` and depth (mm) of `point` (insertion frame, m) seen by a camera mounted by
+/// `hand_eye` on the tool at `hole_from_tool`.
+fn project(
+    intr: &Intrinsics,
+    hand_eye: &frames::HandEye,
+    hole_from_tool: &Isometry3<f64>,
+    point: &Vector3<f64>,
+) -> Option<(f32, f32, f32)> {
+    let c = hand_eye
+        .hole_from_camera(hole_from_tool)
+        .inverse_transform_point(&(*point).into());
+    (c.z > 1e-6).then(|| {
+        (
+            intr.fx * (c.x / c.z) as f32 + intr.cx,
+            intr.fy * (c.y / c.z) as f32 + intr.cy,
+            (c.z * 1e3) as f32,
+        )
+    })
 }
 
 #[cfg(test)]
@@ -245,9 +395,13 @@ mod tests {
                 let label = cell.draw_label(&mut rng);
                 let scene =
                     scene::build(&cell.p, label.alpha_deg.to_radians(), label.r_mm, &mut rng);
-                let a = label.alpha_deg.to_radians();
-                assert!((scene.tip.x - label.r_mm * a.cos()).abs() < 1e-4);
-                assert!((scene.tip.y - label.r_mm * a.sin()).abs() < 1e-4);
+                // The label lives in the insertion frame, the renderer in the part frame.
+                let a = f64::from(label.alpha_deg).to_radians();
+                let r = f64::from(label.r_mm);
+                let expected =
+                    frames::part_from_insertion() * Vector3::new(r * a.cos(), r * a.sin(), 0.0);
+                assert!((f64::from(scene.tip.x) - expected.x).abs() < 1e-4);
+                assert!((f64::from(scene.tip.y) - expected.y).abs() < 1e-4);
                 let img = render::render(&scene, cell.cfg.width, cell.cfg.height);
                 // Just above the tip centre (into the peg), the ideal depth is the peg's.
                 let Some((u, v, z)) = scene

@@ -9,8 +9,10 @@ use super::camera::Camera;
 use super::geom::{Prim, V3};
 use super::texture::{Material, Texture};
 use crate::kinds::Background;
+use frames::{HandEye, Mount};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
-use std::f32::consts::{FRAC_PI_2, TAU};
+use std::f32::consts::TAU;
 
 /// A directional light plus a hemispherical ambient term.
 #[derive(Clone, Copy, Debug)]
@@ -31,9 +33,94 @@ pub(crate) struct Scene {
     pub prims: Vec<Prim>,
     pub exposure: f32,
     pub noise_seed: u64,
-    /// Centre of the peg's tip face (the label point), world mm.
+    /// Centre of the peg's tip face (the label point), part frame, mm.
     #[cfg_attr(not(test), allow(dead_code))]
     pub tip: V3,
+}
+
+/// The random part of a scene that does not depend on the peg's pose.
+#[derive(Clone, Debug)]
+pub(crate) struct Look {
+    pub materials: Vec<Material>,
+    /// Ground, part, hole, boss and clutter (the peg is added by [`compose`]).
+    pub prims: Vec<Prim>,
+    pub light: Light,
+    pub exposure: f32,
+    /// Hover height of a dataset scene's tip above the surface (mm).
+    pub tip_h: f32,
+    /// Bend of a dataset scene's flexible peg: (tangent turn, direction in the part frame).
+    pub bend: (f32, f32),
+    /// The camera's actual mount on the tool (nominal, jittered, plus any hand-eye error).
+    pub hand_eye: HandEye,
+}
+
+/// Where the peg and the tool are, in the part frame (mm).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PegPose {
+    /// The tool (TCP) frame: the camera's mount point. Its z points into the part.
+    pub part_from_tool: Isometry3<f64>,
+    /// Centre of the peg's tip face.
+    pub tip: V3,
+    /// Unit direction of the peg axis at the tip, from the tip toward the gripper.
+    pub axis: V3,
+    /// Bend of a flexible peg: tangent turn between grip and tip (rad) and the unit direction
+    /// the tip is displaced toward (⊥ `axis`); `None` for a rigid peg.
+    pub bend: Option<(f32, V3)>,
+}
+
+/// A renderer vector from a nalgebra one (same unit).
+pub(crate) fn v3(v: &Vector3<f64>) -> V3 {
+    V3::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+/// `part_from_tool` of a tool at `point` (mm, part frame) aligned with the hole: z into the part.
+pub(crate) fn aligned_tool(point: V3) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(f64::from(point.x), f64::from(point.y), f64::from(point.z)),
+        frames::part_from_insertion().rotation,
+    )
+}
+
+/// The peg pose of a dataset scene: tip at the label, `look`'s hover height and bend, the tool
+/// where an unbent peg's tip would be.
+pub(crate) fn dataset_pose(p: &Resolved, look: &Look, alpha_rad: f32, r_mm: f32) -> PegPose {
+    // The label is in the insertion frame; the part frame mirrors y.
+    let (sa, ca) = alpha_rad.sin_cos();
+    let (x, y) = (r_mm * ca, -r_mm * sa);
+    let up = V3::new(0.0, 0.0, 1.0);
+    if p.flexible {
+        let (theta, phi) = look.bend;
+        let b = V3::new(phi.cos(), phi.sin(), 0.0);
+        // The tilted tip face's lowest rim point sits tip_h above the top surface.
+        let tip = V3::new(x, y, look.tip_h + p.geom.peg_r * theta.sin());
+        let grip = tip - arc(p.free_length_mm, theta, b, up * -1.0, p.free_length_mm);
+        let tool = grip + V3::new(0.0, 0.0, -p.free_length_mm);
+        PegPose {
+            part_from_tool: aligned_tool(tool),
+            tip,
+            axis: up,
+            bend: Some((theta, b)),
+        }
+    } else {
+        let tip = V3::new(x, y, look.tip_h);
+        PegPose {
+            part_from_tool: aligned_tool(tip),
+            tip,
+            axis: up,
+            bend: None,
+        }
+    }
+}
+
+/// A point `s` along a circular arc of length `len` that leaves the grip along `down` and turns
+/// by `theta` toward `b`, relative to the grip.
+fn arc(len: f32, theta: f32, b: V3, down: V3, s: f32) -> V3 {
+    if theta < 1e-4 {
+        down * s
+    } else {
+        let k = theta / len;
+        b * ((1.0 - (k * s).cos()) / k) + down * ((k * s).sin() / k)
+    }
 }
 
 fn uni(rng: &mut impl Rng, lo: f32, hi: f32) -> f32 {
@@ -146,8 +233,10 @@ const M_BOSS: u8 = 4;
 pub(crate) const M_PEG: u8 = 5;
 const M_LUMEN: u8 = 6;
 
-/// Samples the scene of label `(alpha_rad, r_mm)`; all other randomness comes from `rng`.
-pub(crate) fn build(p: &Resolved, alpha_rad: f32, r_mm: f32, rng: &mut impl Rng) -> Scene {
+/// Draws the look of a scene: materials, part, clutter, light, the camera's mount (jittered by
+/// the config's pose jitter, plus its hand-eye error), and a dataset scene's hover height and
+/// bend.
+pub(crate) fn draw_look(p: &Resolved, rng: &mut impl Rng) -> Look {
     let g = p.geom;
     use crate::kinds::Task;
 
@@ -269,97 +358,39 @@ pub(crate) fn build(p: &Resolved, alpha_rad: f32, r_mm: f32, rng: &mut impl Rng)
         });
     }
 
-    // --- Peg: tip at the label, rigid or bent along a circular arc.
+    // --- A dataset scene's peg: hover height and bend.
     let tip_h = uni(rng, g.tip_height[0], g.tip_height[1]);
-    let (sa, ca) = alpha_rad.sin_cos();
-    let nominal_tip;
-    let tip;
-    if p.flexible {
-        let theta = uni(rng, 0.0, p.max_bend_rad);
-        let phi = uni(rng, 0.0, TAU);
-        let b = V3::new(phi.cos(), phi.sin(), 0.0);
-        let len = p.free_length_mm;
-        let arc = |s: f32| -> V3 {
-            if theta < 1e-4 {
-                V3::new(0.0, 0.0, -s)
-            } else {
-                let k = theta / len;
-                b * ((1.0 - (k * s).cos()) / k) + V3::new(0.0, 0.0, -(k * s).sin() / k)
-            }
-        };
-        // The tilted tip face's lowest rim point sits tip_h above the top surface.
-        tip = V3::new(r_mm * ca, r_mm * sa, tip_h + g.peg_r * theta.sin());
-        let grip = tip - arc(len);
-        nominal_tip = grip + V3::new(0.0, 0.0, -len);
-        const K: usize = 8;
-        let mut prev = grip;
-        for i in 1..=K {
-            let next = grip + arc(len * i as f32 / K as f32);
-            let seg = next - prev;
-            let l = seg.len();
-            prims.push(Prim::Segment {
-                a: prev,
-                u: seg.norm(),
-                len: l,
-                r: g.peg_r,
-                cap_start: false,
-                cap_end: i == K,
-                lumen_r: g.lumen_r,
-                mat: M_PEG,
-                mat_lumen: M_LUMEN,
-            });
-            if i < K {
-                prims.push(Prim::Sphere {
-                    c: next,
-                    r: g.peg_r,
-                    mat: M_PEG,
-                });
-            }
-            prev = next;
-        }
-        prims.push(Prim::Sphere {
-            c: grip,
-            r: g.peg_r,
-            mat: M_PEG,
-        });
-        prims.push(Prim::Segment {
-            a: grip,
-            u: V3::new(0.0, 0.0, 1.0),
-            len: 150.0,
-            r: g.peg_r,
-            cap_start: false,
-            cap_end: false,
-            lumen_r: 0.0,
-            mat: M_PEG,
-            mat_lumen: M_PEG,
-        });
+    let bend = if p.flexible {
+        (uni(rng, 0.0, p.max_bend_rad), uni(rng, 0.0, TAU))
     } else {
-        tip = V3::new(r_mm * ca, r_mm * sa, tip_h);
-        nominal_tip = tip;
-        prims.push(Prim::Segment {
-            a: tip,
-            u: V3::new(0.0, 0.0, 1.0),
-            len: 150.0,
-            r: g.peg_r,
-            cap_start: true,
-            cap_end: false,
-            lumen_r: 0.0,
-            mat: M_PEG,
-            mat_lumen: M_PEG,
-        });
-    }
+        (0.0, 0.0)
+    };
 
-    // --- Camera, rigid on the gripper: looks at the nominal (unbent) tip from the −y side.
+    // --- Camera mount on the tool: the nominal mount, jittered, plus the hand-eye error.
     let jd = p.jitter_rad;
     let jm = p.jitter_mm;
-    let psi = -FRAC_PI_2 + sym(rng, jd);
-    let tilt = (p.tilt_rad + sym(rng, jd)).max(0.0);
-    let roll = sym(rng, jd);
-    let dist = p.camera_distance_mm + sym(rng, 3.0 * jm);
-    let offset = V3::new(psi.cos() * tilt.sin(), psi.sin() * tilt.sin(), tilt.cos());
-    let aim = nominal_tip + V3::new(sym(rng, jm), sym(rng, jm), sym(rng, jm));
-    let right = V3::new((psi + FRAC_PI_2).cos(), (psi + FRAC_PI_2).sin(), 0.0);
-    let camera = Camera::look_at(nominal_tip + offset * dist, aim, right, roll, p.intr);
+    let mount = Mount {
+        distance_m: f64::from(p.camera_distance_mm + sym(rng, 3.0 * jm)) * 1e-3,
+        tilt_rad: f64::from((p.tilt_rad + sym(rng, jd)).max(0.0)),
+        side_rad: f64::from(sym(rng, jd)),
+        roll_rad: f64::from(sym(rng, jd)),
+        aim_m: [
+            f64::from(sym(rng, jm)) * 1e-3,
+            f64::from(sym(rng, jm)) * 1e-3,
+            f64::from(sym(rng, jm)) * 1e-3,
+        ],
+    };
+    let mut hand_eye = HandEye::from_mount(&mount);
+    if p.hand_eye_error_mm > 0.0 || p.hand_eye_error_rad > 0.0 {
+        // A fixed-size error in a random direction, in the camera frame.
+        let t = random_unit(rng) * f64::from(p.hand_eye_error_mm) * 1e-3;
+        let axis = random_unit(rng) * f64::from(p.hand_eye_error_rad);
+        let error = Isometry3::from_parts(
+            Translation3::from(t),
+            UnitQuaternion::from_scaled_axis(axis),
+        );
+        hand_eye.tool_from_camera *= error;
+    }
 
     // --- Clutter on the ground, kept off the part and below its top.
     if p.background == Background::Cluttered {
@@ -429,7 +460,7 @@ pub(crate) fn build(p: &Resolved, alpha_rad: f32, r_mm: f32, rng: &mut impl Rng)
     let az = uni(rng, 0.0, TAU);
     let light = Light {
         dir: V3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()),
-        intensity: uni(rng, 0.8, 1.3),
+        intensity: uni(rng, p.light_intensity[0], p.light_intensity[1]),
         ambient: uni(rng, 0.12, 0.3),
         colour: [
             1.0 + sym(rng, 0.05),
@@ -437,13 +468,130 @@ pub(crate) fn build(p: &Resolved, alpha_rad: f32, r_mm: f32, rng: &mut impl Rng)
             1.0 + sym(rng, 0.05),
         ],
     };
-    Scene {
-        camera,
-        light,
+    Look {
         materials,
         prims,
+        light,
         exposure: uni(rng, 0.85, 1.15),
-        noise_seed: rng.random(),
-        tip,
+        tip_h,
+        bend,
+        hand_eye,
     }
+}
+
+fn random_unit(rng: &mut impl Rng) -> Vector3<f64> {
+    loop {
+        let v = Vector3::new(
+            rng.random::<f64>() * 2.0 - 1.0,
+            rng.random::<f64>() * 2.0 - 1.0,
+            rng.random::<f64>() * 2.0 - 1.0,
+        );
+        let n = v.norm();
+        if (1e-3..=1.0).contains(&n) {
+            return v / n;
+        }
+    }
+}
+
+/// The scene of `look` with the peg at `pose`; `exposure` scales the look's exposure (frame
+/// to frame flicker), `noise_seed` seeds the image noise.
+pub(crate) fn compose(
+    p: &Resolved,
+    look: &Look,
+    pose: &PegPose,
+    exposure: f32,
+    noise_seed: u64,
+) -> Scene {
+    let g = p.geom;
+    let mut prims = look.prims.clone();
+    let axis = pose.axis.norm();
+    match pose.bend {
+        Some((theta, b)) => {
+            let len = p.free_length_mm;
+            let down = axis * -1.0;
+            let grip = pose.tip - arc(len, theta, b, down, len);
+            const K: usize = 8;
+            let mut prev = grip;
+            for i in 1..=K {
+                let next = grip + arc(len, theta, b, down, len * i as f32 / K as f32);
+                let seg = next - prev;
+                let l = seg.len();
+                prims.push(Prim::Segment {
+                    a: prev,
+                    u: seg.norm(),
+                    len: l,
+                    r: g.peg_r,
+                    cap_start: false,
+                    cap_end: i == K,
+                    lumen_r: g.lumen_r,
+                    mat: M_PEG,
+                    mat_lumen: M_LUMEN,
+                });
+                if i < K {
+                    prims.push(Prim::Sphere {
+                        c: next,
+                        r: g.peg_r,
+                        mat: M_PEG,
+                    });
+                }
+                prev = next;
+            }
+            prims.push(Prim::Sphere {
+                c: grip,
+                r: g.peg_r,
+                mat: M_PEG,
+            });
+            prims.push(Prim::Segment {
+                a: grip,
+                u: axis,
+                len: 150.0,
+                r: g.peg_r,
+                cap_start: false,
+                cap_end: false,
+                lumen_r: 0.0,
+                mat: M_PEG,
+                mat_lumen: M_PEG,
+            });
+        }
+        None => prims.push(Prim::Segment {
+            a: pose.tip,
+            u: axis,
+            len: 150.0,
+            r: g.peg_r,
+            cap_start: true,
+            cap_end: false,
+            lumen_r: 0.0,
+            mat: M_PEG,
+            mat_lumen: M_PEG,
+        }),
+    }
+    // The camera rides on the tool: part_from_camera = part_from_tool · tool_from_camera (mm).
+    let mut tool_from_camera = look.hand_eye.tool_from_camera;
+    tool_from_camera.translation.vector *= 1e3;
+    let c = pose.part_from_tool * tool_from_camera;
+    let r = c.rotation.to_rotation_matrix();
+    let camera = Camera {
+        pos: v3(&c.translation.vector),
+        x: v3(&r.matrix().column(0).into_owned()),
+        y: v3(&r.matrix().column(1).into_owned()),
+        z: v3(&r.matrix().column(2).into_owned()),
+        intr: p.intr,
+    };
+    Scene {
+        camera,
+        light: look.light,
+        materials: look.materials.clone(),
+        prims,
+        exposure: look.exposure * exposure,
+        noise_seed,
+        tip: pose.tip,
+    }
+}
+
+/// Samples the scene of label `(alpha_rad, r_mm)` (insertion frame); all other randomness comes
+/// from `rng`.
+pub(crate) fn build(p: &Resolved, alpha_rad: f32, r_mm: f32, rng: &mut impl Rng) -> Scene {
+    let look = draw_look(p, rng);
+    let pose = dataset_pose(p, &look, alpha_rad, r_mm);
+    compose(p, &look, &pose, 1.0, rng.random())
 }

@@ -67,7 +67,8 @@ pub(crate) struct PartGeometry {
     pub boss: Option<(f32, [f32; 2])>,
     /// Half-size range of the block that carries the hole (or the boss).
     pub block_half: [f32; 2],
-    /// Height range of the tip above the part's top surface.
+    /// Height range of the tip above the part's top surface (mm), from touching it (0: where
+    /// the peg is during a search) to hovering.
     pub tip_height: [f32; 2],
     /// Inner radius of the tube's bore (0 = solid).
     pub lumen_r: f32,
@@ -83,7 +84,7 @@ pub(crate) fn part_geometry(task: Task, peg_d: f32, hole_d: f32) -> PartGeometry
             hole_depth: 1.5 * hole_d + 5.0,
             boss: None,
             block_half: [30.0, 45.0],
-            tip_height: [0.5, 3.0],
+            tip_height: [0.0, 3.0],
             lumen_r: 0.0,
         },
         Task::ElectricWire => PartGeometry {
@@ -93,7 +94,7 @@ pub(crate) fn part_geometry(task: Task, peg_d: f32, hole_d: f32) -> PartGeometry
             hole_depth: 8.0,
             boss: Some((hole_r + 1.5, [2.0, 4.0])),
             block_half: [8.0, 14.0],
-            tip_height: [0.3, 1.5],
+            tip_height: [0.0, 1.5],
             lumen_r: 0.0,
         },
         Task::MedicalPipe => PartGeometry {
@@ -103,7 +104,7 @@ pub(crate) fn part_geometry(task: Task, peg_d: f32, hole_d: f32) -> PartGeometry
             hole_depth: 20.0,
             boss: Some((hole_r + 1.2, [10.0, 20.0])),
             block_half: [25.0, 40.0],
-            tip_height: [0.5, 2.5],
+            tip_height: [0.0, 2.5],
             lumen_r: 0.6 * peg_r,
         },
     }
