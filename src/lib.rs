@@ -5,6 +5,7 @@
 
 pub use control;
 pub use data;
+pub use frames;
 pub use infer;
 pub use model;
 pub use rundir;

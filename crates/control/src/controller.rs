@@ -6,12 +6,12 @@
 //! step → deviation box → desired ⊕ deviation → workspace box and rate limits. No heap
 //! allocation happens on this path.
 
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Translation3};
 
 use crate::admittance::Admittance;
 use crate::config::ControlConfig;
 use crate::filter::LowPassFilter;
-use crate::friction::{virtual_friction, visual_friction};
+use crate::friction::virtual_friction;
 use crate::safety::{CommandKind, SafeCommand, SafetyFault, SafetyGuard};
 use crate::state_machine::{
     EstimateStatus, InsertionStateMachine, LateralSource, Phase, Signals, TransitionEvent,
@@ -50,6 +50,8 @@ pub struct TickOutput {
     pub tip_wrench: Wrench,
     /// Admittance deviation after this tick `[p (m); o (rad)]`.
     pub deviation: [f64; 6],
+    /// The tick had a fresh (not stale) vision estimate, trusted in angle or not.
+    pub fresh_estimate: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -239,9 +241,7 @@ impl InsertionController {
         let limits = self.guard.limits();
         let age_s = input.stamp_s - estimate.stamp_s;
         // A stamp from the future (beyond one period of clock skew) is as untrusted as a stale one.
-        let fresh = age_s <= limits.max_estimate_age_s
-            && age_s >= -self.config.timing.period_s
-            && estimate.confidence >= limits.min_estimate_confidence;
+        let fresh = age_s <= limits.max_estimate_age_s && age_s >= -self.config.timing.period_s;
         if !fresh {
             return EstimateStatus::Unavailable;
         }
@@ -249,7 +249,11 @@ impl InsertionController {
         if new {
             self.last_estimate_stamp_s = estimate.stamp_s;
         }
-        EstimateStatus::Fresh { estimate, new }
+        EstimateStatus::Fresh {
+            estimate,
+            new,
+            direction_trusted: estimate.confidence >= limits.min_estimate_confidence,
+        }
     }
 
     /// Logs the fault and trips the guard (retreat for wrench faults, stop otherwise).
@@ -389,8 +393,7 @@ impl InsertionController {
                     .map_or([0.0, 0.0], |f| [gain * f.x, gain * f.y]),
                 LateralSource::VisualFriction { alpha_rad } => {
                     // alpha lives in the hole (insertion) frame; the admittance in the desired frame.
-                    let f = visual_friction(alpha_rad);
-                    let in_world = self.world_from_hole.rotation * Vector3::new(f.x, f.y, 0.0);
+                    let in_world = frames::toward_hole_in_base(&self.world_from_hole, alpha_rad);
                     let in_desired = desired.rotation.inverse_transform_vector(&in_world);
                     [gain * in_desired.x, gain * in_desired.y]
                 }
@@ -416,7 +419,10 @@ impl InsertionController {
             CommandKind::Move
         };
         let command = self.guard.command(&compliant, kind);
-        self.output(command, transition, lateral_source, tip)
+        TickOutput {
+            fresh_estimate: matches!(estimate, EstimateStatus::Fresh { .. }),
+            ..self.output(command, transition, lateral_source, tip)
+        }
     }
 
     /// Ticks with the estimate taken from `source`.
@@ -450,6 +456,7 @@ impl InsertionController {
             lateral_source,
             tip_wrench,
             deviation: self.admittance.deviation(),
+            fresh_estimate: false,
         }
     }
 }

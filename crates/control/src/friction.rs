@@ -1,14 +1,9 @@
 //! Virtual friction (Appendix D §III-C, Eq 13) and visual friction (§III-F, `docs/SPEC.md` §7).
 //!
-//! # The alpha convention (`docs/SPEC.md` §1), stated once
-//!
-//! `alpha` is the angle of the vector **from the hole centre to the peg centre**, in the
-//! insertion frame's x-y plane, measured from the frame's +x axis towards +y (counter-clockwise
-//! about +z by the right-hand rule), wrapped to `[0, 2π)`:
-//! `alpha = atan2(y_peg − y_hole, x_peg − x_hole)` (see [`alpha_rad`]).
-//! The insertion frame's z-axis points along the insertion direction (into the hole). The
-//! visual friction force `F̂ = −[cos alpha, sin alpha]` is then the unit vector from the peg
-//! toward the hole.
+//! The alpha convention is [`frames`]'s (`docs/SPEC.md` §1): `alpha` is the angle of the vector
+//! from the hole centre to the peg tip centre in the insertion frame (z into the hole), from +x
+//! toward +y, in `[0, 2π)`; the visual friction force `F̂ = −[cos alpha, sin alpha]` is the unit
+//! vector from the peg toward the hole.
 //!
 //! Both friction forces are unit directions; the controller scales them by
 //! [`FrictionConfig::gain_n`] before they enter the admittance model in place of the measured
@@ -43,19 +38,12 @@ impl Default for FrictionConfig {
     }
 }
 
-/// `alpha` of a peg-centre offset from the hole centre (insertion frame, any unit), in `[0, 2π)`.
-pub fn alpha_rad(offset_hole_to_peg: &Vector2<f64>) -> f64 {
-    let a = offset_hole_to_peg.y.atan2(offset_hole_to_peg.x);
-    if a < 0.0 {
-        a + std::f64::consts::TAU
-    } else {
-        a
-    }
-}
+pub use frames::alpha_rad;
 
-/// The visual friction direction `−[cos alpha, sin alpha]`: unit, from the peg toward the hole.
+/// The visual friction direction `−[cos alpha, sin alpha]`: unit, from the peg toward the hole
+/// ([`frames::toward_hole`]).
 pub fn visual_friction(alpha_rad: f64) -> Vector2<f64> {
-    Vector2::new(-alpha_rad.cos(), -alpha_rad.sin())
+    frames::toward_hole(alpha_rad)
 }
 
 /// The lever `R = [−T_Vy/F_Vz, T_Vx/F_Vz]` of Eq 13 (m): where, relative to the tip centre, the

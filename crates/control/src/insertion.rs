@@ -40,12 +40,23 @@ pub struct InsertionRun {
     pub ticks: u64,
     /// Cycles whose lateral input was the visual friction.
     pub visual_ticks: u64,
+    /// Cycles spent searching (in contact, moving toward the hole).
+    pub search_ticks: u64,
+    /// Search cycles that had a fresh vision estimate.
+    pub fresh_search_ticks: u64,
+    /// Why the insertion started, if it did: the vision gate
+    /// ([`TransitionReason::VisionGate`]) or the peg found the hole by itself
+    /// ([`TransitionReason::EnteredHole`]).
+    pub insert_reason: Option<TransitionReason>,
+    /// The in/out threshold the gate used (mm): the config's, else the estimate source's.
+    pub in_threshold_mm: Option<f64>,
     /// Wall-clock period between consecutive samples (s), one per cycle.
     pub periods_s: Vec<f64>,
 }
 
 /// Runs one insertion: zeroes the sensor bias over [`BIAS_SAMPLES`] samples holding still,
-/// starts the controller toward `world_from_hole`, and ticks it on every sample until it
+/// takes the in/out threshold from `config` or else from `vision`
+/// ([`EstimateSource::in_threshold_mm`]), starts the controller toward `world_from_hole`, and ticks it on every sample until it
 /// finishes or `timeout_s` of robot time pass. The robot holds at the end. On any error
 /// (a stop reported by the robot, a robot that stops answering, a controller fault) the
 /// robot is told to stop before the error is returned.
@@ -71,6 +82,12 @@ fn insert<R: Robot + ?Sized>(
     world_from_hole: &Isometry3<f64>,
     timeout_s: f64,
 ) -> Result<InsertionRun, InsertionError<R::Error>> {
+    let mut config = config.clone();
+    config.insertion.in_threshold_mm = config
+        .insertion
+        .in_threshold_mm
+        .or_else(|| vision.in_threshold_mm());
+    let config = &config;
     let mut controller = InsertionController::new(config)?;
     let mut sum = [0.0f64; 6];
     let mut sample = robot.read().map_err(InsertionError::Robot)?;
@@ -91,6 +108,10 @@ fn insert<R: Robot + ?Sized>(
         time_s: 0.0,
         ticks: 0,
         visual_ticks: 0,
+        search_ticks: 0,
+        fresh_search_ticks: 0,
+        insert_reason: None,
+        in_threshold_mm: config.insertion.in_threshold_mm,
         // One entry per tick up to the time limit, allocated once (capped: a limit of hours
         // grows the vector instead).
         periods_s: Vec::with_capacity(
@@ -116,6 +137,15 @@ fn insert<R: Robot + ?Sized>(
         run.ticks += 1;
         if matches!(out.lateral_source, LateralSource::VisualFriction { .. }) {
             run.visual_ticks += 1;
+        }
+        if out.phase == Phase::Search {
+            run.search_ticks += 1;
+            run.fresh_search_ticks += u64::from(out.fresh_estimate);
+        }
+        if let Some(e) = out.transition
+            && e.to == Phase::Insert
+        {
+            run.insert_reason = Some(e.reason);
         }
         match out.command.kind() {
             CommandKind::Stop => robot.stop(),

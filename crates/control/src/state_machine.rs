@@ -15,9 +15,10 @@
 //! ```
 //!
 //! While searching, the lateral input of the admittance is the **visual** friction force when a
-//! fresh estimate says `r > in_threshold_mm`, zero when a fresh estimate says the peg is in
-//! (waiting for the gate), and the **virtual** friction force (Eq 13) when no fresh estimate is
-//! available. Every transition is logged with its reason, into storage reserved up front.
+//! fresh estimate says `r > in_threshold_mm` and its angle confidence is high enough, zero when a
+//! fresh estimate says the peg is in (waiting for the gate, whatever its angle confidence), and
+//! the **virtual** friction force (Eq 13) otherwise (no fresh estimate, or one whose angle is not
+//! trusted). Every transition is logged with its reason, into storage reserved up front.
 
 use serde::{Deserialize, Serialize};
 
@@ -185,8 +186,13 @@ pub struct InsertionConfig {
     pub insert_duration_s: f64,
     /// Depth counted as reached this close to the goal (m). Typical 0.5 mm.
     pub depth_tolerance_m: f64,
-    /// Vision in/out threshold on r (mm): `R_hole − R_peg` for rigid pegs (Eq 5.3). 1 mm for 8/10 mm.
-    pub in_threshold_mm: f64,
+    /// Vision in/out threshold on r (mm), the thesis's gate (`docs/SPEC.md` §2, §7): the task's
+    /// `R_hole − R_peg` for rigid pegs (Eq 5.3), 2 mm for the medical tube. `None` (the usual
+    /// value) takes the threshold of the run the estimates come from
+    /// ([`crate::EstimateSource::in_threshold_mm`]); a value here overrides it. With neither,
+    /// vision steers the search but never starts the insertion.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub in_threshold_mm: Option<f64>,
     /// Consecutive "in" estimates needed before inserting on vision (§6.2.2). Typical 2.
     pub gate_count: u32,
     /// Longest search (s). Typical 10 s.
@@ -211,7 +217,7 @@ impl Default for InsertionConfig {
             insertion_depth_m: 0.01,
             insert_duration_s: 1.5,
             depth_tolerance_m: 0.0005,
-            in_threshold_mm: 1.0,
+            in_threshold_mm: None,
             gate_count: 2,
             search_timeout_s: 10.0,
             insert_timeout_s: 4.0,
@@ -235,12 +241,14 @@ impl InsertionConfig {
             ("insertion_depth_m", self.insertion_depth_m),
             ("insert_duration_s", self.insert_duration_s),
             ("depth_tolerance_m", self.depth_tolerance_m),
-            ("in_threshold_mm", self.in_threshold_mm),
             ("search_timeout_s", self.search_timeout_s),
             ("insert_timeout_s", self.insert_timeout_s),
         ];
         for (name, value) in positive {
             crate::error::positive(name, value)?;
+        }
+        if let Some(t) = self.in_threshold_mm {
+            crate::error::positive("in_threshold_mm", t)?;
         }
         if self.gate_count == 0 {
             return Err(ControlError::InvalidParameter {
@@ -270,7 +278,7 @@ impl InsertionConfig {
 /// What the vision side offers this tick.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum EstimateStatus {
-    /// No estimate, or only a stale or low-confidence one.
+    /// No estimate, or only a stale one.
     Unavailable,
     /// A fresh estimate; `new` when it was not seen on an earlier tick.
     Fresh {
@@ -278,6 +286,10 @@ pub enum EstimateStatus {
         estimate: VisionEstimate,
         /// First tick this estimate is seen.
         new: bool,
+        /// Its angle confidence reaches the configured minimum, so its direction can steer.
+        /// Its r counts for the gate either way: over the hole the angle is undefined and r is
+        /// what matters.
+        direction_trusted: bool,
     },
 }
 
@@ -392,7 +404,9 @@ impl InsertionStateMachine {
     }
 
     fn is_in(&self, estimate: &VisionEstimate) -> bool {
-        estimate.r_mm <= self.config.in_threshold_mm
+        self.config
+            .in_threshold_mm
+            .is_some_and(|t| estimate.r_mm <= t)
     }
 
     /// Advances on one tick's signals; returns the transition taken, if any.
@@ -439,6 +453,7 @@ impl InsertionStateMachine {
                     EstimateStatus::Fresh {
                         estimate,
                         new: true,
+                        ..
                     } => {
                         if self.is_in(&estimate) {
                             self.gate_run += 1;
@@ -508,9 +523,15 @@ impl InsertionStateMachine {
                 EstimateStatus::Fresh { estimate, .. } if self.is_in(estimate) => {
                     LateralSource::Zero
                 }
-                EstimateStatus::Fresh { estimate, .. } => LateralSource::VisualFriction {
+                EstimateStatus::Fresh {
+                    estimate,
+                    direction_trusted: true,
+                    ..
+                } => LateralSource::VisualFriction {
                     alpha_rad: estimate.alpha_rad,
                 },
+                // Out, but the angle is not to be trusted: the contact decides the direction.
+                EstimateStatus::Fresh { .. } => LateralSource::VirtualFriction,
                 EstimateStatus::Unavailable => LateralSource::VirtualFriction,
             },
             Phase::Insert => match self.config.insert_lateral {
@@ -526,8 +547,13 @@ impl InsertionStateMachine {
 mod tests {
     use super::*;
 
+    /// A machine with the 8/10 mm threshold (1 mm), started.
     fn machine() -> InsertionStateMachine {
-        let mut m = InsertionStateMachine::new(InsertionConfig::default()).unwrap();
+        let mut m = InsertionStateMachine::new(InsertionConfig {
+            in_threshold_mm: Some(1.0),
+            ..InsertionConfig::default()
+        })
+        .unwrap();
         m.start(0.0);
         m
     }
@@ -551,7 +577,82 @@ mod tests {
                 confidence: 1.0,
             },
             new,
+            direction_trusted: true,
         }
+    }
+
+    /// An estimate whose angle the estimator is unsure of (confidence 0.1, below the limit).
+    fn unsure(stamp_s: f64, r_mm: f64, new: bool) -> EstimateStatus {
+        EstimateStatus::Fresh {
+            estimate: VisionEstimate {
+                stamp_s,
+                alpha_rad: 2.0,
+                r_mm,
+                confidence: 0.1,
+            },
+            new,
+            direction_trusted: false,
+        }
+    }
+
+    #[test]
+    fn low_angle_confidence_over_the_hole_still_advances_the_gate() {
+        // Over the hole the angle is undefined; r decides (SPEC §7).
+        let mut m = machine();
+        to_search(&mut m);
+        let mut s = signals(2.0, 0.0004, 3.0);
+        s.estimate = unsure(1.95, 0.4, true);
+        assert_eq!(m.update(&s), None);
+        assert_eq!(m.gate_run(), 1);
+        // Waiting for the gate: no lateral push, whatever the angle confidence.
+        assert_eq!(m.lateral_source(&s.estimate), LateralSource::Zero);
+        s.estimate = unsure(1.98, 0.7, true);
+        let e = m.update(&s).unwrap();
+        assert_eq!(e.to, Phase::Insert);
+        assert!(matches!(
+            e.reason,
+            TransitionReason::VisionGate { consecutive: 2, .. }
+        ));
+        // Out with an untrusted angle: the contact steers (virtual friction), not the angle.
+        let mut m = machine();
+        to_search(&mut m);
+        assert_eq!(
+            m.lateral_source(&unsure(1.0, 3.0, true)),
+            LateralSource::VirtualFriction
+        );
+    }
+
+    #[test]
+    fn the_threshold_is_the_configured_one_and_none_never_gates() {
+        let mut m = InsertionStateMachine::new(InsertionConfig {
+            in_threshold_mm: Some(2.0), // the medical tube's
+            ..InsertionConfig::default()
+        })
+        .unwrap();
+        m.start(0.0);
+        to_search(&mut m);
+        let mut s = signals(2.0, 0.0004, 3.0);
+        s.estimate = estimate(1.95, 1.8, 0.0, true);
+        m.update(&s);
+        assert_eq!(m.gate_run(), 1, "1.8 mm is in for a 2 mm threshold");
+        // Without a threshold vision steers but never gates.
+        let mut m = InsertionStateMachine::new(InsertionConfig::default()).unwrap();
+        m.start(0.0);
+        to_search(&mut m);
+        for k in 0..5 {
+            s.estimate = estimate(1.9 + 0.01 * f64::from(k), 0.1, 0.0, true);
+            assert_eq!(m.update(&s), None);
+        }
+        assert_eq!(m.gate_run(), 0);
+        assert_eq!(
+            InsertionStateMachine::new(InsertionConfig {
+                in_threshold_mm: Some(-1.0),
+                ..InsertionConfig::default()
+            })
+            .err()
+            .map(|e| e.to_string().contains("in_threshold_mm")),
+            Some(true)
+        );
     }
 
     fn to_search(m: &mut InsertionStateMachine) {

@@ -5,12 +5,14 @@
 pub struct VisionEstimate {
     /// Capture time of the frame the estimate comes from (s, same clock as the control ticks).
     pub stamp_s: f64,
-    /// Angle of the vector from the hole centre to the peg centre (rad, convention of
-    /// [`crate::friction`]: insertion frame, from +x toward +y, in `[0, 2π)`).
+    /// Angle of the vector from the hole centre to the peg tip centre (rad, [`frames`]'
+    /// convention: insertion frame, from +x toward +y, in `[0, 2π)`).
     pub alpha_rad: f64,
     /// Radial distance between the centres (mm).
     pub r_mm: f64,
-    /// Estimator's confidence in `[0, 1]`; estimates below the configured minimum are ignored.
+    /// The estimator's confidence in its *angle*, in `[0, 1]`. Below the configured minimum
+    /// the estimate does not steer (its direction is not used), but its `r` still counts for
+    /// the in/out gate.
     pub confidence: f64,
 }
 
@@ -32,6 +34,12 @@ pub trait EstimateSource {
     /// several ticks is expected; the controller de-duplicates by `stamp_s` and ignores
     /// estimates older than its staleness limit.
     fn latest(&mut self, now_s: f64) -> Option<VisionEstimate>;
+
+    /// The in/out threshold on r (mm) of the model behind the estimates (its run's task
+    /// threshold), used when the controller's config sets none. `None`: not known.
+    fn in_threshold_mm(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// The source for a loop without a camera: never has an estimate (virtual friction only).

@@ -201,7 +201,10 @@ fn low_confidence_and_future_estimates_are_ignored() {
 
 #[test]
 fn gate_of_two_consecutive_in_estimates_starts_the_insertion() {
-    let mut rig = Rig::new(&ControlConfig::default());
+    // The 8/10 mm task's threshold, as its run would give it.
+    let mut config = ControlConfig::default();
+    config.insertion.in_threshold_mm = Some(1.0);
+    let mut rig = Rig::new(&config);
     rig.descend_to_search();
     // One "in" estimate, repeated on many ticks, is still one.
     let first = estimate(rig.t, 0.6, 10.0);

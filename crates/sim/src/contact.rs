@@ -106,6 +106,8 @@ impl SimTask {
                 alpha_noise_rad: 6.0_f64.to_radians(),
                 r_noise_mm: 0.6,
                 dropout_probability: 0.05,
+                alpha_bias_rad: 0.0,
+                r_bias_mm: 0.0,
             },
         }
     }
@@ -281,6 +283,11 @@ impl ContactSim {
     /// The robot's reported tip pose (its TCP, at the calibrated tip).
     pub fn world_from_tip(&self) -> &Isometry3<f64> {
         &self.world_from_tip
+    }
+
+    /// The robot's tool (TCP), on which the camera rides, in the true hole frame.
+    pub fn true_hole_from_tool(&self) -> Isometry3<f64> {
+        self.world_from_true_hole.inverse() * self.world_from_tip
     }
 
     /// The true tip pose in the true hole frame.

@@ -101,6 +101,10 @@ impl EstimateSource for OffsetEstimates {
         self.estimates.observe(now_s, &self.true_offset_m.get());
         self.estimates.latest(now_s)
     }
+
+    fn in_threshold_mm(&self) -> Option<f64> {
+        self.estimates.in_threshold_mm()
+    }
 }
 
 /// How an episode ended.
@@ -161,8 +165,11 @@ pub fn run_episode_with(
     let sim = ContactSim::new(task, config, &hole, errors, &start, seed);
     let initial_offset_m = sim.true_offset_m().norm();
     let mut robot = ContactRobot::new(sim, config.timing.period_s);
-    let mut estimates =
-        OffsetEstimates::new(&robot, NoisyEstimates::new(task.estimates, seed ^ 0x5eed));
+    let mut estimates = OffsetEstimates::new(
+        &robot,
+        NoisyEstimates::new(task.estimates, seed ^ 0x5eed)
+            .with_in_threshold_mm((task.hole_radius_m - task.peg_radius_m) * 1e3),
+    );
     let source: &mut dyn EstimateSource = if vision {
         &mut estimates
     } else {

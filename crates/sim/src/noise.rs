@@ -21,6 +21,12 @@ pub struct EstimateNoise {
     pub r_noise_mm: f64,
     /// Probability that a frame gives no estimate.
     pub dropout_probability: f64,
+    /// Standard deviation of an error in alpha drawn once per episode and kept for all its
+    /// frames (rad): a real camera's errors are correlated over a trial (the same scene, the
+    /// same mount), so they do not average out. 0 = frame-to-frame noise only.
+    pub alpha_bias_rad: f64,
+    /// Standard deviation of the per-episode r error (mm).
+    pub r_bias_mm: f64,
 }
 
 /// Estimates of the true offset with [`EstimateNoise`]: an [`EstimateSource`] that stands
@@ -29,6 +35,9 @@ pub struct EstimateNoise {
 pub struct NoisyEstimates {
     model: EstimateNoise,
     rng: ChaCha8Rng,
+    /// This episode's (alpha, r) errors.
+    bias: (f64, f64),
+    in_threshold_mm: Option<f64>,
     next_capture_s: f64,
     pending: Option<(f64, VisionEstimate)>,
     latest: Option<VisionEstimate>,
@@ -37,13 +46,31 @@ pub struct NoisyEstimates {
 impl NoisyEstimates {
     /// Estimates with `model`'s noise, drawn from `seed`.
     pub fn new(model: EstimateNoise, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        // No draw for a zero spread, so episodes without bias keep their noise sequence.
+        let mut normal = |sd: f64| {
+            if sd > 0.0 {
+                Normal::new(0.0, sd).map_or(0.0, |d| d.sample(&mut rng))
+            } else {
+                0.0
+            }
+        };
+        let bias = (normal(model.alpha_bias_rad), normal(model.r_bias_mm));
         Self {
             model,
-            rng: ChaCha8Rng::seed_from_u64(seed),
+            rng,
+            bias,
+            in_threshold_mm: None,
             next_capture_s: 0.0,
             pending: None,
             latest: None,
         }
+    }
+
+    /// The same, reporting `in_threshold_mm` as the threshold of the (simulated) model.
+    pub fn with_in_threshold_mm(mut self, in_threshold_mm: f64) -> Self {
+        self.in_threshold_mm = Some(in_threshold_mm);
+        self
     }
 
     /// Advances to `now_s` with the true offset of the peg from the hole (m).
@@ -61,12 +88,12 @@ impl NoisyEstimates {
                     .map_or(0.0, |d| d.sample(&mut self.rng));
                 let r_noise = Normal::new(0.0, self.model.r_noise_mm)
                     .map_or(0.0, |d| d.sample(&mut self.rng));
-                let alpha =
-                    (alpha_rad(true_offset_m) + alpha_noise).rem_euclid(std::f64::consts::TAU);
+                let alpha = (alpha_rad(true_offset_m) + self.bias.0 + alpha_noise)
+                    .rem_euclid(std::f64::consts::TAU);
                 let estimate = VisionEstimate {
                     stamp_s: now_s,
                     alpha_rad: alpha,
-                    r_mm: (true_offset_m.norm() * 1000.0 + r_noise).max(0.0),
+                    r_mm: (true_offset_m.norm() * 1000.0 + self.bias.1 + r_noise).max(0.0),
                     confidence: 1.0,
                 };
                 if let Some((_, older)) = self
@@ -83,5 +110,9 @@ impl NoisyEstimates {
 impl EstimateSource for NoisyEstimates {
     fn latest(&mut self, _now_s: f64) -> Option<VisionEstimate> {
         self.latest
+    }
+
+    fn in_threshold_mm(&self) -> Option<f64> {
+        self.in_threshold_mm
     }
 }

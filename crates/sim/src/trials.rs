@@ -1,13 +1,20 @@
 //! Closed-loop insertion trials with the full stack: the simulated cell's wrist camera →
 //! [`Estimator`] → `control`'s insertion controller → RTDE → the simulated UR5e
 //! (`docs/SPEC.md` §9, Appendix D Tables II–III).
+//!
+//! The camera renders the simulated robot's state (never the label) with one scene per trial,
+//! optionally shifted away from what the model trained on ([`CameraSettings`]); the gate's
+//! threshold comes from the estimator's run unless the case's control config sets one; each
+//! trial reports what happened (estimates, failures, fresh-estimate coverage of the search,
+//! what started the insertion).
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
 use control::{
-    ControlConfig, EstimateSource, InsertionError, NoVision, Phase, VisionEstimate, run_insertion,
+    ControlConfig, EstimateSource, InsertionError, InsertionRun, NoVision, Phase, TransitionReason,
+    VisionEstimate, run_insertion,
 };
 use data::RgbdFrame;
 use infer::{Estimator, InferError};
@@ -15,7 +22,7 @@ use serde::Serialize;
 use ur::rtde::StreamMode;
 use ur::{DashboardClient, PortError, RobotAddress, RobotError, UrRobot};
 
-use crate::{CellOptions, CellServer, SimTask, TrialCase};
+use crate::{CameraSettings, CellOptions, CellServer, SimTask, TrialCase};
 
 /// The client of a simulated cell's camera port (sim-only): frames rendered at the true tip.
 #[derive(Debug)]
@@ -139,6 +146,32 @@ impl EstimateSource for CameraVision<'_> {
         }
         self.latest
     }
+
+    fn in_threshold_mm(&self) -> Option<f64> {
+        Some(f64::from(self.estimator.manifest().in_threshold_mm))
+    }
+}
+
+/// What started the insertion of a trial.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InsertTrigger {
+    /// The vision gate: consecutive "in" estimates.
+    Gate,
+    /// The peg found the hole by itself (it dropped in while searching or descending).
+    FellIn,
+    /// The insertion never started.
+    Never,
+}
+
+impl InsertTrigger {
+    fn of(run: &InsertionRun) -> Self {
+        match run.insert_reason {
+            Some(TransitionReason::VisionGate { .. }) => Self::Gate,
+            Some(_) => Self::FellIn,
+            None => Self::Never,
+        }
+    }
 }
 
 /// One trial's result.
@@ -156,6 +189,12 @@ pub struct TrialResult {
     pub radial_error_mm: f64,
     /// Vision estimates made.
     pub estimates: usize,
+    /// Frames the camera or the estimator failed on.
+    pub estimator_failures: usize,
+    /// Share of the search's control ticks that had a fresh estimate (NaN: no search).
+    pub fresh_search_fraction: f64,
+    /// What started the insertion.
+    pub insert_trigger: InsertTrigger,
 }
 
 /// A set of trials, summarised as the thesis's Table 6.6.
@@ -165,6 +204,10 @@ pub struct TrialSummary {
     pub case: String,
     /// Vision on.
     pub vision: bool,
+    /// The camera: `nominal`, or how it was shifted from what the model trained on.
+    pub camera: String,
+    /// The in/out threshold the gate used (mm; `None` without vision).
+    pub in_threshold_mm: Option<f64>,
     /// Radial error range (mm).
     pub radial_error_mm: (f64, f64),
     /// Trials run.
@@ -179,6 +222,16 @@ pub struct TrialSummary {
     pub mean_peak_force_n: f64,
     /// Largest peak force (N).
     pub max_peak_force_n: f64,
+    /// Estimates made, over all trials.
+    pub estimates: usize,
+    /// Frames the camera or estimator failed on, over all trials.
+    pub estimator_failures: usize,
+    /// Mean over the trials of the share of search ticks with a fresh estimate.
+    pub mean_fresh_search_fraction: f64,
+    /// Insertions started by the vision gate.
+    pub gate_inserts: usize,
+    /// Insertions started by the peg dropping in.
+    pub fell_in_inserts: usize,
     /// Wall time of the whole set (s).
     pub wall_s: f64,
     /// Period between consecutive robot samples seen by the control loop (wall clock;
@@ -250,12 +303,16 @@ pub struct TrialSettings {
     pub wide_range: bool,
     /// Lock-step (faster than real time) or free-running (real time, for loop timing).
     pub mode: StreamMode,
+    /// The wrist camera.
+    pub camera: CameraSettings,
 }
 
-/// Runs `settings.n` trials of `case` in a simulated cell started here, with vision from
-/// `estimator` or without (virtual friction only); `on_trial` sees each result as it comes.
+/// Runs `settings.n` trials of `case` with the controller `config` in a simulated cell
+/// started here, with vision from `estimator` or without (virtual friction only); `on_trial`
+/// sees each result as it comes.
 pub fn run_trials(
     case: &TrialCase,
+    config: &ControlConfig,
     settings: &TrialSettings,
     mut estimator: Option<&mut Estimator>,
     on_trial: &mut dyn FnMut(&TrialResult),
@@ -265,6 +322,7 @@ pub fn run_trials(
         first_seed,
         wide_range,
         mode,
+        camera,
     } = *settings;
     let end_seed = u64::try_from(n)
         .ok()
@@ -278,7 +336,11 @@ pub fn run_trials(
     let started = Instant::now();
     let vision = estimator.is_some();
     let range_vision = vision || wide_range;
-    let cell = CellServer::start(CellOptions::ephemeral(case.clone(), mode))?;
+    let cell = CellServer::start(CellOptions {
+        config: config.clone(),
+        camera,
+        ..CellOptions::ephemeral(case.clone(), mode)
+    })?;
     let a = *cell.addresses();
     let timeout = Duration::from_secs(10);
     let mut robot = UrRobot::connect(
@@ -290,8 +352,8 @@ pub fn run_trials(
         timeout,
     )?;
     let mut dashboard = DashboardClient::connect(&a.dashboard.to_string(), timeout)?;
-    let config = ControlConfig::default();
     let task = case.task(range_vision);
+    let mut in_threshold_mm = None;
     let mut periods = Vec::new();
     let mut trials = Vec::with_capacity(n);
     for seed in first_seed..end_seed {
@@ -308,30 +370,34 @@ pub fn run_trials(
         if !ready {
             return Err(TrialError::Simulator(format!("trial {seed} never started")));
         }
-        let (run, estimates) = match estimator.as_deref_mut() {
+        let (run, estimates, estimator_failures) = match estimator.as_deref_mut() {
             Some(est) => {
                 let camera = CameraPortClient::connect(&a.camera.to_string())?;
                 let mut source = CameraVision::new(camera, est, 30.0);
                 let run = run_insertion(
                     &mut robot,
-                    &config,
+                    config,
                     &mut source,
                     &SimTask::world_from_presumed_hole(),
                     task.episode_timeout_s,
                 )?;
-                (run, source.estimates)
+                (run, source.estimates, source.failures)
             }
             None => (
                 run_insertion(
                     &mut robot,
-                    &config,
+                    config,
                     &mut NoVision,
                     &SimTask::world_from_presumed_hole(),
                     task.episode_timeout_s,
                 )?,
                 0,
+                0,
             ),
         };
+        if vision {
+            in_threshold_mm = run.in_threshold_mm;
+        }
         periods.extend_from_slice(&run.periods_s);
         let outcome = dashboard.command("pih outcome")?;
         let field = |key: &str| -> Option<String> {
@@ -351,6 +417,13 @@ pub fn run_trials(
                 .and_then(|v| v.parse().ok())
                 .unwrap_or(f64::NAN),
             estimates,
+            estimator_failures,
+            fresh_search_fraction: if run.search_ticks == 0 {
+                f64::NAN
+            } else {
+                run.fresh_search_ticks as f64 / run.search_ticks as f64
+            },
+            insert_trigger: InsertTrigger::of(&run),
         };
         on_trial(&result);
         if !robot_program_running(&mut robot)? {
@@ -380,6 +453,12 @@ pub fn run_trials(
         },
         case: task.name.clone(),
         vision,
+        camera: if vision {
+            camera.describe()
+        } else {
+            "none".into()
+        },
+        in_threshold_mm,
         radial_error_mm: (range.0 * 1e3, range.1 * 1e3),
         n,
         successes,
@@ -387,6 +466,24 @@ pub fn run_trials(
         mean_time_s: mean(&times),
         mean_peak_force_n: mean(&peaks),
         max_peak_force_n: peaks.iter().copied().fold(0.0, f64::max),
+        estimates: trials.iter().map(|t| t.estimates).sum(),
+        estimator_failures: trials.iter().map(|t| t.estimator_failures).sum(),
+        mean_fresh_search_fraction: {
+            let f: Vec<f64> = trials
+                .iter()
+                .map(|t| t.fresh_search_fraction)
+                .filter(|f| f.is_finite())
+                .collect();
+            if f.is_empty() { f64::NAN } else { mean(&f) }
+        },
+        gate_inserts: trials
+            .iter()
+            .filter(|t| t.insert_trigger == InsertTrigger::Gate)
+            .count(),
+        fell_in_inserts: trials
+            .iter()
+            .filter(|t| t.insert_trigger == InsertTrigger::FellIn)
+            .count(),
         wall_s: started.elapsed().as_secs_f64(),
         trials,
     })
@@ -411,8 +508,15 @@ mod tests {
             first_seed: u64::MAX - 1,
             wide_range: false,
             mode: StreamMode::LockStep,
+            camera: CameraSettings::default(),
         };
-        match run_trials(&case, &settings, None, &mut |_| {}) {
+        match run_trials(
+            &case,
+            &ControlConfig::default(),
+            &settings,
+            None,
+            &mut |_| {},
+        ) {
             Err(TrialError::Settings(msg)) => assert!(msg.contains("largest seed"), "{msg}"),
             other => panic!("{other:?}"),
         }

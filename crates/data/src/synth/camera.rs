@@ -34,27 +34,6 @@ pub(crate) struct Camera {
 }
 
 impl Camera {
-    /// A camera at `pos` looking at `target`, with its image x axis as close as possible to
-    /// `right` (horizontal), then rolled by `roll_rad` about its optical axis.
-    pub fn look_at(pos: V3, target: V3, right: V3, roll_rad: f32, intr: Intrinsics) -> Camera {
-        let z = (target - pos).norm();
-        let mut x = (right - z * right.dot(z)).norm();
-        if x.len() < 0.5 {
-            x = V3::new(1.0, 0.0, 0.0);
-        }
-        let y = z.cross(x);
-        let (s, c) = roll_rad.sin_cos();
-        let xr = x * c + y * s;
-        let yr = y * c - x * s;
-        Camera {
-            pos,
-            x: xr,
-            y: yr,
-            z,
-            intr,
-        }
-    }
-
     /// Camera-frame coordinates of world point `p`.
     pub fn camera_coords(&self, p: V3) -> V3 {
         let q = p - self.pos;
@@ -62,6 +41,7 @@ impl Camera {
     }
 
     /// Pixel coordinates `(u, v)` (continuous, pixel i covers [i, i+1)) and depth of `p`.
+    #[cfg(test)]
     pub fn project(&self, p: V3) -> Option<(f32, f32, f32)> {
         let c = self.camera_coords(p);
         if c.z <= 1e-3 {
@@ -107,16 +87,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn look_at_projects_target_to_the_centre() {
+    fn the_target_projects_to_the_centre() {
         let intr = intrinsics_for(CameraKind::Stereo, 320, 240);
         assert!((intr.fx - 223.4).abs() < 0.5, "{}", intr.fx);
-        let cam = Camera::look_at(
-            V3::new(0.0, -40.0, 70.0),
-            V3::new(0.0, 0.0, 0.0),
-            V3::new(1.0, 0.0, 0.0),
-            0.0,
+        // At (0, −40, 70) looking at the origin, image x along world +x: y = z × x.
+        let z = V3::new(0.0, 40.0, -70.0).norm();
+        let cam = Camera {
+            pos: V3::new(0.0, -40.0, 70.0),
+            x: V3::new(1.0, 0.0, 0.0),
+            y: V3::new(0.0, z.z, -z.y),
+            z,
             intr,
-        );
+        };
         let (u, v, _) = cam.project(V3::new(0.0, 0.0, 0.0)).unwrap_or_default();
         assert!((u - 160.0).abs() < 1e-3 && (v - 120.0).abs() < 1e-3);
         // World +x is image right; world +y (away from the camera) is image up.

@@ -19,14 +19,6 @@ impl V3 {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
     #[inline]
-    pub fn cross(self, o: V3) -> V3 {
-        V3::new(
-            self.y * o.z - self.z * o.y,
-            self.z * o.x - self.x * o.z,
-            self.x * o.y - self.y * o.x,
-        )
-    }
-    #[inline]
     pub fn len(self) -> f32 {
         self.dot(self).sqrt()
     }

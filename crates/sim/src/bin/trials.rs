@@ -6,9 +6,11 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
+use control::ControlConfig;
+use data::{Background, CameraKind};
 use infer::{Engine, Estimator};
-use sim::TrialCase;
 use sim::trials::{TrialResult, TrialSettings, TrialSummary, run_trials};
+use sim::{CameraSettings, TrialCase};
 use ur::rtde::StreamMode;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -43,9 +45,29 @@ struct Cli {
     /// First trial seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Also run the no-vision set on the with-vision (wider) radial error range.
+    /// The controller config (default: the case's, `configs/control/<case>.toml`). Its
+    /// `insertion.in_threshold_mm`, when set, overrides the run's threshold.
     #[arg(long)]
-    wide_off: bool,
+    control: Option<PathBuf>,
+    /// Skip the no-vision set on the with-vision (wider) radial error range, the baseline a
+    /// vision row is compared with.
+    #[arg(long)]
+    no_wide_off: bool,
+    /// Depth camera of the simulated cell (the models train on stereo).
+    #[arg(long, value_enum, default_value_t = CameraArg::Stereo)]
+    camera: CameraArg,
+    /// Background behind the part (the models train on flat).
+    #[arg(long, value_enum, default_value_t = BackgroundArg::Flat)]
+    background: BackgroundArg,
+    /// Hand-eye error of the camera mount: offset (mm) in a random direction per trial.
+    #[arg(long, default_value_t = 0.0)]
+    hand_eye_mm: f32,
+    /// Hand-eye error: rotation (degrees) about a random axis per trial.
+    #[arg(long, default_value_t = 0.0)]
+    hand_eye_deg: f32,
+    /// Key-light intensity range `LOW,HIGH` (training: 0.8,1.3).
+    #[arg(long, value_delimiter = ',', num_args = 2)]
+    light: Option<Vec<f32>>,
     /// Run in real time (free-running cell at 500 Hz) and report the loop's timing, instead
     /// of lock-step.
     #[arg(long)]
@@ -55,11 +77,35 @@ struct Cli {
     out: Option<PathBuf>,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum CameraArg {
+    Stereo,
+    Lidar,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum BackgroundArg {
+    Flat,
+    Cluttered,
+}
+
 fn row(s: &TrialSummary) -> String {
+    let vision = if s.vision {
+        format!(
+            "on ({}; gate {} / fell in {}; fresh {:.0} %; {} failed frames)",
+            s.camera,
+            s.gate_inserts,
+            s.fell_in_inserts,
+            100.0 * s.mean_fresh_search_fraction,
+            s.estimator_failures
+        )
+    } else {
+        format!("off (fell in {})", s.fell_in_inserts)
+    };
     format!(
         "| {} | {} | {:.1}–{:.1} mm | {} | {}/{} = {:.0} % [{:.0}, {:.0}] | {:.2} s | {:.1} N (max {:.1}) |",
         s.case,
-        if s.vision { "on" } else { "off" },
+        vision,
         s.radial_error_mm.0,
         s.radial_error_mm.1,
         s.n,
@@ -77,6 +123,28 @@ fn row(s: &TrialSummary) -> String {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     let case = TrialCase::parse(&cli.case).map_err(anyhow::Error::msg)?;
+    let control = cli
+        .control
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(TrialCase::control_file(&cli.case)));
+    let config = ControlConfig::load(&control)
+        .with_context(|| format!("loading the controller config of case {}", cli.case))?;
+    let mut camera = CameraSettings {
+        camera: match cli.camera {
+            CameraArg::Stereo => CameraKind::Stereo,
+            CameraArg::Lidar => CameraKind::Lidar,
+        },
+        background: match cli.background {
+            BackgroundArg::Flat => Background::Flat,
+            BackgroundArg::Cluttered => Background::Cluttered,
+        },
+        hand_eye_error_mm: cli.hand_eye_mm,
+        hand_eye_error_deg: cli.hand_eye_deg,
+        ..CameraSettings::default()
+    };
+    if let Some(l) = &cli.light {
+        camera.light_intensity = [l[0], l[1]];
+    }
     let mut settings = TrialSettings {
         n: cli.trials,
         first_seed: cli.seed,
@@ -86,27 +154,44 @@ fn main() -> Result<()> {
         } else {
             StreamMode::LockStep
         },
+        camera,
     };
     let progress = |vision: bool| {
         let name = case.task(vision).name;
         move |t: &TrialResult| {
             eprintln!(
-                "trials: {name} {} seed {}: {} in {:.2} s, peak {:.1} N, error {:.2} mm",
+                "trials: {name} {} seed {}: {} in {:.2} s, peak {:.1} N, error {:.2} mm, start {:?}, {} estimates ({} failed, fresh on {:.0} % of the search)",
                 if vision { "vision" } else { "no vision" },
                 t.seed,
                 if t.success { "inserted" } else { "FAILED" },
                 t.time_s,
                 t.peak_force_n,
-                t.radial_error_mm
+                t.radial_error_mm,
+                t.insert_trigger,
+                t.estimates,
+                t.estimator_failures,
+                100.0 * t.fresh_search_fraction
             )
         }
     };
     let mut summaries = Vec::new();
     if matches!(cli.vision, VisionArg::Both | VisionArg::Off) {
-        summaries.push(run_trials(&case, &settings, None, &mut progress(false))?);
-        if cli.wide_off {
+        summaries.push(run_trials(
+            &case,
+            &config,
+            &settings,
+            None,
+            &mut progress(false),
+        )?);
+        if !cli.no_wide_off {
             settings.wide_range = true;
-            summaries.push(run_trials(&case, &settings, None, &mut progress(true))?);
+            summaries.push(run_trials(
+                &case,
+                &config,
+                &settings,
+                None,
+                &mut progress(true),
+            )?);
             settings.wide_range = false;
         }
     }
@@ -117,8 +202,23 @@ fn main() -> Result<()> {
             .unwrap_or_else(|| PathBuf::from(format!("runs/trial_{}", case.camera_task)));
         let mut estimator = Estimator::from_run_with(&run, Engine::auto())
             .with_context(|| format!("loading the camera's model from {}", run.display()))?;
+        eprintln!(
+            "trials: camera model {} ({:?}), in/out threshold {} mm ({})",
+            run.display(),
+            estimator.engine(),
+            config
+                .insertion
+                .in_threshold_mm
+                .unwrap_or(f64::from(estimator.manifest().in_threshold_mm)),
+            if config.insertion.in_threshold_mm.is_some() {
+                "from the control config"
+            } else {
+                "from the run"
+            }
+        );
         summaries.push(run_trials(
             &case,
+            &config,
             &settings,
             Some(&mut estimator),
             &mut progress(true),

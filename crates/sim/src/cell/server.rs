@@ -9,8 +9,12 @@
 //!
 //! The camera port (sim-only, newline protocol): `frame\n` answers one JSON header line
 //! `{"width","height","depth_scale_m","time_s"}` followed by `3·w·h` RGB bytes and `w·h`
-//! little-endian u16 depth values: the data crate's synthetic cell rendered at the true
-//! relative position of the simulated tip.
+//! little-endian u16 depth values: the data crate's synthetic cell rendering the simulated
+//! robot's state — the tool (which carries the camera) and the real peg tip, with its tilt,
+//! calibration error, bend and contact — through the hand-eye transform. Each trial draws one
+//! scene ([`data::SyntheticCell::trial_camera`]: part, light, materials, background, mount
+//! error, hand-eye error) and keeps it; frames differ by the pose, sensor noise and exposure
+//! flicker only. The camera never sees the label.
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -19,7 +23,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use data::{CameraKind, SynthConfig, SyntheticCell, Task};
+use data::{Background, CameraKind, PegState, SynthConfig, SyntheticCell, Task, TrialCamera};
 
 use super::{
     CellState, CellStatus, DashboardServer, PortError, ScriptServer, SimCell, TrialCase,
@@ -51,6 +55,72 @@ pub struct CellOptions {
     pub case: TrialCase,
     /// Controller settings the simulated task uses (period, insertion depth).
     pub config: ControlConfig,
+    /// The wrist camera.
+    pub camera: CameraSettings,
+}
+
+/// The simulated wrist camera: the case's task and sizes seen through these settings, which a
+/// trial can shift away from those the model trained on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraSettings {
+    /// Depth camera model (the quick-start models train on stereo).
+    pub camera: CameraKind,
+    /// Background behind the part.
+    pub background: Background,
+    /// Hand-eye error: the camera sits this far off its nominal mount (mm), in a random
+    /// direction drawn per trial.
+    pub hand_eye_error_mm: f32,
+    /// Hand-eye error: and turned by this angle about a random axis (degrees).
+    pub hand_eye_error_deg: f32,
+    /// Range of the key light's intensity (the training default is `[0.8, 1.3]`).
+    pub light_intensity: [f32; 2],
+}
+
+impl Default for CameraSettings {
+    /// The camera the trial models train with: stereo, flat background, no hand-eye error,
+    /// the generator's lighting.
+    fn default() -> Self {
+        let d = SynthConfig::default();
+        Self {
+            camera: CameraKind::Stereo,
+            background: Background::Flat,
+            hand_eye_error_mm: 0.0,
+            hand_eye_error_deg: 0.0,
+            light_intensity: d.light_intensity,
+        }
+    }
+}
+
+impl CameraSettings {
+    /// What differs from the nominal camera, e.g. `lidar, hand-eye 2 mm 2°`; `nominal` if
+    /// nothing does.
+    pub fn describe(&self) -> String {
+        let d = Self::default();
+        let mut parts = Vec::new();
+        if self.camera != d.camera {
+            parts.push(format!("{}", self.camera));
+        }
+        if self.background != d.background {
+            parts.push(format!("{} background", self.background));
+        }
+        if self.hand_eye_error_mm > 0.0 || self.hand_eye_error_deg > 0.0 {
+            parts.push(format!(
+                "hand-eye {} mm {}°",
+                self.hand_eye_error_mm, self.hand_eye_error_deg
+            ));
+        }
+        if self.light_intensity != d.light_intensity {
+            parts.push(format!(
+                "light {}–{}",
+                self.light_intensity[0], self.light_intensity[1]
+            ));
+        }
+        if parts.is_empty() {
+            "nominal".into()
+        } else {
+            parts.join(", ")
+        }
+    }
 }
 
 impl CellOptions {
@@ -66,6 +136,7 @@ impl CellOptions {
             mode: StreamMode::FreeRunning,
             case,
             config: ControlConfig::default(),
+            camera: CameraSettings::default(),
         }
     }
 
@@ -111,11 +182,13 @@ pub struct CellServer {
     _realtime: ScriptServer,
 }
 
-/// What the camera thread needs of the simulator.
+/// What the camera thread needs of the simulator: the robot's state, not the label.
 #[derive(Debug, Clone, Copy, Default)]
 struct CameraView {
-    alpha_deg: f32,
-    r_mm: f32,
+    /// `None` before the first step.
+    state: Option<PegState>,
+    /// The trial (its seed draws the trial's scene).
+    seed: u64,
     time_s: f64,
     frame: u64,
 }
@@ -149,7 +222,7 @@ impl CellServer {
         let script = ScriptServer::bind(&at(options.script_port), status.clone())?;
         let realtime = ScriptServer::bind(&at(options.realtime_port), status.clone())?;
         let view = Arc::new(Mutex::new(CameraView::default()));
-        let synth = camera_config(&options.case);
+        let synth = camera_config(&options.case, &options.camera);
         let cell_camera = SyntheticCell::new(synth).map_err(|e| PortError::Io {
             what: "cannot build the camera of",
             addr: at(options.camera_port),
@@ -206,25 +279,35 @@ impl Drop for CellServer {
     }
 }
 
-/// The synthetic-cell camera for a case: its task, sizes, a stereo camera.
-fn camera_config(case: &TrialCase) -> SynthConfig {
+/// The synthetic-cell camera for a case: its task and sizes, through `settings`.
+fn camera_config(case: &TrialCase, settings: &CameraSettings) -> SynthConfig {
     let task = match case.camera_task {
         "medical_pipe" => Task::MedicalPipe,
         "electric_wire" => Task::ElectricWire,
         _ => Task::ClassicPih,
     };
-    let mut cfg = SynthConfig::for_task(task, CameraKind::Stereo);
+    let mut cfg = SynthConfig::for_task(task, settings.camera);
     if task == Task::ClassicPih {
         cfg.peg_diameter_mm = case.camera_sizes_mm.0;
         cfg.hole_diameter_mm = case.camera_sizes_mm.1;
     }
+    cfg.background = settings.background;
+    cfg.hand_eye_error_mm = settings.hand_eye_error_mm;
+    cfg.hand_eye_error_deg = settings.hand_eye_error_deg;
+    cfg.light_intensity = settings.light_intensity;
     cfg
+}
+
+/// The seed of a trial's scene: apart from the seed stream of its errors.
+fn scene_seed(trial_seed: u64) -> u64 {
+    trial_seed ^ 0x5ce0_e5ee_d000_0000
 }
 
 fn serve_camera(stream: TcpStream, view: &Mutex<CameraView>, camera: &SyntheticCell) {
     let Ok(mut writer) = stream.try_clone() else {
         return;
     };
+    let mut trial: Option<(u64, TrialCamera)> = None;
     for line in BufReader::new(stream).lines() {
         let Ok(line) = line else { return };
         if line.trim() != "frame" {
@@ -232,7 +315,17 @@ fn serve_camera(stream: TcpStream, view: &Mutex<CameraView>, camera: &SyntheticC
             continue;
         }
         let v = view.lock().map(|v| *v).unwrap_or_default();
-        let frame = camera.render_at(v.alpha_deg, v.r_mm, v.frame);
+        let Some(state) = v.state else {
+            let _ = writeln!(writer, "{{\"error\":\"no robot state yet\"}}");
+            continue;
+        };
+        if trial.as_ref().is_none_or(|(seed, _)| *seed != v.seed) {
+            trial = Some((v.seed, camera.trial_camera(scene_seed(v.seed))));
+        }
+        let Some((_, trial_camera)) = trial.as_ref() else {
+            return;
+        };
+        let frame = trial_camera.render(&state, v.frame);
         let header = format!(
             "{{\"width\":{},\"height\":{},\"depth_scale_m\":{},\"time_s\":{}}}\n",
             frame.width, frame.height, frame.depth_scale_m, v.time_s
@@ -340,14 +433,13 @@ fn simulate(
         }
         let target = (running && mode == ServoMode::Servo).then(|| pose_from_vector(&target));
         cell.step(target.as_ref());
-        let (alpha, r) = cell.truth();
         if let Ok(mut v) = view.lock() {
             frame += 1;
             *v = CameraView {
-                alpha_deg: alpha.to_degrees() as f32,
-                r_mm: (r * 1e3) as f32,
+                state: Some(cell.peg_state()),
+                seed,
                 time_s: cell.time_s(),
-                frame: seed.wrapping_mul(1_000_003).wrapping_add(frame),
+                frame,
             };
         }
         if let Ok(mut s) = status.lock() {

@@ -82,6 +82,18 @@ impl TrialCase {
     /// Every case, in the order of the thesis's table.
     pub const NAMES: [&'static str; 4] = ["8/10", "16/20", "4.5/6", "medical_tube"];
 
+    /// The case's controller config in `configs/control/` (relative to the repository root):
+    /// `8_10.toml`, `16_20.toml`, `4_5_6.toml`, `medical_tube.toml`.
+    pub fn control_file(name: &str) -> String {
+        format!("configs/control/{}.toml", name.replace(['/', '.'], "_"))
+    }
+
+    /// The task's in/out threshold `R_hole − R_peg` (mm, Eq 5.3), for estimate sources that
+    /// have no run.
+    pub fn in_threshold_mm(&self) -> f64 {
+        (self.task.hole_radius_m - self.task.peg_radius_m) * 1e3
+    }
+
     /// The task with the radial error range for `vision`.
     pub fn task(&self, vision: bool) -> SimTask {
         let mut task = self.task.clone();
@@ -188,11 +200,20 @@ impl SimCell {
         reading
     }
 
-    /// The true relative position of the tip to the hole, as the camera sees it: `(alpha
-    /// (rad, `docs/SPEC.md` §1), r (m))`.
+    /// The true relative position of the tip to the hole, the label a camera frame of this
+    /// instant would get: `(alpha (rad, [`frames`]' convention), r (m))`.
     pub fn truth(&self) -> (f64, f64) {
         let offset: Vector2<f64> = self.sim.true_offset_m();
         (alpha_rad(&offset), offset.norm())
+    }
+
+    /// Where the tool (carrying the camera) and the real peg tip are in the true hole frame:
+    /// what the wrist camera renders.
+    pub fn peg_state(&self) -> data::PegState {
+        data::PegState {
+            hole_from_tool: self.sim.true_hole_from_tool(),
+            hole_from_tip: self.sim.true_hole_from_true_tip(),
+        }
     }
 
     /// Whether the peg is really in the bore to at least half the insertion depth (the
