@@ -74,3 +74,39 @@ fn lockstep_insertions_over_rtde_without_vision() {
     }
     assert!(inserted >= 2, "{inserted} of 3 inserted");
 }
+
+fn mean_abs_diff(a: &[u8], b: &[u8]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(&x, &y)| f64::from(x.abs_diff(y)))
+        .sum::<f64>()
+        / a.len() as f64
+}
+
+#[test]
+fn the_camera_port_keeps_one_scene_per_trial() {
+    let case = TrialCase::named("8/10").unwrap();
+    let cell = CellServer::start(CellOptions::ephemeral(case, StreamMode::LockStep)).unwrap();
+    let mut robot = robot(&cell);
+    let mut dashboard = DashboardClient::connect(
+        &cell.addresses().dashboard.to_string(),
+        Duration::from_secs(5),
+    )
+    .unwrap();
+    let mut camera =
+        sim::trials::CameraPortClient::connect(&cell.addresses().camera.to_string()).unwrap();
+    load_trial(&mut dashboard, &mut robot, 1, true);
+    let first = camera.frame().unwrap();
+    // The robot holds still for 20 ms: the same scene, new sensor noise.
+    for _ in 0..10 {
+        robot.read().unwrap();
+        robot.hold().unwrap();
+    }
+    let later = camera.frame().unwrap();
+    assert_ne!(first.rgb, later.rgb, "each frame has its own noise");
+    let same = mean_abs_diff(&first.rgb, &later.rgb);
+    // The next trial: another scene (and other errors).
+    load_trial(&mut dashboard, &mut robot, 2, true);
+    let other = mean_abs_diff(&first.rgb, &camera.frame().unwrap().rgb);
+    assert!(same < 6.0 && other > 4.0 * same, "same trial {same}, next trial {other}");
+}
