@@ -108,5 +108,8 @@ fn the_camera_port_keeps_one_scene_per_trial() {
     // The next trial: another scene (and other errors).
     load_trial(&mut dashboard, &mut robot, 2, true);
     let other = mean_abs_diff(&first.rgb, &camera.frame().unwrap().rgb);
-    assert!(same < 6.0 && other > 4.0 * same, "same trial {same}, next trial {other}");
+    assert!(
+        same < 6.0 && other > 4.0 * same,
+        "same trial {same}, next trial {other}"
+    );
 }
