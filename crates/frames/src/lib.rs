@@ -184,6 +184,68 @@ impl HandEye {
     }
 }
 
+/// A rigid transform as it is written in a TOML file: a translation (m) and the rows of a
+/// rotation matrix. Checked on reading ([`PoseFile::from_toml_str`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseRecord {
+    /// Translation (m).
+    pub translation_m: [f64; 3],
+    /// Rotation matrix, row by row.
+    pub rotation: [[f64; 3]; 3],
+}
+
+impl PoseRecord {
+    /// The record of `pose`.
+    pub fn of(pose: &Isometry3<f64>) -> PoseRecord {
+        let m = pose.rotation.to_rotation_matrix();
+        let m = m.matrix();
+        PoseRecord {
+            translation_m: pose.translation.vector.into(),
+            rotation: [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]),
+        }
+    }
+
+    /// The pose, checked ([`pose_from_matrix`]); `what` names it in errors.
+    pub fn pose(&self, what: &str) -> Result<Isometry3<f64>, FrameError> {
+        pose_from_matrix(what, self.translation_m, self.rotation)
+    }
+}
+
+/// The cell's calibration file: the taught hole pose (`base_from_hole`: the TCP pose read with
+/// the peg in the hole) and, optionally, the camera's measured mount (`tool_from_camera`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseFile {
+    /// The hole in the robot's base frame.
+    pub base_from_hole: PoseRecord,
+    /// The camera on the tool, if calibrated (else the nominal mount of the camera config).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool_from_camera: Option<PoseRecord>,
+}
+
+impl PoseFile {
+    /// Parses and checks a calibration file; `path` names it in errors.
+    pub fn from_toml_str(text: &str, path: &str) -> Result<PoseFile, FrameError> {
+        let file: PoseFile = toml::from_str(text).map_err(|e| FrameError::Toml {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        file.base_from_hole
+            .pose(&format!("{path}: base_from_hole"))?;
+        if let Some(c) = &file.tool_from_camera {
+            c.pose(&format!("{path}: tool_from_camera"))?;
+        }
+        Ok(file)
+    }
+
+    /// The TOML text of this file.
+    pub fn to_toml(&self) -> String {
+        // A struct of arrays of floats always serialises.
+        toml::to_string(self).unwrap_or_default()
+    }
+}
+
 /// Errors of a pose read from a file or a robot.
 #[derive(Debug, thiserror::Error, PartialEq)]
 #[non_exhaustive]
@@ -197,6 +259,14 @@ pub enum FrameError {
         index: usize,
         /// Its value.
         value: f64,
+    },
+    /// A calibration file is not valid TOML of the expected shape.
+    #[error("{path}: {message}")]
+    Toml {
+        /// The file.
+        path: String,
+        /// What the parser said (with line and column).
+        message: String,
     },
     /// A rotation matrix is not orthonormal with determinant +1.
     #[error("{what}: the rotation is not a rotation (|RᵀR − I| = {error:.2e}, det = {det:.4})")]
@@ -320,6 +390,39 @@ mod tests {
         // Toward the hole is base −z.
         let f = toward_hole_in_base(&hole, p.alpha_rad);
         assert!((f - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn calibration_files_round_trip_and_bad_ones_are_named() {
+        let hole = pose_from_matrix(
+            "hole",
+            [0.5, 0.0, 0.3],
+            [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        )
+        .unwrap();
+        let file = PoseFile {
+            base_from_hole: PoseRecord::of(&hole),
+            tool_from_camera: Some(PoseRecord::of(
+                &HandEye::from_mount(&Mount::nominal(0.085, 0.5)).tool_from_camera,
+            )),
+        };
+        let text = file.to_toml();
+        let back = PoseFile::from_toml_str(&text, "cell.toml").unwrap();
+        let again = back.base_from_hole.pose("hole").unwrap();
+        assert!((again.translation.vector - hole.translation.vector).norm() < 1e-12);
+        assert!(again.rotation.angle_to(&hole.rotation) < 1e-9);
+        let nan = text.replacen("0.5", "nan", 1);
+        let err = PoseFile::from_toml_str(&nan, "cell.toml").unwrap_err();
+        assert!(
+            matches!(&err, FrameError::NonFinite { what, .. } if what == "cell.toml: base_from_hole"),
+            "{err}"
+        );
+        let skew = "[base_from_hole]\ntranslation_m = [0.0, 0.0, 0.0]\nrotation = [[1.0, 0.2, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\n";
+        let err = PoseFile::from_toml_str(skew, "cell.toml").unwrap_err();
+        assert!(err.to_string().contains("not a rotation"), "{err}");
+        let typo = "[base_from_hole]\ntranslation = [0.0, 0.0, 0.0]\n";
+        let err = PoseFile::from_toml_str(typo, "cell.toml").unwrap_err();
+        assert!(matches!(err, FrameError::Toml { .. }) && err.to_string().contains("cell.toml"));
     }
 
     #[test]
