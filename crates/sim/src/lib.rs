@@ -8,7 +8,9 @@ mod noise;
 pub mod trials;
 pub mod tuning;
 
-pub use cell::{CameraSettings, CellAddresses, CellOptions, CellServer, SimCell, TrialCase};
+pub use cell::{
+    CameraArgs, CameraSettings, CellAddresses, CellOptions, CellServer, SimCell, TrialCase,
+};
 pub use contact::{ContactSim, SimTask, TaskErrors};
 pub use episode::{
     ContactRobot, EpisodeOutcome, OffsetEstimates, evaluation_seeds, run_episode, run_episode_with,

@@ -5,7 +5,7 @@
 
 use anyhow::Result;
 use clap::Parser;
-use sim::{CellOptions, CellServer, TrialCase};
+use sim::{CameraArgs, CellOptions, CellServer, TrialCase};
 use ur::rtde::StreamMode;
 
 #[derive(Parser, Debug)]
@@ -39,6 +39,9 @@ struct Cli {
     /// Wrist camera port.
     #[arg(long, default_value_t = 30010)]
     camera_port: u16,
+    /// The simulated wrist camera.
+    #[command(flatten)]
+    camera: CameraArgs,
 }
 
 fn main() -> Result<()> {
@@ -50,6 +53,7 @@ fn main() -> Result<()> {
         script_port: cli.script_port,
         realtime_port: cli.realtime_port,
         camera_port: cli.camera_port,
+        camera: cli.camera.settings(),
         mode: if cli.lockstep {
             StreamMode::LockStep
         } else {

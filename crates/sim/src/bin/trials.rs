@@ -7,10 +7,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use control::ControlConfig;
-use data::{Background, CameraKind};
 use infer::{Engine, Estimator};
 use sim::trials::{TrialResult, TrialSettings, TrialSummary, run_trials};
-use sim::{CameraSettings, TrialCase};
+use sim::{CameraArgs, TrialCase};
 use ur::rtde::StreamMode;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -53,21 +52,9 @@ struct Cli {
     /// vision row is compared with.
     #[arg(long)]
     no_wide_off: bool,
-    /// Depth camera of the simulated cell (the models train on stereo).
-    #[arg(long, value_enum, default_value_t = CameraArg::Stereo)]
-    camera: CameraArg,
-    /// Background behind the part (the models train on flat).
-    #[arg(long, value_enum, default_value_t = BackgroundArg::Flat)]
-    background: BackgroundArg,
-    /// Hand-eye error of the camera mount: offset (mm) in a random direction per trial.
-    #[arg(long, default_value_t = 0.0)]
-    hand_eye_mm: f32,
-    /// Hand-eye error: rotation (degrees) about a random axis per trial.
-    #[arg(long, default_value_t = 0.0)]
-    hand_eye_deg: f32,
-    /// Key-light intensity range `LOW,HIGH` (training: 0.8,1.3).
-    #[arg(long, value_delimiter = ',', num_args = 2)]
-    light: Option<Vec<f32>>,
+    /// The simulated camera (shift it away from the model's training camera).
+    #[command(flatten)]
+    camera: CameraArgs,
     /// Run in real time (free-running cell at 500 Hz) and report the loop's timing, instead
     /// of lock-step.
     #[arg(long)]
@@ -75,18 +62,6 @@ struct Cli {
     /// Write every trial and the summaries as JSON here.
     #[arg(long)]
     out: Option<PathBuf>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum CameraArg {
-    Stereo,
-    Lidar,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum BackgroundArg {
-    Flat,
-    Cluttered,
 }
 
 fn row(s: &TrialSummary) -> String {
@@ -129,22 +104,7 @@ fn main() -> Result<()> {
         .unwrap_or_else(|| PathBuf::from(TrialCase::control_file(&cli.case)));
     let config = ControlConfig::load(&control)
         .with_context(|| format!("loading the controller config of case {}", cli.case))?;
-    let mut camera = CameraSettings {
-        camera: match cli.camera {
-            CameraArg::Stereo => CameraKind::Stereo,
-            CameraArg::Lidar => CameraKind::Lidar,
-        },
-        background: match cli.background {
-            BackgroundArg::Flat => Background::Flat,
-            BackgroundArg::Cluttered => Background::Cluttered,
-        },
-        hand_eye_error_mm: cli.hand_eye_mm,
-        hand_eye_error_deg: cli.hand_eye_deg,
-        ..CameraSettings::default()
-    };
-    if let Some(l) = &cli.light {
-        camera.light_intensity = [l[0], l[1]];
-    }
+    let camera = cli.camera.settings();
     let mut settings = TrialSettings {
         n: cli.trials,
         first_seed: cli.seed,

@@ -13,7 +13,7 @@ mod sim_cell;
 
 pub use dashboard::DashboardServer;
 pub use script::ScriptServer;
-pub use server::{CameraSettings, CellAddresses, CellOptions, CellServer};
+pub use server::{CameraArgs, CameraSettings, CellAddresses, CellOptions, CellServer};
 pub use sim_cell::{SERVO_LAG_S, SimCell, SimReading, TrialCase};
 
 use std::net::{SocketAddr, TcpListener, TcpStream};

@@ -91,6 +91,43 @@ impl Default for CameraSettings {
     }
 }
 
+/// The command-line flags of [`CameraSettings`], shared by `sim-cell` and `trials`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CameraArgs {
+    /// Depth camera of the simulated cell (the trial models train on stereo).
+    #[arg(long = "camera", value_enum, default_value_t = CameraKind::Stereo)]
+    pub camera_kind: CameraKind,
+    /// Background behind the part (the trial models train on flat).
+    #[arg(long, value_enum, default_value_t = Background::Flat)]
+    pub background: Background,
+    /// Hand-eye error of the camera mount: offset (mm) in a random direction per trial.
+    #[arg(long, default_value_t = 0.0)]
+    pub hand_eye_mm: f32,
+    /// Hand-eye error: rotation (degrees) about a random axis per trial.
+    #[arg(long, default_value_t = 0.0)]
+    pub hand_eye_deg: f32,
+    /// Key-light intensity range `LOW,HIGH` (training: 0.8,1.3).
+    #[arg(long, value_delimiter = ',', num_args = 2)]
+    pub light: Option<Vec<f32>>,
+}
+
+impl CameraArgs {
+    /// The settings these flags ask for.
+    pub fn settings(&self) -> CameraSettings {
+        let mut s = CameraSettings {
+            camera: self.camera_kind,
+            background: self.background,
+            hand_eye_error_mm: self.hand_eye_mm,
+            hand_eye_error_deg: self.hand_eye_deg,
+            ..CameraSettings::default()
+        };
+        if let Some(&[lo, hi]) = self.light.as_deref() {
+            s.light_intensity = [lo, hi];
+        }
+        s
+    }
+}
+
 impl CameraSettings {
     /// What differs from the nominal camera, e.g. `lidar, hand-eye 2 mm 2°`; `nominal` if
     /// nothing does.
