@@ -58,7 +58,10 @@ impl TrialCase {
             "16/20" => rigid(16.0, 20.0, (2.5, 8.0), (4.0, 14.0)),
             "4.5/6" => rigid(4.5, 6.0, (1.0, 2.5), (1.0, 3.0)),
             "medical_tube" => {
-                let mut case = rigid(8.5, 9.0, (1.5, 2.5), (2.0, 6.0));
+                // The spec's 8.5 mm tube into an 8.5 mm connector: the contact model needs a
+                // clearance, so the bore is 8.6 mm (0.05 mm radial), and the connector's
+                // compliance is the soft contact below.
+                let mut case = rigid(8.5, 8.6, (1.5, 2.5), (2.0, 6.0));
                 case.task.name = "medical tube 8.5 mm".into();
                 // A soft tube into a soft connector: lower stiffness, more friction, and a
                 // bend that moves the tip radially by up to 2 mm.
