@@ -19,4 +19,4 @@ pub mod stream;
 pub use estimator::{Engine, Estimate, Estimator, InferError};
 pub use gate::InsertGate;
 pub use publish::Publisher;
-pub use source::{DatasetReplay, FrameSource, SourceFrame, SyntheticCamera, Truth};
+pub use source::{CellCamera, DatasetReplay, FrameSource, SourceFrame, SyntheticCamera, Truth};

@@ -12,7 +12,8 @@ use clap::{Parser, ValueEnum};
 use data::{CameraKind, SynthConfig};
 use infer::native::Kernel;
 use infer::{
-    DatasetReplay, Engine, Estimator, FrameSource, InsertGate, Publisher, SyntheticCamera,
+    CellCamera, DatasetReplay, Engine, Estimator, FrameSource, InsertGate, Publisher,
+    SyntheticCamera,
 };
 use model::Backend;
 
@@ -51,6 +52,13 @@ struct Cli {
     /// Read frames from a RealSense camera (build with `--features realsense`).
     #[arg(long, conflicts_with = "dataset")]
     realsense: bool,
+    /// Read frames from a simulated cell's wrist camera on this port of `--host` (`sim-cell`
+    /// serves it on 30010).
+    #[arg(long, conflicts_with_all = ["dataset", "realsense"])]
+    camera_port: Option<u16>,
+    /// The cell's host, for `--camera-port`.
+    #[arg(long, default_value = "127.0.0.1")]
+    host: String,
     /// Camera of the synthetic cell.
     #[arg(long, value_enum, default_value_t = CameraKind::Stereo)]
     camera: CameraKind,
@@ -92,15 +100,22 @@ fn main() -> Result<()> {
         .with_context(|| format!("loading {}", run.display()))?;
     let manifest = estimator.manifest().clone();
     let mut gate = InsertGate::new(manifest.eval.gate);
-    let mut source: Box<dyn FrameSource> = match &cli.dataset {
-        _ if cli.realsense => realsense_source()?,
-        Some(dir) => Box::new(DatasetReplay::open(dir, cli.frames, cli.rate)?),
-        None => {
-            let mut cfg = SynthConfig::for_task(manifest.task, cli.camera);
-            cfg.seed = cli.seed;
-            let frames = cli.frames.unwrap_or(100) as u64;
-            Box::new(SyntheticCamera::new(cfg, Some(frames), cli.rate)?)
-        }
+    let mut source: Box<dyn FrameSource> = if cli.realsense {
+        realsense_source()?
+    } else if let Some(port) = cli.camera_port {
+        Box::new(CellCamera::connect(
+            &format!("{}:{port}", cli.host),
+            cli.frames.map(|n| n as u64),
+            cli.rate,
+            std::time::Duration::from_secs(10),
+        )?)
+    } else if let Some(dir) = &cli.dataset {
+        Box::new(DatasetReplay::open(dir, cli.frames, cli.rate)?)
+    } else {
+        let mut cfg = SynthConfig::for_task(manifest.task, cli.camera);
+        cfg.seed = cli.seed;
+        let frames = cli.frames.unwrap_or(100) as u64;
+        Box::new(SyntheticCamera::new(cfg, Some(frames), cli.rate)?)
     };
     let publisher = match &cli.tcp {
         Some(addr) => Some(Publisher::bind(addr)?),

@@ -1,6 +1,8 @@
 //! Frame sources behind one trait: a dataset folder replayed at a rate or as fast as
 //! possible, the synthetic cell camera, and (feature `realsense`) a RealSense camera.
 
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -203,10 +205,166 @@ impl FrameSource for SyntheticCamera {
     }
 }
 
+/// The simulated cell's wrist camera over its camera port (sim-only newline protocol:
+/// `frame\n` answers a JSON header `{"width","height","depth_scale_m","time_s"}`, then
+/// `3·w·h` RGB bytes and `w·h` little-endian u16 depths). The camera renders the simulated
+/// robot's state, so it has no ground truth to offer.
+#[derive(Debug)]
+pub struct CellCamera {
+    reader: BufReader<TcpStream>,
+    writer: TcpStream,
+    addr: String,
+    next: u64,
+    frames: Option<u64>,
+    pacer: Pacer,
+}
+
+impl CellCamera {
+    /// Connects to the camera port at `addr` (`HOST:PORT`); `frames` = `None` streams until
+    /// the cell goes away. A frame must arrive within `timeout`.
+    pub fn connect(
+        addr: &str,
+        frames: Option<u64>,
+        rate_hz: Option<f64>,
+        timeout: Duration,
+    ) -> Result<Self, InferError> {
+        let error = |e: std::io::Error| InferError::Camera(format!("cell camera {addr}: {e}"));
+        let stream = TcpStream::connect(addr).map_err(error)?;
+        stream.set_read_timeout(Some(timeout)).map_err(error)?;
+        let writer = stream.try_clone().map_err(error)?;
+        Ok(Self {
+            reader: BufReader::new(stream),
+            writer,
+            addr: addr.to_owned(),
+            next: 0,
+            frames,
+            pacer: Pacer::new(rate_hz)?,
+        })
+    }
+
+    /// Asks for and reads the current frame.
+    pub fn frame(&mut self) -> Result<RgbdFrame, InferError> {
+        let addr = &self.addr;
+        let error =
+            |e: &dyn std::fmt::Display| InferError::Camera(format!("cell camera {addr}: {e}"));
+        self.writer.write_all(b"frame\n").map_err(|e| error(&e))?;
+        let mut header = String::new();
+        self.reader.read_line(&mut header).map_err(|e| error(&e))?;
+        if header.is_empty() {
+            return Err(error(&"the cell closed the connection"));
+        }
+        let h: serde_json::Value = serde_json::from_str(&header).map_err(|e| error(&e))?;
+        if let Some(e) = h.get("error") {
+            return Err(error(&format!("the cell says {e}")));
+        }
+        let dim = |k: &str| {
+            h[k].as_u64()
+                .filter(|&v| (1..=u64::from(data::MAX_PNG_SIDE)).contains(&v))
+                .map(|v| v as u32)
+                .ok_or_else(|| error(&format!("bad {k} in header {:?}", header.trim())))
+        };
+        let (w, hh) = (dim("width")?, dim("height")?);
+        let depth_scale_m = h["depth_scale_m"]
+            .as_f64()
+            .filter(|s| s.is_finite() && *s > 0.0)
+            .ok_or_else(|| error(&format!("bad depth_scale_m in header {:?}", header.trim())))?
+            as f32;
+        let n = (w as usize) * (hh as usize);
+        let mut rgb = vec![0u8; 3 * n];
+        self.reader.read_exact(&mut rgb).map_err(|e| error(&e))?;
+        let mut raw = vec![0u8; 2 * n];
+        self.reader.read_exact(&mut raw).map_err(|e| error(&e))?;
+        let depth = raw
+            .chunks_exact(2)
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .collect();
+        Ok(RgbdFrame {
+            width: w,
+            height: hh,
+            rgb,
+            depth: Some(depth),
+            depth_scale_m,
+        })
+    }
+}
+
+impl FrameSource for CellCamera {
+    fn next_frame(&mut self) -> Result<Option<SourceFrame>, InferError> {
+        if self.frames.is_some_and(|n| self.next >= n) {
+            return Ok(None);
+        }
+        let index = self.next;
+        self.next += 1;
+        self.pacer.wait(index);
+        Ok(Some(SourceFrame {
+            index,
+            frame: self.frame()?,
+            truth: None,
+        }))
+    }
+
+    fn describe(&self) -> String {
+        format!("the simulated cell's camera at {}", self.addr)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use data::{CameraKind, Task};
+
+    /// A one-connection camera port that answers every request with `reply`.
+    fn fake_port(reply: Vec<u8>) -> String {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap().to_string();
+        std::thread::spawn(move || {
+            let (stream, _) = listener.accept().unwrap();
+            let mut writer = stream.try_clone().unwrap();
+            for line in BufReader::new(stream).lines() {
+                if line.is_err() || writer.write_all(&reply).is_err() {
+                    return;
+                }
+            }
+        });
+        addr
+    }
+
+    #[test]
+    fn cell_camera_reads_frames_and_names_what_is_wrong() {
+        let mut good =
+            b"{\"width\":2,\"height\":1,\"depth_scale_m\":0.0001,\"time_s\":0.5}\n".to_vec();
+        good.extend_from_slice(&[1, 2, 3, 4, 5, 6]);
+        good.extend_from_slice(&[0x10, 0x27, 0, 0]);
+        let addr = fake_port(good);
+        let mut cam = CellCamera::connect(&addr, Some(2), None, Duration::from_secs(5)).unwrap();
+        let f = cam.next_frame().unwrap().unwrap();
+        assert_eq!((f.index, f.frame.width, f.frame.height), (0, 2, 1));
+        assert_eq!(f.frame.rgb, [1, 2, 3, 4, 5, 6]);
+        assert_eq!(f.frame.depth.as_deref(), Some(&[10_000u16, 0][..]));
+        assert!(f.truth.is_none(), "the cell camera never knows the label");
+        assert!(cam.next_frame().unwrap().is_some());
+        assert!(cam.next_frame().unwrap().is_none(), "two frames asked for");
+
+        let refusal = fake_port(b"{\"error\":\"no robot state yet\"}\n".to_vec());
+        let mut cam = CellCamera::connect(&refusal, None, None, Duration::from_secs(5)).unwrap();
+        let e = cam.frame().unwrap_err().to_string();
+        assert!(
+            e.contains("no robot state yet") && e.contains(&refusal),
+            "{e}"
+        );
+
+        let huge =
+            fake_port(b"{\"width\":100000,\"height\":1,\"depth_scale_m\":0.0001}\n".to_vec());
+        let mut cam = CellCamera::connect(&huge, None, None, Duration::from_secs(5)).unwrap();
+        let e = cam.frame().unwrap_err().to_string();
+        assert!(e.contains("bad width"), "{e}");
+
+        let gone = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = gone.local_addr().unwrap().to_string();
+        drop(gone);
+        let e = CellCamera::connect(&addr, None, None, Duration::from_secs(1)).unwrap_err();
+        assert!(e.to_string().contains(&addr), "{e}");
+    }
 
     #[test]
     fn synthetic_camera_ends_after_its_frames_and_is_deterministic() {

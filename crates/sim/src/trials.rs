@@ -8,83 +8,24 @@
 //! trial reports what happened (estimates, failures, fresh-estimate coverage of the search,
 //! what started the insertion).
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
 use control::{
     ControlConfig, EstimateSource, InsertionError, InsertionRun, NoVision, Phase, TransitionReason,
     VisionEstimate, run_insertion,
 };
-use data::RgbdFrame;
-use infer::{Estimator, InferError};
+use infer::{CellCamera, Estimator, InferError};
 use serde::Serialize;
 use ur::rtde::StreamMode;
 use ur::{DashboardClient, PortError, RobotAddress, RobotError, UrRobot};
 
 use crate::{CameraSettings, CellOptions, CellServer, SimTask, TrialCase};
 
-/// The client of a simulated cell's camera port (sim-only): frames rendered at the true tip.
-#[derive(Debug)]
-pub struct CameraPortClient {
-    reader: BufReader<TcpStream>,
-    writer: TcpStream,
-}
-
-fn camera_error(e: impl std::fmt::Display) -> InferError {
-    InferError::Camera(format!("cell camera: {e}"))
-}
-
-impl CameraPortClient {
-    /// Connects to the camera port at `addr`.
-    pub fn connect(addr: &str) -> Result<Self, InferError> {
-        let stream = TcpStream::connect(addr).map_err(camera_error)?;
-        stream
-            .set_read_timeout(Some(Duration::from_secs(10)))
-            .map_err(camera_error)?;
-        let writer = stream.try_clone().map_err(camera_error)?;
-        Ok(Self {
-            reader: BufReader::new(stream),
-            writer,
-        })
-    }
-
-    /// Renders and returns the current frame.
-    pub fn frame(&mut self) -> Result<RgbdFrame, InferError> {
-        self.writer.write_all(b"frame\n").map_err(camera_error)?;
-        let mut header = String::new();
-        self.reader.read_line(&mut header).map_err(camera_error)?;
-        let h: serde_json::Value = serde_json::from_str(&header).map_err(camera_error)?;
-        let dim = |k: &str| {
-            h[k].as_u64()
-                .filter(|&v| (1..=8192).contains(&v))
-                .ok_or_else(|| camera_error(format!("bad header {header:?}")))
-        };
-        let (w, hh) = (dim("width")? as u32, dim("height")? as u32);
-        let n = (w * hh) as usize;
-        let mut rgb = vec![0u8; 3 * n];
-        self.reader.read_exact(&mut rgb).map_err(camera_error)?;
-        let mut raw = vec![0u8; 2 * n];
-        self.reader.read_exact(&mut raw).map_err(camera_error)?;
-        let depth = raw
-            .chunks_exact(2)
-            .map(|b| u16::from_le_bytes([b[0], b[1]]))
-            .collect();
-        Ok(RgbdFrame {
-            width: w,
-            height: hh,
-            rgb,
-            depth: Some(depth),
-            depth_scale_m: h["depth_scale_m"].as_f64().unwrap_or(1e-4) as f32,
-        })
-    }
-}
-
 /// Vision for the controller: a camera frame every `period_s` of robot time through the
 /// estimator, delivered after the estimator's measured latency (robot clock), as the real
 /// cell would see it.
 pub struct CameraVision<'a> {
-    camera: CameraPortClient,
+    camera: CellCamera,
     estimator: &'a mut Estimator,
     period_s: f64,
     next_capture_s: f64,
@@ -98,7 +39,7 @@ pub struct CameraVision<'a> {
 
 impl<'a> CameraVision<'a> {
     /// Vision from `camera` through `estimator` at `rate_hz`.
-    pub fn new(camera: CameraPortClient, estimator: &'a mut Estimator, rate_hz: f64) -> Self {
+    pub fn new(camera: CellCamera, estimator: &'a mut Estimator, rate_hz: f64) -> Self {
         Self {
             camera,
             estimator,
@@ -372,7 +313,12 @@ pub fn run_trials(
         }
         let (run, estimates, estimator_failures) = match estimator.as_deref_mut() {
             Some(est) => {
-                let camera = CameraPortClient::connect(&a.camera.to_string())?;
+                let camera = CellCamera::connect(
+                    &a.camera.to_string(),
+                    None,
+                    None,
+                    Duration::from_secs(10),
+                )?;
                 let mut source = CameraVision::new(camera, est, 30.0);
                 let run = run_insertion(
                     &mut robot,

@@ -93,8 +93,13 @@ fn the_camera_port_keeps_one_scene_per_trial() {
         Duration::from_secs(5),
     )
     .unwrap();
-    let mut camera =
-        sim::trials::CameraPortClient::connect(&cell.addresses().camera.to_string()).unwrap();
+    let mut camera = infer::CellCamera::connect(
+        &cell.addresses().camera.to_string(),
+        None,
+        None,
+        Duration::from_secs(10),
+    )
+    .unwrap();
     load_trial(&mut dashboard, &mut robot, 1, true);
     let first = camera.frame().unwrap();
     // The robot holds still for 20 ms: the same scene, new sensor noise.

@@ -116,8 +116,8 @@ fn main() -> Result<()> {
         },
         camera,
     };
-    let progress = |vision: bool| {
-        let name = case.task(vision).name;
+    let progress = |wide: bool, vision: bool| {
+        let name = case.task(wide).name;
         move |t: &TrialResult| {
             eprintln!(
                 "trials: {name} {} seed {}: {} in {:.2} s, peak {:.1} N, error {:.2} mm, start {:?}, {} estimates ({} failed, fresh on {:.0} % of the search)",
@@ -141,7 +141,7 @@ fn main() -> Result<()> {
             &config,
             &settings,
             None,
-            &mut progress(false),
+            &mut progress(false, false),
         )?);
         if !cli.no_wide_off {
             settings.wide_range = true;
@@ -150,7 +150,7 @@ fn main() -> Result<()> {
                 &config,
                 &settings,
                 None,
-                &mut progress(true),
+                &mut progress(true, false),
             )?);
             settings.wide_range = false;
         }
@@ -181,7 +181,7 @@ fn main() -> Result<()> {
             &config,
             &settings,
             Some(&mut estimator),
-            &mut progress(true),
+            &mut progress(true, true),
         )?);
     }
     println!(
