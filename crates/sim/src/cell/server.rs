@@ -107,8 +107,23 @@ pub struct CameraArgs {
     #[arg(long, default_value_t = 0.0)]
     pub hand_eye_deg: f32,
     /// Key-light intensity range `LOW,HIGH` (training: 0.8,1.3).
-    #[arg(long, value_delimiter = ',', num_args = 2)]
-    pub light: Option<Vec<f32>>,
+    #[arg(long, value_parser = parse_range)]
+    pub light: Option<[f32; 2]>,
+}
+
+/// `LOW,HIGH`: two finite numbers, `LOW <= HIGH`.
+fn parse_range(text: &str) -> Result<[f32; 2], String> {
+    let bad = || format!("expected LOW,HIGH (two numbers, LOW <= HIGH), got `{text}`");
+    let (lo, hi) = text.split_once(',').ok_or_else(bad)?;
+    let (lo, hi): (f32, f32) = (
+        lo.trim().parse().map_err(|_| bad())?,
+        hi.trim().parse().map_err(|_| bad())?,
+    );
+    if lo.is_finite() && hi.is_finite() && lo <= hi {
+        Ok([lo, hi])
+    } else {
+        Err(bad())
+    }
 }
 
 impl CameraArgs {
@@ -121,8 +136,8 @@ impl CameraArgs {
             hand_eye_error_deg: self.hand_eye_deg,
             ..CameraSettings::default()
         };
-        if let Some(&[lo, hi]) = self.light.as_deref() {
-            s.light_intensity = [lo, hi];
+        if let Some(light) = self.light {
+            s.light_intensity = light;
         }
         s
     }
@@ -551,4 +566,57 @@ fn publish(table: &SharedState, cell: &SimCell, status: &CellStatus, seed: u64) 
             (TRIAL_OUTPUT, Value::Int32(seed as i32)),
         ],
     );
+}
+
+#[cfg(test)]
+mod cli_tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        camera: CameraArgs,
+    }
+
+    #[test]
+    fn camera_flags_parse_into_settings() {
+        let cli = Cli::try_parse_from([
+            "x",
+            "--camera",
+            "lidar",
+            "--background",
+            "cluttered",
+            "--hand-eye-mm",
+            "2",
+            "--hand-eye-deg",
+            "1.5",
+            "--light",
+            "0.4,0.7",
+        ])
+        .unwrap_or_else(|e| panic!("{e}"));
+        let s = cli.camera.settings();
+        assert_eq!(s.camera, CameraKind::Lidar);
+        assert_eq!(s.light_intensity, [0.4, 0.7]);
+        assert_eq!(
+            s.describe(),
+            "lidar, cluttered background, hand-eye 2 mm 1.5°, light 0.4–0.7"
+        );
+        assert_eq!(
+            Cli::try_parse_from(["x"])
+                .unwrap_or_else(|e| panic!("{e}"))
+                .camera
+                .settings()
+                .describe(),
+            "nominal"
+        );
+        for bad in ["0.7,0.4", "0.4", "a,b", "nan,1"] {
+            let err = Cli::try_parse_from(["x", "--light", bad]).err();
+            assert!(
+                err.as_ref()
+                    .is_some_and(|e| e.to_string().contains("LOW,HIGH")),
+                "{bad}: {err:?}"
+            );
+        }
+    }
 }
