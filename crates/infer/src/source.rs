@@ -81,6 +81,35 @@ impl Pacer {
     }
 }
 
+/// The frame counter of a live source: at most `frames` frames (`None`: no end), paced.
+#[derive(Debug, Clone, Copy)]
+struct Paced {
+    next: u64,
+    frames: Option<u64>,
+    pacer: Pacer,
+}
+
+impl Paced {
+    fn new(frames: Option<u64>, rate_hz: Option<f64>) -> Result<Self, InferError> {
+        Ok(Self {
+            next: 0,
+            frames,
+            pacer: Pacer::new(rate_hz)?,
+        })
+    }
+
+    /// The next frame's index once it is due, or `None` when the stream has ended.
+    fn next_index(&mut self) -> Option<u64> {
+        if self.frames.is_some_and(|n| self.next >= n) {
+            return None;
+        }
+        let index = self.next;
+        self.next += 1;
+        self.pacer.wait(index);
+        Some(index)
+    }
+}
+
 /// Replays a dataset folder in the data crate's format, in `samples.csv` order.
 #[derive(Debug)]
 pub struct DatasetReplay {
@@ -153,9 +182,7 @@ impl FrameSource for DatasetReplay {
 #[derive(Debug)]
 pub struct SyntheticCamera {
     cell: SyntheticCell,
-    next: u64,
-    frames: Option<u64>,
-    pacer: Pacer,
+    paced: Paced,
     describe: String,
 }
 
@@ -173,9 +200,7 @@ impl SyntheticCamera {
         );
         Ok(Self {
             cell: SyntheticCell::new(config)?,
-            next: 0,
-            frames,
-            pacer: Pacer::new(rate_hz)?,
+            paced: Paced::new(frames, rate_hz)?,
             describe,
         })
     }
@@ -183,12 +208,9 @@ impl SyntheticCamera {
 
 impl FrameSource for SyntheticCamera {
     fn next_frame(&mut self) -> Result<Option<SourceFrame>, InferError> {
-        if self.frames.is_some_and(|n| self.next >= n) {
+        let Some(index) = self.paced.next_index() else {
             return Ok(None);
-        }
-        let index = self.next;
-        self.next += 1;
-        self.pacer.wait(index);
+        };
         let (frame, label) = self.cell.scene(index);
         Ok(Some(SourceFrame {
             index,
@@ -214,9 +236,7 @@ pub struct CellCamera {
     reader: BufReader<TcpStream>,
     writer: TcpStream,
     addr: String,
-    next: u64,
-    frames: Option<u64>,
-    pacer: Pacer,
+    paced: Paced,
 }
 
 impl CellCamera {
@@ -236,9 +256,7 @@ impl CellCamera {
             reader: BufReader::new(stream),
             writer,
             addr: addr.to_owned(),
-            next: 0,
-            frames,
-            pacer: Pacer::new(rate_hz)?,
+            paced: Paced::new(frames, rate_hz)?,
         })
     }
 
@@ -290,12 +308,9 @@ impl CellCamera {
 
 impl FrameSource for CellCamera {
     fn next_frame(&mut self) -> Result<Option<SourceFrame>, InferError> {
-        if self.frames.is_some_and(|n| self.next >= n) {
+        let Some(index) = self.paced.next_index() else {
             return Ok(None);
-        }
-        let index = self.next;
-        self.next += 1;
-        self.pacer.wait(index);
+        };
         Ok(Some(SourceFrame {
             index,
             frame: self.frame()?,

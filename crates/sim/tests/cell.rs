@@ -23,6 +23,19 @@ fn robot(cell: &CellServer) -> UrRobot {
     .unwrap()
 }
 
+/// A lock-step 8/10 mm cell with the driver and a dashboard connected.
+fn lockstep_cell() -> (CellServer, UrRobot, DashboardClient) {
+    let case = TrialCase::named("8/10").unwrap();
+    let cell = CellServer::start(CellOptions::ephemeral(case, StreamMode::LockStep)).unwrap();
+    let robot = robot(&cell);
+    let dashboard = DashboardClient::connect(
+        &cell.addresses().dashboard.to_string(),
+        Duration::from_secs(5),
+    )
+    .unwrap();
+    (cell, robot, dashboard)
+}
+
 fn load_trial(dashboard: &mut DashboardClient, robot: &mut UrRobot, seed: u64, vision: bool) {
     let answer = dashboard
         .command(&format!("pih trial {seed} {}", u8::from(vision)))
@@ -41,14 +54,7 @@ fn load_trial(dashboard: &mut DashboardClient, robot: &mut UrRobot, seed: u64, v
 
 #[test]
 fn lockstep_insertions_over_rtde_without_vision() {
-    let case = TrialCase::named("8/10").unwrap();
-    let cell = CellServer::start(CellOptions::ephemeral(case, StreamMode::LockStep)).unwrap();
-    let mut robot = robot(&cell);
-    let mut dashboard = DashboardClient::connect(
-        &cell.addresses().dashboard.to_string(),
-        Duration::from_secs(5),
-    )
-    .unwrap();
+    let (_cell, mut robot, mut dashboard) = lockstep_cell(); // the cell runs while it lives
     assert_eq!(
         dashboard.command("robotmode").unwrap(),
         "Robotmode: RUNNING"
@@ -85,14 +91,7 @@ fn mean_abs_diff(a: &[u8], b: &[u8]) -> f64 {
 
 #[test]
 fn the_camera_port_keeps_one_scene_per_trial() {
-    let case = TrialCase::named("8/10").unwrap();
-    let cell = CellServer::start(CellOptions::ephemeral(case, StreamMode::LockStep)).unwrap();
-    let mut robot = robot(&cell);
-    let mut dashboard = DashboardClient::connect(
-        &cell.addresses().dashboard.to_string(),
-        Duration::from_secs(5),
-    )
-    .unwrap();
+    let (cell, mut robot, mut dashboard) = lockstep_cell();
     let mut camera = infer::CellCamera::connect(
         &cell.addresses().camera.to_string(),
         None,
