@@ -38,7 +38,8 @@ struct Cli {
     /// Which sets to run.
     #[arg(long, value_enum, default_value_t = VisionArg::Both)]
     vision: VisionArg,
-    /// The trained run for the camera (default: `runs/trial_<camera task>`).
+    /// The trained run for the camera (default: the case's, `runs/trial_classic_pih` for 8/10,
+    /// `runs/trial_16_20`, `runs/trial_4_5_6`, `runs/trial_medical_pipe`).
     #[arg(long)]
     run: Option<PathBuf>,
     /// First trial seed.
@@ -159,7 +160,7 @@ fn main() -> Result<()> {
         let run = cli
             .run
             .clone()
-            .unwrap_or_else(|| PathBuf::from(format!("runs/trial_{}", case.camera_task)));
+            .unwrap_or_else(|| PathBuf::from(TrialCase::default_run(&cli.case)));
         let mut estimator = Estimator::from_run_with(&run, Engine::auto())
             .with_context(|| format!("loading the camera's model from {}", run.display()))?;
         eprintln!(

@@ -91,6 +91,17 @@ impl TrialCase {
         format!("configs/control/{}.toml", name.replace(['/', '.'], "_"))
     }
 
+    /// The camera model `trials` uses when given no `--run`: the README's names,
+    /// `runs/trial_classic_pih` (8/10), `runs/trial_16_20`, `runs/trial_4_5_6`,
+    /// `runs/trial_medical_pipe`.
+    pub fn default_run(name: &str) -> String {
+        match name {
+            "8/10" => "runs/trial_classic_pih".into(),
+            "medical_tube" => "runs/trial_medical_pipe".into(),
+            other => format!("runs/trial_{}", other.replace(['/', '.'], "_")),
+        }
+    }
+
     /// The task's in/out threshold `R_hole − R_peg` (mm, Eq 5.3), for estimate sources that
     /// have no run.
     pub fn in_threshold_mm(&self) -> f64 {
@@ -274,5 +285,23 @@ mod tests {
             assert!(case.task.peg_radius_m < case.task.hole_radius_m);
         }
         assert!(TrialCase::named("9/11").is_none());
+        // Each case has its own config and default camera model (16/20 is not 8/10's).
+        let runs: Vec<String> = TrialCase::NAMES
+            .iter()
+            .map(|n| TrialCase::default_run(n))
+            .collect();
+        assert_eq!(
+            runs,
+            [
+                "runs/trial_classic_pih",
+                "runs/trial_16_20",
+                "runs/trial_4_5_6",
+                "runs/trial_medical_pipe"
+            ]
+        );
+        assert_eq!(
+            TrialCase::control_file("4.5/6"),
+            "configs/control/4_5_6.toml"
+        );
     }
 }
