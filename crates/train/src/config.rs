@@ -40,6 +40,11 @@ pub struct TrainConfig {
     /// Evaluation and decoding.
     #[serde(default)]
     pub eval: EvalConfig,
+    /// Start from this finished run's weights (fine-tuning, e.g. on data collected on a
+    /// cell) instead of a fresh initialisation: `init = "runs/NAME"`, relative to the working
+    /// directory. Its network config and preprocessing must equal this config's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<std::path::PathBuf>,
 }
 
 /// The `[data]` table: an existing dataset, or a synthetic one made (and cached) on first use.

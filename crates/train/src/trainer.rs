@@ -227,6 +227,96 @@ pub struct RunSummary {
     pub history: Vec<EpochMetrics>,
     /// Wall time of this invocation, seconds.
     pub seconds: f64,
+    /// With `init`: the validation loss of the initial weights, before any step.
+    pub initial_val_loss: Option<f64>,
+}
+
+/// Validation loss and metrics of `model` on the validation split (nominal patch).
+fn validate(
+    model: &PihModel,
+    val_loader: &Loader,
+    c: &TrainConfig,
+    r_max_mm: f32,
+    in_threshold_mm: f32,
+    eval_device: &Device,
+) -> Result<(f64, eval::Metrics), TrainError> {
+    let valid = model.valid();
+    let mut val_loss_sum = 0.0;
+    let mut val_n = 0usize;
+    let mut records = Vec::new();
+    for batch in val_loader.epoch(0) {
+        let batch = batch?;
+        let x = batch_tensor(&batch, eval_device);
+        let t = targets(&batch, &c.model, &c.train.labels, r_max_mm, eval_device);
+        let prediction = valid.forward(x)?;
+        let n = batch.alpha_deg.len();
+        val_loss_sum += scalar(loss(prediction.clone(), t)) * n as f64;
+        val_n += n;
+        for (i, d) in decode_prediction(prediction, r_max_mm, c.eval.threshold)?
+            .into_iter()
+            .enumerate()
+        {
+            records.push(Record {
+                index: batch.indices.get(i).copied().unwrap_or_default(),
+                patch: 0,
+                alpha_true_deg: batch.alpha_deg[i],
+                r_true_mm: batch.r_mm[i],
+                alpha_deg: d.alpha_deg,
+                alpha_eq51_deg: d.alpha_eq51_deg,
+                r_mm: d.r_mm,
+                confidence: d.confidence,
+            });
+        }
+    }
+    Ok((
+        val_loss_sum / val_n.max(1) as f64,
+        eval::metrics(&records, in_threshold_mm),
+    ))
+}
+
+/// The weights of the finished run `source` for config `c`, after checking that its network
+/// and preprocessing are `c`'s (`config` names the config file in errors).
+fn initial_weights(
+    source: &std::path::Path,
+    c: &TrainConfig,
+    config: &std::path::Path,
+    device: &Device,
+) -> Result<PihModel, TrainError> {
+    let from = RunDir::at(source);
+    let manifest = from.manifest()?;
+    let refuse = |reason: String| TrainError::InvalidConfig {
+        path: config.to_path_buf(),
+        key: "init".into(),
+        reason: format!("{}: {reason}", source.display()),
+    };
+    if manifest.model != c.model {
+        return Err(refuse(format!(
+            "its network ({}, width {}, {}x{} input, {} / {} bins) is not this config's ({}, width {}, {}x{} input, {} / {} bins)",
+            manifest.model.variant,
+            manifest.model.width,
+            manifest.model.input_size,
+            manifest.model.input_size,
+            manifest.model.angle_bins,
+            manifest.model.radius_bins,
+            c.model.variant,
+            c.model.width,
+            c.model.input_size,
+            c.model.input_size,
+            c.model.angle_bins,
+            c.model.radius_bins,
+        )));
+    }
+    if manifest.preprocess_sha256 != c.preprocess.hash() {
+        return Err(refuse(format!(
+            "its preprocessing (hash {}) is not this config's ({}): the weights were trained on \
+             other inputs",
+            manifest.preprocess_sha256,
+            c.preprocess.hash()
+        )));
+    }
+    let path = from.file(MODEL_FILE);
+    let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+    Ok(PihModel::from_file_bytes(&c.model, bytes, &path, device)?)
 }
 
 pub(crate) fn progress_bar(enabled: bool, len: u64, prefix: &str) -> ProgressBar {
@@ -395,6 +485,26 @@ pub fn train(
     } else {
         run.write("config.toml", resolved.as_bytes())?;
     }
+    let mut initial_val_loss = None;
+    if let (Some(source), false) = (&c.init, resume) {
+        model = initial_weights(source, c, &loaded.path, &device)?;
+        let eval_device = device.clone().without_autodiff();
+        let (val_loss, _) = validate(
+            &model,
+            &val_loader,
+            c,
+            r_max_mm,
+            meta.in_threshold_mm,
+            &eval_device,
+        )?;
+        if options.verbose {
+            log::info!(
+                "fine-tuning from {}: validation loss {val_loss:.4} before the first step",
+                source.display()
+            );
+        }
+        initial_val_loss = Some(val_loss);
+    }
     if options.verbose && !resume {
         log::info!(
             "training {} ({}, {} scenes: {} train x {} patches, {} val, {} test) on {backend} \
@@ -462,36 +572,14 @@ pub fn train(
         let train_seconds = epoch_start.elapsed().as_secs_f64();
 
         // Validation on the nominal patch, the deployment view.
-        let valid = model.valid();
-        let mut val_loss_sum = 0.0;
-        let mut val_n = 0usize;
-        let mut records = Vec::new();
-        for batch in val_loader.epoch(0) {
-            let batch = batch?;
-            let x = batch_tensor(&batch, &eval_device);
-            let t = targets(&batch, &c.model, &c.train.labels, r_max_mm, &eval_device);
-            let prediction = valid.forward(x)?;
-            let n = batch.alpha_deg.len();
-            val_loss_sum += scalar(loss(prediction.clone(), t)) * n as f64;
-            val_n += n;
-            for (i, d) in decode_prediction(prediction, r_max_mm, c.eval.threshold)?
-                .into_iter()
-                .enumerate()
-            {
-                records.push(Record {
-                    index: batch.indices.get(i).copied().unwrap_or_default(),
-                    patch: 0,
-                    alpha_true_deg: batch.alpha_deg[i],
-                    r_true_mm: batch.r_mm[i],
-                    alpha_deg: d.alpha_deg,
-                    alpha_eq51_deg: d.alpha_eq51_deg,
-                    r_mm: d.r_mm,
-                    confidence: d.confidence,
-                });
-            }
-        }
-        let val_loss = val_loss_sum / val_n.max(1) as f64;
-        let val = eval::metrics(&records, meta.in_threshold_mm);
+        let (val_loss, val) = validate(
+            &model,
+            &val_loader,
+            c,
+            r_max_mm,
+            meta.in_threshold_mm,
+            &eval_device,
+        )?;
         plateau.step(val_loss);
         let m = EpochMetrics {
             epoch: epoch + 1,
@@ -583,6 +671,7 @@ pub fn train(
         test: report,
         history,
         seconds,
+        initial_val_loss,
     })
 }
 

@@ -1,0 +1,86 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! Fine-tuning from a finished run (`init = "runs/NAME"`): it starts from that run's weights
+//! exactly (its validation loss before the first step is the source's final one), and refuses
+//! a run whose network or preprocessing differs.
+
+mod common;
+
+use std::path::Path;
+
+use train::{LoadedConfig, RunOptions, TrainError, train};
+
+fn options(dir: &Path) -> RunOptions {
+    RunOptions {
+        runs_dir: dir.join("runs"),
+        backend: None,
+        progress: false,
+        verbose: false,
+        max_train_batches: None,
+        force: false,
+    }
+}
+
+fn load(config: &Path, sets: &[String]) -> LoadedConfig {
+    LoadedConfig::load(config, sets).unwrap()
+}
+
+#[test]
+fn fine_tuning_starts_from_the_source_weights_and_refuses_a_mismatch() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::tiny_config(dir.path(), "source", 2);
+    let opts = options(dir.path());
+    let source = train(&load(&config, &[]), &opts, false).unwrap();
+    assert!(source.initial_val_loss.is_none(), "a fresh run has no initial weights");
+    let init = format!("init={:?}", source.dir.display().to_string());
+
+    let tuned = train(
+        &load(
+            &config,
+            &["name=\"tuned\"".into(), init.clone(), "train.epochs=1".into()],
+        ),
+        &opts,
+        false,
+    )
+    .unwrap();
+    let before = tuned.initial_val_loss.unwrap();
+    let last = source.history.last().unwrap().val_loss;
+    assert!(
+        (before - last).abs() <= 1e-6 * last.abs().max(1.0),
+        "step 0 of the fine-tuning {before} vs the source's final {last}"
+    );
+
+    for (set, what) in [
+        ("model.variant=\"late\"", "network"),
+        ("model.angle_bins=8", "network"),
+        ("preprocess.rotate_180=false", "preprocessing"),
+    ] {
+        let err = train(
+            &load(&config, &["name=\"bad\"".into(), init.clone(), set.into()]),
+            &opts,
+            false,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(&err, TrainError::InvalidConfig { key, .. } if key == "init"),
+            "{set}: {err}"
+        );
+        let msg = err.to_string();
+        assert!(msg.contains(what) && msg.contains("source"), "{set}: {msg}");
+    }
+
+    // A folder that is not a finished run is named.
+    let missing = dir.path().join("runs/never");
+    let err = train(
+        &load(
+            &config,
+            &[
+                "name=\"bad\"".into(),
+                format!("init={:?}", missing.display().to_string()),
+            ],
+        ),
+        &opts,
+        false,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("never"), "{err}");
+}
