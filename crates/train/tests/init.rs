@@ -30,13 +30,20 @@ fn fine_tuning_starts_from_the_source_weights_and_refuses_a_mismatch() {
     let config = common::tiny_config(dir.path(), "source", 2);
     let opts = options(dir.path());
     let source = train(&load(&config, &[]), &opts, false).unwrap();
-    assert!(source.initial_val_loss.is_none(), "a fresh run has no initial weights");
+    assert!(
+        source.initial_val_loss.is_none(),
+        "a fresh run has no initial weights"
+    );
     let init = format!("init={:?}", source.dir.display().to_string());
 
     let tuned = train(
         &load(
             &config,
-            &["name=\"tuned\"".into(), init.clone(), "train.epochs=1".into()],
+            &[
+                "name=\"tuned\"".into(),
+                init.clone(),
+                "train.epochs=1".into(),
+            ],
         ),
         &opts,
         false,
