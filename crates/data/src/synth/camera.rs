@@ -41,7 +41,6 @@ impl Camera {
     }
 
     /// Pixel coordinates `(u, v)` (continuous, pixel i covers [i, i+1)) and depth of `p`.
-    #[cfg(test)]
     pub fn project(&self, p: V3) -> Option<(f32, f32, f32)> {
         let c = self.camera_coords(p);
         if c.z <= 1e-3 {

@@ -311,22 +311,20 @@ impl SyntheticCell {
     /// tool aligned with the hole: `((u, v), (u, v))`. Shows how many pixels a millimetre of
     /// offset moves the image, and which way.
     pub fn nominal_projection(&self, label: Label) -> ((f32, f32), (f32, f32)) {
+        // The dataset's own label → geometry → camera path, with the nominal mount.
         let p = &self.p;
-        let polar = frames::Polar {
-            alpha_rad: f64::from(label.alpha_deg).to_radians(),
-            r: f64::from(label.r_mm) * 1e-3,
-        };
-        let o = polar.offset();
-        let hole_from_tool = Isometry3::translation(o.x, o.y, 0.0);
+        let pose = scene::label_pose(p, 0.0, (0.0, 0.0), label.alpha_deg.to_radians(), label.r_mm);
         let hand_eye = frames::HandEye::from_mount(&frames::Mount::nominal(
             f64::from(p.camera_distance_mm) * 1e-3,
             f64::from(p.tilt_rad),
         ));
-        let proj = |q: Vector3<f64>| {
-            project(&p.intr, &hand_eye, &hole_from_tool, &q)
+        let camera = scene::tool_camera(p, &hand_eye, &pose.part_from_tool);
+        let proj = |q: geom::V3| {
+            camera
+                .project(q)
                 .map_or((f32::NAN, f32::NAN), |(u, v, _)| (u, v))
         };
-        (proj(Vector3::new(o.x, o.y, 0.0)), proj(Vector3::zeros()))
+        (proj(pose.tip), proj(geom::V3::default()))
     }
 }
 

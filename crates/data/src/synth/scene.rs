@@ -84,15 +84,27 @@ pub(crate) fn aligned_tool(point: V3) -> Isometry3<f64> {
 /// The peg pose of a dataset scene: tip at the label, `look`'s hover height and bend, the tool
 /// where an unbent peg's tip would be.
 pub(crate) fn dataset_pose(p: &Resolved, look: &Look, alpha_rad: f32, r_mm: f32) -> PegPose {
+    label_pose(p, look.tip_h, look.bend, alpha_rad, r_mm)
+}
+
+/// The peg pose of label `(alpha_rad, r_mm)` at tip height `tip_h` (mm) with `bend` (tangent
+/// turn, direction) for a flexible peg: the one mapping from labels to renderer geometry.
+pub(crate) fn label_pose(
+    p: &Resolved,
+    tip_h: f32,
+    bend: (f32, f32),
+    alpha_rad: f32,
+    r_mm: f32,
+) -> PegPose {
     // The label is in the insertion frame; the part frame mirrors y.
     let (sa, ca) = alpha_rad.sin_cos();
     let (x, y) = (r_mm * ca, -r_mm * sa);
     let up = V3::new(0.0, 0.0, 1.0);
     if p.flexible {
-        let (theta, phi) = look.bend;
+        let (theta, phi) = bend;
         let b = V3::new(phi.cos(), phi.sin(), 0.0);
         // The tilted tip face's lowest rim point sits tip_h above the top surface.
-        let tip = V3::new(x, y, look.tip_h + p.geom.peg_r * theta.sin());
+        let tip = V3::new(x, y, tip_h + p.geom.peg_r * theta.sin());
         let grip = tip - arc(p.free_length_mm, theta, b, up * -1.0, p.free_length_mm);
         let tool = grip + V3::new(0.0, 0.0, -p.free_length_mm);
         PegPose {
@@ -102,7 +114,7 @@ pub(crate) fn dataset_pose(p: &Resolved, look: &Look, alpha_rad: f32, r_mm: f32)
             bend: Some((theta, b)),
         }
     } else {
-        let tip = V3::new(x, y, look.tip_h);
+        let tip = V3::new(x, y, tip_h);
         PegPose {
             part_from_tool: aligned_tool(tip),
             tip,
@@ -565,26 +577,34 @@ pub(crate) fn compose(
             mat_lumen: M_PEG,
         }),
     }
-    // The camera rides on the tool: part_from_camera = part_from_tool · tool_from_camera (mm).
-    let mut tool_from_camera = look.hand_eye.tool_from_camera;
-    tool_from_camera.translation.vector *= 1e3;
-    let c = pose.part_from_tool * tool_from_camera;
-    let r = c.rotation.to_rotation_matrix();
-    let camera = Camera {
-        pos: v3(&c.translation.vector),
-        x: v3(&r.matrix().column(0).into_owned()),
-        y: v3(&r.matrix().column(1).into_owned()),
-        z: v3(&r.matrix().column(2).into_owned()),
-        intr: p.intr,
-    };
     Scene {
-        camera,
+        camera: tool_camera(p, &look.hand_eye, &pose.part_from_tool),
         light: look.light,
         materials: look.materials.clone(),
         prims,
         exposure: look.exposure * exposure,
         noise_seed,
         tip: pose.tip,
+    }
+}
+
+/// The camera mounted by `hand_eye` on the tool at `part_from_tool` (mm): part_from_camera =
+/// part_from_tool · tool_from_camera.
+pub(crate) fn tool_camera(
+    p: &Resolved,
+    hand_eye: &HandEye,
+    part_from_tool: &Isometry3<f64>,
+) -> Camera {
+    let mut tool_from_camera = hand_eye.tool_from_camera;
+    tool_from_camera.translation.vector *= 1e3;
+    let c = part_from_tool * tool_from_camera;
+    let r = c.rotation.to_rotation_matrix();
+    Camera {
+        pos: v3(&c.translation.vector),
+        x: v3(&r.matrix().column(0).into_owned()),
+        y: v3(&r.matrix().column(1).into_owned()),
+        z: v3(&r.matrix().column(2).into_owned()),
+        intr: p.intr,
     }
 }
 
