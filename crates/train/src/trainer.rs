@@ -485,10 +485,10 @@ pub fn train(
     } else {
         run.write("config.toml", resolved.as_bytes())?;
     }
+    let eval_device = device.clone().without_autodiff();
     let mut initial_val_loss = None;
     if let (Some(source), false) = (&c.init, resume) {
         model = initial_weights(source, c, &loaded.path, &device)?;
-        let eval_device = device.clone().without_autodiff();
         let (val_loss, _) = validate(
             &model,
             &val_loader,
@@ -521,7 +521,6 @@ pub fn train(
         );
     }
 
-    let eval_device = device.clone().without_autodiff();
     for epoch in start_epoch..c.train.epochs {
         let epoch_start = Instant::now();
         let lr = plateau.lr();
