@@ -31,33 +31,15 @@ pub enum InferError {
     /// The network's output is not finite (e.g. a frame of NaN after preprocessing).
     #[error("estimate rejected: the network output is not finite")]
     NotFinite,
-    /// The camera failed or delivered an unusable frame.
-    #[error("{0}")]
-    Camera(String),
+    /// The frame source failed (camera, dataset, settings).
+    #[error(transparent)]
+    Source(#[from] camera::CameraError),
     /// Writing the output stream failed.
     #[error("writing the output: {0}")]
     Output(std::io::Error),
     /// The frame's depth has no valid pixel.
     #[error("frame rejected: its depth image has no valid pixel")]
     NoDepth,
-    /// One frame of a source could not be read (a corrupt PNG, say); the stream goes on.
-    #[error("frame {index} unreadable: {reason}")]
-    UnreadableFrame {
-        /// The frame's position in the stream.
-        index: u64,
-        /// What was wrong, naming the file.
-        reason: String,
-    },
-    /// A setting is out of range.
-    #[error("{name} = {value}: {reason}")]
-    InvalidSetting {
-        /// The setting (a CLI flag or a field).
-        name: &'static str,
-        /// Its value.
-        value: String,
-        /// What it must be.
-        reason: &'static str,
-    },
 }
 
 /// One estimate of the peg's position relative to the hole (`docs/SPEC.md` §1 conventions).

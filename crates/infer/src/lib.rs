@@ -11,12 +11,14 @@ mod estimator;
 mod gate;
 pub mod native;
 pub mod publish;
-#[cfg(feature = "realsense")]
-pub mod realsense;
-pub mod source;
 pub mod stream;
 
 pub use estimator::{Engine, Estimate, Estimator, InferError};
 pub use gate::InsertGate;
 pub use publish::Publisher;
-pub use source::{CellCamera, DatasetReplay, FrameSource, SourceFrame, SyntheticCamera, Truth};
+// The frame sources live in the Burn-free `camera` crate (shared with `cell collect`).
+#[cfg(feature = "realsense")]
+pub use camera::realsense;
+pub use camera::{
+    CameraError, CellCamera, DatasetReplay, FrameSource, SourceFrame, SyntheticCamera, Truth,
+};

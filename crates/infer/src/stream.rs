@@ -75,8 +75,10 @@ pub fn run(
         let (index, estimate, truth) = match source.next_frame() {
             Ok(Some(item)) => (item.index, estimator.estimate(&item.frame), item.truth),
             Ok(None) => break,
-            Err(err @ InferError::UnreadableFrame { index, .. }) => (index, Err(err), None),
-            Err(err) => return Err(err),
+            Err(err @ camera::CameraError::UnreadableFrame { index, .. }) => {
+                (index, Err(InferError::Source(err)), None)
+            }
+            Err(err) => return Err(err.into()),
         };
         let line = match estimate {
             Ok(e) => {

@@ -67,6 +67,7 @@ impl EstimateSource for CameraVision<'_> {
             let estimate = self
                 .camera
                 .frame()
+                .map_err(InferError::from)
                 .and_then(|frame| self.estimator.estimate(&frame));
             match estimate {
                 Ok(e) => {
@@ -313,12 +314,9 @@ pub fn run_trials(
         }
         let (run, estimates, estimator_failures) = match estimator.as_deref_mut() {
             Some(est) => {
-                let camera = CellCamera::connect(
-                    &a.camera.to_string(),
-                    None,
-                    None,
-                    Duration::from_secs(10),
-                )?;
+                let camera =
+                    CellCamera::connect(&a.camera.to_string(), None, None, Duration::from_secs(10))
+                        .map_err(InferError::from)?;
                 let mut source = CameraVision::new(camera, est, 30.0);
                 let run = run_insertion(
                     &mut robot,

@@ -8,7 +8,7 @@
 //! (a heartbeat, without stepping) so a newly connected driver gets its first sample.
 //!
 //! The camera port (sim-only, newline protocol): `frame\n` answers one JSON header line
-//! `{"width","height","depth_scale_m","time_s"}` followed by `3·w·h` RGB bytes and `w·h`
+//! `{"width","height","depth_scale_m","time_s","fx","fy","cx","cy"}` followed by `3·w·h` RGB bytes and `w·h`
 //! little-endian u16 depth values: the data crate's synthetic cell rendering the simulated
 //! robot's state — the tool (which carries the camera) and the real peg tip, with its tilt,
 //! calibration error, bend and contact — through the hand-eye transform. Each trial draws one
@@ -360,6 +360,7 @@ fn serve_camera(stream: TcpStream, view: &Mutex<CameraView>, camera: &SyntheticC
         return;
     };
     let mut trial: Option<(u64, TrialCamera)> = None;
+    let intrinsics = camera.meta().intrinsics;
     for line in BufReader::new(stream).lines() {
         let Ok(line) = line else { return };
         if line.trim() != "frame" {
@@ -379,8 +380,15 @@ fn serve_camera(stream: TcpStream, view: &Mutex<CameraView>, camera: &SyntheticC
         };
         let frame = trial_camera.render(&state, v.frame);
         let header = format!(
-            "{{\"width\":{},\"height\":{},\"depth_scale_m\":{},\"time_s\":{}}}\n",
-            frame.width, frame.height, frame.depth_scale_m, v.time_s
+            "{{\"width\":{},\"height\":{},\"depth_scale_m\":{},\"time_s\":{},\"fx\":{},\"fy\":{},\"cx\":{},\"cy\":{}}}\n",
+            frame.width,
+            frame.height,
+            frame.depth_scale_m,
+            v.time_s,
+            intrinsics.fx,
+            intrinsics.fy,
+            intrinsics.cx,
+            intrinsics.cy
         );
         let depth: Vec<u8> = frame
             .depth

@@ -1,15 +1,50 @@
-//! Frame sources behind one trait: a dataset folder replayed at a rate or as fast as
-//! possible, the synthetic cell camera, and (feature `realsense`) a RealSense camera.
+//! pih's RGB-D frame sources behind one trait, [`FrameSource`]: a dataset folder replayed at a
+//! rate or as fast as possible ([`DatasetReplay`]), the synthetic cell ([`SyntheticCamera`]),
+//! the simulated cell's wrist camera port ([`CellCamera`]) and (feature `realsense`) a RealSense
+//! camera ([`realsense::RealSense`]). `infer` estimates from any of them and the real-cell
+//! `cell collect` records from any of them, so both run the same way on the simulated and on
+//! a real cell. No Burn: the crate builds in seconds.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use data::{Dataset, RgbdFrame, SynthConfig, SyntheticCell};
+use data::{DataError, Dataset, Intrinsics, RgbdFrame, SynthConfig, SyntheticCell};
 use serde::Serialize;
 
-use crate::InferError;
+#[cfg(feature = "realsense")]
+pub mod realsense;
+
+/// Errors of a frame source.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CameraError {
+    /// The camera failed, went away or delivered an unusable frame.
+    #[error("{0}")]
+    Device(String),
+    /// A dataset or a synthetic cell could not be opened.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// One frame of a source could not be read (a corrupt PNG, say); the stream goes on.
+    #[error("frame {index} unreadable: {reason}")]
+    UnreadableFrame {
+        /// The frame's position in the stream.
+        index: u64,
+        /// What was wrong, naming the file.
+        reason: String,
+    },
+    /// A setting is out of range.
+    #[error("{name} = {value}: {reason}")]
+    InvalidSetting {
+        /// The setting (a CLI flag or a field).
+        name: &'static str,
+        /// Its value.
+        value: String,
+        /// What it must be.
+        reason: &'static str,
+    },
+}
 
 /// The true relative position of a frame, when the source knows it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -34,10 +69,16 @@ pub struct SourceFrame {
 /// A stream of RGB-D frames.
 pub trait FrameSource {
     /// The next frame, or `Ok(None)` when the stream has ended.
-    fn next_frame(&mut self) -> Result<Option<SourceFrame>, InferError>;
+    fn next_frame(&mut self) -> Result<Option<SourceFrame>, CameraError>;
 
     /// A short description for logs.
     fn describe(&self) -> String;
+
+    /// The pinhole intrinsics of the frames (colour and depth are registered), when the source
+    /// knows them: a recorder writes them to `dataset.toml`.
+    fn intrinsics(&self) -> Option<Intrinsics> {
+        None
+    }
 }
 
 /// Paces a stream at `rate` frames per second (no pacing when `None`).
@@ -50,14 +91,14 @@ struct Pacer {
 impl Pacer {
     /// A pacer at `rate_hz`: finite, > 0 and at least one frame a day (1/86400 Hz), so that
     /// the period is a representable duration.
-    fn new(rate_hz: Option<f64>) -> Result<Self, InferError> {
+    fn new(rate_hz: Option<f64>) -> Result<Self, CameraError> {
         let period = match rate_hz {
             None => None,
             Some(r) => Some(
                 (r.is_finite() && r >= 1.0 / 86_400.0)
                     .then(|| Duration::try_from_secs_f64(1.0 / r).ok())
                     .flatten()
-                    .ok_or(InferError::InvalidSetting {
+                    .ok_or(CameraError::InvalidSetting {
                         name: "rate",
                         value: r.to_string(),
                         reason: "must be a finite number of frames/s, at least one a day",
@@ -90,7 +131,7 @@ struct Paced {
 }
 
 impl Paced {
-    fn new(frames: Option<u64>, rate_hz: Option<f64>) -> Result<Self, InferError> {
+    fn new(frames: Option<u64>, rate_hz: Option<f64>) -> Result<Self, CameraError> {
         Ok(Self {
             next: 0,
             frames,
@@ -126,7 +167,7 @@ impl DatasetReplay {
         dir: &Path,
         frames: Option<usize>,
         rate_hz: Option<f64>,
-    ) -> Result<Self, InferError> {
+    ) -> Result<Self, CameraError> {
         let dataset = Dataset::open(dir)?;
         let end = frames.unwrap_or(dataset.len()).min(dataset.len());
         Ok(Self {
@@ -144,7 +185,7 @@ impl DatasetReplay {
 }
 
 impl FrameSource for DatasetReplay {
-    fn next_frame(&mut self) -> Result<Option<SourceFrame>, InferError> {
+    fn next_frame(&mut self) -> Result<Option<SourceFrame>, CameraError> {
         if self.next >= self.end {
             return Ok(None);
         }
@@ -154,7 +195,7 @@ impl FrameSource for DatasetReplay {
         let frame = self
             .dataset
             .load_frame(i)
-            .map_err(|e| InferError::UnreadableFrame {
+            .map_err(|e| CameraError::UnreadableFrame {
                 index: i as u64,
                 reason: e.to_string(),
             })?;
@@ -176,6 +217,10 @@ impl FrameSource for DatasetReplay {
             self.end
         )
     }
+
+    fn intrinsics(&self) -> Option<Intrinsics> {
+        Some(self.dataset.meta().intrinsics)
+    }
 }
 
 /// Live scenes of the data crate's synthetic cell, with ground truth.
@@ -193,7 +238,7 @@ impl SyntheticCamera {
         config: SynthConfig,
         frames: Option<u64>,
         rate_hz: Option<f64>,
-    ) -> Result<Self, InferError> {
+    ) -> Result<Self, CameraError> {
         let describe = format!(
             "synthetic cell ({:?}, {:?} camera, seed {})",
             config.task, config.camera, config.seed
@@ -207,7 +252,7 @@ impl SyntheticCamera {
 }
 
 impl FrameSource for SyntheticCamera {
-    fn next_frame(&mut self) -> Result<Option<SourceFrame>, InferError> {
+    fn next_frame(&mut self) -> Result<Option<SourceFrame>, CameraError> {
         let Some(index) = self.paced.next_index() else {
             return Ok(None);
         };
@@ -225,18 +270,24 @@ impl FrameSource for SyntheticCamera {
     fn describe(&self) -> String {
         self.describe.clone()
     }
+
+    fn intrinsics(&self) -> Option<Intrinsics> {
+        Some(self.cell.meta().intrinsics)
+    }
 }
 
 /// The simulated cell's wrist camera over its camera port (sim-only newline protocol:
-/// `frame\n` answers a JSON header `{"width","height","depth_scale_m","time_s"}`, then
-/// `3·w·h` RGB bytes and `w·h` little-endian u16 depths). The camera renders the simulated
-/// robot's state, so it has no ground truth to offer.
+/// `frame\n` answers a JSON header `{"width","height","depth_scale_m","time_s"}`, with the
+/// intrinsics `"fx","fy","cx","cy"` (pixels) when the cell knows them, then `3·w·h` RGB bytes
+/// and `w·h` little-endian u16 depths). The camera renders the simulated robot's state, so it
+/// has no ground truth to offer.
 #[derive(Debug)]
 pub struct CellCamera {
     reader: BufReader<TcpStream>,
     writer: TcpStream,
     addr: String,
     paced: Paced,
+    intrinsics: Option<Intrinsics>,
 }
 
 impl CellCamera {
@@ -247,8 +298,8 @@ impl CellCamera {
         frames: Option<u64>,
         rate_hz: Option<f64>,
         timeout: Duration,
-    ) -> Result<Self, InferError> {
-        let error = |e: std::io::Error| InferError::Camera(format!("cell camera {addr}: {e}"));
+    ) -> Result<Self, CameraError> {
+        let error = |e: std::io::Error| CameraError::Device(format!("cell camera {addr}: {e}"));
         let stream = TcpStream::connect(addr).map_err(error)?;
         stream.set_read_timeout(Some(timeout)).map_err(error)?;
         let writer = stream.try_clone().map_err(error)?;
@@ -257,14 +308,15 @@ impl CellCamera {
             writer,
             addr: addr.to_owned(),
             paced: Paced::new(frames, rate_hz)?,
+            intrinsics: None,
         })
     }
 
     /// Asks for and reads the current frame.
-    pub fn frame(&mut self) -> Result<RgbdFrame, InferError> {
+    pub fn frame(&mut self) -> Result<RgbdFrame, CameraError> {
         let addr = &self.addr;
         let error =
-            |e: &dyn std::fmt::Display| InferError::Camera(format!("cell camera {addr}: {e}"));
+            |e: &dyn std::fmt::Display| CameraError::Device(format!("cell camera {addr}: {e}"));
         self.writer.write_all(b"frame\n").map_err(|e| error(&e))?;
         let mut header = String::new();
         self.reader.read_line(&mut header).map_err(|e| error(&e))?;
@@ -287,6 +339,10 @@ impl CellCamera {
             .filter(|s| s.is_finite() && *s > 0.0)
             .ok_or_else(|| error(&format!("bad depth_scale_m in header {:?}", header.trim())))?
             as f32;
+        let px = |k: &str| h[k].as_f64().filter(|v| v.is_finite()).map(|v| v as f32);
+        if let (Some(fx), Some(fy), Some(cx), Some(cy)) = (px("fx"), px("fy"), px("cx"), px("cy")) {
+            self.intrinsics = Some(Intrinsics { fx, fy, cx, cy });
+        }
         let n = (w as usize) * (hh as usize);
         let mut rgb = vec![0u8; 3 * n];
         self.reader.read_exact(&mut rgb).map_err(|e| error(&e))?;
@@ -307,7 +363,7 @@ impl CellCamera {
 }
 
 impl FrameSource for CellCamera {
-    fn next_frame(&mut self) -> Result<Option<SourceFrame>, InferError> {
+    fn next_frame(&mut self) -> Result<Option<SourceFrame>, CameraError> {
         let Some(index) = self.paced.next_index() else {
             return Ok(None);
         };
@@ -320,6 +376,10 @@ impl FrameSource for CellCamera {
 
     fn describe(&self) -> String {
         format!("the simulated cell's camera at {}", self.addr)
+    }
+
+    fn intrinsics(&self) -> Option<Intrinsics> {
+        self.intrinsics
     }
 }
 
@@ -408,7 +468,7 @@ mod tests {
         // Regression: `--rate 1e-300` panicked in `Duration::from_secs_f64`.
         for rate in [1e-300, 0.0, -5.0, f64::NAN, f64::INFINITY] {
             match Pacer::new(Some(rate)) {
-                Err(InferError::InvalidSetting { name: "rate", .. }) => {}
+                Err(CameraError::InvalidSetting { name: "rate", .. }) => {}
                 other => panic!("rate {rate}: {other:?}"),
             }
         }

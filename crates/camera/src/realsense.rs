@@ -24,7 +24,7 @@ use realsense_rust::frame::{ColorFrame, DepthFrame, PixelKind};
 use realsense_rust::kind::{Rs2Format, Rs2StreamKind};
 use realsense_rust::pipeline::{ActivePipeline, InactivePipeline};
 
-use crate::{FrameSource, InferError, SourceFrame};
+use crate::{CameraError, FrameSource, SourceFrame};
 
 /// Stream settings of a RealSense camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -57,13 +57,13 @@ pub struct RealSense {
     next: u64,
 }
 
-fn camera_error(what: &str, e: impl std::fmt::Display) -> InferError {
-    InferError::Camera(format!("RealSense: {what}: {e}"))
+fn camera_error(what: &str, e: impl std::fmt::Display) -> CameraError {
+    CameraError::Device(format!("RealSense: {what}: {e}"))
 }
 
 impl RealSense {
     /// Opens the first RealSense camera with colour (RGB8) and depth (Z16) streams.
-    pub fn open(config: RealSenseConfig) -> Result<Self, InferError> {
+    pub fn open(config: RealSenseConfig) -> Result<Self, CameraError> {
         let context = Context::new().map_err(|e| camera_error("no librealsense2 context", e))?;
         let pipeline = InactivePipeline::try_from(&context)
             .map_err(|e| camera_error("cannot create a pipeline", e))?;
@@ -97,10 +97,10 @@ impl RealSense {
         })
     }
 
-    fn convert(depth: &DepthFrame, color: &ColorFrame) -> Result<RgbdFrame, InferError> {
+    fn convert(depth: &DepthFrame, color: &ColorFrame) -> Result<RgbdFrame, CameraError> {
         let (w, h) = (depth.width(), depth.height());
         if (color.width(), color.height()) != (w, h) {
-            return Err(InferError::Camera(format!(
+            return Err(CameraError::Device(format!(
                 "RealSense: colour {}x{} and depth {w}x{h} are not registered pixel for pixel",
                 color.width(),
                 color.height()
@@ -113,7 +113,7 @@ impl RealSense {
                 match color.get(col, row) {
                     Some(PixelKind::Rgb8 { r, g, b }) => rgb.extend_from_slice(&[*r, *g, *b]),
                     _ => {
-                        return Err(InferError::Camera(
+                        return Err(CameraError::Device(
                             "RealSense: the colour stream is not RGB8".into(),
                         ));
                     }
@@ -121,7 +121,7 @@ impl RealSense {
                 match depth.get(col, row) {
                     Some(PixelKind::Z16 { depth }) => z.push(*depth),
                     _ => {
-                        return Err(InferError::Camera(
+                        return Err(CameraError::Device(
                             "RealSense: the depth stream is not Z16".into(),
                         ));
                     }
@@ -142,7 +142,7 @@ impl RealSense {
 }
 
 impl FrameSource for RealSense {
-    fn next_frame(&mut self) -> Result<Option<SourceFrame>, InferError> {
+    fn next_frame(&mut self) -> Result<Option<SourceFrame>, CameraError> {
         let frames = self
             .pipeline
             .wait(Some(self.config.timeout))
@@ -150,7 +150,7 @@ impl FrameSource for RealSense {
         let depth = frames.frames_of_type::<DepthFrame>();
         let color = frames.frames_of_type::<ColorFrame>();
         let (Some(depth), Some(color)) = (depth.first(), color.first()) else {
-            return Err(InferError::Camera(
+            return Err(CameraError::Device(
                 "RealSense: a frameset without both depth and colour".into(),
             ));
         };
