@@ -1,23 +1,42 @@
 //! A RealSense camera as a [`FrameSource`] (cargo feature `realsense`, off by default).
 //!
 //! Built on [realsense-rust](https://crates.io/crates/realsense-rust) 1.3, which links
-//! librealsense2. librealsense2 is not packaged in Debian: install Intel's build (their apt
-//! repository `https://librealsense.intel.com/Debian/apt-repo`, packages `librealsense2-dev`
-//! and `librealsense2-utils`) or build it from source (`cmake -DCMAKE_BUILD_TYPE=Release ..
-//! && make install` in a clone of IntelRealSense/librealsense), check the camera with
-//! `realsense-viewer`, then `cargo run --release -p infer --features realsense -- --realsense`.
+//! librealsense2 2.56 (the bindings of realsense-sys 2.56.5, whose build script finds the library
+//! with pkg-config as `realsense2`). librealsense2 is not packaged in Debian. On a machine with a
+//! camera, take it from either
+//!
+//! - Intel's apt repository (Ubuntu LTS releases), as in librealsense's
+//!   `doc/distribution_linux.md`: the key `https://librealsense.intel.com/Debian/librealsense.pgp`
+//!   into `/etc/apt/keyrings/librealsense.pgp`, the line `deb
+//!   [signed-by=/etc/apt/keyrings/librealsense.pgp] https://librealsense.intel.com/Debian/apt-repo
+//!   $(lsb_release -cs) main` into `/etc/apt/sources.list.d/librealsense.list`, then `sudo apt-get
+//!   update && sudo apt-get install librealsense2-dev librealsense2-utils` (which bring
+//!   `librealsense2-udev-rules`, so that a user may open the camera without root); check the
+//!   camera with `realsense-viewer`; or
+//! - the pyrealsense2 wheel, as CI does (x86_64 Linux): `eval "$(scripts/realsense-from-wheel
+//!   --env)"` in the shell that builds and runs (it sets `PKG_CONFIG_PATH` and
+//!   `LD_LIBRARY_PATH`), plus the udev rules for a user without root: `sudo cp
+//!   config/99-realsense-libusb.rules /etc/udev/rules.d/` from a librealsense clone, then `sudo
+//!   udevadm control --reload-rules && sudo udevadm trigger` and replug the camera;
+//!
+//! then `cargo run --release -p infer --features realsense -- --realsense` estimates live and
+//! `cargo run --release -p cell --features realsense -- collect --realsense ...` records a
+//! dataset on the real cell, with the camera's intrinsics ([`FrameSource::intrinsics`]).
 //!
 //! The frames must be registered pixel for pixel, as the data crate's [`RgbdFrame`] is: the
 //! D405 (the stereo camera of `docs/SPEC.md` §2) delivers colour from its left imager, registered with
 //! depth by construction, so both streams are opened at the same resolution. A camera whose
 //! streams come back at different sizes is refused with a typed error.
 //!
-//! This module was written against realsense-rust's documented API; no machine that builds
-//! pih's CI has librealsense2, so it is compiled only where a user enables the feature.
+//! CI builds this module, links it and runs its test (`crates/camera/tests/realsense.rs`) against
+//! the librealsense2 of the pyrealsense2 wheel (`scripts/realsense-from-wheel`, run by
+//! `scripts/test`): the library loads and answers that no camera is attached. No camera is
+//! attached in CI, so streaming (opening the streams, the frames, their conversion and the
+//! intrinsics) is untested there; the same test checks it on a machine with a camera.
 
 use std::time::Duration;
 
-use data::RgbdFrame;
+use data::{Intrinsics, RgbdFrame};
 use realsense_rust::config::Config;
 use realsense_rust::context::Context;
 use realsense_rust::frame::{ColorFrame, DepthFrame, PixelKind};
@@ -54,6 +73,7 @@ impl Default for RealSenseConfig {
 pub struct RealSense {
     pipeline: ActivePipeline,
     config: RealSenseConfig,
+    intrinsics: Option<Intrinsics>,
     next: u64,
 }
 
@@ -90,10 +110,29 @@ impl RealSense {
         let pipeline = pipeline
             .start(Some(rs_config))
             .map_err(|e| camera_error("cannot start streaming (is a camera connected?)", e))?;
+        let intrinsics = Self::color_intrinsics(&pipeline);
         Ok(Self {
             pipeline,
             config,
+            intrinsics,
             next: 0,
+        })
+    }
+
+    /// The pinhole intrinsics of the started colour stream (depth is registered to it), or
+    /// `None` when the pipeline has no colour stream or librealsense has no intrinsics for it.
+    fn color_intrinsics(pipeline: &ActivePipeline) -> Option<Intrinsics> {
+        let color = pipeline
+            .profile()
+            .streams()
+            .iter()
+            .find(|s| s.kind() == Rs2StreamKind::Color)?;
+        let k = color.intrinsics().ok()?;
+        Some(Intrinsics {
+            fx: k.fx(),
+            fy: k.fy(),
+            cx: k.ppx(),
+            cy: k.ppy(),
         })
     }
 
@@ -169,5 +208,9 @@ impl FrameSource for RealSense {
             "RealSense camera ({}x{} at {} frames/s)",
             self.config.width, self.config.height, self.config.fps
         )
+    }
+
+    fn intrinsics(&self) -> Option<Intrinsics> {
+        self.intrinsics
     }
 }
