@@ -3,6 +3,8 @@
 //! This umbrella crate re-exports the workspace's crates so a robot program can depend on one
 //! crate; its `tests/` folder holds the end-to-end tests of the whole pipeline.
 
+pub use camera;
+pub use cell;
 pub use control;
 pub use data;
 pub use frames;

@@ -4,8 +4,8 @@
 //! one (CI, which links the library from the pyrealsense2 wheel: `scripts/realsense-from-wheel`),
 //! it checks the typed error of `open` and, through realsense-rust directly, that librealsense2
 //! really loaded and answered that no device is attached, so that the test cannot pass merely
-//! because the library failed to load. It also checks that the library loaded at run time has
-//! the API version realsense-sys's bindings were generated from.
+//! because the library failed to load (`Context::new` also refuses a library whose API version
+//! does not fit the bindings').
 //!
 //! `eval "$(scripts/realsense-from-wheel --env)" && cargo test --release -p camera --features
 //! realsense --test realsense`

@@ -9,7 +9,8 @@ pub mod trials;
 pub mod tuning;
 
 pub use cell::{
-    CameraArgs, CameraSettings, CellAddresses, CellOptions, CellServer, SimCell, TrialCase,
+    CameraArgs, CameraSettings, CellAddresses, CellOptions, CellServer, PROTECTIVE_STOP_FORCE_N,
+    SimCell, TrialCase, TrialReport,
 };
 pub use contact::{ContactSim, SimTask, TaskErrors};
 pub use episode::{

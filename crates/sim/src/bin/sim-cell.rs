@@ -39,6 +39,13 @@ struct Cli {
     /// Wrist camera port.
     #[arg(long, default_value_t = 30010)]
     camera_port: u16,
+    /// Noise on the reported TCP position, standard deviation per axis (mm).
+    #[arg(long, default_value_t = 0.0)]
+    tcp_noise_mm: f64,
+    /// Trial seed of the cell: it draws the hole's offset from where the robot starts, the
+    /// tool calibration error and the camera's scene.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
     /// The simulated wrist camera.
     #[command(flatten)]
     camera: CameraArgs,
@@ -54,6 +61,8 @@ fn main() -> Result<()> {
         realtime_port: cli.realtime_port,
         camera_port: cli.camera_port,
         camera: cli.camera.settings(),
+        tcp_noise_m: cli.tcp_noise_mm * 1e-3,
+        seed: cli.seed,
         mode: if cli.lockstep {
             StreamMode::LockStep
         } else {

@@ -114,14 +114,22 @@ fn answer(command: &str, status: &CellStatus) -> (String, bool) {
         "polyscopeVersion" => "URSoftware 5.11.0 (pih simulated cell)".to_owned(),
         "get robot model" => "UR5".to_owned(),
         "quit" => return ("Disconnected".into(), true),
+        "pih protective-stop" => {
+            s.protective_stop = true;
+            s.program_running = false;
+            "Protective stop (simulated)".to_owned()
+        }
         "pih outcome" => match s.trial {
             Some(t) => format!(
-                "Trial {} inserted={} time_s={:.4} max_force_n={:.3} radial_error_mm={:.3}",
+                "Trial {} inserted={} time_s={:.4} max_force_n={:.3} radial_error_mm={:.3} tip_mm={:.4},{:.4},{:.4}",
                 t.seed,
                 t.inserted,
                 t.time_s,
                 t.max_force_n,
-                t.radial_error_m * 1e3
+                t.radial_error_m * 1e3,
+                t.tip_mm[0],
+                t.tip_mm[1],
+                t.tip_mm[2]
             ),
             None => "No trial".to_owned(),
         },

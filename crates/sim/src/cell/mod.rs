@@ -68,7 +68,8 @@ pub enum RobotMode {
 pub struct CellState {
     /// Power and brakes.
     pub mode: RobotMode,
-    /// A protective stop is latched (cleared by `unlock protective stop`).
+    /// A protective stop is latched (cleared by `unlock protective stop`): by a contact force
+    /// over [`PROTECTIVE_STOP_FORCE_N`], or the sim-only `pih protective-stop`.
     pub protective_stop: bool,
     /// The last program uploaded to a script port.
     pub program: Option<String>,
@@ -95,6 +96,9 @@ pub struct TrialReport {
     pub max_force_n: f64,
     /// Initial radial error (m).
     pub radial_error_m: f64,
+    /// Where the real peg tip is in the true hole frame now (mm; z into the part): the truth
+    /// a label of this instant should match.
+    pub tip_mm: [f64; 3],
 }
 
 impl Default for CellState {
@@ -109,6 +113,10 @@ impl Default for CellState {
         }
     }
 }
+
+/// Contact force (N) at which the simulated robot latches a protective stop (UR's default
+/// force limit of the normal safety configuration is 150 N).
+pub const PROTECTIVE_STOP_FORCE_N: f64 = 150.0;
 
 /// [`CellState`] shared between the servers and the simulator.
 pub type CellStatus = Arc<Mutex<CellState>>;

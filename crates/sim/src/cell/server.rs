@@ -26,8 +26,8 @@ use std::time::{Duration, Instant};
 use data::{Background, CameraKind, PegState, SynthConfig, SyntheticCell, Task, TrialCamera};
 
 use super::{
-    CellState, CellStatus, DashboardServer, PortError, ScriptServer, SimCell, TrialCase,
-    TrialReport,
+    CellState, CellStatus, DashboardServer, PROTECTIVE_STOP_FORCE_N, PortError, ScriptServer,
+    SimCell, TrialCase, TrialReport,
 };
 use control::ControlConfig;
 use control::ur::{pose_from_vector, pose_to_vector};
@@ -57,6 +57,12 @@ pub struct CellOptions {
     pub config: ControlConfig,
     /// The wrist camera.
     pub camera: CameraSettings,
+    /// Standard deviation of the noise on the reported `actual_TCP_pose` position, per axis
+    /// (m; 0: exact). A UR5e's is of the order of 0.01 mm.
+    pub tcp_noise_m: f64,
+    /// The trial the cell starts with (its seed draws the hole's error, the tool's
+    /// calibration error and the camera's scene; `pih trial` changes it).
+    pub seed: u64,
 }
 
 /// The simulated wrist camera: the case's task and sizes seen through these settings, which a
@@ -189,6 +195,8 @@ impl CellOptions {
             case,
             config: ControlConfig::default(),
             camera: CameraSettings::default(),
+            tcp_noise_m: 0.0,
+            seed: 0,
         }
     }
 
@@ -416,6 +424,7 @@ fn set(table: &SharedState, values: &[(&str, Value)]) {
 /// Robot-mode and status values a running UR e-Series reports.
 const ROBOT_MODE_RUNNING: i32 = 7;
 const SAFETY_MODE_NORMAL: i32 = 1;
+const SAFETY_MODE_PROTECTIVE_STOP: i32 = 3;
 const RUNTIME_PLAYING: u32 = 2;
 const RUNTIME_STOPPED: u32 = 1;
 
@@ -429,7 +438,7 @@ fn simulate(
     let table = rtde.state();
     let (case, config) = (&options.case, &options.config);
     let mut vision = false;
-    let mut seed = 0u64;
+    let mut seed = options.seed;
     let mut cell = SimCell::new(&case.task(vision), config, seed);
     let mut last_seq = table.lock().map(|t| t.inputs_received()).unwrap_or(0);
     let period = Duration::from_secs_f64(config.timing.period_s);
@@ -437,12 +446,15 @@ fn simulate(
     let mut last_publish = Instant::now();
     let mut frame = 0u64;
     let radial_error = |c: &SimCell| c.errors().peg_from_hole_m.norm();
+    let mut noise = TcpNoise::new(options.tcp_noise_m);
+    let mut stopped_trial = false;
     while !stop.load(Ordering::SeqCst) {
         // A new trial?
         let request = status.lock().ok().and_then(|mut s| s.trial_request.take());
         if let Some((s, v)) = request {
             (seed, vision) = (s, v);
             cell = SimCell::new(&case.task(vision), config, seed);
+            stopped_trial = false;
         }
         // Wait for the step trigger.
         let (mode, target, seq) = {
@@ -472,7 +484,7 @@ fn simulate(
                     true
                 } else {
                     if last_publish.elapsed() > Duration::from_millis(50) {
-                        publish(&table, &cell, status, seed);
+                        publish(&table, &cell, status, seed, &mut noise);
                         rtde.publish();
                         last_publish = Instant::now();
                     }
@@ -503,15 +515,23 @@ fn simulate(
             };
         }
         if let Ok(mut s) = status.lock() {
+            let tip = cell.peg_state().hole_from_tip.translation.vector * 1e3;
             s.trial = Some(TrialReport {
                 seed,
                 inserted: cell.inserted(),
                 time_s: cell.time_s(),
                 max_force_n: cell.max_force_n(),
                 radial_error_m: radial_error(&cell),
+                tip_mm: [tip.x, tip.y, tip.z],
             });
+            if cell.max_force_n() > PROTECTIVE_STOP_FORCE_N && !stopped_trial {
+                // Latched once per trial, as a robot's stop is until it is unlocked.
+                s.protective_stop = true;
+                s.program_running = false;
+                stopped_trial = true;
+            }
         }
-        publish(&table, &cell, status, seed);
+        publish(&table, &cell, status, seed, &mut noise);
         if options.mode == StreamMode::LockStep {
             rtde.publish();
         }
@@ -519,15 +539,57 @@ fn simulate(
     }
 }
 
+/// Gaussian noise on the reported TCP position (seeded: a cell's runs repeat).
+struct TcpNoise {
+    sigma_m: f64,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl TcpNoise {
+    fn new(sigma_m: f64) -> Self {
+        use rand::SeedableRng;
+        Self {
+            sigma_m: if sigma_m.is_finite() {
+                sigma_m.max(0.0)
+            } else {
+                0.0
+            },
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(0x7c9_0153),
+        }
+    }
+
+    fn apply(&mut self, pose: &mut [f64; 6]) {
+        if self.sigma_m > 0.0 {
+            use rand_distr::Distribution;
+            let normal = rand_distr::StandardNormal;
+            for v in pose.iter_mut().take(3) {
+                let n: f64 = normal.sample(&mut self.rng);
+                *v += self.sigma_m * n;
+            }
+        }
+    }
+}
+
 /// Writes the robot's outputs for the current state.
-fn publish(table: &SharedState, cell: &SimCell, status: &CellStatus, seed: u64) {
-    let running = status.lock().map(|s| s.program_running).unwrap_or(false);
+fn publish(
+    table: &SharedState,
+    cell: &SimCell,
+    status: &CellStatus,
+    seed: u64,
+    noise: &mut TcpNoise,
+) {
+    let (running, protective) = status
+        .lock()
+        .map(|s| (s.program_running, s.protective_stop))
+        .unwrap_or((false, false));
+    // UR's safety_status_bits: bit 0 normal, bit 2 protective stop.
+    let safety = if protective { 1 << 2 } else { 1 };
     let Some(reading) = cell.last().copied() else {
         set(
             table,
             &[
                 (TRIAL_OUTPUT, Value::Int32(seed as i32)),
-                ("safety_status_bits", Value::Uint32(1)),
+                ("safety_status_bits", Value::Uint32(safety)),
                 (
                     "robot_status_bits",
                     Value::Uint32(1 | (u32::from(running) << 1)),
@@ -536,7 +598,9 @@ fn publish(table: &SharedState, cell: &SimCell, status: &CellStatus, seed: u64) 
         );
         return;
     };
-    let pose = pose_to_vector(&reading.world_from_tip);
+    let exact = pose_to_vector(&reading.world_from_tip);
+    let mut pose = exact;
+    noise.apply(&mut pose);
     let w = reading.wrench_sensor;
     let raw = w.to_array();
     // The wrench in the base frame at the TCP (UR's actual_TCP_force).
@@ -548,15 +612,22 @@ fn publish(table: &SharedState, cell: &SimCell, status: &CellStatus, seed: u64) 
         &[
             ("timestamp", Value::Double(reading.time_s)),
             ("actual_TCP_pose", Value::Vector6d(pose)),
-            ("target_TCP_pose", Value::Vector6d(pose)),
+            ("target_TCP_pose", Value::Vector6d(exact)),
             ("ft_raw_wrench", Value::Vector6d(raw)),
             (
                 "actual_TCP_force",
                 Value::Vector6d([f.x, f.y, f.z, t.x, t.y, t.z]),
             ),
             ("robot_mode", Value::Int32(ROBOT_MODE_RUNNING)),
-            ("safety_mode", Value::Int32(SAFETY_MODE_NORMAL)),
-            ("safety_status_bits", Value::Uint32(1)),
+            (
+                "safety_mode",
+                Value::Int32(if protective {
+                    SAFETY_MODE_PROTECTIVE_STOP
+                } else {
+                    SAFETY_MODE_NORMAL
+                }),
+            ),
+            ("safety_status_bits", Value::Uint32(safety)),
             (
                 "robot_status_bits",
                 Value::Uint32(1 | (u32::from(running) << 1)),
