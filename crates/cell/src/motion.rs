@@ -1,0 +1,253 @@
+//! Guarded free-space motion for the cell's own routines (teach, calibrate, collect): every
+//! pose goes through `control`'s [`SafetyGuard`] (speed and acceleration limits, the workspace
+//! box around the start, force limits), the arm is stopped on any fault, and a Ctrl-C flag is
+//! honoured on every tick.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use control::{CommandKind, Robot, RobotState, SafetyGuard, SafetyLimits, Wrench};
+use nalgebra::{Isometry3, Translation3, Vector3};
+
+use crate::CellError;
+
+/// Readings averaged for the F/T bias while the arm stands still (0.1 s at 500 Hz).
+const BIAS_SAMPLES: usize = 50;
+
+/// When the arm counts as settled: its measured TCP moved less than `speed_m_per_s × window`
+/// over the last `window_s`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settle {
+    /// Speed below which the arm is still (m/s).
+    pub speed_m_per_s: f64,
+    /// Window the speed is measured over (s).
+    pub window_s: f64,
+    /// Longest wait (s) before [`CellError::NotSettled`].
+    pub timeout_s: f64,
+}
+
+impl Default for Settle {
+    fn default() -> Self {
+        Self {
+            speed_m_per_s: 0.0005,
+            window_s: 0.1,
+            timeout_s: 5.0,
+        }
+    }
+}
+
+/// A robot driven through a [`SafetyGuard`], one control period per tick.
+pub struct Mover<'r, R: Robot + ?Sized> {
+    robot: &'r mut R,
+    guard: SafetyGuard,
+    period_s: f64,
+    state: RobotState,
+    bias: Wrench,
+    interrupt: Option<Arc<AtomicBool>>,
+    /// Measured TCP positions of the recent ticks (settle window).
+    recent: Vec<Vector3<f64>>,
+}
+
+impl<'r, R: Robot + ?Sized> Mover<'r, R> {
+    /// Takes over `robot`: holds it still for the F/T bias, and re-seeds the guard (its
+    /// workspace box is centred on the pose now) with `limits` at the robot's `period_s`.
+    pub fn new(
+        robot: &'r mut R,
+        limits: SafetyLimits,
+        period_s: f64,
+        interrupt: Option<Arc<AtomicBool>>,
+    ) -> Result<Self, CellError> {
+        let mut guard = SafetyGuard::new(limits, period_s)?;
+        let mut state = robot.read().map_err(CellError::robot)?;
+        let mut sum = [0.0; 6];
+        for _ in 0..BIAS_SAMPLES {
+            robot.hold().map_err(CellError::robot)?;
+            state = robot.read().map_err(CellError::robot)?;
+            for (s, v) in sum.iter_mut().zip(state.wrench_sensor.to_array()) {
+                *s += v;
+            }
+        }
+        guard.reseed(&state.world_from_tip)?;
+        Ok(Self {
+            robot,
+            guard,
+            period_s,
+            state,
+            bias: Wrench::from_array(sum.map(|s| s / BIAS_SAMPLES as f64)),
+            interrupt,
+            recent: Vec::new(),
+        })
+    }
+
+    /// The last sample.
+    pub fn state(&self) -> &RobotState {
+        &self.state
+    }
+
+    /// The F/T reading minus the bias taken at the start (sensor frame).
+    pub fn wrench_change(&self) -> Wrench {
+        let (now, bias) = (self.state.wrench_sensor.to_array(), self.bias.to_array());
+        Wrench::from_array([0, 1, 2, 3, 4, 5].map(|i| now[i] - bias[i]))
+    }
+
+    /// The F/T bias taken at the start (sensor frame).
+    pub fn bias(&self) -> Wrench {
+        self.bias
+    }
+
+    /// Replaces the F/T bias, e.g. with one measured out of contact before the peg went into
+    /// a hole (the tool's orientation, and so the payload's weight in the sensor, unchanged).
+    pub fn set_bias(&mut self, bias: Wrench) {
+        self.bias = bias;
+    }
+
+    /// Gives the robot back.
+    pub fn into_robot(self) -> &'r mut R {
+        self.robot
+    }
+
+    /// Errors when `goal` lies outside the guard's workspace box (around the start pose).
+    pub fn check_reachable(&self, goal: &Isometry3<f64>) -> Result<(), CellError> {
+        Ok(self.guard.check_inside_workspace(goal)?)
+    }
+
+    /// Stops the arm (best effort: the link may be what failed).
+    pub fn stop(&mut self) {
+        let _ = self.robot.stop();
+    }
+
+    /// One control period toward `target`; returns whether the guard's command has reached it.
+    pub fn tick(&mut self, target: &Isometry3<f64>) -> Result<bool, CellError> {
+        if self
+            .interrupt
+            .as_ref()
+            .is_some_and(|f| f.load(Ordering::SeqCst))
+        {
+            self.stop();
+            return Err(CellError::Interrupted);
+        }
+        let command = self.guard.command(target, CommandKind::Move);
+        if command.kind() == CommandKind::Stop {
+            self.stop();
+            return Err(CellError::Safety("the safety guard stopped the arm".into()));
+        }
+        self.robot.servo(&command).map_err(|e| {
+            self.stop_quietly();
+            CellError::robot(e)
+        })?;
+        self.state = self.robot.read().map_err(|e| {
+            self.stop_quietly();
+            CellError::robot(e)
+        })?;
+        let change = self.wrench_change();
+        if let Some(fault) = self.guard.check_wrench(&change) {
+            self.stop();
+            return Err(CellError::Safety(format!(
+                "{fault:?} at TCP {:?} (m)",
+                self.state.world_from_tip.translation.vector.as_slice()
+            )));
+        }
+        let p = self.state.world_from_tip.translation.vector;
+        self.recent.push(p);
+        let window = ((0.1 / self.period_s).ceil() as usize).max(2);
+        if self.recent.len() > 4 * window {
+            self.recent.drain(..self.recent.len() - window);
+        }
+        let commanded = command.world_from_tip();
+        Ok(
+            (commanded.translation.vector - target.translation.vector).norm() < 1e-6
+                && commanded.rotation.angle_to(&target.rotation) < 1e-6,
+        )
+    }
+
+    fn stop_quietly(&mut self) {
+        let _ = self.robot.stop();
+    }
+
+    /// Moves to `target` in a straight line (speed- and acceleration-limited by the guard),
+    /// then waits until the arm is still ([`Settle`]); returns the settled sample.
+    pub fn move_to(
+        &mut self,
+        target: &Isometry3<f64>,
+        settle: &Settle,
+    ) -> Result<RobotState, CellError> {
+        self.check_reachable(target)?;
+        let distance = (self.state.world_from_tip.translation.vector - target.translation.vector)
+            .norm()
+            + self
+                .state
+                .world_from_tip
+                .rotation
+                .angle_to(&target.rotation)
+                * 0.1;
+        // Generous: the guard's speed limit plus its acceleration ramps, then the settle time.
+        let limits = self.guard.limits();
+        let travel_s = distance / limits.max_speed_m_per_s
+            + 2.0 * limits.max_speed_m_per_s / limits.max_accel_m_per_s2
+            + 1.0;
+        let mut ticks = 0usize;
+        let max_ticks = ((travel_s + settle.timeout_s) / self.period_s).ceil() as usize;
+        while !self.tick(target)? {
+            ticks += 1;
+            if ticks > max_ticks {
+                self.stop();
+                return Err(CellError::NotSettled {
+                    timeout_s: travel_s + settle.timeout_s,
+                    speed_mm_s: f64::NAN,
+                });
+            }
+        }
+        self.settle(target, settle)
+    }
+
+    /// Holds `target` until the measured TCP moved less than the settle speed over the
+    /// window.
+    pub fn settle(
+        &mut self,
+        target: &Isometry3<f64>,
+        settle: &Settle,
+    ) -> Result<RobotState, CellError> {
+        let window = ((settle.window_s / self.period_s).ceil() as usize).max(2);
+        self.recent.clear();
+        let max_ticks = (settle.timeout_s / self.period_s).ceil() as usize;
+        let mut speed = f64::NAN;
+        for _ in 0..max_ticks.max(window + 1) {
+            self.tick(target)?;
+            if self.recent.len() > window {
+                let n = self.recent.len();
+                let moved = self.recent[n - 1 - window..]
+                    .iter()
+                    .map(|p| (p - self.recent[n - 1]).norm())
+                    .fold(0.0, f64::max);
+                speed = moved / (window as f64 * self.period_s);
+                if speed < settle.speed_m_per_s {
+                    return Ok(self.state);
+                }
+            }
+        }
+        self.stop();
+        Err(CellError::NotSettled {
+            timeout_s: settle.timeout_s,
+            speed_mm_s: speed * 1e3,
+        })
+    }
+
+    /// The mean measured TCP position over `samples` ticks holding `target` (the rotation of
+    /// the last sample): a still arm's pose with its measurement noise averaged down.
+    pub fn mean_pose(
+        &mut self,
+        target: &Isometry3<f64>,
+        samples: usize,
+    ) -> Result<Isometry3<f64>, CellError> {
+        let mut sum = Vector3::zeros();
+        let n = samples.max(1);
+        for _ in 0..n {
+            self.tick(target)?;
+            sum += self.state.world_from_tip.translation.vector;
+        }
+        Ok(Isometry3::from_parts(
+            Translation3::from(sum / n as f64),
+            self.state.world_from_tip.rotation,
+        ))
+    }
+}

@@ -1,0 +1,493 @@
+//! The real-cell workflow against the simulated cell, through the robot's own ports: teach by
+//! search, labels against the simulator's truth, faults (protective stop, no depth, a failed
+//! write, bad pose files), and the `cell collect` binary killed mid-run and resumed.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpListener;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use camera::{CameraError, CellCamera, FrameSource};
+use cell::collect::{CollectSettings, scene_target};
+use cell::{CellError, teach_by_search};
+use control::ControlConfig;
+use data::{CameraKind, Task};
+use frames::{PoseFile, PoseRecord};
+use nalgebra::Vector2;
+use sim::{CellOptions, CellServer, TrialCase};
+use ur::rtde::StreamMode;
+use ur::{DashboardClient, RobotAddress, UrRobot};
+
+/// TCP noise of the simulated robot in these tests (mm, per axis).
+const TCP_NOISE_MM: f64 = 0.02;
+
+fn start_cell(seed: u64) -> CellServer {
+    let case = TrialCase::named("8/10").unwrap_or_else(|| panic!("case"));
+    CellServer::start(CellOptions {
+        tcp_noise_m: TCP_NOISE_MM * 1e-3,
+        seed,
+        ..CellOptions::ephemeral(case, StreamMode::LockStep)
+    })
+    .unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn robot(cell: &CellServer) -> UrRobot {
+    let a = cell.addresses();
+    UrRobot::connect(
+        &RobotAddress {
+            host: "127.0.0.1".into(),
+            rtde_port: a.rtde.port(),
+            script_port: a.script.port(),
+        },
+        Duration::from_secs(10),
+    )
+    .unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn camera_opener(
+    cell: &CellServer,
+) -> impl FnOnce() -> Result<Box<dyn FrameSource>, CameraError> + Send + 'static {
+    let addr = cell.addresses().camera.to_string();
+    move || {
+        Ok(Box::new(CellCamera::connect(
+            &addr,
+            None,
+            None,
+            Duration::from_secs(10),
+        )?) as Box<dyn FrameSource>)
+    }
+}
+
+/// The real tip in the true hole frame now (mm), as the simulator knows it.
+fn true_tip_mm(cell: &CellServer) -> [f64; 3] {
+    cell.status()
+        .lock()
+        .ok()
+        .and_then(|s| s.trial)
+        .map(|t| t.tip_mm)
+        .unwrap_or_else(|| panic!("no trial report"))
+}
+
+fn taught(robot: &mut UrRobot) -> PoseFile {
+    let config = ControlConfig::load(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/control/8_10.toml"
+    )))
+    .unwrap_or_else(|e| panic!("{e}"));
+    let report = teach_by_search(robot, &config, 0.03, None).unwrap_or_else(|e| panic!("{e}"));
+    // The bore's play, wall to wall, is the hole's diameter minus the peg's (2 mm) less the
+    // contact compression at the wall force: the centring touched both walls.
+    for play in report.play_mm {
+        assert!((1.6..2.05).contains(&play), "play {play} mm");
+    }
+    cell::teach::pose_file(&report.base_from_hole, None)
+}
+
+fn settings(n: usize) -> CollectSettings {
+    CollectSettings::new(Task::ClassicPih, CameraKind::Stereo, n)
+}
+
+#[test]
+fn labels_from_the_measured_tcp_match_the_simulators_truth() {
+    let cell = start_cell(7);
+    let mut robot = robot(&cell);
+    let poses = taught(&mut robot);
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let out = dir.path().join("collected");
+    let mut errors = Vec::new();
+    let summary = cell::collect(
+        &mut robot,
+        camera_opener(&cell),
+        &poses,
+        &out,
+        &settings(12),
+        None,
+        &mut |scene| {
+            // The arm still holds the scene: the simulator's truth of this instant.
+            let tip = true_tip_mm(&cell);
+            let truth = Vector2::new(tip[0], tip[1]);
+            let a = f64::from(scene.sample.alpha_deg).to_radians();
+            let label = Vector2::new(a.cos(), a.sin()) * f64::from(scene.sample.r_mm);
+            errors.push((label - truth).norm());
+        },
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((summary.resumed_from, summary.rows), (0, 12));
+    let dataset = data::Dataset::open(&out).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(dataset.len(), 12);
+    let problems = data::check(&out);
+    assert!(problems.is_empty(), "{problems:?}");
+    let max = errors.iter().copied().fold(0.0, f64::max);
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    eprintln!(
+        "label vs truth over {} scenes: mean {mean:.4} mm, max {max:.4} mm (TCP noise {TCP_NOISE_MM} mm/axis)",
+        errors.len()
+    );
+    // The label error is the teach's centring error plus the averaged TCP noise: a few
+    // hundredths of a millimetre, against the 9 mm of the label range.
+    assert!(max < 0.1, "label error up to {max} mm");
+    // The labels spread over the task's range, as drawn.
+    let rs: Vec<f32> = dataset.samples().iter().map(|s| s.r_mm).collect();
+    assert!(
+        rs.iter().any(|&r| r < 3.0) && rs.iter().any(|&r| r > 6.0),
+        "{rs:?}"
+    );
+}
+
+#[test]
+fn faults_stop_the_arm_and_leave_a_valid_dataset() {
+    let cell = start_cell(3);
+    let mut robot = robot(&cell);
+    let poses = taught(&mut robot);
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+
+    // A protective stop once the third scene is committed: the error names it, three rows
+    // stay.
+    let out = dir.path().join("stopped");
+    let mut dashboard = DashboardClient::connect(
+        &cell.addresses().dashboard.to_string(),
+        Duration::from_secs(5),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let err = cell::collect(
+        &mut robot,
+        camera_opener(&cell),
+        &poses,
+        &out,
+        &settings(6),
+        None,
+        &mut |scene| {
+            if scene.index == 2 {
+                dashboard
+                    .command("pih protective-stop")
+                    .unwrap_or_else(|e| panic!("{e}"));
+            }
+        },
+    )
+    .expect_err("a protective stop ends the collection");
+    assert!(
+        matches!(&err, CellError::Robot(m) if m.contains("protective stop")),
+        "{err}"
+    );
+    assert_eq!(data::Dataset::open(&out).map(|d| d.len()).ok(), Some(3));
+    // Unlocked, the same call resumes at scene 3.
+    dashboard
+        .command("unlock protective stop")
+        .unwrap_or_else(|e| panic!("{e}"));
+    robot.start_program().unwrap_or_else(|e| panic!("{e}"));
+    let done = cell::collect(
+        &mut robot,
+        camera_opener(&cell),
+        &poses,
+        &out,
+        &settings(6),
+        None,
+        &mut |_| {},
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((done.resumed_from, done.rows), (3, 6));
+
+    // Another seed into the same folder is refused, naming what differs.
+    let mut other = settings(6);
+    other.seed = 9;
+    let err = cell::collect(
+        &mut robot,
+        camera_opener(&cell),
+        &poses,
+        &out,
+        &other,
+        None,
+        &mut |_| {},
+    )
+    .expect_err("another collection");
+    assert!(err.to_string().contains("seed"), "{err}");
+
+    // A folder with content but no collect.toml is refused before anything moves.
+    let out = dir.path().join("taken");
+    std::fs::create_dir_all(out.join("rgb")).unwrap_or_else(|e| panic!("{e}"));
+    let err = cell::collect(
+        &mut robot,
+        camera_opener(&cell),
+        &poses,
+        &out,
+        &settings(4),
+        None,
+        &mut |_| {},
+    )
+    .expect_err("not a collection");
+    assert!(err.to_string().contains("is not a collection"), "{err}");
+    // A write that fails at scene 2 (its PNG's path is taken by a folder, as a full disk
+    // would fail it): the error names the file, two rows stay.
+    let out = dir.path().join("unwritable");
+    let blocker = std::sync::Mutex::new(Some(out.join("rgb/scene_00002.png")));
+    let err = cell::collect(
+        &mut robot,
+        camera_opener(&cell),
+        &poses,
+        &out,
+        &settings(4),
+        None,
+        &mut |scene| {
+            if scene.index == 1
+                && let Some(p) = blocker.lock().ok().and_then(|mut b| b.take())
+            {
+                std::fs::create_dir_all(p).unwrap_or_else(|e| panic!("{e}"));
+            }
+        },
+    )
+    .expect_err("the write fails");
+    assert!(
+        matches!(&err, CellError::Data(_)) && err.to_string().contains("scene_00002"),
+        "{err}"
+    );
+    assert_eq!(data::Dataset::open(&out).map(|d| d.len()).ok(), Some(2));
+
+    // A camera whose depth is empty: refused before the arm moves, nothing collected.
+    let out = dir.path().join("no_depth");
+    let before = robot_pose(&mut robot);
+    let err = cell::collect(
+        &mut robot,
+        move || {
+            Ok(Box::new(CellCamera::connect(
+                &fake_camera_without_depth(),
+                None,
+                None,
+                Duration::from_secs(5),
+            )?) as Box<dyn FrameSource>)
+        },
+        &poses,
+        &out,
+        &settings(4),
+        None,
+        &mut |_| {},
+    )
+    .expect_err("no depth");
+    assert!(matches!(err, CellError::NoDepth { .. }), "{err}");
+    assert!(
+        err.to_string().contains("valid depth in only 0.0 %"),
+        "{err}"
+    );
+    let after = robot_pose(&mut robot);
+    assert!((before - after).norm() < 1e-4, "the arm moved");
+    assert_eq!(data::Dataset::open(&out).map(|d| d.len()).ok(), Some(0));
+}
+
+fn robot_pose(robot: &mut UrRobot) -> nalgebra::Vector3<f64> {
+    robot.hold().unwrap_or_else(|e| panic!("{e}"));
+    let s = robot.read().unwrap_or_else(|e| panic!("{e}"));
+    nalgebra::Vector3::new(s.tcp_pose[0], s.tcp_pose[1], s.tcp_pose[2])
+}
+
+/// A camera port whose frames have no depth (every pixel 0), with intrinsics.
+fn fake_camera_without_depth() -> String {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
+    let addr = listener
+        .local_addr()
+        .unwrap_or_else(|e| panic!("{e}"))
+        .to_string();
+    std::thread::spawn(move || {
+        let Ok((stream, _)) = listener.accept() else {
+            return;
+        };
+        let Ok(mut writer) = stream.try_clone() else {
+            return;
+        };
+        let (w, h) = (8usize, 6usize);
+        let mut reply = format!(
+            "{{\"width\":{w},\"height\":{h},\"depth_scale_m\":0.0001,\"time_s\":0,\"fx\":5,\"fy\":5,\"cx\":4,\"cy\":3}}\n"
+        )
+        .into_bytes();
+        reply.extend(std::iter::repeat_n(128u8, 3 * w * h));
+        reply.extend(std::iter::repeat_n(0u8, 2 * w * h));
+        for line in BufReader::new(stream).lines() {
+            if line.is_err() || writer.write_all(&reply).is_err() {
+                return;
+            }
+        }
+    });
+    addr
+}
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_cell"))
+}
+
+/// The robot and camera flags of the cell `cell`.
+fn cell_flags(cell: &CellServer) -> Vec<String> {
+    let a = cell.addresses();
+    [
+        ("--rtde-port", a.rtde.port()),
+        ("--dashboard-port", a.dashboard.port()),
+        ("--script-port", a.script.port()),
+        ("--realtime-port", a.realtime.port()),
+        ("--camera-port", a.camera.port()),
+    ]
+    .iter()
+    .flat_map(|(k, v)| [k.to_string(), v.to_string()])
+    .collect()
+}
+
+fn rows(dir: &Path) -> usize {
+    std::fs::read_to_string(dir.join(data::SAMPLES_FILE))
+        .map(|t| t.lines().count().saturating_sub(1))
+        .unwrap_or(0)
+}
+
+#[test]
+fn collect_killed_mid_run_resumes_to_exactly_n_valid_rows() {
+    let cell = start_cell(11);
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let hole = dir.path().join("cell.toml");
+    // Teach through the binary, by search.
+    let out = bin()
+        .args(["teach", "--search", "--out"])
+        .arg(&hole)
+        .args([
+            "--control",
+            concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../configs/control/8_10.toml"
+            ),
+        ])
+        .args(&cell_flags(&cell)[..6])
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("found the hole"));
+    cell::read_pose_file(&hole).unwrap_or_else(|e| panic!("{e}"));
+
+    let data_dir = dir.path().join("collected");
+    let n = 10;
+    let collect = || {
+        let mut c = bin();
+        c.args([
+            "collect",
+            "--task",
+            "classic_pih",
+            "--n",
+            &n.to_string(),
+            "--out",
+        ])
+        .arg(&data_dir)
+        .arg("--hole")
+        .arg(&hole)
+        .args(cell_flags(&cell));
+        c
+    };
+    // Killed (SIGKILL: no chance to clean up) once 4 rows are on disk.
+    let mut child = collect()
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let started = Instant::now();
+    while rows(&data_dir) < 4 {
+        assert!(started.elapsed() < Duration::from_secs(120), "no progress");
+        assert!(
+            child.try_wait().ok().flatten().is_none(),
+            "collect ended early"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap_or_else(|e| panic!("{e}"));
+    let _ = child.wait();
+    let first = data::Dataset::open(&data_dir).unwrap_or_else(|e| panic!("{e}"));
+    let k = first.len();
+    assert!((4..n).contains(&k), "killed after {k} rows");
+
+    // The robot's program stopped with the driver (its watchdog): start it again by running
+    // the same command, which resumes at scene k.
+    let out = collect().output().unwrap_or_else(|e| panic!("{e}"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains(&format!("{} new", n - k)), "{stderr}");
+    let dataset = data::Dataset::open(&data_dir).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(dataset.len(), n);
+    let ids: Vec<String> = dataset.samples().iter().map(|s| s.id.clone()).collect();
+    let want: Vec<String> = (0..n).map(|i| format!("scene_{i:05}")).collect();
+    assert_eq!(ids, want, "nothing lost or duplicated");
+    assert_eq!(
+        &dataset.samples()[..k],
+        first.samples(),
+        "the first run's rows are kept"
+    );
+    let problems = data::check(&data_dir);
+    assert!(problems.is_empty(), "{problems:?}");
+    // Each row is the scene drawn for its index (measured, so within the robot's tracking).
+    for (i, s) in dataset.samples().iter().enumerate() {
+        let (_, r, _) = scene_target(0, i, [0.05, 8.95], [0.3, 3.0]);
+        assert!(
+            (f64::from(s.r_mm) - r).abs() < 0.1,
+            "scene {i}: {} vs {r}",
+            s.r_mm
+        );
+    }
+    let poses = std::fs::read_to_string(data_dir.join(cell::collect::POSES_FILE))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(poses.lines().count(), n + 1);
+
+    // Bad pose files and an unreachable robot: clear errors, nothing collected.
+    let bad = dir.path().join("bad.toml");
+    let mut record = PoseRecord::of(&nalgebra::Isometry3::identity());
+    record.translation_m[1] = f64::NAN;
+    let text = PoseFile {
+        base_from_hole: record,
+        tool_from_camera: None,
+    }
+    .to_toml();
+    std::fs::write(&bad, text).unwrap_or_else(|e| panic!("{e}"));
+    let skew = dir.path().join("skew.toml");
+    let mut record = PoseRecord::of(&nalgebra::Isometry3::identity());
+    record.rotation[0][1] = 0.3;
+    std::fs::write(
+        &skew,
+        PoseFile {
+            base_from_hole: record,
+            tool_from_camera: None,
+        }
+        .to_toml(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    for (file, says) in [(&bad, "not finite"), (&skew, "not a rotation")] {
+        let out = bin()
+            .args(["collect", "--task", "classic_pih", "--n", "2", "--out"])
+            .arg(dir.path().join("never"))
+            .arg("--hole")
+            .arg(file)
+            .args(cell_flags(&cell))
+            .output()
+            .unwrap_or_else(|e| panic!("{e}"));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success());
+        assert!(
+            stderr.contains(says) && stderr.contains(&file.display().to_string()),
+            "{stderr}"
+        );
+    }
+    let closed = TcpListener::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
+    let port = closed
+        .local_addr()
+        .unwrap_or_else(|e| panic!("{e}"))
+        .port()
+        .to_string();
+    drop(closed);
+    let out = bin()
+        .args(["collect", "--task", "classic_pih", "--n", "2", "--out"])
+        .arg(dir.path().join("never"))
+        .arg("--hole")
+        .arg(&hole)
+        .args(["--camera-port", "1", "--dashboard-port", &port])
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains(&format!("no robot dashboard at 127.0.0.1:{port}")),
+        "{stderr}"
+    );
+    assert!(!dir.path().join("never").exists());
+}
