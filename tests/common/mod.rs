@@ -38,10 +38,25 @@ pub struct Tiny {
 impl Tiny {
     /// The config's TOML text.
     pub fn toml(&self) -> String {
+        self.toml_with(None)
+    }
+
+    /// The config's TOML text, on the dataset folder `dataset` instead of synthetic scenes
+    /// when given (`scenes`, `camera` and `synth_seed` are then unused).
+    pub fn toml_with(&self, dataset: Option<&Path>) -> String {
         let camera = self
             .camera
             .map(|c| format!("camera = \"{c}\"\n"))
             .unwrap_or_default();
+        let data = match dataset {
+            Some(d) => format!("path = {:?}\n", d.display().to_string()),
+            None => format!(
+                "[data.synth]\ntask = \"{task}\"\n{camera}n = {scenes}\nseed = {synth_seed}\n",
+                task = self.task,
+                scenes = self.scenes,
+                synth_seed = self.synth_seed,
+            ),
+        };
         format!(
             r#"
 name = "{name}"
@@ -49,11 +64,7 @@ seed = {seed}
 [data]
 task = "{task}"
 workers = 2
-[data.synth]
-task = "{task}"
-{camera}n = {scenes}
-seed = {synth_seed}
-[preprocess]
+{data}[preprocess]
 input_size = 32
 roi = {{ x_frac = 0.5, y_frac = 0.5, size_frac = 0.4 }}
 [model]
@@ -69,8 +80,6 @@ patches_per_scene = {patches}
             name = self.name,
             seed = self.seed,
             task = self.task,
-            scenes = self.scenes,
-            synth_seed = self.synth_seed,
             variant = self.variant,
             epochs = self.epochs,
             batch_size = self.batch_size,
@@ -82,8 +91,13 @@ patches_per_scene = {patches}
     /// Writes the config under `dir`, trains it on flex (runs in `dir/runs`) and returns the
     /// summary.
     pub fn train(&self, dir: &Path) -> RunSummary {
+        self.train_with(dir, None)
+    }
+
+    /// [`Tiny::train`] on the dataset folder `dataset` when given.
+    pub fn train_with(&self, dir: &Path, dataset: Option<&Path>) -> RunSummary {
         let config = dir.join(format!("{}.toml", self.name));
-        std::fs::write(&config, self.toml()).unwrap();
+        std::fs::write(&config, self.toml_with(dataset)).unwrap();
         let loaded = LoadedConfig::load(&config, &[]).unwrap();
         let options = RunOptions {
             runs_dir: dir.join("runs"),

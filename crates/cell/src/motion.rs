@@ -14,8 +14,9 @@ use crate::CellError;
 /// Readings averaged for the F/T bias while the arm stands still (0.1 s at 500 Hz).
 const BIAS_SAMPLES: usize = 50;
 
-/// When the arm counts as settled: its measured TCP moved less than `speed_m_per_s × window`
-/// over the last `window_s`.
+/// When the arm counts as settled: the mean measured TCP position of the last half of
+/// `window_s` is less than `speed_m_per_s × window_s / 2` from that of the first half (means,
+/// so the robot's measurement noise does not read as motion).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Settle {
     /// Speed below which the arm is still (m/s).
@@ -30,7 +31,7 @@ impl Default for Settle {
     fn default() -> Self {
         Self {
             speed_m_per_s: 0.0005,
-            window_s: 0.1,
+            window_s: 0.2,
             timeout_s: 5.0,
         }
     }
@@ -149,7 +150,7 @@ impl<'r, R: Robot + ?Sized> Mover<'r, R> {
         }
         let p = self.state.world_from_tip.translation.vector;
         self.recent.push(p);
-        let window = ((0.1 / self.period_s).ceil() as usize).max(2);
+        let window = ((1.0 / self.period_s).ceil() as usize).max(2);
         if self.recent.len() > 4 * window {
             self.recent.drain(..self.recent.len() - window);
         }
@@ -213,13 +214,14 @@ impl<'r, R: Robot + ?Sized> Mover<'r, R> {
         let mut speed = f64::NAN;
         for _ in 0..max_ticks.max(window + 1) {
             self.tick(target)?;
-            if self.recent.len() > window {
-                let n = self.recent.len();
-                let moved = self.recent[n - 1 - window..]
-                    .iter()
-                    .map(|p| (p - self.recent[n - 1]).norm())
-                    .fold(0.0, f64::max);
-                speed = moved / (window as f64 * self.period_s);
+            if self.recent.len() >= window {
+                let last = &self.recent[self.recent.len() - window..];
+                let half = window / 2;
+                let mean = |ps: &[Vector3<f64>]| {
+                    ps.iter().fold(Vector3::zeros(), |a, p| a + p) / ps.len() as f64
+                };
+                let moved = (mean(&last[half..]) - mean(&last[..half])).norm();
+                speed = moved / (half as f64 * self.period_s);
                 if speed < settle.speed_m_per_s {
                     return Ok(self.state);
                 }

@@ -86,6 +86,10 @@ pub struct TeachReport {
 const WALL_FORCE_N: f64 = 2.0;
 /// Farthest a centring probe goes from the bore's centre estimate (m).
 const MAX_PROBE_M: f64 = 0.004;
+/// How deep below the surface the tip is while centring (m): past a chamfer, and shallow so
+/// that a peg tilted in the gripper touches the wall near its tip (at 2 mm a 5° tilt moves
+/// the centred tip by about 0.1 mm; at the 10 mm of a full insertion it would be 0.4 mm).
+const CENTRE_DEPTH_M: f64 = 0.002;
 
 /// Finds the hole below the tip with the controller's blind search and centres the peg in
 /// it (see the module docs). `above_m` is about how high the tip is above the surface
@@ -116,8 +120,7 @@ pub fn teach_by_search<R: Robot + ?Sized>(
             "the blind search did not insert the peg (ended in {:?}, {}); jog the tip closer \
              above the hole and run again",
             run.phase,
-            run.last_reason
-                .map_or("no transition", |r| r.label()),
+            run.last_reason.map_or("no transition", |r| r.label()),
         )));
     }
     let Some(surface_m) = run.surface_contact_depth_m else {
@@ -138,7 +141,15 @@ pub fn teach_by_search<R: Robot + ?Sized>(
     let mut mover = Mover::new(robot, slow, period_s, interrupt.clone())?;
     mover.set_bias(bias);
     let settle = Settle::default();
-    let mut centre = mover.state().world_from_tip;
+    // Back up the bore's axis to the centring depth.
+    let inserted =
+        rough.inverse_transform_point(&mover.state().world_from_tip.translation.vector.into());
+    let mut centre = rough
+        * Isometry3::from_parts(
+            Translation3::new(inserted.x, inserted.y, surface_m + CENTRE_DEPTH_M),
+            rough.rotation.inverse() * mover.state().world_from_tip.rotation,
+        );
+    mover.move_to(&centre, &settle)?;
     let mut play_mm = [0.0; 2];
     for (axis, play) in play_mm.iter_mut().enumerate() {
         let mut ends = [0.0; 2];

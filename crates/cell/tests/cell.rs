@@ -76,10 +76,12 @@ fn taught(robot: &mut UrRobot) -> PoseFile {
     )))
     .unwrap_or_else(|e| panic!("{e}"));
     let report = teach_by_search(robot, &config, 0.03, None).unwrap_or_else(|e| panic!("{e}"));
-    // The bore's play, wall to wall, is the hole's diameter minus the peg's (2 mm) less the
-    // contact compression at the wall force: the centring touched both walls.
+    // The bore's play, wall to wall, is the hole's diameter minus the peg's (2 mm), less
+    // what the peg's tilt in the gripper (up to 5°) and the contact compression take: the
+    // centring touched both walls.
+    eprintln!("teach: {report:?}");
     for play in report.play_mm {
-        assert!((1.6..2.05).contains(&play), "play {play} mm");
+        assert!((1.0..2.05).contains(&play), "play {play} mm");
     }
     cell::teach::pose_file(&report.base_from_hole, None)
 }

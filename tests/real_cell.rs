@@ -1,0 +1,99 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! The real-cell path of the README's "On a real cell", end to end against the simulated cell
+//! and at tiny sizes: teach the hole by search → collect a labelled dataset with the robot →
+//! train on it → closed-loop trials with that model.
+
+mod common;
+
+use std::time::Duration;
+
+use common::Tiny;
+use pih::camera::{CellCamera, FrameSource};
+use pih::cell::collect::CollectSettings;
+use pih::control::ControlConfig;
+use pih::data::{CameraKind, Dataset, Task};
+use pih::infer::{Engine, Estimator};
+use pih::model::Backend;
+use pih::sim::trials::{TrialSettings, run_trials};
+use pih::sim::{CameraSettings, CellOptions, CellServer, TrialCase};
+use pih::ur::rtde::StreamMode;
+use pih::ur::{RobotAddress, UrRobot};
+
+#[test]
+fn teach_collect_train_and_insert_on_the_simulated_cell() {
+    let case = TrialCase::named("8/10").unwrap();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = ControlConfig::load(&root.join(TrialCase::control_file("8/10"))).unwrap();
+    let cell = CellServer::start(CellOptions {
+        tcp_noise_m: 2e-5,
+        seed: 21,
+        ..CellOptions::ephemeral(case.clone(), StreamMode::LockStep)
+    })
+    .unwrap();
+    let a = *cell.addresses();
+    let mut robot = UrRobot::connect(
+        &RobotAddress {
+            host: "127.0.0.1".into(),
+            rtde_port: a.rtde.port(),
+            script_port: a.script.port(),
+        },
+        Duration::from_secs(10),
+    )
+    .unwrap();
+    let report = pih::cell::teach_by_search(&mut robot, &config, 0.03, None).unwrap();
+    let poses = pih::cell::teach::pose_file(&report.base_from_hole, None);
+
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = dir.path().join("collected");
+    let camera = a.camera.to_string();
+    let summary = pih::cell::collect(
+        &mut robot,
+        move || {
+            Ok(Box::new(CellCamera::connect(
+                &camera,
+                None,
+                None,
+                Duration::from_secs(10),
+            )?) as Box<dyn FrameSource>)
+        },
+        &poses,
+        &data_dir,
+        &CollectSettings::new(Task::ClassicPih, CameraKind::Stereo, 60),
+        None,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(summary.rows, 60);
+    let dataset = Dataset::open(&data_dir).unwrap();
+    assert_eq!(dataset.meta().in_threshold_mm, 1.0, "8/10: R_hole - R_peg");
+
+    let run = Tiny {
+        name: "collected",
+        seed: 2,
+        task: "classic_pih",
+        camera: None,
+        scenes: 0,
+        synth_seed: 0,
+        variant: "late",
+        epochs: 2,
+        batch_size: 16,
+        lr: 3e-3,
+        patches: 2,
+    }
+    .train_with(dir.path(), Some(&data_dir));
+    let mut estimator = Estimator::from_run_with(&run.dir, Engine::Burn(Backend::Flex)).unwrap();
+    assert_eq!(estimator.manifest().in_threshold_mm, 1.0);
+    let settings = TrialSettings {
+        n: 2,
+        first_seed: 40,
+        wide_range: false,
+        mode: StreamMode::LockStep,
+        camera: CameraSettings::default(),
+    };
+    let trials = run_trials(&case, &config, &settings, Some(&mut estimator), &mut |_| {}).unwrap();
+    assert_eq!(trials.trials.len(), 2);
+    assert_eq!(trials.in_threshold_mm, Some(1.0));
+    for t in &trials.trials {
+        assert!(t.estimates > 10 && t.estimator_failures == 0, "{t:?}");
+    }
+}
