@@ -105,3 +105,20 @@ fn data_and_model_know_nothing_of_the_crates_above_them() {
         );
     }
 }
+
+#[test]
+fn the_camera_and_the_cell_workflow_link_no_burn() {
+    // Collecting on the robot PC needs no network code: a cold build in a minute.
+    assert_absent(
+        "camera",
+        &[],
+        &[
+            "burn", "model", "rundir", "train", "infer", "control", "ur", "sim",
+        ],
+    );
+    assert_absent(
+        "cell",
+        &[],
+        &["burn", "model", "rundir", "train", "infer", "sim"],
+    );
+}
