@@ -80,6 +80,9 @@ pub struct CameraSettings {
     pub hand_eye_error_deg: f32,
     /// Range of the key light's intensity (the training default is `[0.8, 1.3]`).
     pub light_intensity: [f32; 2],
+    /// Every trial sees the scene (part, materials, light, background, mount) of this trial
+    /// seed, as one physical cell does, instead of a scene of its own (`None`).
+    pub scene_of: Option<u64>,
 }
 
 impl Default for CameraSettings {
@@ -93,6 +96,7 @@ impl Default for CameraSettings {
             hand_eye_error_mm: 0.0,
             hand_eye_error_deg: 0.0,
             light_intensity: d.light_intensity,
+            scene_of: None,
         }
     }
 }
@@ -115,6 +119,10 @@ pub struct CameraArgs {
     /// Key-light intensity range `LOW,HIGH` (training: 0.8,1.3).
     #[arg(long, value_parser = parse_range)]
     pub light: Option<[f32; 2]>,
+    /// Every trial sees the scene of this trial seed (one physical cell: the part, light and
+    /// mount a dataset was collected with), instead of a scene of its own.
+    #[arg(long)]
+    pub scene_of: Option<u64>,
 }
 
 /// `LOW,HIGH`: two finite numbers, `LOW <= HIGH`.
@@ -140,6 +148,7 @@ impl CameraArgs {
             background: self.background,
             hand_eye_error_mm: self.hand_eye_mm,
             hand_eye_error_deg: self.hand_eye_deg,
+            scene_of: self.scene_of,
             ..CameraSettings::default()
         };
         if let Some(light) = self.light {
@@ -172,6 +181,9 @@ impl CameraSettings {
                 "light {}–{}",
                 self.light_intensity[0], self.light_intensity[1]
             ));
+        }
+        if let Some(seed) = self.scene_of {
+            parts.push(format!("the scene of trial {seed}"));
         }
         if parts.is_empty() {
             "nominal".into()
@@ -289,8 +301,9 @@ impl CellServer {
             source: std::io::Error::other(e.to_string()),
         })?;
         let camera_view = view.clone();
+        let scene_of = options.camera.scene_of;
         let camera_addr = super::spawn_server(&at(options.camera_port), "cell-camera", move |s| {
-            serve_camera(s, &camera_view, &cell_camera)
+            serve_camera(s, &camera_view, &cell_camera, scene_of)
         })?;
         let addresses = CellAddresses {
             rtde: rtde.local_addr(),
@@ -363,7 +376,12 @@ fn scene_seed(trial_seed: u64) -> u64 {
     trial_seed ^ 0x5ce0_e5ee_d000_0000
 }
 
-fn serve_camera(stream: TcpStream, view: &Mutex<CameraView>, camera: &SyntheticCell) {
+fn serve_camera(
+    stream: TcpStream,
+    view: &Mutex<CameraView>,
+    camera: &SyntheticCell,
+    scene_of: Option<u64>,
+) {
     let Ok(mut writer) = stream.try_clone() else {
         return;
     };
@@ -381,7 +399,8 @@ fn serve_camera(stream: TcpStream, view: &Mutex<CameraView>, camera: &SyntheticC
             continue;
         };
         if trial.as_ref().is_none_or(|(seed, _)| *seed != v.seed) {
-            trial = Some((v.seed, camera.trial_camera(scene_seed(v.seed))));
+            let scene = scene_of.unwrap_or(v.seed);
+            trial = Some((v.seed, camera.trial_camera(scene_seed(scene))));
         }
         let Some((_, trial_camera)) = trial.as_ref() else {
             return;
@@ -689,6 +708,12 @@ mod cli_tests {
                 .describe(),
             "nominal"
         );
+        let one_cell = Cli::try_parse_from(["x", "--scene-of", "21"])
+            .unwrap_or_else(|e| panic!("{e}"))
+            .camera
+            .settings();
+        assert_eq!(one_cell.scene_of, Some(21));
+        assert_eq!(one_cell.describe(), "the scene of trial 21");
         for bad in ["0.7,0.4", "0.4", "a,b", "nan,1"] {
             let err = Cli::try_parse_from(["x", "--light", bad]).err();
             assert!(
