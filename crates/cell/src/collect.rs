@@ -491,6 +491,10 @@ fn prepare_folder(out: &Path, record: &CollectRecord) -> Result<Option<Vec<Sampl
                 ),
             ));
         }
+        if !out.join(data::SAMPLES_FILE).exists() {
+            // Stopped before its first scene (the camera check, say): nothing to keep.
+            return Ok(None);
+        }
         let dataset = data::Dataset::open(out)?;
         for (k, s) in dataset.samples().iter().enumerate() {
             if s.id != scene_id(k) {

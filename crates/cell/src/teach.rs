@@ -6,8 +6,9 @@
 //!   pendant); the mean TCP pose, moved back out by the depth the tip is in, is the hole.
 //! - [`teach_by_search`]: the operator has jogged the tip roughly above the hole; the
 //!   controller's blind force-guided search (`control::run_insertion`, no vision) finds it and
-//!   inserts, then the peg is centred in the bore by touching its wall on ±x and ±y. The
-//!   surface height comes from the search's first contact.
+//!   inserts; then the tip touches the surface beside the hole (a flat spot, past any chamfer)
+//!   for its height, and the peg is centred in the bore, shallow, by touching its wall on ±x
+//!   and ±y.
 //!
 //! Either way the pose is the TCP's, so a tool-centre-point calibration error (the real tip
 //! off the TCP the robot believes in) is absorbed: a label computed later from the TCP is the
@@ -82,8 +83,12 @@ pub struct TeachReport {
     pub search_time_s: f64,
 }
 
-/// Lateral force (N) that counts as touching the bore's wall while centring.
-const WALL_FORCE_N: f64 = 2.0;
+/// Force against the motion (N) that counts as touching the surface or the bore's wall.
+const CONTACT_FORCE_N: f64 = 2.0;
+/// How far beside the hole's axis the surface is touched (m): past the bore and a chamfer
+/// for every task's hole (6 mm: the 16/20 peg still overlaps the surface beyond a 10 mm
+/// bore radius).
+const SURFACE_SIDE_M: f64 = 0.006;
 /// Farthest a centring probe goes from the bore's centre estimate (m).
 const MAX_PROBE_M: f64 = 0.004;
 /// How deep below the surface the tip is while centring (m): past a chamfer, and shallow so
@@ -123,32 +128,55 @@ pub fn teach_by_search<R: Robot + ?Sized>(
             run.last_reason.map_or("no transition", |r| r.label()),
         )));
     }
-    let Some(surface_m) = run.surface_contact_depth_m else {
-        let _ = robot.stop();
-        return Err(CellError::Teach(
-            "the peg went straight in without touching the surface, so its height is unknown; \
-             start with the tip 2-3 mm off the hole's axis and run again"
-                .into(),
-        ));
-    };
-    // Centre in the bore: touch the wall on -x/+x, then -y/+y, slowly, in the rough frame.
     let slow = SafetyLimits {
         max_speed_m_per_s: 0.002,
         max_accel_m_per_s2: 0.05,
         ..SafetyLimits::default()
     };
     let sensor_from_tip = config.virtual_sensor.calibration().sensor_from_tip;
+    let settle = Settle::default();
     let mut mover = Mover::new(robot, slow, period_s, interrupt.clone())?;
     mover.set_bias(bias);
-    let settle = Settle::default();
-    // Back up the bore's axis to the centring depth.
+    let mut probe = Probe {
+        sensor_from_tip,
+        settle,
+    };
+    // Where the peg went in, in the rough frame; the rotation the tool holds.
     let inserted =
         rough.inverse_transform_point(&mover.state().world_from_tip.translation.vector.into());
-    let mut centre = rough
-        * Isometry3::from_parts(
-            Translation3::new(inserted.x, inserted.y, surface_m + CENTRE_DEPTH_M),
-            rough.rotation.inverse() * mover.state().world_from_tip.rotation,
-        );
+    let tool_rotation = rough.rotation.inverse() * mover.state().world_from_tip.rotation;
+    let at = |x: f64, y: f64, z: f64| {
+        rough * Isometry3::from_parts(Translation3::new(x, y, z), tool_rotation)
+    };
+    // The surface: out of the bore along its axis, well clear (the surface can be up to the
+    // search's uncertainty above where the insertion counted from), aside by SURFACE_SIDE_M,
+    // and down until the tip touches (a flat spot past any chamfer, unlike the search's first
+    // contact, which may be on the chamfer).
+    let clear_z = inserted.z
+        - config.insertion.insertion_depth_m
+        - 2.0 * config.insertion.surface_uncertainty_m
+        - 0.003;
+    mover.move_to(&at(inserted.x, inserted.y, clear_z), &settle)?;
+    let beside = at(inserted.x - SURFACE_SIDE_M, inserted.y, clear_z);
+    mover.move_to(&beside, &settle)?;
+    let down = rough.rotation * Vector3::z();
+    let reach = inserted.z - clear_z + 0.005;
+    let touched = probe
+        .until_contact(&mut mover, &beside, &down, reach)?
+        .ok_or_else(|| {
+            CellError::Teach(format!(
+                "no surface within {:.0} mm below the tip beside the hole",
+                reach * 1e3
+            ))
+        })?;
+    let surface_m = rough.inverse_transform_point(&touched.into()).z;
+    // Back into the bore, shallow, and centred by touching its wall on -x/+x, then -y/+y.
+    mover.move_to(
+        &at(inserted.x - SURFACE_SIDE_M, inserted.y, surface_m - 0.003),
+        &settle,
+    )?;
+    mover.move_to(&at(inserted.x, inserted.y, surface_m - 0.003), &settle)?;
+    let mut centre = at(inserted.x, inserted.y, surface_m + CENTRE_DEPTH_M);
     mover.move_to(&centre, &settle)?;
     let mut play_mm = [0.0; 2];
     for (axis, play) in play_mm.iter_mut().enumerate() {
@@ -157,41 +185,23 @@ pub fn teach_by_search<R: Robot + ?Sized>(
             let mut d = Vector3::zeros();
             d[axis] = sign;
             let dir_world = rough.rotation * d;
-            let goal = Isometry3::from_parts(
-                Translation3::from(centre.translation.vector + dir_world * MAX_PROBE_M),
-                centre.rotation,
-            );
-            let mut touched = None;
-            while !mover.tick(&goal)? {
-                let s = mover.state();
-                let sensor_rotation =
-                    s.world_from_tip.rotation * sensor_from_tip.rotation.inverse();
-                let force_world = sensor_rotation * mover.wrench_change().force_n;
-                // The wall pushes the peg back, against the motion.
-                if -force_world.dot(&dir_world) > WALL_FORCE_N {
-                    touched = Some(s.world_from_tip.translation.vector);
-                    break;
-                }
-            }
-            let Some(p) = touched else {
-                mover.stop();
-                return Err(CellError::Teach(format!(
-                    "no wall within {} mm along {}{} of the rough hole frame: is the peg in the hole?",
-                    MAX_PROBE_M * 1e3,
-                    if sign < 0.0 { '-' } else { '+' },
-                    ['x', 'y'][axis],
-                )));
-            };
-            *end = (rough.inverse_transform_point(&p.into()))[axis];
+            let p = probe
+                .until_contact(&mut mover, &centre, &dir_world, MAX_PROBE_M)?
+                .ok_or_else(|| {
+                    CellError::Teach(format!(
+                        "no wall within {} mm along {}{} of the hole frame: is the peg in the hole?",
+                        MAX_PROBE_M * 1e3,
+                        if sign < 0.0 { '-' } else { '+' },
+                        ['x', 'y'][axis],
+                    ))
+                })?;
+            *end = rough.inverse_transform_point(&p.into())[axis];
             mover.move_to(&centre, &settle)?;
         }
         *play = (ends[1] - ends[0]) * 1e3;
         let mut c = rough.inverse_transform_point(&centre.translation.vector.into());
         c[axis] = 0.5 * (ends[0] + ends[1]);
-        centre = Isometry3::from_parts(
-            Translation3::from(rough.transform_point(&c).coords),
-            centre.rotation,
-        );
+        centre = at(c.x, c.y, c.z);
         mover.move_to(&centre, &settle)?;
     }
     let c = rough.inverse_transform_point(&centre.translation.vector.into());
@@ -212,6 +222,45 @@ pub fn teach_by_search<R: Robot + ?Sized>(
         play_mm,
         search_time_s: run.time_s,
     })
+}
+
+/// A slow guarded move that stops at the first contact.
+struct Probe {
+    sensor_from_tip: Isometry3<f64>,
+    settle: Settle,
+}
+
+impl Probe {
+    /// Moves from `from` along `dir_world` (unit, base frame) for at most `max_m` until the
+    /// contact force against the motion exceeds [`CONTACT_FORCE_N`] (the mover's bias taken
+    /// out of contact); returns the TCP position at contact, the arm stopped there and
+    /// settled, or `None` when nothing was touched.
+    fn until_contact<R: Robot + ?Sized>(
+        &mut self,
+        mover: &mut Mover<'_, R>,
+        from: &Isometry3<f64>,
+        dir_world: &Vector3<f64>,
+        max_m: f64,
+    ) -> Result<Option<Vector3<f64>>, CellError> {
+        let goal = Isometry3::from_parts(
+            Translation3::from(from.translation.vector + dir_world * max_m),
+            from.rotation,
+        );
+        while !mover.tick(&goal)? {
+            let s = *mover.state();
+            let sensor_rotation =
+                s.world_from_tip.rotation * self.sensor_from_tip.rotation.inverse();
+            let force_world = sensor_rotation * mover.wrench_change().force_n;
+            // The obstacle pushes the peg back, against the motion.
+            if -force_world.dot(dir_world) > CONTACT_FORCE_N {
+                let p = s.world_from_tip.translation.vector;
+                let hold = Isometry3::from_parts(Translation3::from(p), from.rotation);
+                mover.settle(&hold, &self.settle)?;
+                return Ok(Some(p));
+            }
+        }
+        Ok(None)
+    }
 }
 
 /// The pose file of a taught hole, keeping a `tool_from_camera` already recorded in `old`.

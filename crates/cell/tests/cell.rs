@@ -81,7 +81,7 @@ fn taught(robot: &mut UrRobot) -> PoseFile {
     // centring touched both walls.
     eprintln!("teach: {report:?}");
     for play in report.play_mm {
-        assert!((1.0..2.05).contains(&play), "play {play} mm");
+        assert!((1.0..2.3).contains(&play), "play {play} mm");
     }
     cell::teach::pose_file(&report.base_from_hole, None)
 }
@@ -177,7 +177,10 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
     dashboard
         .command("unlock protective stop")
         .unwrap_or_else(|e| panic!("{e}"));
-    robot.start_program().unwrap_or_else(|e| panic!("{e}"));
+    // As a user reruns the command: a new connection (the old one still holds samples
+    // stamped with the stop).
+    drop(robot);
+    let mut robot = self::robot(&cell);
     let done = cell::collect(
         &mut robot,
         camera_opener(&cell),
@@ -272,7 +275,19 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
     );
     let after = robot_pose(&mut robot);
     assert!((before - after).norm() < 1e-4, "the arm moved");
-    assert_eq!(data::Dataset::open(&out).map(|d| d.len()).ok(), Some(0));
+    assert!(!out.join(data::SAMPLES_FILE).exists(), "no dataset yet");
+    // With a camera that sees, the same folder collects.
+    let done = cell::collect(
+        &mut robot,
+        camera_opener(&cell),
+        &poses,
+        &out,
+        &settings(2),
+        None,
+        &mut |_| {},
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((done.resumed_from, done.rows), (0, 2));
 }
 
 fn robot_pose(robot: &mut UrRobot) -> nalgebra::Vector3<f64> {

@@ -50,10 +50,6 @@ pub struct InsertionRun {
     pub insert_reason: Option<TransitionReason>,
     /// The in/out threshold the gate used (mm): the config's, else the estimate source's.
     pub in_threshold_mm: Option<f64>,
-    /// Tip depth along the hole axis where the surface was touched (m, 0 at the presumed
-    /// surface, + into the part), when the search touched it (`None` when the peg went
-    /// straight in): where the real surface is, in the presumed hole's frame.
-    pub surface_contact_depth_m: Option<f64>,
     /// Wall-clock period between consecutive samples (s), one per cycle.
     pub periods_s: Vec<f64>,
 }
@@ -116,7 +112,6 @@ fn insert<R: Robot + ?Sized>(
         fresh_search_ticks: 0,
         insert_reason: None,
         in_threshold_mm: config.insertion.in_threshold_mm,
-        surface_contact_depth_m: None,
         // One entry per tick up to the time limit, allocated once (capped: a limit of hours
         // grows the vector instead).
         periods_s: Vec::with_capacity(
@@ -167,12 +162,5 @@ fn insert<R: Robot + ?Sized>(
     }
     robot.hold().map_err(InsertionError::Robot)?;
     run.last_reason = controller.transitions().last().map(|e| e.reason);
-    run.surface_contact_depth_m = controller
-        .transitions()
-        .iter()
-        .find_map(|e| match e.reason {
-            TransitionReason::SurfaceContact { depth_m, .. } => Some(depth_m),
-            _ => None,
-        });
     Ok(run)
 }
