@@ -273,8 +273,8 @@ fn teach(args: &TeachArgs) -> Result<()> {
             }
         })?;
         eprintln!(
-            "teach: found the hole {:.2} mm, {:.2} mm off the start axis, surface {:.2} mm below \
-             the start; bore play {:.2} x {:.2} mm; search {:.1} s",
+            "teach: found the hole at ({:.2}, {:.2}) mm off the start's axis, its surface {:.2} mm \
+             below where --above-mm put it; bore play {:.2} x {:.2} mm; search {:.1} s",
             report.offset_m.x * 1e3,
             report.offset_m.y * 1e3,
             report.offset_m.z * 1e3,

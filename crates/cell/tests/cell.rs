@@ -508,3 +508,57 @@ fn collect_killed_mid_run_resumes_to_exactly_n_valid_rows() {
     );
     assert!(!dir.path().join("never").exists());
 }
+
+/// The mount check on a frame of the peg 15 mm above the hole, with the cell's camera mounted
+/// `hand_eye_error_mm` off the nominal mount.
+fn mount_check(hand_eye_error_mm: f32) -> cell::MountCheck {
+    let case = TrialCase::named("8/10").unwrap_or_else(|| panic!("case"));
+    let cell = CellServer::start(CellOptions {
+        seed: 5,
+        camera: sim::CameraSettings {
+            hand_eye_error_mm,
+            ..sim::CameraSettings::default()
+        },
+        ..CellOptions::ephemeral(case, StreamMode::LockStep)
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    let mut robot = robot(&cell);
+    let poses = taught(&mut robot);
+    let hole = poses
+        .base_from_hole
+        .pose("hole")
+        .unwrap_or_else(|e| panic!("{e}"));
+    let above = hole * nalgebra::Translation3::new(0.0, 0.0, -0.015);
+    let mut mover = cell::Mover::new(&mut robot, control::SafetyLimits::default(), 0.002, None)
+        .unwrap_or_else(|e| panic!("{e}"));
+    mover
+        .move_to(&above, &cell::Settle::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut camera = CellCamera::connect(
+        &cell.addresses().camera.to_string(),
+        None,
+        None,
+        Duration::from_secs(5),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let frame = camera.frame().unwrap_or_else(|e| panic!("{e}"));
+    let intrinsics = camera.intrinsics().unwrap_or_else(|| panic!("intrinsics"));
+    let synth = data::SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo);
+    let nominal = frames::HandEye::from_mount(&frames::Mount::nominal(
+        f64::from(synth.camera_distance_mm) * 1e-3,
+        f64::from(synth.camera_tilt_deg).to_radians(),
+    ));
+    let tool = mover.state().world_from_tip;
+    cell::check_mount(&frame, &intrinsics, &nominal, &hole, &tool, 0.004)
+        .unwrap_or_else(|| panic!("behind the camera"))
+}
+
+#[test]
+fn the_mount_check_passes_the_nominal_mount_and_catches_a_wrong_one() {
+    let good = mount_check(0.0);
+    eprintln!("nominal mount: {good:?}");
+    assert!(good.passed(), "{good:?}");
+    let bad = mount_check(15.0);
+    eprintln!("mount 15 mm off: {bad:?}");
+    assert!(!bad.passed(), "{bad:?}");
+}
