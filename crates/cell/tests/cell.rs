@@ -86,6 +86,26 @@ fn taught(robot: &mut UrRobot) -> PoseFile {
     cell::teach::pose_file(&report.base_from_hole, None)
 }
 
+/// Collects into `out` from the cell's own camera.
+fn collect_from(
+    cell: &CellServer,
+    robot: &mut UrRobot,
+    poses: &PoseFile,
+    out: &Path,
+    settings: &CollectSettings,
+    on_scene: &mut dyn FnMut(&cell::collect::Scene),
+) -> Result<cell::CollectSummary, CellError> {
+    cell::collect(
+        robot,
+        camera_opener(cell),
+        poses,
+        out,
+        settings,
+        None,
+        on_scene,
+    )
+}
+
 fn settings(n: usize) -> CollectSettings {
     CollectSettings::new(Task::ClassicPih, CameraKind::Stereo, n)
 }
@@ -98,13 +118,12 @@ fn labels_from_the_measured_tcp_match_the_simulators_truth() {
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let out = dir.path().join("collected");
     let mut errors = Vec::new();
-    let summary = cell::collect(
+    let summary = collect_from(
+        &cell,
         &mut robot,
-        camera_opener(&cell),
         &poses,
         &out,
         &settings(12),
-        None,
         &mut |scene| {
             // The arm still holds the scene: the simulator's truth of this instant.
             let tip = true_tip_mm(&cell);
@@ -152,13 +171,12 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
         Duration::from_secs(5),
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    let err = cell::collect(
+    let err = collect_from(
+        &cell,
         &mut robot,
-        camera_opener(&cell),
         &poses,
         &out,
         &settings(6),
-        None,
         &mut |scene| {
             if scene.index == 2 {
                 dashboard
@@ -181,58 +199,33 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
     // stamped with the stop).
     drop(robot);
     let mut robot = self::robot(&cell);
-    let done = cell::collect(
-        &mut robot,
-        camera_opener(&cell),
-        &poses,
-        &out,
-        &settings(6),
-        None,
-        &mut |_| {},
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    let done = collect_from(&cell, &mut robot, &poses, &out, &settings(6), &mut |_| {})
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!((done.resumed_from, done.rows), (3, 6));
 
     // Another seed into the same folder is refused, naming what differs.
     let mut other = settings(6);
     other.seed = 9;
-    let err = cell::collect(
-        &mut robot,
-        camera_opener(&cell),
-        &poses,
-        &out,
-        &other,
-        None,
-        &mut |_| {},
-    )
-    .expect_err("another collection");
+    let err = collect_from(&cell, &mut robot, &poses, &out, &other, &mut |_| {})
+        .expect_err("another collection");
     assert!(err.to_string().contains("seed"), "{err}");
 
     // A folder with content but no collect.toml is refused before anything moves.
     let out = dir.path().join("taken");
     std::fs::create_dir_all(out.join("rgb")).unwrap_or_else(|e| panic!("{e}"));
-    let err = cell::collect(
-        &mut robot,
-        camera_opener(&cell),
-        &poses,
-        &out,
-        &settings(4),
-        None,
-        &mut |_| {},
-    )
-    .expect_err("not a collection");
+    let err = collect_from(&cell, &mut robot, &poses, &out, &settings(4), &mut |_| {})
+        .expect_err("not a collection");
     assert!(err.to_string().contains("is not a collection"), "{err}");
     // A write that fails at scene 2 (its PNG's path is taken by a folder, as a full disk
     // would fail it): the error names the file, two rows stay.
     let out = dir.path().join("unwritable");
     let blocker = std::sync::Mutex::new(Some(out.join("rgb/scene_00002.png")));
-    let err = cell::collect(
+    let err = collect_from(
+        &cell,
         &mut robot,
-        camera_opener(&cell),
         &poses,
         &out,
         &settings(4),
-        None,
         &mut |scene| {
             if scene.index == 1
                 && let Some(p) = blocker.lock().ok().and_then(|mut b| b.take())
@@ -277,16 +270,8 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
     assert!((before - after).norm() < 1e-4, "the arm moved");
     assert!(!out.join(data::SAMPLES_FILE).exists(), "no dataset yet");
     // With a camera that sees, the same folder collects.
-    let done = cell::collect(
-        &mut robot,
-        camera_opener(&cell),
-        &poses,
-        &out,
-        &settings(2),
-        None,
-        &mut |_| {},
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    let done = collect_from(&cell, &mut robot, &poses, &out, &settings(2), &mut |_| {})
+        .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!((done.resumed_from, done.rows), (0, 2));
 }
 
