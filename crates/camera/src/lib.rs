@@ -1,7 +1,7 @@
 //! pih's RGB-D frame sources behind one trait, [`FrameSource`]: a dataset folder replayed at a
 //! rate or as fast as possible ([`DatasetReplay`]), the synthetic cell ([`SyntheticCamera`]),
 //! the simulated cell's wrist camera port ([`CellCamera`]) and (feature `realsense`) a RealSense
-//! camera ([`realsense::RealSense`]). `infer` estimates from any of them and the real-cell
+//! camera (`realsense::RealSense`). `infer` estimates from any of them and the real-cell
 //! `cell collect` records from any of them, so both run the same way on the simulated and on
 //! a real cell. No Burn: the crate builds in seconds.
 
