@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 
 pub mod calibrate;
+pub mod cli;
 pub mod collect;
 mod error;
 pub mod motion;

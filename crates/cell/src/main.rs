@@ -4,10 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use camera::{CameraError, CellCamera, FrameSource};
+use cell::cli::{CameraArgs, RobotArgs};
 use cell::collect::CollectSettings;
 use cell::{CellError, Mover, Settle};
 use clap::{Args, Parser, Subcommand};
@@ -16,7 +15,6 @@ use data::{CameraKind, SynthConfig, Task};
 use frames::{HandEye, Mount, PoseFile, PoseRecord};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Translation3;
-use ur::{DashboardClient, RobotAddress, UrRobot};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -37,37 +35,6 @@ enum Command {
     Calibrate(CalibrateArgs),
     /// Drive the robot to N offsets around the hole and record a labelled RGB-D dataset.
     Collect(CollectArgs),
-}
-
-/// Where the robot and its camera are: the flags of `sim-cell`.
-#[derive(Args, Debug, Clone)]
-struct RobotArgs {
-    /// The robot controller's (or simulated cell's) host.
-    #[arg(long, default_value = "127.0.0.1")]
-    host: String,
-    /// RTDE port.
-    #[arg(long, default_value_t = 30004)]
-    rtde_port: u16,
-    /// Dashboard port (checked for a protective stop before moving).
-    #[arg(long, default_value_t = 29999)]
-    dashboard_port: u16,
-    /// Secondary script port (pih's servo program is sent here).
-    #[arg(long, default_value_t = 30002)]
-    script_port: u16,
-    /// Real-time script port (a `stopl` is sent here when the RTDE link fails).
-    #[arg(long, default_value_t = 30003)]
-    realtime_port: u16,
-}
-
-/// Which camera.
-#[derive(Args, Debug, Clone)]
-struct CameraArgs {
-    /// The simulated cell's wrist camera port on `--host` (sim-cell serves 30010).
-    #[arg(long, conflicts_with = "realsense")]
-    camera_port: Option<u16>,
-    /// A RealSense camera (build with `--features realsense`).
-    #[arg(long)]
-    realsense: bool,
 }
 
 #[derive(Args, Debug)]
@@ -160,86 +127,6 @@ fn parse_range(s: &str) -> Result<[f64; 2], String> {
         [lo, hi] if lo.is_finite() && hi.is_finite() && lo <= hi => Ok([lo, hi]),
         _ => Err(format!("`{s}`: expected LOW,HIGH with LOW <= HIGH")),
     }
-}
-
-impl RobotArgs {
-    /// Checks the dashboard for a stop, then connects RTDE and starts pih's servo program.
-    fn connect(&self) -> Result<UrRobot> {
-        let timeout = Duration::from_secs(10);
-        let dashboard = format!("{}:{}", self.host, self.dashboard_port);
-        let mut d = DashboardClient::connect(&dashboard, timeout)
-            .with_context(|| format!("no robot dashboard at {dashboard}"))?;
-        let safety = d.command("safetystatus")?;
-        if !safety.contains("NORMAL") {
-            bail!(
-                "the robot at {} reports `{safety}`: clear the stop on the pendant (or `unlock protective stop`) first",
-                self.host
-            );
-        }
-        let addr = RobotAddress {
-            host: self.host.clone(),
-            rtde_port: self.rtde_port,
-            script_port: self.script_port,
-        };
-        UrRobot::connect(&addr, timeout).with_context(|| {
-            format!(
-                "cannot drive the robot at {}:{} (RTDE) / {} (script)",
-                self.host, self.rtde_port, self.script_port
-            )
-        })
-    }
-
-    /// The backup stop on the real-time port, for when the RTDE link is what failed.
-    fn emergency_stopl(&self) {
-        let addr = format!("{}:{}", self.host, self.realtime_port);
-        let _ = ur::upload_script(
-            &addr,
-            "def pih_stop():\n  stopl(2.0)\nend\n",
-            Duration::from_secs(2),
-        );
-    }
-}
-
-impl CameraArgs {
-    /// A function that opens the camera (on the collector's camera thread).
-    fn opener(
-        &self,
-        host: &str,
-    ) -> Result<impl FnOnce() -> Result<Box<dyn FrameSource>, CameraError> + Send + 'static> {
-        let port = self.camera_port;
-        let realsense = self.realsense;
-        let host = host.to_owned();
-        if port.is_none() && !realsense {
-            bail!("no camera: give --camera-port PORT (simulated cell) or --realsense");
-        }
-        Ok(move || -> Result<Box<dyn FrameSource>, CameraError> {
-            match port {
-                Some(p) => Ok(Box::new(CellCamera::connect(
-                    &format!("{host}:{p}"),
-                    None,
-                    None,
-                    Duration::from_secs(10),
-                )?)),
-                None => open_realsense(),
-            }
-        })
-    }
-}
-
-#[cfg(feature = "realsense")]
-fn open_realsense() -> Result<Box<dyn FrameSource>, CameraError> {
-    Ok(Box::new(camera::realsense::RealSense::open(
-        camera::realsense::RealSenseConfig::default(),
-    )?))
-}
-
-#[cfg(not(feature = "realsense"))]
-fn open_realsense() -> Result<Box<dyn FrameSource>, CameraError> {
-    Err(CameraError::Device(
-        "this cell was built without the `realsense` feature: run `cargo run --release -p cell \
-         --features realsense -- ...` (see crates/camera/src/realsense.rs)"
-            .into(),
-    ))
 }
 
 fn interrupt_flag() -> Result<Arc<AtomicBool>> {

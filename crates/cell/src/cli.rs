@@ -1,0 +1,129 @@
+//! The command-line flags a program on the cell shares: where the robot is (spelled as
+//! `sim-cell` spells them) and which camera, with the connection they describe.
+
+use std::time::Duration;
+
+use camera::{CameraError, CellCamera, FrameSource};
+use clap::Args;
+use ur::{DashboardClient, RobotAddress, UrRobot};
+
+use crate::CellError;
+
+/// Where the robot and its camera are: the flags of `sim-cell`.
+#[derive(Args, Debug, Clone)]
+pub struct RobotArgs {
+    /// The robot controller's (or simulated cell's) host.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub host: String,
+    /// RTDE port.
+    #[arg(long, default_value_t = 30004)]
+    pub rtde_port: u16,
+    /// Dashboard port (checked for a protective stop before moving).
+    #[arg(long, default_value_t = 29999)]
+    pub dashboard_port: u16,
+    /// Secondary script port (pih's servo program is sent here).
+    #[arg(long, default_value_t = 30002)]
+    pub script_port: u16,
+    /// Real-time script port (a `stopl` is sent here when the RTDE link fails).
+    #[arg(long, default_value_t = 30003)]
+    pub realtime_port: u16,
+}
+
+/// Which camera.
+#[derive(Args, Debug, Clone)]
+pub struct CameraArgs {
+    /// The simulated cell's wrist camera port on `--host` (sim-cell serves 30010).
+    #[arg(long, conflicts_with = "realsense")]
+    pub camera_port: Option<u16>,
+    /// A RealSense camera (build with `--features realsense`).
+    #[arg(long)]
+    pub realsense: bool,
+}
+
+impl RobotArgs {
+    /// Checks the dashboard for a stop, then connects RTDE and starts pih's servo program.
+    pub fn connect(&self) -> Result<UrRobot, CellError> {
+        let timeout = Duration::from_secs(10);
+        let dashboard = format!("{}:{}", self.host, self.dashboard_port);
+        let mut d = DashboardClient::connect(&dashboard, timeout)
+            .map_err(|e| CellError::Robot(format!("no robot dashboard at {dashboard}: {e}")))?;
+        let safety = d.command("safetystatus").map_err(CellError::robot)?;
+        if !safety.contains("NORMAL") {
+            return Err(CellError::Robot(format!(
+                "the robot at {} reports `{safety}`: clear the stop on the pendant (or \
+                 `unlock protective stop`) first",
+                self.host
+            )));
+        }
+        let addr = RobotAddress {
+            host: self.host.clone(),
+            rtde_port: self.rtde_port,
+            script_port: self.script_port,
+        };
+        UrRobot::connect(&addr, timeout).map_err(|e| {
+            CellError::Robot(format!(
+                "cannot drive the robot at {}:{} (RTDE) / {} (script): {e}",
+                self.host, self.rtde_port, self.script_port
+            ))
+        })
+    }
+
+    /// The backup stop on the real-time port, for when the RTDE link is what failed.
+    pub fn emergency_stopl(&self) {
+        let addr = format!("{}:{}", self.host, self.realtime_port);
+        let _ = ur::upload_script(
+            &addr,
+            "def pih_stop():\n  stopl(2.0)\nend\n",
+            Duration::from_secs(2),
+        );
+    }
+}
+
+impl CameraArgs {
+    /// A function that opens the camera (on the thread that will own it).
+    pub fn opener(
+        &self,
+        host: &str,
+    ) -> Result<
+        impl FnOnce() -> Result<Box<dyn FrameSource>, CameraError> + Send + 'static,
+        CellError,
+    > {
+        let port = self.camera_port;
+        let realsense = self.realsense;
+        let host = host.to_owned();
+        if port.is_none() && !realsense {
+            return Err(CellError::Setting {
+                name: "camera",
+                value: "none".into(),
+                reason: "give --camera-port PORT (simulated cell) or --realsense".into(),
+            });
+        }
+        Ok(move || -> Result<Box<dyn FrameSource>, CameraError> {
+            match port {
+                Some(p) => Ok(Box::new(CellCamera::connect(
+                    &format!("{host}:{p}"),
+                    None,
+                    None,
+                    Duration::from_secs(10),
+                )?)),
+                None => open_realsense(),
+            }
+        })
+    }
+}
+
+#[cfg(feature = "realsense")]
+fn open_realsense() -> Result<Box<dyn FrameSource>, CameraError> {
+    Ok(Box::new(camera::realsense::RealSense::open(
+        camera::realsense::RealSenseConfig::default(),
+    )?))
+}
+
+#[cfg(not(feature = "realsense"))]
+fn open_realsense() -> Result<Box<dyn FrameSource>, CameraError> {
+    Err(CameraError::Device(
+        "this cell was built without the `realsense` feature: run `cargo run --release -p cell \
+         --features realsense -- ...` (see crates/camera/src/realsense.rs)"
+            .into(),
+    ))
+}

@@ -1,0 +1,88 @@
+//! `cargo run --release -p insert`: one insertion on a robot cell (a UR5e, or `sim-cell`
+//! free-running), toward the hole of the cell's pose file, with the trained estimator's
+//! estimates from the wrist camera steering the admittance controller; prints the outcome
+//! as one JSON line.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use cell::cli::{CameraArgs, RobotArgs};
+use clap::Parser;
+use control::{ControlConfig, EstimateSource, NoVision, run_insertion};
+use infer::{Engine, Estimator};
+use insert::ThreadedVision;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "insert",
+    version,
+    about = "Insert the peg on a robot cell, steered by the trained estimator"
+)]
+struct Cli {
+    #[command(flatten)]
+    robot: RobotArgs,
+    #[command(flatten)]
+    camera: CameraArgs,
+    /// The cell's pose file (`cell teach`): the hole the controller goes for.
+    #[arg(long)]
+    hole: PathBuf,
+    /// The trained run of the camera model (`train`).
+    #[arg(long, required_unless_present = "no_vision")]
+    run: Option<PathBuf>,
+    /// Insert blind (virtual friction only), as a baseline.
+    #[arg(long)]
+    no_vision: bool,
+    /// The controller config (the task's `configs/control/*.toml`).
+    #[arg(long)]
+    control: PathBuf,
+    /// Camera frames per second.
+    #[arg(long, default_value_t = 30.0)]
+    rate: f64,
+    /// Longest insertion, robot time (s).
+    #[arg(long, default_value_t = 30.0)]
+    timeout_s: f64,
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    let poses = cell::read_pose_file(&cli.hole)?;
+    let hole = poses.base_from_hole.pose("base_from_hole")?;
+    let config = ControlConfig::load(&cli.control)?;
+    let mut vision: Box<dyn EstimateSource> = if cli.no_vision {
+        Box::new(NoVision)
+    } else {
+        let run = cli.run.clone().unwrap_or_default();
+        let open = cli.camera.opener(&cli.robot.host)?;
+        let engine = Engine::auto();
+        Box::new(
+            ThreadedVision::start(
+                open,
+                move || Estimator::from_run_with(&run, engine),
+                cli.rate,
+            )
+            .with_context(|| "starting the camera and the estimator")?,
+        )
+    };
+    let mut robot = cli.robot.connect()?;
+    let run = run_insertion(&mut robot, &config, vision.as_mut(), &hole, cli.timeout_s);
+    let run = match run {
+        Ok(r) => r,
+        Err(e) => {
+            cli.robot.emergency_stopl();
+            return Err(anyhow::Error::new(e).context("the insertion stopped; the arm was stopped"));
+        }
+    };
+    let line = serde_json::json!({
+        "phase": format!("{:?}", run.phase),
+        "last_reason": run.last_reason.map(|r| r.label()),
+        "insert_reason": run.insert_reason.map(|r| r.label()),
+        "time_s": run.time_s,
+        "ticks": run.ticks,
+        "visual_ticks": run.visual_ticks,
+        "search_ticks": run.search_ticks,
+        "fresh_search_ticks": run.fresh_search_ticks,
+        "in_threshold_mm": run.in_threshold_mm,
+    });
+    println!("{line}");
+    Ok(())
+}

@@ -1,0 +1,166 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! The vision thread beside the control loop, and the `insert` binary against a free-running
+//! simulated cell (real time, as a robot), with the hole from a pose file.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use camera::{FrameSource, SyntheticCamera};
+use control::EstimateSource;
+use data::{CameraKind, PreprocessSpec, RoiSpec, SynthConfig, Task};
+use frames::{PoseFile, PoseRecord};
+use infer::{Engine, Estimator};
+use insert::ThreadedVision;
+use model::{Backend, ModelConfig, Variant};
+use sim::{CellOptions, CellServer, SimTask, TrialCase};
+use ur::rtde::StreamMode;
+
+/// An untrained tiny late-fusion run for the 8/10 task (the plumbing, not the accuracy).
+fn tiny_run(dir: &Path) -> std::path::PathBuf {
+    let run = dir.join("run");
+    let model = ModelConfig::new(Variant::Late)
+        .with_width(0.125)
+        .with_input_size(32);
+    let preprocess = PreprocessSpec {
+        input_size: 32,
+        roi: RoiSpec {
+            x_frac: 0.5,
+            y_frac: 0.5,
+            size_frac: 0.4,
+        },
+        ..PreprocessSpec::default()
+    };
+    rundir::write_untrained(&run, &model, &preprocess, Task::ClassicPih).unwrap();
+    run
+}
+
+#[test]
+fn estimates_arrive_from_the_thread_stamped_with_the_robots_clock() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let mut config = SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo);
+    config.width = 64;
+    config.height = 48;
+    let mut vision = ThreadedVision::start(
+        move || Ok(Box::new(SyntheticCamera::new(config, None, None)?) as Box<dyn FrameSource>),
+        move || Estimator::from_run_with(&run, Engine::Burn(Backend::Flex)),
+        50.0,
+    )
+    .unwrap();
+    // 1.0 mm: 8/10's R_hole - R_peg, from the run's manifest.
+    assert_eq!(vision.in_threshold_mm(), Some(1.0));
+    // A robot clock running at 10x wall time: each estimate carries the robot time at which
+    // its frame was asked for, never a time from the future.
+    let started = Instant::now();
+    let mut stamps = Vec::new();
+    while started.elapsed() < Duration::from_millis(600) {
+        let now = 10.0 * started.elapsed().as_secs_f64();
+        if let Some(e) = vision.latest(now) {
+            assert!(e.stamp_s <= now && e.r_mm.is_finite(), "{e:?} at {now}");
+            if stamps.last() != Some(&e.stamp_s) {
+                stamps.push(e.stamp_s);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let (stats, error) = vision.stats();
+    assert_eq!((stats.failures, error), (0, None));
+    assert!(stats.estimates >= 5, "{stats:?}");
+    assert!(
+        stamps.len() >= 5 && stamps.windows(2).all(|w| w[0] < w[1]),
+        "{stamps:?}"
+    );
+    drop(vision); // joins the thread
+    // A camera that cannot open fails the start, naming it.
+    let err = ThreadedVision::start(
+        || {
+            Ok(Box::new(camera::CellCamera::connect(
+                "127.0.0.1:1",
+                None,
+                None,
+                Duration::from_secs(1),
+            )?) as Box<dyn FrameSource>)
+        },
+        || Err(infer::InferError::NoDepth),
+        30.0,
+    )
+    .err()
+    .expect("no camera");
+    assert!(err.to_string().contains("127.0.0.1:1"), "{err}");
+}
+
+#[test]
+fn insert_runs_one_insertion_toward_the_pose_files_hole() {
+    let case = TrialCase::named("8/10").unwrap();
+    let cell = CellServer::start(CellOptions {
+        seed: 4,
+        ..CellOptions::ephemeral(case, StreamMode::FreeRunning)
+    })
+    .unwrap();
+    let a = *cell.addresses();
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    // The hole as taught on an earlier part: this trial's part sits 1.5-3.5 mm off it.
+    let hole = dir.path().join("cell.toml");
+    std::fs::write(
+        &hole,
+        PoseFile {
+            base_from_hole: PoseRecord::of(&SimTask::world_from_presumed_hole()),
+            tool_from_camera: None,
+        }
+        .to_toml(),
+    )
+    .unwrap();
+    let control = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/control/8_10.toml"
+    );
+    let ports = [
+        ("--rtde-port", a.rtde.port()),
+        ("--dashboard-port", a.dashboard.port()),
+        ("--script-port", a.script.port()),
+        ("--realtime-port", a.realtime.port()),
+        ("--camera-port", a.camera.port()),
+    ]
+    .map(|(k, v)| [k.to_string(), v.to_string()]);
+    let out = Command::new(env!("CARGO_BIN_EXE_insert"))
+        .arg("--hole")
+        .arg(&hole)
+        .arg("--run")
+        .arg(&run)
+        .args(["--control", control])
+        .args(ports.iter().flatten())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let line: serde_json::Value =
+        serde_json::from_slice(out.stdout.trim_ascii()).unwrap_or_else(|e| panic!("{e}: {stderr}"));
+    eprintln!("insert: {line}");
+    assert_eq!(line["in_threshold_mm"], 1.0, "the run's threshold");
+    let phase = line["phase"].as_str().unwrap();
+    assert!(["Done", "Failed"].contains(&phase), "{line}");
+    // The robot went for the pose file's hole: the search ran in contact there, with the
+    // camera thread's estimates fresh on most of its ticks.
+    let (search, fresh) = (
+        line["search_ticks"].as_u64().unwrap(),
+        line["fresh_search_ticks"].as_u64().unwrap(),
+    );
+    if search > 0 {
+        assert!(fresh * 2 > search, "{line}");
+    }
+    // A missing pose file is named.
+    let out = Command::new(env!("CARGO_BIN_EXE_insert"))
+        .args([
+            "--hole",
+            "/nonexistent/cell.toml",
+            "--no-vision",
+            "--control",
+            control,
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/cell.toml"));
+}
