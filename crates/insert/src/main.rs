@@ -48,13 +48,13 @@ fn main() -> Result<()> {
     let poses = cell::read_pose_file(&cli.hole)?;
     let hole = poses.base_from_hole.pose("base_from_hole")?;
     let config = ControlConfig::load(&cli.control)?;
-    let mut vision: Box<dyn EstimateSource> = if cli.no_vision {
-        Box::new(NoVision)
+    let mut threaded = if cli.no_vision {
+        None
     } else {
         let run = cli.run.clone().unwrap_or_default();
         let open = cli.camera.opener(&cli.robot.host)?;
         let engine = Engine::auto();
-        Box::new(
+        Some(
             ThreadedVision::start(
                 open,
                 move || Estimator::from_run_with(&run, engine),
@@ -63,14 +63,30 @@ fn main() -> Result<()> {
             .with_context(|| "starting the camera and the estimator")?,
         )
     };
+    let mut blind = NoVision;
+    let vision: &mut dyn EstimateSource = match threaded.as_mut() {
+        Some(v) => v,
+        None => &mut blind,
+    };
     let mut robot = cli.robot.connect()?;
-    let run = run_insertion(&mut robot, &config, vision.as_mut(), &hole, cli.timeout_s);
+    let run = run_insertion(&mut robot, &config, vision, &hole, cli.timeout_s);
     let run = match run {
         Ok(r) => r,
         Err(e) => {
             cli.robot.emergency_stopl();
             return Err(anyhow::Error::new(e).context("the insertion stopped; the arm was stopped"));
         }
+    };
+    let mut periods = run.periods_s.clone();
+    periods.sort_by(f64::total_cmp);
+    let pct = |p: f64| infer::stream::percentile(&periods, p) * 1e3;
+    let period_s = config.timing.period_s;
+    let (stats, error) = match &threaded {
+        Some(v) => {
+            let (s, e) = v.stats();
+            (Some(s), e)
+        }
+        None => (None, None),
     };
     let line = serde_json::json!({
         "phase": format!("{:?}", run.phase),
@@ -82,6 +98,14 @@ fn main() -> Result<()> {
         "search_ticks": run.search_ticks,
         "fresh_search_ticks": run.fresh_search_ticks,
         "in_threshold_mm": run.in_threshold_mm,
+        "estimates": stats.map(|s| s.estimates),
+        "estimator_failures": stats.map(|s| s.failures),
+        "estimator_mean_latency_ms": stats.map(|s| s.mean_latency_ms),
+        "estimator_last_error": error,
+        "period_p50_ms": pct(0.5),
+        "period_p99_ms": pct(0.99),
+        "period_max_ms": pct(1.0),
+        "missed_periods": periods.iter().filter(|&&p| p > 1.5 * period_s).count(),
     });
     println!("{line}");
     Ok(())
