@@ -47,6 +47,14 @@ pub enum CellError {
         /// Its last measured speed (mm/s).
         speed_mm_s: f64,
     },
+    /// The arm came to rest away from where it was sent.
+    #[error(
+        "the arm settled {off_mm:.2} mm from its goal: is pih's program still running on the robot (rerun to restart it), or is something in the way? It was stopped"
+    )]
+    NotReached {
+        /// The distance (mm).
+        off_mm: f64,
+    },
     /// Ctrl-C: the arm was stopped; what was collected is kept.
     #[error("interrupted (Ctrl-C); the arm was stopped")]
     Interrupted,

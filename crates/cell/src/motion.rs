@@ -11,6 +11,10 @@ use nalgebra::{Isometry3, Translation3, Vector3};
 
 use crate::CellError;
 
+/// How far from its goal a settled move may end (m): more means the arm did not follow (its
+/// program stopped, a collision).
+const REACH_TOLERANCE_M: f64 = 0.001;
+
 /// Readings averaged for the F/T bias while the arm stands still (0.1 s at 500 Hz).
 const BIAS_SAMPLES: usize = 50;
 
@@ -198,7 +202,15 @@ impl<'r, R: Robot + ?Sized> Mover<'r, R> {
                 });
             }
         }
-        self.settle(target, settle)
+        let settled = self.settle(target, settle)?;
+        let off_m = (settled.world_from_tip.translation.vector - target.translation.vector).norm();
+        if off_m > REACH_TOLERANCE_M {
+            self.stop();
+            return Err(CellError::NotReached {
+                off_mm: off_m * 1e3,
+            });
+        }
+        Ok(settled)
     }
 
     /// Holds `target` until the measured TCP moved less than the settle speed over the

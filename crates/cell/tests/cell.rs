@@ -203,6 +203,39 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
         .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!((done.resumed_from, done.rows), (3, 6));
 
+    // Ctrl-C (the interrupt flag) once scene 3 is committed: the arm stops, four rows stay.
+    let ctrl_c = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let out_c = dir.path().join("interrupted");
+    let flag = ctrl_c.clone();
+    let err = cell::collect(
+        &mut robot,
+        camera_opener(&cell),
+        &poses,
+        &out_c,
+        &settings(8),
+        Some(ctrl_c),
+        &mut |scene| {
+            if scene.index == 3 {
+                flag.store(true, std::sync::atomic::Ordering::SeqCst);
+            }
+        },
+    )
+    .expect_err("interrupted");
+    assert!(matches!(err, CellError::Interrupted), "{err}");
+    assert_eq!(data::Dataset::open(&out_c).map(|d| d.len()).ok(), Some(4));
+    // The stopped program does not follow: a collection on this link refuses to record
+    // scenes the arm never reached.
+    let err = collect_from(&cell, &mut robot, &poses, &out_c, &settings(8), &mut |_| {})
+        .expect_err("the program is stopped");
+    assert!(matches!(err, CellError::NotReached { .. }), "{err}");
+    assert_eq!(data::Dataset::open(&out_c).map(|d| d.len()).ok(), Some(4));
+    // Rerun as a user would (a new connection restarts the program): it resumes at scene 4.
+    drop(robot);
+    let mut robot = self::robot(&cell);
+    let done = collect_from(&cell, &mut robot, &poses, &out_c, &settings(8), &mut |_| {})
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((done.resumed_from, done.rows), (4, 8));
+
     // Another seed into the same folder is refused, naming what differs.
     let mut other = settings(6);
     other.seed = 9;
@@ -269,7 +302,10 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
     let after = robot_pose(&mut robot);
     assert!((before - after).norm() < 1e-4, "the arm moved");
     assert!(!out.join(data::SAMPLES_FILE).exists(), "no dataset yet");
-    // With a camera that sees, the same folder collects.
+    // With a camera that sees, the same folder collects (a rerun: a new connection restarts
+    // the program the fault stopped).
+    drop(robot);
+    let mut robot = self::robot(&cell);
     let done = collect_from(&cell, &mut robot, &poses, &out, &settings(2), &mut |_| {})
         .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!((done.resumed_from, done.rows), (0, 2));
