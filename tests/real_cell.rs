@@ -16,8 +16,8 @@ use pih::infer::{Engine, Estimator};
 use pih::model::Backend;
 use pih::sim::trials::{TrialSettings, run_trials};
 use pih::sim::{CameraSettings, CellOptions, CellServer, TrialCase};
+use pih::ur::UrRobot;
 use pih::ur::rtde::StreamMode;
-use pih::ur::{RobotAddress, UrRobot};
 
 #[test]
 fn teach_collect_train_and_insert_on_the_simulated_cell() {
@@ -31,15 +31,7 @@ fn teach_collect_train_and_insert_on_the_simulated_cell() {
     })
     .unwrap();
     let a = *cell.addresses();
-    let mut robot = UrRobot::connect(
-        &RobotAddress {
-            host: "127.0.0.1".into(),
-            rtde_port: a.rtde.port(),
-            script_port: a.script.port(),
-        },
-        Duration::from_secs(10),
-    )
-    .unwrap();
+    let mut robot = UrRobot::connect(&a.robot(), Duration::from_secs(10)).unwrap();
     let report = pih::cell::teach_by_search(&mut robot, &config, 0.03, None).unwrap();
     let poses = pih::cell::teach::pose_file(&report.base_from_hole, None);
 

@@ -3,7 +3,7 @@
 //! the simulated cell's wrist camera port ([`CellCamera`]) and (feature `realsense`) a RealSense
 //! camera (`realsense::RealSense`). `infer` estimates from any of them and the real-cell
 //! `cell collect` records from any of them, so both run the same way on the simulated and on
-//! a real cell. No Burn: the crate builds in seconds.
+//! a real cell. No Burn.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;

@@ -54,18 +54,15 @@ fn project(
     intrinsics: &Intrinsics,
     point_tool: &Vector3<f64>,
 ) -> Option<((f64, f64), f64)> {
-    let c = hand_eye
-        .tool_from_camera
-        .inverse_transform_point(&Point3::from(*point_tool));
-    (c.z > 1e-9).then(|| {
+    let (x, y) = hand_eye.project_tool_point(point_tool)?;
+    let depth = hand_eye.tool_point_in_camera(point_tool).z;
+    Some((
         (
-            (
-                f64::from(intrinsics.fx) * c.x / c.z + f64::from(intrinsics.cx),
-                f64::from(intrinsics.fy) * c.y / c.z + f64::from(intrinsics.cy),
-            ),
-            c.z,
-        )
-    })
+            f64::from(intrinsics.fx) * x + f64::from(intrinsics.cx),
+            f64::from(intrinsics.fy) * y + f64::from(intrinsics.cy),
+        ),
+        depth,
+    ))
 }
 
 /// Median depth (mm) of the valid pixels in a 5x5 window at `(u, v)`.

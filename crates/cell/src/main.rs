@@ -12,7 +12,7 @@ use cell::{CellError, Mover, Settle};
 use clap::{Args, Parser, Subcommand};
 use control::{ControlConfig, SafetyLimits};
 use data::{CameraKind, SynthConfig, Task};
-use frames::{HandEye, Mount, PoseFile, PoseRecord};
+use frames::{HandEye, PoseFile, PoseRecord};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Translation3;
 
@@ -197,14 +197,6 @@ fn teach(args: &TeachArgs) -> Result<()> {
     Ok(())
 }
 
-fn nominal_mount(task: Task, camera: CameraKind) -> HandEye {
-    let cfg = SynthConfig::for_task(task, camera);
-    HandEye::from_mount(&Mount::nominal(
-        f64::from(cfg.camera_distance_mm) * 1e-3,
-        f64::from(cfg.camera_tilt_deg).to_radians(),
-    ))
-}
-
 fn calibrate(args: &CalibrateArgs) -> Result<()> {
     let file = cell::read_pose_file(&args.hole)?;
     let hole = file.base_from_hole.pose("base_from_hole")?;
@@ -212,7 +204,7 @@ fn calibrate(args: &CalibrateArgs) -> Result<()> {
         Some(r) => HandEye {
             tool_from_camera: r.pose("tool_from_camera")?,
         },
-        None => nominal_mount(args.task, args.camera_kind),
+        None => SynthConfig::for_task(args.task, args.camera_kind).nominal_hand_eye(),
     };
     let open = args.camera.opener(&args.robot.host)?;
     let mut source = open()?;

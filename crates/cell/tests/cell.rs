@@ -17,7 +17,7 @@ use frames::{PoseFile, PoseRecord};
 use nalgebra::Vector2;
 use sim::{CellOptions, CellServer, TrialCase};
 use ur::rtde::StreamMode;
-use ur::{DashboardClient, RobotAddress, UrRobot};
+use ur::{DashboardClient, UrRobot};
 
 /// TCP noise of the simulated robot in these tests (mm, per axis).
 const TCP_NOISE_MM: f64 = 0.02;
@@ -33,16 +33,8 @@ fn start_cell(seed: u64) -> CellServer {
 }
 
 fn robot(cell: &CellServer) -> UrRobot {
-    let a = cell.addresses();
-    UrRobot::connect(
-        &RobotAddress {
-            host: "127.0.0.1".into(),
-            rtde_port: a.rtde.port(),
-            script_port: a.script.port(),
-        },
-        Duration::from_secs(10),
-    )
-    .unwrap_or_else(|e| panic!("{e}"))
+    UrRobot::connect(&cell.addresses().robot(), Duration::from_secs(10))
+        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn camera_opener(
@@ -565,10 +557,7 @@ fn mount_check(hand_eye_error_mm: f32) -> cell::MountCheck {
     let frame = camera.frame().unwrap_or_else(|e| panic!("{e}"));
     let intrinsics = camera.intrinsics().unwrap_or_else(|| panic!("intrinsics"));
     let synth = data::SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo);
-    let nominal = frames::HandEye::from_mount(&frames::Mount::nominal(
-        f64::from(synth.camera_distance_mm) * 1e-3,
-        f64::from(synth.camera_tilt_deg).to_radians(),
-    ));
+    let nominal = synth.nominal_hand_eye();
     let tool = mover.state().world_from_tip;
     cell::check_mount(&frame, &intrinsics, &nominal, &hole, &tool, 0.004)
         .unwrap_or_else(|| panic!("behind the camera"))

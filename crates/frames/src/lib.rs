@@ -174,12 +174,17 @@ impl HandEye {
         hole_from_tool * self.tool_from_camera
     }
 
+    /// A point given in the tool frame, in the camera (optical) frame: z is its depth.
+    pub fn tool_point_in_camera(&self, point_tool: &Vector3<f64>) -> Vector3<f64> {
+        self.tool_from_camera
+            .inverse_transform_point(&(*point_tool).into())
+            .coords
+    }
+
     /// Where a point given in the tool frame projects, as `(x/z, y/z)` in the camera's
     /// normalised image coordinates, or `None` behind the camera.
     pub fn project_tool_point(&self, point_tool: &Vector3<f64>) -> Option<(f64, f64)> {
-        let c = self
-            .tool_from_camera
-            .inverse_transform_point(&(*point_tool).into());
+        let c = self.tool_point_in_camera(point_tool);
         (c.z > 1e-9).then(|| (c.x / c.z, c.y / c.z))
     }
 }

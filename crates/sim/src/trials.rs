@@ -17,7 +17,7 @@ use control::{
 use infer::{CellCamera, Estimator, InferError};
 use serde::Serialize;
 use ur::rtde::StreamMode;
-use ur::{DashboardClient, PortError, RobotAddress, RobotError, UrRobot};
+use ur::{DashboardClient, PortError, RobotError, UrRobot};
 
 use crate::{CameraSettings, CellOptions, CellServer, SimTask, TrialCase};
 
@@ -285,14 +285,7 @@ pub fn run_trials(
     })?;
     let a = *cell.addresses();
     let timeout = Duration::from_secs(10);
-    let mut robot = UrRobot::connect(
-        &RobotAddress {
-            host: "127.0.0.1".into(),
-            rtde_port: a.rtde.port(),
-            script_port: a.script.port(),
-        },
-        timeout,
-    )?;
+    let mut robot = UrRobot::connect(&a.robot(), timeout)?;
     let mut dashboard = DashboardClient::connect(&a.dashboard.to_string(), timeout)?;
     let task = case.task(range_vision);
     let mut in_threshold_mm = None;

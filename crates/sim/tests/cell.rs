@@ -8,19 +8,11 @@ use std::time::Duration;
 use control::{ControlConfig, NoVision, Phase, run_insertion};
 use sim::{CellOptions, CellServer, SimTask, TrialCase};
 use ur::rtde::StreamMode;
-use ur::{DashboardClient, RobotAddress, UrRobot};
+use ur::{DashboardClient, UrRobot};
 
 fn robot(cell: &CellServer) -> UrRobot {
     let a = cell.addresses();
-    UrRobot::connect(
-        &RobotAddress {
-            host: "127.0.0.1".into(),
-            rtde_port: a.rtde.port(),
-            script_port: a.script.port(),
-        },
-        Duration::from_secs(5),
-    )
-    .unwrap()
+    UrRobot::connect(&a.robot(), Duration::from_secs(5)).unwrap()
 }
 
 /// A lock-step 8/10 mm cell with the driver and a dashboard connected.

@@ -105,6 +105,16 @@ impl SynthConfig {
         Ok(cfg)
     }
 
+    /// The camera's nominal mount on the tool (`camera_distance_mm`, `camera_tilt_deg`, on the
+    /// tool's +y side, aimed at the tip): what a cell's mount is checked against before it is
+    /// measured, and what the renderer jitters.
+    pub fn nominal_hand_eye(&self) -> frames::HandEye {
+        frames::HandEye::from_mount(&frames::Mount::nominal(
+            f64::from(self.camera_distance_mm) * 1e-3,
+            f64::from(self.camera_tilt_deg).to_radians(),
+        ))
+    }
+
     /// The label range `[r_min_mm, r_max_mm]` in effect.
     pub fn r_range_mm(&self) -> (f32, f32) {
         let d = defaults(self.task);

@@ -314,11 +314,7 @@ impl SyntheticCell {
         // The dataset's own label → geometry → camera path, with the nominal mount.
         let p = &self.p;
         let pose = scene::label_pose(p, 0.0, (0.0, 0.0), label.alpha_deg.to_radians(), label.r_mm);
-        let hand_eye = frames::HandEye::from_mount(&frames::Mount::nominal(
-            f64::from(p.camera_distance_mm) * 1e-3,
-            f64::from(p.tilt_rad),
-        ));
-        let camera = scene::tool_camera(p, &hand_eye, &pose.part_from_tool);
+        let camera = scene::tool_camera(p, &self.cfg.nominal_hand_eye(), &pose.part_from_tool);
         let proj = |q: geom::V3| {
             camera
                 .project(q)

@@ -31,6 +31,7 @@ use super::{
 };
 use control::ControlConfig;
 use control::ur::{pose_from_vector, pose_to_vector};
+use ur::RobotAddress;
 use ur::registers::{MODE_INPUT, RUNNING_OUTPUT, ServoMode, TARGET_INPUTS, TRIAL_OUTPUT};
 use ur::rtde::{FieldRegistry, RtdeServer, ServerOptions, SharedState, StreamMode, Value};
 
@@ -239,6 +240,17 @@ pub struct CellAddresses {
     pub realtime: SocketAddr,
     /// Wrist camera.
     pub camera: SocketAddr,
+}
+
+impl CellAddresses {
+    /// Where the `ur` driver reaches this cell's robot (its RTDE and script ports).
+    pub fn robot(&self) -> RobotAddress {
+        RobotAddress {
+            host: self.rtde.ip().to_string(),
+            rtde_port: self.rtde.port(),
+            script_port: self.script.port(),
+        }
+    }
 }
 
 /// A running simulated cell. Dropping it stops the simulator thread.
