@@ -247,6 +247,30 @@ impl LoadedConfig {
         Ok(loaded)
     }
 
+    /// Applies `--set key=value` overrides to the config as it stands now (after edits made
+    /// in code, e.g. a table's scale), and validates the result.
+    pub fn with_overrides(mut self, overrides: &[String]) -> Result<Self, TrainError> {
+        if overrides.is_empty() {
+            return Ok(self);
+        }
+        let shown = PathBuf::from(format!("{} (with --set)", self.path.display()));
+        let invalid = |key: &str, reason: String| TrainError::InvalidConfig {
+            path: shown.clone(),
+            key: key.to_owned(),
+            reason,
+        };
+        let mut value =
+            toml::Value::try_from(&self.config).map_err(|e| invalid("", e.to_string()))?;
+        for item in overrides {
+            apply_override(&mut value, item)
+                .map_err(|reason| invalid(item.split('=').next().unwrap_or_default(), reason))?;
+        }
+        let merged = toml::to_string(&value).map_err(|e| invalid("", e.to_string()))?;
+        self.config = model::config_file::parse_toml(&merged, &shown)?;
+        self.validate()?;
+        Ok(self)
+    }
+
     /// Resolves a path from the config against the config file's folder.
     pub fn resolve(&self, p: &Path) -> PathBuf {
         if p.is_absolute() {

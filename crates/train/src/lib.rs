@@ -9,6 +9,7 @@ pub mod matrix;
 pub mod plateau;
 pub mod plots;
 pub mod report;
+pub mod reproduce;
 pub mod trainer;
 
 pub use config::{LoadedConfig, TrainConfig};

@@ -90,6 +90,29 @@ enum Command {
         #[command(flatten)]
         common: Common,
     },
+    /// Regenerate the thesis's Tables 6.1–6.5 on pih's data: trains what a table needs
+    /// (resuming an interrupted set where it stopped) and writes it beside the thesis's
+    /// figures, with the best model's Figs 6.1–6.3 and its confidence calibration.
+    Reproduce {
+        /// The tables (6.1 … 6.5), or none for all five.
+        #[arg(value_enum)]
+        tables: Vec<train::reproduce::Table>,
+        /// `cpu`: the quick start's recipe with fewer scenes and epochs (all five tables in
+        /// hours on 2 cores); `paper`: the thesis's recipe, unchanged configs (for a GPU).
+        #[arg(long, value_enum, default_value = "cpu")]
+        scale: train::reproduce::Scale,
+        /// The folder with `paper/` and `experiments/`.
+        #[arg(long, default_value = "configs")]
+        configs_dir: PathBuf,
+        /// Where tables and figures go (default: `<runs-dir>/tables-<scale>/results`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override a value of every cell's config after the scale, e.g. `--set train.epochs=8`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        #[command(flatten)]
+        common: Common,
+    },
 }
 
 fn options(common: &Common) -> RunOptions {
@@ -131,6 +154,42 @@ fn main() -> Result<()> {
         }) => {
             let table = train::matrix::run_matrix(&configs, &options(&common), &out)?;
             println!("{table}\nwritten to {}", out.display());
+            Ok(())
+        }
+        Some(Command::Reproduce {
+            tables,
+            scale,
+            configs_dir,
+            out,
+            overrides,
+            common,
+        }) => {
+            let tables = if tables.is_empty() {
+                train::reproduce::Table::ALL.to_vec()
+            } else {
+                tables
+            };
+            let out = out.unwrap_or_else(|| {
+                common
+                    .runs_dir
+                    .join(format!("tables-{}", scale.name()))
+                    .join("results")
+            });
+            let command = std::iter::once("train".to_owned())
+                .chain(std::env::args().skip(1))
+                .collect::<Vec<_>>()
+                .join(" ");
+            let request = train::reproduce::ReproduceRequest {
+                tables,
+                scale,
+                configs_dir,
+                overrides,
+                out,
+                command,
+            };
+            for path in train::reproduce::reproduce(&request, &options(&common))? {
+                println!("written {}", path.display());
+            }
             Ok(())
         }
     }

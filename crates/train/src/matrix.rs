@@ -53,6 +53,20 @@ pub fn run_matrix(
         .iter()
         .map(|p| LoadedConfig::load(p, &[]))
         .collect::<Result<_, _>>()?;
+    run_all(&loaded, options)?;
+    let runs: Vec<PathBuf> = loaded
+        .iter()
+        .map(|l| options.runs_dir.join(&l.config.name))
+        .collect();
+    let table = table(&runs)?;
+    data::write_atomic(out, table.as_bytes())?;
+    Ok(table)
+}
+
+/// Trains every config in turn into `options.runs_dir`: a finished run with the same config
+/// is skipped, a partial one resumed from its last checkpoint, one finished with another config
+/// refused unless `options.force`.
+pub fn run_all(loaded: &[LoadedConfig], options: &RunOptions) -> Result<(), TrainError> {
     for (i, l) in loaded.iter().enumerate() {
         let name = &l.config.name;
         match run_state(&options.runs_dir, l) {
@@ -73,13 +87,7 @@ pub fn run_matrix(
             }
         }
     }
-    let runs: Vec<PathBuf> = loaded
-        .iter()
-        .map(|l| options.runs_dir.join(&l.config.name))
-        .collect();
-    let table = table(&runs)?;
-    data::write_atomic(out, table.as_bytes())?;
-    Ok(table)
+    Ok(())
 }
 
 /// A Table-6.4-style comparison: rows task, columns variant, cells angle MAE / radius MAE.

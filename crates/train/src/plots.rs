@@ -158,14 +158,31 @@ fn scatter(
 /// The insertion plane: each sample at its true position, coloured by its radius error
 /// (green 0 → red at `2 · threshold` or more), hole radius drawn.
 fn plane(path: &Path, records: &[Record], r_max: f64, threshold: f64) -> Result<(), TrainError> {
+    let scale = (2.0 * threshold).max(1e-3);
+    plane_of(
+        path,
+        records,
+        r_max,
+        threshold,
+        "radius error over the insertion plane (green 0, red >= 2x threshold)",
+        &|r| r.radius_error_mm() as f64 / scale,
+    )
+}
+
+/// The insertion plane coloured by `value` (0 green → 1 red, clamped), hole radius drawn.
+fn plane_of(
+    path: &Path,
+    records: &[Record],
+    r_max: f64,
+    threshold: f64,
+    title: &str,
+    value: &dyn Fn(&Record) -> f64,
+) -> Result<(), TrainError> {
     let root = SVGBackend::new(path, (600, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let lim = r_max * 1.05;
     let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "radius error over the insertion plane (green 0, red >= 2x threshold)",
-            ("sans-serif", 16),
-        )
+        .caption(title, ("sans-serif", 16))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
@@ -177,12 +194,11 @@ fn plane(path: &Path, records: &[Record], r_max: f64, threshold: f64) -> Result<
         .y_desc("y (mm)")
         .draw()
         .map_err(|e| plot_error(path, e))?;
-    let scale = (2.0 * threshold).max(1e-3);
     chart
         .draw_series(records.iter().map(|r| {
             let t = (r.alpha_true_deg as f64).to_radians();
             let (x, y) = (r.r_true_mm as f64 * t.cos(), r.r_true_mm as f64 * t.sin());
-            let e = (r.radius_error_mm() as f64 / scale).clamp(0.0, 1.0);
+            let e = value(r).clamp(0.0, 1.0);
             let color = RGBColor((255.0 * e) as u8, (200.0 * (1.0 - e)) as u8, 40);
             Circle::new((x, y), 3, color.filled())
         }))
@@ -324,6 +340,212 @@ pub fn write_all(
         "plane.svg",
         "training.svg",
     ])
+}
+
+/// The plots of the thesis's Figs 6.1–6.3 for one model, into `dir`: estimated vs true angle
+/// and radius (6.1), the angle error against the true radius with the in/out call right (dark)
+/// or wrong (light), true in red and true out blue, and the in/out accuracy per radius bin
+/// (6.2), the angle and radius errors over the insertion plane (6.3). Returns the file names.
+pub fn thesis_figures(
+    dir: &Path,
+    records: &[Record],
+    r_max_mm: f32,
+    threshold_mm: f32,
+) -> Result<Vec<&'static str>, TrainError> {
+    std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
+    let (r_max, threshold) = (r_max_mm as f64, threshold_mm as f64);
+    let angle: Vec<(f64, f64)> = records
+        .iter()
+        .map(|r| (r.alpha_true_deg as f64, r.alpha_deg as f64))
+        .collect();
+    let radius: Vec<(f64, f64)> = records
+        .iter()
+        .map(|r| (r.r_true_mm as f64, r.r_mm as f64))
+        .collect();
+    estimate_vs_truth(
+        &dir.join("angle.svg"),
+        "angle: estimated vs true",
+        "deg",
+        &angle,
+        (0.0, 360.0),
+        Some(360.0),
+    )?;
+    estimate_vs_truth(
+        &dir.join("radius.svg"),
+        "radius: estimated vs true",
+        "mm",
+        &radius,
+        (0.0, r_max),
+        None,
+    )?;
+    angle_error_inout(
+        &dir.join("angle_error_vs_radius.svg"),
+        records,
+        r_max,
+        threshold_mm,
+    )?;
+    inout_bars(&dir.join("inout.svg"), records, r_max, threshold_mm)?;
+    plane_of(
+        &dir.join("plane_angle.svg"),
+        records,
+        r_max,
+        threshold,
+        "angle error over the insertion plane (green 0, red >= 30 deg)",
+        &|r| r.angle_error_deg() as f64 / 30.0,
+    )?;
+    plane(&dir.join("plane_radius.svg"), records, r_max, threshold)?;
+    Ok(vec![
+        "angle.svg",
+        "radius.svg",
+        "angle_error_vs_radius.svg",
+        "inout.svg",
+        "plane_angle.svg",
+        "plane_radius.svg",
+    ])
+}
+
+/// Fig 6.2 left: angle error against the true radius; red = truly in, blue = truly out;
+/// dark = the in/out call was right, light = wrong.
+fn angle_error_inout(
+    path: &Path,
+    records: &[Record],
+    r_max: f64,
+    threshold: f32,
+) -> Result<(), TrainError> {
+    let max_err = records
+        .iter()
+        .map(|r| r.angle_error_deg() as f64)
+        .fold(10.0, f64::max)
+        .min(180.0);
+    let root = SVGBackend::new(path, (640, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "angle error vs radius (red: in, blue: out; light: in/out call wrong)",
+            ("sans-serif", 16),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..r_max, 0.0..max_err)
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .configure_mesh()
+        .x_desc("true radius (mm)")
+        .y_desc("angle error (deg)")
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .draw_series(records.iter().map(|r| {
+            let truly_in = r.r_true_mm <= threshold;
+            let right = truly_in == (r.r_mm <= threshold);
+            let base = if truly_in { RED } else { BLUE };
+            let color = if right { base.mix(0.8) } else { base.mix(0.25) };
+            Circle::new(
+                (r.r_true_mm as f64, r.angle_error_deg() as f64),
+                2,
+                color.filled(),
+            )
+        }))
+        .map_err(|e| plot_error(path, e))?;
+    root.present().map_err(|e| plot_error(path, e))
+}
+
+/// Fig 6.2 right: the share of right in/out calls per true-radius bin (0.5 mm wide), red bars
+/// where the truth is in, blue where it is out.
+fn inout_bars(
+    path: &Path,
+    records: &[Record],
+    r_max: f64,
+    threshold: f32,
+) -> Result<(), TrainError> {
+    let width = 0.5;
+    let bins = (r_max / width).ceil().max(1.0) as usize;
+    let mut right = vec![0usize; bins];
+    let mut total = vec![0usize; bins];
+    for r in records {
+        let b = ((r.r_true_mm as f64 / width) as usize).min(bins - 1);
+        total[b] += 1;
+        right[b] += usize::from((r.r_true_mm <= threshold) == (r.r_mm <= threshold));
+    }
+    let root = SVGBackend::new(path, (640, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "in/out calls right, per true radius (red: truly in, blue: truly out)",
+            ("sans-serif", 16),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..r_max, 0.0..100.0)
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .configure_mesh()
+        .x_desc("true radius (mm)")
+        .y_desc("right (%)")
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .draw_series((0..bins).filter(|&b| total[b] > 0).map(|b| {
+            let x0 = b as f64 * width;
+            let color = if x0 + 0.5 * width <= threshold as f64 {
+                RED
+            } else {
+                BLUE
+            };
+            let pct = 100.0 * right[b] as f64 / total[b] as f64;
+            Rectangle::new(
+                [(x0 + 0.05 * width, 0.0), (x0 + 0.95 * width, pct)],
+                color.mix(0.7).filled(),
+            )
+        }))
+        .map_err(|e| plot_error(path, e))?;
+    root.present().map_err(|e| plot_error(path, e))
+}
+
+/// Reliability diagram: per confidence bin, the share of estimates within the tolerance
+/// (bars at the bins' mean confidence) against the diagonal of a calibrated confidence.
+pub fn reliability(
+    path: &Path,
+    bins: &[crate::reproduce::CalibrationBin],
+    tolerance_deg: f64,
+) -> Result<(), TrainError> {
+    let root = SVGBackend::new(path, (560, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let caption = format!("reliability: share within {tolerance_deg} deg per confidence bin");
+    let mut chart = ChartBuilder::on(&root)
+        .caption(caption, ("sans-serif", 16))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..1.0, 0.0..1.0)
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .configure_mesh()
+        .x_desc("confidence (bin mean)")
+        .y_desc(format!("share with angle error <= {tolerance_deg} deg"))
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .draw_series(LineSeries::new(
+            [(0.0, 0.0), (1.0, 1.0)],
+            BLACK.stroke_width(1),
+        ))
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .draw_series(LineSeries::new(
+            bins.iter().map(|b| (b.mean_confidence, b.within)),
+            BLUE.stroke_width(2),
+        ))
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .draw_series(
+            bins.iter()
+                .map(|b| Circle::new((b.mean_confidence, b.within), 4, BLUE.filled())),
+        )
+        .map_err(|e| plot_error(path, e))?;
+    root.present().map_err(|e| plot_error(path, e))
 }
 
 #[cfg(test)]

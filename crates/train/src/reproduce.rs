@@ -1,0 +1,1202 @@
+//! `train reproduce TABLE`: the thesis's Tables 6.1–6.5 regenerated on pih's synthetic data.
+//!
+//! A table is a grid of runs in the thesis's layout (rows × columns). Each cell is a config
+//! under `configs/` (the thesis's recipe: 240x240, full width, 2,500 scenes, 25 epochs) with at
+//! most its variant changed. [`Scale::Cpu`] shrinks every cell the way the quick start does,
+//! so that all five tables train in hours on two CPU cores; [`Scale::Paper`] runs the configs
+//! unchanged (for a GPU). Runs go to `<runs_dir>/tables-<scale>/`; cells whose resolved
+//! configs are equal share one run (Table 6.4's medical-pipe row is Table 6.1's stereo row).
+//! A finished run is skipped and an interrupted one resumed from its last checkpoint, so a
+//! set continues where it stopped.
+//!
+//! Each table is written as Markdown with the thesis's figures beside pih's and which column
+//! (row) wins in each; the best medical-pipe model gets the plots of Figs 6.1–6.3 and a
+//! confidence-calibration table (does the decoder's confidence, which the controller trusts,
+//! predict the error?).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use data::Task;
+use model::{Objective, Variant};
+
+use crate::config::LoadedConfig;
+use crate::eval::Record;
+use crate::labels::LabelConfig;
+use crate::matrix::run_all;
+use crate::plateau::PlateauConfig;
+use crate::trainer::RunOptions;
+use crate::{RunDir, RunManifest, TrainError};
+
+/// One of the thesis's result tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, clap::ValueEnum)]
+pub enum Table {
+    /// Table 6.1: stereo vs LiDAR camera, medical pipe, five variants.
+    #[value(name = "6.1")]
+    T61,
+    /// Table 6.2: background filter off vs on (LiDAR; trained on flat, tested on cluttered).
+    #[value(name = "6.2")]
+    T62,
+    /// Table 6.3: 4 / 8 / 16 / 32 bins.
+    #[value(name = "6.3")]
+    T63,
+    /// Table 6.4: three tasks × five variants.
+    #[value(name = "6.4")]
+    T64,
+    /// Table 6.5: classification (ours) vs regression, five variants.
+    #[value(name = "6.5")]
+    T65,
+}
+
+impl Table {
+    /// All five, in the thesis's order.
+    pub const ALL: [Table; 5] = [Table::T61, Table::T62, Table::T63, Table::T64, Table::T65];
+
+    /// "6.1" … "6.5".
+    pub fn number(self) -> &'static str {
+        match self {
+            Table::T61 => "6.1",
+            Table::T62 => "6.2",
+            Table::T63 => "6.3",
+            Table::T64 => "6.4",
+            Table::T65 => "6.5",
+        }
+    }
+
+    /// The Markdown file the table is written to.
+    pub fn file_name(self) -> String {
+        format!("table_{}.md", self.number().replace('.', "_"))
+    }
+}
+
+/// How large each run of a table is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Scale {
+    /// The quick start's recipe with fewer scenes and epochs (1,000 scenes, 5 epochs).
+    Cpu,
+    /// The configs unchanged: the thesis's recipe, for a GPU.
+    Paper,
+}
+
+/// Scenes per CPU-scale training set (80/10/10 train/val/test split).
+pub const CPU_SCENES: usize = 1000;
+/// Scenes of the separate CPU-scale test set.
+pub const CPU_TEST_SCENES: usize = 400;
+/// Epochs at CPU scale.
+pub const CPU_EPOCHS: usize = 5;
+
+impl Scale {
+    /// The name used in folders ("cpu", "paper").
+    pub fn name(self) -> &'static str {
+        match self {
+            Scale::Cpu => "cpu",
+            Scale::Paper => "paper",
+        }
+    }
+
+    /// One sentence for the table headers.
+    pub fn describe(self) -> String {
+        match self {
+            Scale::Cpu => format!(
+                "CPU scale — the quick start's recipe with fewer scenes and epochs: {CPU_SCENES} \
+                 synthetic scenes of 320x240 (3 patches each, 80/10/10 split), 64x64 input from \
+                 a window of 0.4 of the frame, ResNet-18 at width 0.25, {CPU_EPOCHS} epochs of \
+                 Adam 2e-3 (plateau x0.5 after 1 flat epoch), soft bin labels (κ 40, σ 0.75 bin); \
+                 tested on {CPU_TEST_SCENES} separate scenes of the test generator (the cell's \
+                 test set, or the training generator with seed + 1)"
+            ),
+            Scale::Paper => "paper scale — the configs under `configs/` unchanged: 2,500 scenes \
+                 of 640x480, 240x240 input, full-width ResNet-18, 25 epochs of Adam 1e-4 \
+                 (plateau x0.1 after 3), one-hot labels; tested on the 250-scene test split (or \
+                 the config's separate test set)"
+                .to_owned(),
+        }
+    }
+
+    /// Shrinks a paper-scale config to this scale.
+    fn apply(self, c: &mut crate::TrainConfig) {
+        if self == Scale::Paper {
+            return;
+        }
+        let Some(synth) = c.data.synth.as_mut() else {
+            return;
+        };
+        synth.n = CPU_SCENES;
+        synth.width = Some(320);
+        synth.height = Some(240);
+        if c.data.test_path.is_none() {
+            let mut test = c.data.test_synth.clone().unwrap_or_else(|| {
+                let mut t = synth.clone();
+                t.seed = synth.seed + 1;
+                t
+            });
+            test.n = CPU_TEST_SCENES;
+            test.width = Some(320);
+            test.height = Some(240);
+            c.data.test_synth = Some(test);
+        }
+        c.preprocess.input_size = 64;
+        c.preprocess.roi.size_frac = 0.4;
+        c.model.input_size = 64;
+        c.model.width = 0.25;
+        c.train.epochs = CPU_EPOCHS;
+        c.train.batch_size = 32;
+        c.train.lr = 2e-3;
+        c.train.plateau = PlateauConfig {
+            factor: 0.5,
+            patience: 1,
+            threshold: 1e-3,
+            min_lr: 1e-5,
+            ..c.train.plateau
+        };
+        c.train.labels = LabelConfig {
+            angle_kappa: Some(40.0),
+            radius_sigma_bins: Some(0.75),
+        };
+    }
+}
+
+/// One cell of a table: a config (relative to the configs folder), optionally with another
+/// variant, and the thesis's figures for it.
+#[derive(Debug, Clone)]
+pub struct Cell {
+    /// Row label, as the thesis writes it.
+    pub row: &'static str,
+    /// Column label.
+    pub column: String,
+    /// The config, relative to the configs folder.
+    pub config: PathBuf,
+    /// Variant override (the run is then named `<config name>_<variant>`).
+    pub variant: Option<Variant>,
+    /// The thesis's angle MAE, degrees.
+    pub thesis_angle_deg: f64,
+    /// The thesis's radius MAE, mm (Table 6.3 gives none).
+    pub thesis_radius_mm: Option<f64>,
+}
+
+/// A table: its caption, layout and cells.
+#[derive(Debug, Clone)]
+pub struct TableSpec {
+    /// Which table.
+    pub table: Table,
+    /// The thesis's caption.
+    pub caption: &'static str,
+    /// Header of the row-label column.
+    pub row_header: &'static str,
+    /// Row labels, in order.
+    pub rows: Vec<&'static str>,
+    /// Column labels, in order.
+    pub columns: Vec<String>,
+    /// The cells (row-major).
+    pub cells: Vec<Cell>,
+    /// What pih's version of the table keeps or changes against the thesis's.
+    pub setup: &'static str,
+}
+
+const VARIANT_COLUMNS: [&str; 5] = [
+    "RGB",
+    "Depth",
+    "Early fusion",
+    "Late fusion",
+    "Parallel fusion",
+];
+
+/// Where a row's five variants come from.
+enum Source {
+    /// One config per variant: `<stem>_<variant>.toml`.
+    PerVariant(&'static str),
+    /// One config, the variant overridden.
+    WithVariant(&'static str),
+}
+
+fn variant_row(row: &'static str, source: Source, angle: [f64; 5], radius: [f64; 5]) -> Vec<Cell> {
+    Variant::ALL
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| {
+            let (config, variant) = match source {
+                Source::PerVariant(stem) => (PathBuf::from(format!("{stem}_{v}.toml")), None),
+                Source::WithVariant(stem) => (PathBuf::from(format!("{stem}.toml")), Some(v)),
+            };
+            Cell {
+                row,
+                column: VARIANT_COLUMNS[i].to_owned(),
+                config,
+                variant,
+                thesis_angle_deg: angle[i],
+                thesis_radius_mm: Some(radius[i]),
+            }
+        })
+        .collect()
+}
+
+/// The thesis's medical-pipe row of Tables 6.1 (LiDAR), 6.4 and 6.5.
+const MEDICAL_ANGLE: [f64; 5] = [5.43, 10.86, 5.37, 4.75, 6.96];
+const MEDICAL_RADIUS: [f64; 5] = [0.56, 0.78, 0.45, 0.49, 0.57];
+
+impl TableSpec {
+    /// The spec of `table`, with the thesis's figures (Chapter 6).
+    pub fn of(table: Table) -> TableSpec {
+        let variants = VARIANT_COLUMNS.iter().map(|s| (*s).to_owned()).collect();
+        match table {
+            Table::T61 => TableSpec {
+                table,
+                caption: "Performance of the models trained on datasets captured by both \
+                          cameras for the Medical Pipe Task.",
+                row_header: "Camera",
+                rows: vec!["LiDAR camera", "Stereo camera"],
+                columns: variants,
+                cells: [
+                    variant_row(
+                        "LiDAR camera",
+                        Source::WithVariant("experiments/camera_lidar"),
+                        MEDICAL_ANGLE,
+                        MEDICAL_RADIUS,
+                    ),
+                    variant_row(
+                        "Stereo camera",
+                        Source::PerVariant("paper/medical_pipe"),
+                        [5.18, 12.37, 5.62, 4.73, 6.98],
+                        [0.47, 0.77, 0.46, 0.49, 0.50],
+                    ),
+                ]
+                .concat(),
+                setup: "Medical pipe; pih's synthetic L515-like LiDAR and D405-like stereo \
+                        depth models (SPEC §3). The thesis's LiDAR row equals its Table 6.4 \
+                        medical-pipe row; pih's Table 6.4 uses the stereo camera.",
+            },
+            Table::T62 => TableSpec {
+                table,
+                caption: "Performance of the models trained on datasets of the Medical Pipe \
+                          task with and without background.",
+                row_header: "Background",
+                rows: vec!["Noise", "Filtered"],
+                columns: variants,
+                cells: [
+                    variant_row(
+                        "Noise",
+                        Source::WithVariant("experiments/background_filter_off"),
+                        [32.26, 14.30, 12.84, 24.01, 16.63],
+                        [1.20, 1.19, 1.23, 0.74, 0.65],
+                    ),
+                    variant_row(
+                        "Filtered",
+                        Source::WithVariant("experiments/background_filter_on"),
+                        [10.02, 16.12, 5.87, 5.95, 10.44],
+                        [0.50, 0.95, 0.76, 0.45, 0.60],
+                    ),
+                ]
+                .concat(),
+                setup: "LiDAR camera; trained on flat backgrounds, tested on cluttered ones \
+                        (objects, textures and colours the training set never shows). \
+                        'Filtered' blacks out RGB outside the 0.04–0.12 m depth band \
+                        (Appendix B) in training and test alike.",
+            },
+            Table::T63 => TableSpec {
+                table,
+                caption: "Performance of model trained with different scene division \
+                          parameters.",
+                row_header: "No' of sub areas",
+                rows: vec!["MAE [deg]"],
+                columns: ["4", "8", "16", "32"].map(String::from).to_vec(),
+                cells: [(4, 20.46), (8, 10.19), (16, 5.43), (32, 6.01)]
+                    .into_iter()
+                    .map(|(bins, angle)| Cell {
+                        row: "MAE [deg]",
+                        column: bins.to_string(),
+                        config: PathBuf::from(format!("experiments/bins_{bins}.toml")),
+                        variant: None,
+                        thesis_angle_deg: angle,
+                        thesis_radius_mm: None,
+                    })
+                    .collect(),
+                setup: "Medical pipe, stereo camera, the RGB network (the thesis does not \
+                        name it; its 16-bin figure, 5.43°, is its RGB model's in Tables 6.1 \
+                        and 6.4), the same number of angle and radius bins.",
+            },
+            Table::T64 => TableSpec {
+                table,
+                caption: "Relative position estimation with different architectures for the \
+                          various tasks.",
+                row_header: "Task",
+                rows: vec!["Classical PIH", "Electric wire", "Medical pipe"],
+                columns: variants,
+                cells: [
+                    variant_row(
+                        "Classical PIH",
+                        Source::PerVariant("paper/classic_pih"),
+                        [6.65, 25.38, 8.43, 5.30, 11.78],
+                        [0.59, 1.03, 0.64, 0.61, 0.63],
+                    ),
+                    variant_row(
+                        "Electric wire",
+                        Source::PerVariant("paper/electric_wire"),
+                        [25.13, 22.72, 11.04, 6.88, 12.09],
+                        [0.36, 0.39, 0.31, 0.32, 0.35],
+                    ),
+                    variant_row(
+                        "Medical pipe",
+                        Source::PerVariant("paper/medical_pipe"),
+                        MEDICAL_ANGLE,
+                        MEDICAL_RADIUS,
+                    ),
+                ]
+                .concat(),
+                setup: "Stereo camera, flat background; each task's label ranges of SPEC §2.",
+            },
+            Table::T65 => TableSpec {
+                table,
+                caption: "Performance of Regression models vs. our approach.",
+                row_header: "method",
+                rows: vec!["Our approach", "Regression"],
+                columns: variants,
+                cells: [
+                    variant_row(
+                        "Our approach",
+                        Source::PerVariant("paper/medical_pipe"),
+                        MEDICAL_ANGLE,
+                        MEDICAL_RADIUS,
+                    ),
+                    variant_row(
+                        "Regression",
+                        Source::PerVariant("experiments/regression"),
+                        [17.16, 27.38, 28.93, 17.59, 16.80],
+                        [0.31, 1.01, 0.39, 0.29, 0.53],
+                    ),
+                ]
+                .concat(),
+                setup: "Medical pipe, stereo camera; regression heads predict (cos α, sin α, \
+                        r / r_max) with the same backbones.",
+            },
+        }
+    }
+}
+
+/// A cell resolved to the run that answers it.
+#[derive(Debug, Clone)]
+struct Resolved {
+    cell: Cell,
+    run: String,
+}
+
+/// Each table's cells with their runs, and the distinct runs (configs) in training order.
+type Resolution = (BTreeMap<Table, Vec<Resolved>>, Vec<LoadedConfig>);
+
+/// Loads every cell's config at `scale` (with `overrides`), and names each cell's run: cells
+/// with equal resolved configs (name aside) share the run of the first one in the thesis's
+/// order, whichever tables are asked for.
+fn resolve_all(
+    configs_dir: &Path,
+    scale: Scale,
+    overrides: &[String],
+) -> Result<Resolution, TrainError> {
+    let mut by_content: BTreeMap<String, String> = BTreeMap::new();
+    let mut runs: Vec<LoadedConfig> = Vec::new();
+    let mut tables = BTreeMap::new();
+    for table in Table::ALL {
+        let spec = TableSpec::of(table);
+        let mut resolved = Vec::with_capacity(spec.cells.len());
+        for cell in spec.cells {
+            let path = configs_dir.join(&cell.config);
+            let mut loaded = LoadedConfig::load(&path, &[])?;
+            if let Some(v) = cell.variant {
+                loaded.config.model.variant = v;
+                loaded.config.name = format!("{}_{v}", loaded.config.name);
+            }
+            scale.apply(&mut loaded.config);
+            loaded.validate()?;
+            let loaded = loaded.with_overrides(overrides)?;
+            let key = {
+                let mut anonymous = loaded.config.clone();
+                anonymous.name.clear();
+                toml::to_string(&anonymous).map_err(|e| TrainError::InvalidConfig {
+                    path: path.clone(),
+                    key: String::new(),
+                    reason: e.to_string(),
+                })?
+            };
+            let run = match by_content.get(&key) {
+                Some(name) => name.clone(),
+                None => {
+                    let name = loaded.config.name.clone();
+                    if runs.iter().any(|r| r.config.name == name) {
+                        return Err(TrainError::InvalidConfig {
+                            path,
+                            key: "name".into(),
+                            reason: format!(
+                                "another table's config of the same name `{name}` differs \
+                                 from this one: give one of them another name"
+                            ),
+                        });
+                    }
+                    by_content.insert(key, name.clone());
+                    runs.push(loaded);
+                    name
+                }
+            };
+            resolved.push(Resolved { cell, run });
+        }
+        tables.insert(table, resolved);
+    }
+    Ok((tables, runs))
+}
+
+/// What `train reproduce` was asked.
+#[derive(Debug, Clone)]
+pub struct ReproduceRequest {
+    /// The tables, in any order (written in the thesis's order).
+    pub tables: Vec<Table>,
+    /// How large each run is.
+    pub scale: Scale,
+    /// The folder holding `paper/` and `experiments/` (the repository's `configs/`).
+    pub configs_dir: PathBuf,
+    /// `--set KEY=VALUE` overrides applied to every cell after the scale.
+    pub overrides: Vec<String>,
+    /// Where the tables, plots and the index go.
+    pub out: PathBuf,
+    /// The command line, written into the tables.
+    pub command: String,
+}
+
+/// Trains what the requested tables need (resuming where a previous invocation stopped),
+/// then writes each table, the best model's figures and `README.md` into `request.out`.
+/// `options.runs_dir` is the parent folder: runs go to `<runs_dir>/tables-<scale>/`.
+/// Returns the paths written.
+pub fn reproduce(
+    request: &ReproduceRequest,
+    options: &RunOptions,
+) -> Result<Vec<PathBuf>, TrainError> {
+    let (tables, all_runs) = resolve_all(&request.configs_dir, request.scale, &request.overrides)?;
+    let mut wanted: Vec<Table> = request.tables.clone();
+    wanted.sort();
+    wanted.dedup();
+    let needed: Vec<String> = wanted
+        .iter()
+        .flat_map(|t| tables[t].iter().map(|r| r.run.clone()))
+        .collect();
+    let to_train: Vec<LoadedConfig> = all_runs
+        .into_iter()
+        .filter(|l| needed.contains(&l.config.name))
+        .collect();
+    let runs_dir = options
+        .runs_dir
+        .join(format!("tables-{}", request.scale.name()));
+    let options = RunOptions {
+        runs_dir: runs_dir.clone(),
+        ..options.clone()
+    };
+    log::info!(
+        "tables {}: {} runs at {} scale in {}",
+        wanted
+            .iter()
+            .map(|t| t.number())
+            .collect::<Vec<_>>()
+            .join(", "),
+        to_train.len(),
+        request.scale.name(),
+        runs_dir.display()
+    );
+    run_all(&to_train, &options)?;
+
+    std::fs::create_dir_all(&request.out).map_err(|e| TrainError::io(&request.out, e))?;
+    let provenance = Provenance::now(&request.command);
+    let mut written = Vec::new();
+    let mut results: BTreeMap<String, RunResult> = BTreeMap::new();
+    for l in &to_train {
+        let name = &l.config.name;
+        results.insert(name.clone(), RunResult::read(&runs_dir.join(name))?);
+    }
+    for &table in &wanted {
+        let spec = TableSpec::of(table);
+        let text = render_table(&spec, &tables[&table], &results, request.scale, &provenance);
+        let path = request.out.join(table.file_name());
+        data::write_atomic(&path, text.as_bytes())?;
+        written.push(path);
+    }
+    // The best medical-pipe classification model of the tables run: Figs 6.1–6.3 and the
+    // confidence calibration.
+    let best = results
+        .iter()
+        .filter(|(_, r)| r.objective == Objective::Classification)
+        .min_by(|a, b| {
+            let key = |r: &RunResult| (r.task != Task::MedicalPipe, r.angle_mae_deg);
+            key(a.1)
+                .partial_cmp(&key(b.1))
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+    if let Some((name, result)) = best {
+        written.extend(best_model_figures(
+            &runs_dir.join(name),
+            name,
+            result,
+            &request.out,
+            &provenance,
+        )?);
+    }
+    Ok(written)
+}
+
+/// The commit, CPU and command a table was made with.
+#[derive(Debug, Clone)]
+pub struct Provenance {
+    /// `git rev-parse --short HEAD` (+ "-dirty"), or "unknown".
+    pub commit: String,
+    /// The CPU model and its relevant features.
+    pub cpu: String,
+    /// The command line.
+    pub command: String,
+}
+
+impl Provenance {
+    /// Reads the commit and CPU now.
+    pub fn now(command: &str) -> Provenance {
+        let git = |args: &[&str]| {
+            std::process::Command::new("git")
+                .args(args)
+                .output()
+                .ok()
+                .filter(|o| o.status.success())
+                .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+        };
+        let commit = match git(&["rev-parse", "--short", "HEAD"]) {
+            Some(c) => {
+                let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
+                    .is_some_and(|s| !s.is_empty());
+                if dirty { format!("{c}-dirty") } else { c }
+            }
+            None => "unknown".into(),
+        };
+        Provenance {
+            commit,
+            cpu: cpu_description(),
+            command: command.to_owned(),
+        }
+    }
+}
+
+/// `model name` of /proc/cpuinfo, its logical CPU count and whether it has AMX, AVX-512 and
+/// AVX2 (what decides the speed of pih's kernels).
+pub fn cpu_description() -> String {
+    let Ok(info) = std::fs::read_to_string("/proc/cpuinfo") else {
+        return format!("{} CPU", std::env::consts::ARCH);
+    };
+    let field = |key: &str| {
+        info.lines()
+            .find(|l| l.starts_with(key))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_owned())
+    };
+    let model = field("model name").unwrap_or_else(|| std::env::consts::ARCH.to_owned());
+    let flags = field("flags").unwrap_or_default();
+    let has = |f: &str| flags.split_whitespace().any(|x| x == f);
+    let features: Vec<&str> = ["amx_tile", "avx512f", "avx2"]
+        .into_iter()
+        .filter(|f| has(f))
+        .collect();
+    let cpus = info.lines().filter(|l| l.starts_with("processor")).count();
+    format!(
+        "{model}, {cpus} logical CPUs, {}",
+        if features.is_empty() {
+            "no AMX/AVX-512/AVX2".to_owned()
+        } else {
+            features.join(" ")
+        }
+    )
+}
+
+/// What a finished run's files say.
+#[derive(Debug, Clone)]
+struct RunResult {
+    task: Task,
+    objective: Objective,
+    variant: Variant,
+    angle_mae_deg: f64,
+    radius_mae_mm: f64,
+    inout_accuracy: f64,
+    n: usize,
+    train_seconds: f64,
+    in_threshold_mm: f32,
+    r_max_mm: f32,
+}
+
+impl RunResult {
+    fn read(dir: &Path) -> Result<RunResult, TrainError> {
+        let run = RunDir::at(dir);
+        let manifest: RunManifest = run.manifest()?;
+        let bad = |path: &Path, e: &dyn std::fmt::Display| TrainError::Run {
+            dir: dir.to_path_buf(),
+            reason: format!("{}: {e}", path.display()),
+        };
+        let path = run.file("eval.json");
+        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+        let eval: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| bad(&path, &e))?;
+        let m = &eval["metrics"];
+        let number = |v: &serde_json::Value, key: &str| {
+            v.as_f64()
+                .ok_or_else(|| bad(&path, &format!("`{key}` is missing or not a number")))
+        };
+        let inout = &m["inout"];
+        let count = |k: &str| inout[k].as_u64().unwrap_or(0) as f64;
+        let total = count("true_in") + count("true_out") + count("false_in") + count("false_out");
+        let metrics_path = run.file("metrics.jsonl");
+        let train_seconds = std::fs::read_to_string(&metrics_path)
+            .map_err(|e| TrainError::io(&metrics_path, e))?
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter_map(|v| v["seconds"].as_f64())
+            .sum();
+        Ok(RunResult {
+            task: manifest.task,
+            objective: manifest.model.objective,
+            variant: manifest.model.variant,
+            angle_mae_deg: number(&m["angle_mae_deg"], "metrics.angle_mae_deg")?,
+            radius_mae_mm: number(&m["radius_mae_mm"], "metrics.radius_mae_mm")?,
+            inout_accuracy: if total > 0.0 {
+                (count("true_in") + count("true_out")) / total
+            } else {
+                f64::NAN
+            },
+            n: m["n"].as_u64().unwrap_or(0) as usize,
+            train_seconds,
+            in_threshold_mm: manifest.in_threshold_mm,
+            r_max_mm: manifest.r_max_mm,
+        })
+    }
+}
+
+/// Index of the smallest value (first on ties); `None` for an empty or all-NaN slice.
+fn argmin(values: &[f64]) -> Option<usize> {
+    values
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.is_finite())
+        .min_by(|a, b| a.1.partial_cmp(b.1).unwrap_or(std::cmp::Ordering::Equal))
+        .map(|(i, _)| i)
+}
+
+/// The Markdown of one table.
+fn render_table(
+    spec: &TableSpec,
+    cells: &[Resolved],
+    results: &BTreeMap<String, RunResult>,
+    scale: Scale,
+    provenance: &Provenance,
+) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# Table {}: {}\n", spec.table.number(), spec.caption);
+    let _ = writeln!(s, "- **Scale**: {}.", scale.describe());
+    let _ = writeln!(s, "- **Setup**: {}", spec.setup);
+    let _ = writeln!(
+        s,
+        "- **Made by** `{}` at commit `{}` on {}.",
+        provenance.command, provenance.commit, provenance.cpu
+    );
+    let n: Vec<usize> = cells
+        .iter()
+        .filter_map(|c| results.get(&c.run).map(|r| r.n))
+        .collect();
+    let (n_min, n_max) = (
+        n.iter().min().copied().unwrap_or(0),
+        n.iter().max().copied().unwrap_or(0),
+    );
+    let _ = writeln!(
+        s,
+        "- Cells: **pih** (thesis). pih's figures are MAEs on {} test scenes per run \
+         (circular angle decoder); the thesis's are on its real captures, at paper scale.\n",
+        if n_min == n_max {
+            n_min.to_string()
+        } else {
+            format!("{n_min}–{n_max}")
+        }
+    );
+    let lookup = |row: &str, column: &str| {
+        cells
+            .iter()
+            .find(|c| c.cell.row == row && c.cell.column == column)
+    };
+    type Pick = fn(&RunResult) -> f64;
+    type Thesis = fn(&Cell) -> Option<f64>;
+    let metrics: Vec<(&str, Pick, Thesis, usize)> = {
+        let mut m: Vec<(&str, Pick, Thesis, usize)> = vec![(
+            "Angle Estimation MAE [deg]",
+            |r| r.angle_mae_deg,
+            |c| Some(c.thesis_angle_deg),
+            2,
+        )];
+        if cells.iter().any(|c| c.cell.thesis_radius_mm.is_some()) {
+            m.push((
+                "Radius Estimation MAE [mm]",
+                |r| r.radius_mae_mm,
+                |c| c.thesis_radius_mm,
+                2,
+            ));
+        }
+        m
+    };
+    let mut orderings = String::new();
+    for (title, pick, thesis, digits) in &metrics {
+        let _ = writeln!(s, "**{title}**\n");
+        let _ = write!(s, "| {} |", spec.row_header);
+        for c in &spec.columns {
+            let _ = write!(s, " {c} |");
+        }
+        s.push_str("\n|---|");
+        for _ in &spec.columns {
+            s.push_str("---|");
+        }
+        s.push('\n');
+        // pih's and the thesis's values, rows × columns.
+        let grid = |f: &dyn Fn(&Resolved) -> Option<f64>| -> Vec<Vec<f64>> {
+            spec.rows
+                .iter()
+                .map(|row| {
+                    spec.columns
+                        .iter()
+                        .map(|col| lookup(row, col).and_then(f).unwrap_or(f64::NAN))
+                        .collect()
+                })
+                .collect()
+        };
+        let ours = grid(&|c: &Resolved| results.get(&c.run).map(pick));
+        let theirs = grid(&|c: &Resolved| thesis(&c.cell));
+        for (i, row) in spec.rows.iter().enumerate() {
+            let best = argmin(&ours[i]);
+            let _ = write!(s, "| {row} |");
+            for j in 0..spec.columns.len() {
+                let (o, t) = (ours[i][j], theirs[i][j]);
+                let value = if o.is_finite() {
+                    let v = format!("{o:.digits$}", digits = *digits);
+                    if Some(j) == best && spec.columns.len() > 1 {
+                        format!("**{v}**")
+                    } else {
+                        v
+                    }
+                } else {
+                    "–".into()
+                };
+                let _ = write!(s, " {value} ({t:.digits$}) |", digits = *digits);
+            }
+            s.push('\n');
+        }
+        s.push('\n');
+        // Which column wins per row, and which row per column, pih vs thesis.
+        let metric = title.split(' ').next().unwrap_or("").to_lowercase();
+        if spec.columns.len() > 1 {
+            for (i, row) in spec.rows.iter().enumerate() {
+                let (o, t) = (argmin(&ours[i]), argmin(&theirs[i]));
+                let name = |k: Option<usize>| k.map_or("–", |k| spec.columns[k].as_str());
+                let _ = writeln!(
+                    orderings,
+                    "- {metric}, {row}: lowest is {} in pih, {} in the thesis — {}.",
+                    name(o),
+                    name(t),
+                    if o == t { "agrees" } else { "differs" }
+                );
+            }
+        }
+        if spec.rows.len() > 1 {
+            for (j, col) in spec.columns.iter().enumerate() {
+                let column = |g: &Vec<Vec<f64>>| g.iter().map(|r| r[j]).collect::<Vec<_>>();
+                let (o, t) = (argmin(&column(&ours)), argmin(&column(&theirs)));
+                let name = |k: Option<usize>| k.map_or("–", |k| spec.rows[k]);
+                let _ = writeln!(
+                    orderings,
+                    "- {metric}, {col}: lowest is {} in pih, {} in the thesis — {}.",
+                    name(o),
+                    name(t),
+                    if o == t { "agrees" } else { "differs" }
+                );
+            }
+        }
+        if spec.table == Table::T63 {
+            let row = &ours[0];
+            let best = argmin(row);
+            let u_shape = best.is_some_and(|b| b > 0 && b + 1 < row.len());
+            let _ = writeln!(
+                orderings,
+                "- angle over the bin counts: pih's minimum is at {} bins ({}); the thesis's \
+                 at 16 (a U: 4 and 32 both worse).",
+                best.map_or("–", |b| spec.columns[b].as_str()),
+                if u_shape {
+                    "a U, as in the thesis"
+                } else {
+                    "at an end of the sweep: no U"
+                }
+            );
+        }
+    }
+    let _ = writeln!(s, "**Orderings** (computed from the cells above)\n");
+    s.push_str(&orderings);
+    let _ = writeln!(s, "\n**Runs**\n");
+    let _ = writeln!(
+        s,
+        "| cell | run | task | variant | objective | test scenes | in/out accuracy | training time |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    for c in cells {
+        if let Some(r) = results.get(&c.run) {
+            let _ = writeln!(
+                s,
+                "| {} / {} | `{}` | {:?} | {} | {:?} | {} | {:.1} % | {:.0} s |",
+                c.cell.row,
+                c.cell.column,
+                c.run,
+                r.task,
+                r.variant,
+                r.objective,
+                r.n,
+                100.0 * r.inout_accuracy,
+                r.train_seconds
+            );
+        }
+    }
+    s
+}
+
+/// Reads a run's `estimates.csv` (written by the report) back into records.
+pub fn read_estimates(path: &Path) -> Result<Vec<Record>, TrainError> {
+    let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or_default();
+    let expected = "index,alpha_true_deg,r_true_mm,alpha_deg,alpha_eq51_deg,r_mm,confidence";
+    let bad = |line: usize, reason: String| TrainError::Run {
+        dir: path.to_path_buf(),
+        reason: format!("line {line}: {reason}"),
+    };
+    if header != expected {
+        return Err(bad(1, format!("expected the header `{expected}`")));
+    }
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.len() != 7 {
+                return Err(bad(i + 2, format!("{} fields, expected 7", f.len())));
+            }
+            let num = |k: usize| {
+                f[k].trim()
+                    .parse::<f32>()
+                    .map_err(|e| bad(i + 2, format!("field {}: {e}", k + 1)))
+            };
+            Ok(Record {
+                index: f[0]
+                    .trim()
+                    .parse()
+                    .map_err(|e| bad(i + 2, format!("field 1: {e}")))?,
+                patch: 0,
+                alpha_true_deg: num(1)?,
+                r_true_mm: num(2)?,
+                alpha_deg: num(3)?,
+                alpha_eq51_deg: num(4)?,
+                r_mm: num(5)?,
+                confidence: num(6)?,
+            })
+        })
+        .collect()
+}
+
+/// One confidence bin of the calibration table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationBin {
+    /// Confidence range [lo, hi].
+    pub lo: f64,
+    /// Upper end.
+    pub hi: f64,
+    /// Estimates in the bin.
+    pub n: usize,
+    /// Their mean confidence.
+    pub mean_confidence: f64,
+    /// Their angle MAE, degrees.
+    pub angle_mae_deg: f64,
+    /// Share with an angle error within `tolerance_deg`.
+    pub within: f64,
+}
+
+/// Does the decoder's confidence (the resultant length of the angle distribution) predict
+/// the angle error? Estimates sorted by confidence into `bins` equal-count bins; per bin the
+/// mean confidence, the angle MAE and the share within `tolerance_deg`. Also returns the
+/// Spearman rank correlation between confidence and angle error (negative = higher confidence,
+/// smaller error).
+pub fn calibration(
+    records: &[Record],
+    bins: usize,
+    tolerance_deg: f64,
+) -> (Vec<CalibrationBin>, f64) {
+    let mut sorted: Vec<&Record> = records.iter().collect();
+    sorted.sort_by(|a, b| a.confidence.total_cmp(&b.confidence));
+    let bins = bins.clamp(1, sorted.len().max(1));
+    let mut out = Vec::with_capacity(bins);
+    for b in 0..bins {
+        let (start, end) = (b * sorted.len() / bins, (b + 1) * sorted.len() / bins);
+        let chunk = &sorted[start..end];
+        if chunk.is_empty() {
+            continue;
+        }
+        let n = chunk.len() as f64;
+        let errors: Vec<f64> = chunk.iter().map(|r| r.angle_error_deg() as f64).collect();
+        out.push(CalibrationBin {
+            lo: chunk[0].confidence as f64,
+            hi: chunk[chunk.len() - 1].confidence as f64,
+            n: chunk.len(),
+            mean_confidence: chunk.iter().map(|r| r.confidence as f64).sum::<f64>() / n,
+            angle_mae_deg: errors.iter().sum::<f64>() / n,
+            within: errors.iter().filter(|&&e| e <= tolerance_deg).count() as f64 / n,
+        });
+    }
+    let confidence: Vec<f64> = records.iter().map(|r| r.confidence as f64).collect();
+    let error: Vec<f64> = records.iter().map(|r| r.angle_error_deg() as f64).collect();
+    (out, spearman(&confidence, &error))
+}
+
+/// Ranks with ties averaged.
+fn ranks(v: &[f64]) -> Vec<f64> {
+    let mut idx: Vec<usize> = (0..v.len()).collect();
+    idx.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
+    let mut r = vec![0.0; v.len()];
+    let mut i = 0;
+    while i < idx.len() {
+        let mut j = i;
+        while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
+            j += 1;
+        }
+        let rank = (i + j) as f64 / 2.0;
+        for &k in &idx[i..=j] {
+            r[k] = rank;
+        }
+        i = j + 1;
+    }
+    r
+}
+
+/// Spearman's rank correlation (NaN for fewer than two points or a constant input).
+pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    if n < 2 {
+        return f64::NAN;
+    }
+    let (ra, rb) = (ranks(&a[..n]), ranks(&b[..n]));
+    let mean = (n - 1) as f64 / 2.0;
+    let (mut cov, mut va, mut vb) = (0.0, 0.0, 0.0);
+    for i in 0..n {
+        let (x, y) = (ra[i] - mean, rb[i] - mean);
+        cov += x * y;
+        va += x * x;
+        vb += y * y;
+    }
+    cov / (va * vb).sqrt()
+}
+
+/// Figs 6.1–6.3 and the calibration table of the best model, into `out/best/`.
+fn best_model_figures(
+    dir: &Path,
+    name: &str,
+    result: &RunResult,
+    out: &Path,
+    provenance: &Provenance,
+) -> Result<Vec<PathBuf>, TrainError> {
+    let records = read_estimates(&dir.join("estimates.csv"))?;
+    let best = out.join("best");
+    let files =
+        crate::plots::thesis_figures(&best, &records, result.r_max_mm, result.in_threshold_mm)?;
+    let tolerance = 10.0;
+    let (bins, rho) = calibration(&records, 10, tolerance);
+    crate::plots::reliability(&best.join("reliability.svg"), &bins, tolerance)?;
+    let min_conf = 0.5;
+    let (low, high): (Vec<&Record>, Vec<&Record>) = records
+        .iter()
+        .partition(|r| (r.confidence as f64) < min_conf);
+    let mae = |v: &[&Record]| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().map(|r| r.angle_error_deg() as f64).sum::<f64>() / v.len() as f64
+        }
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# The best model: `{name}` ({:?}, {})\n",
+        result.task, result.variant
+    );
+    let _ = writeln!(
+        s,
+        "The lowest angle MAE of the tables' classification runs ({:.2}° / {:.3} mm on {} test \
+         scenes). Made by `{}` at commit `{}` on {}.\n",
+        result.angle_mae_deg,
+        result.radius_mae_mm,
+        result.n,
+        provenance.command,
+        provenance.commit,
+        provenance.cpu
+    );
+    let _ = writeln!(
+        s,
+        "| thesis figure | pih |\n|---|---|\n\
+         | Fig 6.1 left: estimated vs real angle | ![](angle.svg) |\n\
+         | Fig 6.1 right: estimated vs real radius | ![](radius.svg) |\n\
+         | Fig 6.2 left: angle error vs radius, in/out right or wrong | ![](angle_error_vs_radius.svg) |\n\
+         | Fig 6.2 right: in/out prediction by true radius | ![](inout.svg) |\n\
+         | Fig 6.3 left: angle error over the insertion plane | ![](plane_angle.svg) |\n\
+         | Fig 6.3 right: radius error over the insertion plane | ![](plane_radius.svg) |\n"
+    );
+    debug_assert_eq!(files.len(), 6);
+    let _ = writeln!(s, "## Confidence calibration\n");
+    let _ = writeln!(
+        s,
+        "The decoder's confidence is the resultant length of the angle bins' probabilities \
+         (1 = all mass on one direction). The controller trusts the angle only above \
+         `min_estimate_confidence` = {min_conf} (below it, virtual friction, SPEC §8). Test \
+         estimates in ten equal-count bins of confidence:\n"
+    );
+    let _ = writeln!(
+        s,
+        "| confidence | n | mean confidence | angle MAE | within {tolerance}° |\n|---|---|---|---|---|"
+    );
+    for b in &bins {
+        let _ = writeln!(
+            s,
+            "| {:.3}–{:.3} | {} | {:.3} | {:.2}° | {:.0} % |",
+            b.lo,
+            b.hi,
+            b.n,
+            b.mean_confidence,
+            b.angle_mae_deg,
+            100.0 * b.within
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nSpearman rank correlation of confidence and angle error: **{rho:.2}** (negative: \
+         more confident, smaller error). Below the controller's {min_conf}: {} estimates, angle \
+         MAE {:.2}°; at or above: {}, {:.2}°.\n",
+        low.len(),
+        mae(&low),
+        high.len(),
+        mae(&high)
+    );
+    let _ = writeln!(
+        s,
+        "![reliability: confidence vs share of estimates within {tolerance}°](reliability.svg)\n\n\
+         Read as a probability that the angle is within {tolerance}°, a calibrated confidence \
+         would put each bin on the diagonal."
+    );
+    let path = best.join("README.md");
+    data::write_atomic(&path, s.as_bytes())?;
+    let mut written: Vec<PathBuf> = files.into_iter().map(|f| best.join(f)).collect();
+    written.push(best.join("reliability.svg"));
+    written.push(path);
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(alpha_true: f32, alpha: f32, confidence: f32) -> Record {
+        Record {
+            index: 0,
+            patch: 0,
+            alpha_true_deg: alpha_true,
+            r_true_mm: 3.0,
+            alpha_deg: alpha,
+            alpha_eq51_deg: alpha,
+            r_mm: 3.0,
+            confidence,
+        }
+    }
+
+    #[test]
+    fn spearman_by_hand() {
+        assert!((spearman(&[1.0, 2.0, 3.0], &[10.0, 20.0, 30.0]) - 1.0).abs() < 1e-12);
+        assert!((spearman(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+        // Ties share their mean rank: ranks (0.5, 0.5, 2) against (0, 1, 2).
+        let rho = spearman(&[1.0, 1.0, 2.0], &[1.0, 2.0, 3.0]);
+        assert!((rho - 0.866_025_403_784_438_6).abs() < 1e-9, "{rho}");
+        assert!(spearman(&[1.0], &[1.0]).is_nan());
+    }
+
+    #[test]
+    fn calibration_bins_sort_by_confidence() {
+        // Confident estimates are right, unconfident ones 90° off.
+        let records: Vec<Record> = (0..20)
+            .map(|i| {
+                let c = i as f32 / 20.0;
+                record(100.0, if c < 0.5 { 10.0 } else { 101.0 }, c)
+            })
+            .collect();
+        let (bins, rho) = calibration(&records, 4, 10.0);
+        assert_eq!(bins.len(), 4);
+        assert!(bins.iter().all(|b| b.n == 5));
+        assert!((bins[0].angle_mae_deg - 90.0).abs() < 1e-4);
+        assert!((bins[3].angle_mae_deg - 1.0).abs() < 1e-4);
+        assert_eq!((bins[0].within, bins[3].within), (0.0, 1.0));
+        assert!(bins.windows(2).all(|w| w[0].hi <= w[1].lo));
+        assert!(rho < -0.8, "{rho}");
+    }
+
+    #[test]
+    fn cpu_scale_shrinks_and_adds_a_separate_test_set() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let mut l = LoadedConfig::load(&dir.join("paper/medical_pipe_late.toml"), &[]).unwrap();
+        Scale::Cpu.apply(&mut l.config);
+        l.validate().unwrap();
+        let c = &l.config;
+        assert_eq!((c.model.input_size, c.preprocess.input_size), (64, 64));
+        assert_eq!(c.data.synth.as_ref().unwrap().n, CPU_SCENES);
+        let test = c.data.test_synth.as_ref().unwrap();
+        assert_eq!((test.n, test.seed), (CPU_TEST_SCENES, 1));
+        assert_eq!(c.train.epochs, CPU_EPOCHS);
+        let mut p = LoadedConfig::load(&dir.join("paper/medical_pipe_late.toml"), &[]).unwrap();
+        let before = p.config.clone();
+        Scale::Paper.apply(&mut p.config);
+        assert_eq!(p.config, before);
+    }
+
+    #[test]
+    fn every_table_resolves_and_shared_cells_share_runs() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        for scale in [Scale::Cpu, Scale::Paper] {
+            let (tables, runs) = resolve_all(&dir, scale, &[]).unwrap();
+            let spec_cells: usize = Table::ALL
+                .iter()
+                .map(|&t| TableSpec::of(t).cells.len())
+                .sum();
+            assert_eq!(spec_cells, 10 + 10 + 4 + 15 + 10);
+            // 6.4's medical pipe and 6.5's "ours" are 6.1's stereo row; 6.3's 16 bins is
+            // 6.1's stereo RGB.
+            assert_eq!(runs.len(), 10 + 10 + 3 + 10 + 5, "{scale:?}");
+            let run = |t: Table, row: &str, col: &str| {
+                tables[&t]
+                    .iter()
+                    .find(|r| r.cell.row == row && r.cell.column == col)
+                    .unwrap()
+                    .run
+                    .clone()
+            };
+            assert_eq!(
+                run(Table::T64, "Medical pipe", "Late fusion"),
+                "medical_pipe_late"
+            );
+            assert_eq!(
+                run(Table::T61, "Stereo camera", "Late fusion"),
+                "medical_pipe_late"
+            );
+            assert_eq!(run(Table::T63, "MAE [deg]", "16"), "medical_pipe_rgb");
+            assert_eq!(
+                run(Table::T61, "LiDAR camera", "Depth"),
+                "camera_lidar_depth"
+            );
+            let lidar = runs
+                .iter()
+                .find(|l| l.config.name == "background_filter_on_early")
+                .unwrap();
+            assert_eq!(
+                lidar.config.data.synth.as_ref().unwrap().camera,
+                data::CameraKind::Lidar
+            );
+            assert!(lidar.config.preprocess.background_filter.is_some());
+        }
+    }
+}
