@@ -59,7 +59,9 @@ fn train_evaluate_beat_a_constant_guess_and_reload() {
         "angle.svg",
         "radius.svg",
         "angle_error_vs_radius.svg",
-        "plane.svg",
+        "inout.svg",
+        "plane_angle.svg",
+        "plane_radius.svg",
         "training.svg",
     ] {
         let svg = std::fs::read_to_string(run.plots_dir().join(plot)).unwrap();

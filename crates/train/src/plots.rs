@@ -121,56 +121,8 @@ fn estimate_vs_truth(
     root.present().map_err(|e| plot_error(path, e))
 }
 
-/// Scatter of `points` with axis labels.
-fn scatter(
-    path: &Path,
-    title: &str,
-    labels: (&str, &str),
-    points: &[(f64, f64)],
-    x: (f64, f64),
-    y: (f64, f64),
-) -> Result<(), TrainError> {
-    let root = SVGBackend::new(path, (640, 480)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
-        .build_cartesian_2d(x.0..x.1, y.0..y.1)
-        .map_err(|e| plot_error(path, e))?;
-    chart
-        .configure_mesh()
-        .x_desc(labels.0)
-        .y_desc(labels.1)
-        .draw()
-        .map_err(|e| plot_error(path, e))?;
-    chart
-        .draw_series(
-            points
-                .iter()
-                .map(|&p| Circle::new(p, 2, BLUE.mix(0.4).filled())),
-        )
-        .map_err(|e| plot_error(path, e))?;
-    root.present().map_err(|e| plot_error(path, e))
-}
-
-/// The insertion plane: each sample at its true position, coloured by its radius error
-/// (green 0 → red at `2 · threshold` or more), hole radius drawn.
-fn plane(path: &Path, records: &[Record], r_max: f64, threshold: f64) -> Result<(), TrainError> {
-    let scale = (2.0 * threshold).max(1e-3);
-    plane_of(
-        path,
-        records,
-        r_max,
-        threshold,
-        "radius error over the insertion plane (green 0, red >= 2x threshold)",
-        &|r| r.radius_error_mm() as f64 / scale,
-    )
-}
-
 /// The insertion plane coloured by `value` (0 green → 1 red, clamped), hole radius drawn.
-fn plane_of(
+fn plane(
     path: &Path,
     records: &[Record],
     r_max: f64,
@@ -284,7 +236,8 @@ fn training(path: &Path, history: &[EpochMetrics]) -> Result<(), TrainError> {
     root.present().map_err(|e| plot_error(path, e))
 }
 
-/// Writes every plot into `dir`; returns the file names written.
+/// Every plot of a run's report: the thesis's figures ([`thesis_figures`]) and the training
+/// curves. Returns the file names.
 pub fn write_all(
     dir: &Path,
     records: &[Record],
@@ -292,54 +245,10 @@ pub fn write_all(
     r_max_mm: f32,
     threshold_mm: f32,
 ) -> Result<Vec<&'static str>, TrainError> {
-    std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
-    let r_max = r_max_mm as f64;
-    let angle: Vec<(f64, f64)> = records
-        .iter()
-        .map(|r| (r.alpha_true_deg as f64, r.alpha_deg as f64))
-        .collect();
-    let radius: Vec<(f64, f64)> = records
-        .iter()
-        .map(|r| (r.r_true_mm as f64, r.r_mm as f64))
-        .collect();
-    let angle_vs_r: Vec<(f64, f64)> = records
-        .iter()
-        .map(|r| (r.r_true_mm as f64, r.angle_error_deg() as f64))
-        .collect();
-    estimate_vs_truth(
-        &dir.join("angle.svg"),
-        "angle: estimated vs true",
-        "deg",
-        &angle,
-        (0.0, 360.0),
-        Some(360.0),
-    )?;
-    estimate_vs_truth(
-        &dir.join("radius.svg"),
-        "radius: estimated vs true",
-        "mm",
-        &radius,
-        (0.0, r_max),
-        None,
-    )?;
-    let max_err = angle_vs_r.iter().map(|p| p.1).fold(10.0, f64::max);
-    scatter(
-        &dir.join("angle_error_vs_radius.svg"),
-        "angle error vs radius",
-        ("true radius (mm)", "angle error (deg)"),
-        &angle_vs_r,
-        (0.0, r_max),
-        (0.0, max_err.min(180.0)),
-    )?;
-    plane(&dir.join("plane.svg"), records, r_max, threshold_mm as f64)?;
+    let mut files = thesis_figures(dir, records, r_max_mm, threshold_mm)?;
     training(&dir.join("training.svg"), history)?;
-    Ok(vec![
-        "angle.svg",
-        "radius.svg",
-        "angle_error_vs_radius.svg",
-        "plane.svg",
-        "training.svg",
-    ])
+    files.push("training.svg");
+    Ok(files)
 }
 
 /// The plots of the thesis's Figs 6.1–6.3 for one model, into `dir`: estimated vs true angle
@@ -385,7 +294,7 @@ pub fn thesis_figures(
         threshold_mm,
     )?;
     inout_bars(&dir.join("inout.svg"), records, r_max, threshold_mm)?;
-    plane_of(
+    plane(
         &dir.join("plane_angle.svg"),
         records,
         r_max,
@@ -393,7 +302,15 @@ pub fn thesis_figures(
         "angle error over the insertion plane (green 0, red >= 30 deg)",
         &|r| r.angle_error_deg() as f64 / 30.0,
     )?;
-    plane(&dir.join("plane_radius.svg"), records, r_max, threshold)?;
+    let scale = (2.0 * threshold).max(1e-3);
+    plane(
+        &dir.join("plane_radius.svg"),
+        records,
+        r_max,
+        threshold,
+        "radius error over the insertion plane (green 0, red >= 2x threshold)",
+        &|r| r.radius_error_mm() as f64 / scale,
+    )?;
     Ok(vec![
         "angle.svg",
         "radius.svg",

@@ -73,7 +73,7 @@ impl Table {
 /// How large each run of a table is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Scale {
-    /// The quick start's recipe with fewer scenes and epochs (1,000 scenes, 5 epochs).
+    /// The quick start's recipe with fewer scenes, patches and epochs (1,000 × 2, 5 epochs).
     Cpu,
     /// The configs unchanged: the thesis's recipe, for a GPU.
     Paper,
@@ -85,6 +85,8 @@ pub const CPU_SCENES: usize = 1000;
 pub const CPU_TEST_SCENES: usize = 400;
 /// Epochs at CPU scale.
 pub const CPU_EPOCHS: usize = 5;
+/// Patches per training scene at CPU scale (the thesis: 3).
+pub const CPU_PATCHES: usize = 2;
 
 impl Scale {
     /// The name used in folders ("cpu", "paper").
@@ -100,7 +102,7 @@ impl Scale {
         match self {
             Scale::Cpu => format!(
                 "CPU scale — the quick start's recipe with fewer scenes and epochs: {CPU_SCENES} \
-                 synthetic scenes of 320x240 (3 patches each, 80/10/10 split), 64x64 input from \
+                 synthetic scenes of 320x240 ({CPU_PATCHES} patches each, 80/10/10 split), 64x64 input from \
                  a window of 0.4 of the frame, ResNet-18 at width 0.25, {CPU_EPOCHS} epochs of \
                  Adam 2e-3 (plateau x0.5 after 1 flat epoch), soft bin labels (κ 40, σ 0.75 bin); \
                  tested on {CPU_TEST_SCENES} separate scenes of the test generator (the cell's \
@@ -142,6 +144,7 @@ impl Scale {
         c.model.width = 0.25;
         c.train.epochs = CPU_EPOCHS;
         c.train.batch_size = 32;
+        c.train.patches_per_scene = CPU_PATCHES;
         c.train.lr = 2e-3;
         c.train.plateau = PlateauConfig {
             factor: 0.5,
@@ -514,11 +517,19 @@ pub fn reproduce(
         data::write_atomic(&path, text.as_bytes())?;
         written.push(path);
     }
-    // The best medical-pipe classification model of the tables run: Figs 6.1–6.3 and the
+    // The best medical-pipe classification model of the tables run, tested on its own
+    // generator (Table 6.2's runs are tested on other backgrounds): Figs 6.1–6.3 and the
     // confidence calibration.
+    let shifted: Vec<&str> = if wanted.iter().any(|&t| t != Table::T62) {
+        tables[&Table::T62].iter().map(|r| r.run.as_str()).collect()
+    } else {
+        Vec::new()
+    };
     let best = results
         .iter()
-        .filter(|(_, r)| r.objective == Objective::Classification)
+        .filter(|(name, r)| {
+            r.objective == Objective::Classification && !shifted.contains(&name.as_str())
+        })
         .min_by(|a, b| {
             let key = |r: &RunResult| (r.task != Task::MedicalPipe, r.angle_mae_deg);
             key(a.1)
@@ -1147,7 +1158,10 @@ mod tests {
         assert_eq!(c.data.synth.as_ref().unwrap().n, CPU_SCENES);
         let test = c.data.test_synth.as_ref().unwrap();
         assert_eq!((test.n, test.seed), (CPU_TEST_SCENES, 1));
-        assert_eq!(c.train.epochs, CPU_EPOCHS);
+        assert_eq!(
+            (c.train.epochs, c.train.patches_per_scene),
+            (CPU_EPOCHS, CPU_PATCHES)
+        );
         let mut p = LoadedConfig::load(&dir.join("paper/medical_pipe_late.toml"), &[]).unwrap();
         let before = p.config.clone();
         Scale::Paper.apply(&mut p.config);
