@@ -193,9 +193,44 @@ pub struct LoopConfig {
     /// The plateau schedule.
     #[serde(default)]
     pub plateau: PlateauConfig,
+    /// `plateau` (default: the rate falls when the validation loss stalls) or `cosine` (the
+    /// rate falls from `lr` to 0 along a half cosine over all training steps; `[train.plateau]`
+    /// is then unused) — short runs end at a low rate instead of wherever the noise of a
+    /// high one left them.
+    #[serde(default, skip_serializing_if = "LrSchedule::is_plateau")]
+    pub schedule: LrSchedule,
     /// Hard or soft bin labels.
     #[serde(default)]
     pub labels: LabelConfig,
+}
+
+/// How the learning rate moves during training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LrSchedule {
+    /// ReduceLROnPlateau on the validation loss (`[train.plateau]`).
+    #[default]
+    Plateau,
+    /// Half cosine from `lr` to 0 over all steps.
+    Cosine,
+}
+
+impl LrSchedule {
+    fn is_plateau(&self) -> bool {
+        *self == LrSchedule::Plateau
+    }
+
+    /// The rate at `step` of `total` steps, given the plateau's current rate `plateau_lr` and
+    /// the initial rate `lr`.
+    pub fn lr_at(self, plateau_lr: f64, lr: f64, step: usize, total: usize) -> f64 {
+        match self {
+            LrSchedule::Plateau => plateau_lr,
+            LrSchedule::Cosine => {
+                let t = step as f64 / total.max(1) as f64;
+                0.5 * lr * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+            }
+        }
+    }
 }
 
 fn default_patches() -> usize {
@@ -453,6 +488,29 @@ fn apply_override(doc: &mut toml::Value, item: &str) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cosine_falls_from_lr_to_zero_and_plateau_passes_through() {
+        let c = LrSchedule::Cosine;
+        assert_eq!(c.lr_at(9.0, 2e-3, 0, 100), 2e-3);
+        assert!((c.lr_at(9.0, 2e-3, 50, 100) - 1e-3).abs() < 1e-15);
+        assert!(c.lr_at(9.0, 2e-3, 100, 100).abs() < 1e-15);
+        assert!(c.lr_at(9.0, 2e-3, 30, 100) > c.lr_at(9.0, 2e-3, 31, 100));
+        assert_eq!(LrSchedule::Plateau.lr_at(9.0, 2e-3, 50, 100), 9.0);
+        // The default is not written, so configs saved before the option stay equal.
+        let text = toml::to_string(&LoopConfig {
+            epochs: 1,
+            batch_size: 1,
+            lr: 1e-3,
+            weight_decay: 0.0,
+            patches_per_scene: 3,
+            plateau: PlateauConfig::default(),
+            schedule: LrSchedule::Plateau,
+            labels: LabelConfig::default(),
+        })
+        .unwrap();
+        assert!(!text.contains("schedule"), "{text}");
+    }
 
     #[test]
     fn overrides_set_nested_keys_with_toml_values() {

@@ -21,11 +21,10 @@ use std::path::{Path, PathBuf};
 use data::Task;
 use model::{Objective, Variant};
 
-use crate::config::LoadedConfig;
+use crate::config::{LoadedConfig, LrSchedule};
 use crate::eval::Record;
 use crate::labels::LabelConfig;
 use crate::matrix::run_all;
-use crate::plateau::PlateauConfig;
 use crate::trainer::RunOptions;
 use crate::{RunDir, RunManifest, TrainError};
 
@@ -104,7 +103,7 @@ impl Scale {
                 "CPU scale — the quick start's recipe with fewer scenes and epochs: {CPU_SCENES} \
                  synthetic scenes of 320x240 ({CPU_PATCHES} patches each, 80/10/10 split), 64x64 input from \
                  a window of 0.4 of the frame, ResNet-18 at width 0.25, {CPU_EPOCHS} epochs of \
-                 Adam 2e-3 (plateau x0.5 after 1 flat epoch), soft bin labels (κ 40, σ 0.75 bin); \
+                 Adam from 2e-3 down a cosine to 0, soft bin labels (κ 40, σ 0.75 bin); \
                  tested on {CPU_TEST_SCENES} separate scenes of the test generator (the cell's \
                  test set, or the training generator with seed + 1)"
             ),
@@ -146,13 +145,10 @@ impl Scale {
         c.train.batch_size = 32;
         c.train.patches_per_scene = CPU_PATCHES;
         c.train.lr = 2e-3;
-        c.train.plateau = PlateauConfig {
-            factor: 0.5,
-            patience: 1,
-            threshold: 1e-3,
-            min_lr: 1e-5,
-            ..c.train.plateau
-        };
+        // Five epochs are too few for the plateau schedule to act: the rate would stay high
+        // and each run end wherever its noise left it (one cell: 19.0° with the plateau,
+        // 12.1° with the cosine, same cost).
+        c.train.schedule = LrSchedule::Cosine;
         c.train.labels = LabelConfig {
             angle_kappa: Some(40.0),
             radius_sigma_bins: Some(0.75),

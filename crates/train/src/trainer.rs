@@ -523,7 +523,13 @@ pub fn train(
 
     for epoch in start_epoch..c.train.epochs {
         let epoch_start = Instant::now();
-        let lr = plateau.lr();
+        let epoch_lr = plateau.lr();
+        let steps_per_epoch = options
+            .max_train_batches
+            .map_or(train_loader.len_batches(), |m| {
+                m.min(train_loader.len_batches())
+            });
+        let mut lr = epoch_lr;
         let bar = progress_bar(
             options.progress,
             train_loader.len_batches() as u64,
@@ -546,6 +552,12 @@ pub fn train(
             let t = targets(&batch, &c.model, &c.train.labels, r_max_mm, &device);
             let l = loss(model.forward(x)?, t);
             let grads = GradientsParams::from_grads(l.backward(), &model);
+            lr = c.train.schedule.lr_at(
+                epoch_lr,
+                c.train.lr,
+                epoch * steps_per_epoch + batches,
+                c.train.epochs * steps_per_epoch,
+            );
             let value = scalar(l);
             if !value.is_finite() {
                 // Diverged: stop before the step, so no NaN weight is ever checkpointed; the
