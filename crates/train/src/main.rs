@@ -90,6 +90,20 @@ enum Command {
         #[command(flatten)]
         common: Common,
     },
+    /// Does a run's decoder confidence predict its angle error? Its test estimates
+    /// (`estimates.csv`) in ten confidence bins, the rank correlation, and optionally the
+    /// reliability diagram.
+    Confidence {
+        /// The run directory.
+        #[arg(long)]
+        run: PathBuf,
+        /// The controller's trust threshold (control's `min_estimate_confidence`).
+        #[arg(long, default_value_t = train::reproduce::CONTROLLER_MIN_CONFIDENCE)]
+        min_confidence: f64,
+        /// Write the reliability diagram (SVG) here.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
     /// Regenerate the thesis's Tables 6.1–6.5 on pih's data: trains what a table needs
     /// (resuming an interrupted set where it stopped) and writes it beside the thesis's
     /// figures, with the best model's Figs 6.1–6.3 and its confidence calibration.
@@ -154,6 +168,20 @@ fn main() -> Result<()> {
         }) => {
             let table = train::matrix::run_matrix(&configs, &options(&common), &out)?;
             println!("{table}\nwritten to {}", out.display());
+            Ok(())
+        }
+        Some(Command::Confidence {
+            run,
+            min_confidence,
+            plot,
+        }) => {
+            let records = train::reproduce::read_estimates(&run.join("estimates.csv"))?;
+            let (text, bins) = train::reproduce::calibration_markdown(&records, min_confidence);
+            println!("# Confidence calibration of {}\n\n{text}", run.display());
+            if let Some(plot) = plot {
+                train::plots::reliability(&plot, &bins, train::reproduce::TOLERANCE_DEG)?;
+                println!("\nreliability diagram: {}", plot.display());
+            }
             Ok(())
         }
         Some(Command::Reproduce {

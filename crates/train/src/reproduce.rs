@@ -995,6 +995,69 @@ pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
     cov / (va * vb).sqrt()
 }
 
+/// The angle error within which an estimate counts as right in the calibration table.
+pub const TOLERANCE_DEG: f64 = 10.0;
+/// The controller's default `min_estimate_confidence` (control's `SafetyLimits`): below it the
+/// angle is not trusted and virtual friction steers.
+pub const CONTROLLER_MIN_CONFIDENCE: f64 = 0.5;
+
+/// The calibration table of `records` as Markdown (ten equal-count confidence bins, Spearman
+/// correlation, the estimates the controller's `min_confidence` would distrust), and its bins.
+pub fn calibration_markdown(
+    records: &[Record],
+    min_confidence: f64,
+) -> (String, Vec<CalibrationBin>) {
+    let (bins, rho) = calibration(records, 10, TOLERANCE_DEG);
+    let (low, high): (Vec<&Record>, Vec<&Record>) = records
+        .iter()
+        .partition(|r| (r.confidence as f64) < min_confidence);
+    let mae = |v: &[&Record]| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().map(|r| r.angle_error_deg() as f64).sum::<f64>() / v.len() as f64
+        }
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "The decoder's confidence is the resultant length of the angle bins' probabilities \
+         (1 = all mass on one direction). The controller trusts the angle only at or above \
+         `min_estimate_confidence` = {min_confidence} (below it, virtual friction, SPEC §8). \
+         {} estimates in ten equal-count bins of confidence:\n",
+        records.len()
+    );
+    let _ = writeln!(
+        s,
+        "| confidence | n | mean confidence | angle MAE | within {TOLERANCE_DEG}° |\n|---|---|---|---|---|"
+    );
+    for b in &bins {
+        let _ = writeln!(
+            s,
+            "| {:.3}–{:.3} | {} | {:.3} | {:.2}° | {:.0} % |",
+            b.lo,
+            b.hi,
+            b.n,
+            b.mean_confidence,
+            b.angle_mae_deg,
+            100.0 * b.within
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nSpearman rank correlation of confidence and angle error: **{rho:.2}** (negative: \
+         more confident, smaller error; 0: the confidence says nothing about the error). Below \
+         {min_confidence}: {} estimates, angle MAE {:.2}°; at or above: {}, {:.2}°. Read as the \
+         probability that the angle is within {TOLERANCE_DEG}°, a calibrated confidence puts \
+         each bin's share on its mean confidence (the reliability diagram's diagonal).",
+        low.len(),
+        mae(&low),
+        high.len(),
+        mae(&high)
+    );
+    (s, bins)
+}
+
 /// Figs 6.1–6.3 and the calibration table of the best model, into `out/best/`.
 fn best_model_figures(
     dir: &Path,
@@ -1007,20 +1070,8 @@ fn best_model_figures(
     let best = out.join("best");
     let files =
         crate::plots::thesis_figures(&best, &records, result.r_max_mm, result.in_threshold_mm)?;
-    let tolerance = 10.0;
-    let (bins, rho) = calibration(&records, 10, tolerance);
-    crate::plots::reliability(&best.join("reliability.svg"), &bins, tolerance)?;
-    let min_conf = 0.5;
-    let (low, high): (Vec<&Record>, Vec<&Record>) = records
-        .iter()
-        .partition(|r| (r.confidence as f64) < min_conf);
-    let mae = |v: &[&Record]| {
-        if v.is_empty() {
-            f64::NAN
-        } else {
-            v.iter().map(|r| r.angle_error_deg() as f64).sum::<f64>() / v.len() as f64
-        }
-    };
+    let (calibration_md, bins) = calibration_markdown(&records, CONTROLLER_MIN_CONFIDENCE);
+    crate::plots::reliability(&best.join("reliability.svg"), &bins, TOLERANCE_DEG)?;
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -1050,44 +1101,10 @@ fn best_model_figures(
     );
     debug_assert_eq!(files.len(), 6);
     let _ = writeln!(s, "## Confidence calibration\n");
+    s.push_str(&calibration_md);
     let _ = writeln!(
         s,
-        "The decoder's confidence is the resultant length of the angle bins' probabilities \
-         (1 = all mass on one direction). The controller trusts the angle only above \
-         `min_estimate_confidence` = {min_conf} (below it, virtual friction, SPEC §8). Test \
-         estimates in ten equal-count bins of confidence:\n"
-    );
-    let _ = writeln!(
-        s,
-        "| confidence | n | mean confidence | angle MAE | within {tolerance}° |\n|---|---|---|---|---|"
-    );
-    for b in &bins {
-        let _ = writeln!(
-            s,
-            "| {:.3}–{:.3} | {} | {:.3} | {:.2}° | {:.0} % |",
-            b.lo,
-            b.hi,
-            b.n,
-            b.mean_confidence,
-            b.angle_mae_deg,
-            100.0 * b.within
-        );
-    }
-    let _ = writeln!(
-        s,
-        "\nSpearman rank correlation of confidence and angle error: **{rho:.2}** (negative: \
-         more confident, smaller error). Below the controller's {min_conf}: {} estimates, angle \
-         MAE {:.2}°; at or above: {}, {:.2}°.\n",
-        low.len(),
-        mae(&low),
-        high.len(),
-        mae(&high)
-    );
-    let _ = writeln!(
-        s,
-        "![reliability: confidence vs share of estimates within {tolerance}°](reliability.svg)\n\n\
-         Read as a probability that the angle is within {tolerance}°, a calibrated confidence \
-         would put each bin on the diagonal."
+        "\n![reliability: confidence vs share of estimates within {TOLERANCE_DEG}°](reliability.svg)"
     );
     let path = best.join("README.md");
     data::write_atomic(&path, s.as_bytes())?;
