@@ -418,6 +418,17 @@ fn inout_bars(
             )
         }))
         .map_err(|e| plot_error(path, e))?;
+    // Each bar's share and scene count ("0%/43"), so a bin with no right call shows too.
+    chart
+        .draw_series((0..bins).filter(|&b| total[b] > 0).map(|b| {
+            let pct = 100.0 * right[b] as f64 / total[b] as f64;
+            Text::new(
+                format!("{pct:.0}%/{}", total[b]),
+                (b as f64 * width + 0.05 * width, (pct + 2.0).min(96.0)),
+                ("sans-serif", 9),
+            )
+        }))
+        .map_err(|e| plot_error(path, e))?;
     root.present().map_err(|e| plot_error(path, e))
 }
 
