@@ -682,6 +682,54 @@ fn argmin(values: &[f64]) -> Option<usize> {
         .map(|(i, _)| i)
 }
 
+/// Indices of the lowest values, ties at `digits` decimals included (the table shows no
+/// difference between them).
+fn lowest(values: &[f64], digits: usize) -> Vec<usize> {
+    let Some(best) = argmin(values) else {
+        return Vec::new();
+    };
+    let shown = |v: f64| format!("{v:.digits$}");
+    (0..values.len())
+        .filter(|&i| values[i].is_finite() && shown(values[i]) == shown(values[best]))
+        .collect()
+}
+
+/// One line of the orderings: which of `names` is lowest in pih and in the thesis.
+fn ordering_line(
+    out: &mut String,
+    label: &str,
+    ours: &[f64],
+    theirs: &[f64],
+    names: &[&str],
+    digits: usize,
+) {
+    let (o, t) = (lowest(ours, digits), lowest(theirs, digits));
+    let join = |v: &[usize]| match v {
+        [] => "–".to_owned(),
+        [k] => names[*k].to_owned(),
+        many => format!(
+            "a tie of {}",
+            many.iter()
+                .map(|&k| names[k])
+                .collect::<Vec<_>>()
+                .join(" and ")
+        ),
+    };
+    let verdict = if o == t {
+        "agrees"
+    } else if o.len() > 1 && t.iter().all(|k| o.contains(k)) {
+        "ties where the thesis ranks"
+    } else {
+        "differs"
+    };
+    let _ = writeln!(
+        out,
+        "- {label}: lowest is {} in pih, {} in the thesis — {verdict}.",
+        join(&o),
+        join(&t)
+    );
+}
+
 /// The Markdown of one table.
 fn render_table(
     spec: &TableSpec,
@@ -790,30 +838,25 @@ fn render_table(
         // Which column wins per row, and which row per column, pih vs thesis.
         let metric = title.split(' ').next().unwrap_or("").to_lowercase();
         if spec.columns.len() > 1 {
+            let names: Vec<&str> = spec.columns.iter().map(String::as_str).collect();
             for (i, row) in spec.rows.iter().enumerate() {
-                let (o, t) = (argmin(&ours[i]), argmin(&theirs[i]));
-                let name = |k: Option<usize>| k.map_or("–", |k| spec.columns[k].as_str());
-                let _ = writeln!(
-                    orderings,
-                    "- {metric}, {row}: lowest is {} in pih, {} in the thesis — {}.",
-                    name(o),
-                    name(t),
-                    if o == t { "agrees" } else { "differs" }
+                let label = format!("{metric}, {row}");
+                ordering_line(
+                    &mut orderings,
+                    &label,
+                    &ours[i],
+                    &theirs[i],
+                    &names,
+                    *digits,
                 );
             }
         }
         if spec.rows.len() > 1 {
             for (j, col) in spec.columns.iter().enumerate() {
                 let column = |g: &Vec<Vec<f64>>| g.iter().map(|r| r[j]).collect::<Vec<_>>();
-                let (o, t) = (argmin(&column(&ours)), argmin(&column(&theirs)));
-                let name = |k: Option<usize>| k.map_or("–", |k| spec.rows[k]);
-                let _ = writeln!(
-                    orderings,
-                    "- {metric}, {col}: lowest is {} in pih, {} in the thesis — {}.",
-                    name(o),
-                    name(t),
-                    if o == t { "agrees" } else { "differs" }
-                );
+                let label = format!("{metric}, {col}");
+                let (o, t) = (column(&ours), column(&theirs));
+                ordering_line(&mut orderings, &label, &o, &t, &spec.rows, *digits);
             }
         }
         if spec.table == Table::T63 {
@@ -1129,6 +1172,31 @@ mod tests {
             r_mm: 3.0,
             confidence,
         }
+    }
+
+    #[test]
+    fn orderings_name_ties_as_ties() {
+        let names = ["a", "b", "c"];
+        let mut out = String::new();
+        ordering_line(&mut out, "x", &[2.0, 1.0, 3.0], &[5.0, 4.0, 6.0], &names, 2);
+        ordering_line(
+            &mut out,
+            "y",
+            &[1.001, 1.004, 3.0],
+            &[1.0, 2.0, 3.0],
+            &names,
+            2,
+        );
+        ordering_line(&mut out, "z", &[2.0, 1.0, 3.0], &[1.0, 2.0, 3.0], &names, 2);
+        let lines: Vec<&str> = out.lines().collect();
+        assert_eq!(
+            lines,
+            [
+                "- x: lowest is b in pih, b in the thesis — agrees.",
+                "- y: lowest is a tie of a and b in pih, a in the thesis — ties where the thesis ranks.",
+                "- z: lowest is b in pih, a in the thesis — differs.",
+            ]
+        );
     }
 
     #[test]
