@@ -717,8 +717,8 @@ fn ordering_line(
     };
     let verdict = if o == t {
         "agrees"
-    } else if o.len() > 1 && t.iter().all(|k| o.contains(k)) {
-        "ties where the thesis ranks"
+    } else if o.iter().any(|k| t.contains(k)) {
+        "agrees up to a tie"
     } else {
         "differs"
     };
@@ -1193,7 +1193,7 @@ mod tests {
             lines,
             [
                 "- x: lowest is b in pih, b in the thesis — agrees.",
-                "- y: lowest is a tie of a and b in pih, a in the thesis — ties where the thesis ranks.",
+                "- y: lowest is a tie of a and b in pih, a in the thesis — agrees up to a tie.",
                 "- z: lowest is b in pih, a in the thesis — differs.",
             ]
         );
