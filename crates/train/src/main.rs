@@ -175,7 +175,7 @@ fn main() -> Result<()> {
             min_confidence,
             plot,
         }) => {
-            let records = train::reproduce::read_estimates(&run.join("estimates.csv"))?;
+            let records = train::report::read_estimates(&run.join("estimates.csv"))?;
             let (text, bins) = train::reproduce::calibration_markdown(&records, min_confidence);
             println!("# Confidence calibration of {}\n\n{text}", run.display());
             if let Some(plot) = plot {

@@ -4,9 +4,10 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use crate::TrainError;
 use crate::config::LoadedConfig;
+use crate::report::FinishedRun;
 use crate::trainer::{RunOptions, train};
-use crate::{RunManifest, TrainError};
 use rundir::RunDir;
 
 /// The state of one config's run.
@@ -95,16 +96,9 @@ pub fn table(runs: &[PathBuf]) -> Result<String, TrainError> {
     let mut cells: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
     let mut columns: Vec<String> = Vec::new();
     for dir in runs {
-        let run = RunDir::at(dir);
-        let manifest: RunManifest = run.manifest()?;
-        let path = run.file("eval.json");
-        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
-        let eval: serde_json::Value =
-            serde_json::from_slice(&bytes).map_err(|e| TrainError::Run {
-                dir: dir.clone(),
-                reason: format!("{}: {e}", path.display()),
-            })?;
-        let metric = |k: &str| eval["metrics"][k].as_f64().unwrap_or(f64::NAN);
+        let FinishedRun {
+            manifest, metrics, ..
+        } = FinishedRun::read(dir)?;
         let column = format!("{}", manifest.model.variant);
         if !columns.contains(&column) {
             columns.push(column.clone());
@@ -116,8 +110,7 @@ pub fn table(runs: &[PathBuf]) -> Result<String, TrainError> {
                 column,
                 format!(
                     "{:.2}° / {:.2} mm",
-                    metric("angle_mae_deg"),
-                    metric("radius_mae_mm")
+                    metrics.angle_mae_deg, metrics.radius_mae_mm
                 ),
             );
     }

@@ -95,9 +95,12 @@ pub fn evaluate_and_report(
     Ok(metrics)
 }
 
+/// The header line of `estimates.csv`.
+pub const ESTIMATES_HEADER: &str =
+    "index,alpha_true_deg,r_true_mm,alpha_deg,alpha_eq51_deg,r_mm,confidence";
+
 fn estimates_csv(records: &[Record]) -> String {
-    let mut s =
-        String::from("index,alpha_true_deg,r_true_mm,alpha_deg,alpha_eq51_deg,r_mm,confidence\n");
+    let mut s = format!("{ESTIMATES_HEADER}\n");
     for r in records {
         let _ = writeln!(
             s,
@@ -207,4 +210,93 @@ fn markdown(
         let _ = writeln!(s, "![{p}](plots/{p})");
     }
     s
+}
+
+/// A finished run as its files state it: the manifest, the test metrics of `eval.json` and the
+/// per-epoch history of `metrics.jsonl`.
+#[derive(Debug, Clone)]
+pub struct FinishedRun {
+    /// `run.json`.
+    pub manifest: RunManifest,
+    /// The test metrics (nominal patch).
+    pub metrics: Metrics,
+    /// One record per epoch.
+    pub history: Vec<EpochMetrics>,
+}
+
+impl FinishedRun {
+    /// Reads the finished run in `dir`; a missing or malformed file is an error naming it.
+    pub fn read(dir: &std::path::Path) -> Result<FinishedRun, TrainError> {
+        #[derive(serde::Deserialize)]
+        struct Saved {
+            metrics: Metrics,
+        }
+        let run = RunDir::at(dir);
+        let manifest: RunManifest = run.manifest()?;
+        let bad = |path: &std::path::Path, e: &dyn std::fmt::Display| TrainError::Run {
+            dir: dir.to_path_buf(),
+            reason: format!("{}: {e}", path.display()),
+        };
+        let path = run.file("eval.json");
+        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+        let saved: Saved = serde_json::from_slice(&bytes).map_err(|e| bad(&path, &e))?;
+        let path = run.file("metrics.jsonl");
+        let history = std::fs::read_to_string(&path)
+            .map_err(|e| TrainError::io(&path, e))?
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| serde_json::from_str(l).map_err(|e| bad(&path, &e)))
+            .collect::<Result<_, _>>()?;
+        Ok(FinishedRun {
+            manifest,
+            metrics: saved.metrics,
+            history,
+        })
+    }
+
+    /// Wall time of the training epochs, seconds.
+    pub fn train_seconds(&self) -> f64 {
+        self.history.iter().map(|m| m.seconds).sum()
+    }
+}
+
+/// Reads a run's `estimates.csv` (written by the report) back into records.
+pub fn read_estimates(path: &std::path::Path) -> Result<Vec<Record>, TrainError> {
+    let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+    let mut lines = text.lines();
+    let bad = |line: usize, reason: String| TrainError::Run {
+        dir: path.to_path_buf(),
+        reason: format!("line {line}: {reason}"),
+    };
+    if lines.next() != Some(ESTIMATES_HEADER) {
+        return Err(bad(1, format!("expected the header `{ESTIMATES_HEADER}`")));
+    }
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.len() != 7 {
+                return Err(bad(i + 2, format!("{} fields, expected 7", f.len())));
+            }
+            let num = |k: usize| {
+                f[k].trim()
+                    .parse::<f32>()
+                    .map_err(|e| bad(i + 2, format!("field {}: {e}", k + 1)))
+            };
+            Ok(Record {
+                index: f[0]
+                    .trim()
+                    .parse()
+                    .map_err(|e| bad(i + 2, format!("field 1: {e}")))?,
+                patch: 0,
+                alpha_true_deg: num(1)?,
+                r_true_mm: num(2)?,
+                alpha_deg: num(3)?,
+                alpha_eq51_deg: num(4)?,
+                r_mm: num(5)?,
+                confidence: num(6)?,
+            })
+        })
+        .collect()
 }

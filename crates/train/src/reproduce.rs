@@ -21,12 +21,13 @@ use std::path::{Path, PathBuf};
 use data::Task;
 use model::{Objective, Variant};
 
+use crate::TrainError;
 use crate::config::{LoadedConfig, LrSchedule};
 use crate::eval::Record;
 use crate::labels::LabelConfig;
 use crate::matrix::run_all;
+use crate::report::{FinishedRun, read_estimates};
 use crate::trainer::RunOptions;
-use crate::{RunDir, RunManifest, TrainError};
 
 /// One of the thesis's result tables.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, clap::ValueEnum)]
@@ -183,10 +184,6 @@ pub struct TableSpec {
     pub caption: &'static str,
     /// Header of the row-label column.
     pub row_header: &'static str,
-    /// Row labels, in order.
-    pub rows: Vec<&'static str>,
-    /// Column labels, in order.
-    pub columns: Vec<String>,
     /// The cells (row-major).
     pub cells: Vec<Cell>,
     /// What pih's version of the table keeps or changes against the thesis's.
@@ -235,17 +232,36 @@ const MEDICAL_ANGLE: [f64; 5] = [5.43, 10.86, 5.37, 4.75, 6.96];
 const MEDICAL_RADIUS: [f64; 5] = [0.56, 0.78, 0.45, 0.49, 0.57];
 
 impl TableSpec {
+    /// Row labels, in the cells' order.
+    pub fn rows(&self) -> Vec<&'static str> {
+        let mut rows: Vec<&'static str> = Vec::new();
+        for c in &self.cells {
+            if !rows.contains(&c.row) {
+                rows.push(c.row);
+            }
+        }
+        rows
+    }
+
+    /// Column labels, in the cells' order.
+    pub fn columns(&self) -> Vec<&str> {
+        let mut columns: Vec<&str> = Vec::new();
+        for c in &self.cells {
+            if !columns.contains(&c.column.as_str()) {
+                columns.push(&c.column);
+            }
+        }
+        columns
+    }
+
     /// The spec of `table`, with the thesis's figures (Chapter 6).
     pub fn of(table: Table) -> TableSpec {
-        let variants = VARIANT_COLUMNS.iter().map(|s| (*s).to_owned()).collect();
         match table {
             Table::T61 => TableSpec {
                 table,
                 caption: "Performance of the models trained on datasets captured by both \
                           cameras for the Medical Pipe Task.",
                 row_header: "Camera",
-                rows: vec!["LiDAR camera", "Stereo camera"],
-                columns: variants,
                 cells: [
                     variant_row(
                         "LiDAR camera",
@@ -270,8 +286,6 @@ impl TableSpec {
                 caption: "Performance of the models trained on datasets of the Medical Pipe \
                           task with and without background.",
                 row_header: "Background",
-                rows: vec!["Noise", "Filtered"],
-                columns: variants,
                 cells: [
                     variant_row(
                         "Noise",
@@ -297,8 +311,6 @@ impl TableSpec {
                 caption: "Performance of model trained with different scene division \
                           parameters.",
                 row_header: "No' of sub areas",
-                rows: vec!["MAE [deg]"],
-                columns: ["4", "8", "16", "32"].map(String::from).to_vec(),
                 cells: [(4, 20.46), (8, 10.19), (16, 5.43), (32, 6.01)]
                     .into_iter()
                     .map(|(bins, angle)| Cell {
@@ -319,8 +331,6 @@ impl TableSpec {
                 caption: "Relative position estimation with different architectures for the \
                           various tasks.",
                 row_header: "Task",
-                rows: vec!["Classical PIH", "Electric wire", "Medical pipe"],
-                columns: variants,
                 cells: [
                     variant_row(
                         "Classical PIH",
@@ -348,8 +358,6 @@ impl TableSpec {
                 table,
                 caption: "Performance of Regression models vs. our approach.",
                 row_header: "method",
-                rows: vec!["Our approach", "Regression"],
-                columns: variants,
                 cells: [
                     variant_row(
                         "Our approach",
@@ -501,10 +509,10 @@ pub fn reproduce(
     std::fs::create_dir_all(&request.out).map_err(|e| TrainError::io(&request.out, e))?;
     let provenance = Provenance::now(&request.command);
     let mut written = Vec::new();
-    let mut results: BTreeMap<String, RunResult> = BTreeMap::new();
+    let mut results: BTreeMap<String, FinishedRun> = BTreeMap::new();
     for l in &to_train {
         let name = &l.config.name;
-        results.insert(name.clone(), RunResult::read(&runs_dir.join(name))?);
+        results.insert(name.clone(), FinishedRun::read(&runs_dir.join(name))?);
     }
     for &table in &wanted {
         let spec = TableSpec::of(table);
@@ -515,7 +523,8 @@ pub fn reproduce(
     }
     // The best medical-pipe classification model of the tables run, tested on its own
     // generator (Table 6.2's runs are tested on other backgrounds): Figs 6.1–6.3 and the
-    // confidence calibration.
+    // confidence calibration. "Best" by the last epoch's validation angle MAE, so that the
+    // test set that the figures and the calibration come from did not pick the model.
     let shifted: Vec<&str> = if wanted.iter().any(|&t| t != Table::T62) {
         tables[&Table::T62].iter().map(|r| r.run.as_str()).collect()
     } else {
@@ -524,10 +533,17 @@ pub fn reproduce(
     let best = results
         .iter()
         .filter(|(name, r)| {
-            r.objective == Objective::Classification && !shifted.contains(&name.as_str())
+            r.manifest.model.objective == Objective::Classification
+                && !shifted.contains(&name.as_str())
         })
         .min_by(|a, b| {
-            let key = |r: &RunResult| (r.task != Task::MedicalPipe, r.angle_mae_deg);
+            let key = |r: &FinishedRun| {
+                let val = r
+                    .history
+                    .last()
+                    .map_or(f64::INFINITY, |m| m.val_angle_mae_deg);
+                (r.manifest.task != Task::MedicalPipe, val)
+            };
             key(a.1)
                 .partial_cmp(&key(b.1))
                 .unwrap_or(std::cmp::Ordering::Equal)
@@ -612,66 +628,6 @@ pub fn cpu_description() -> String {
     )
 }
 
-/// What a finished run's files say.
-#[derive(Debug, Clone)]
-struct RunResult {
-    task: Task,
-    objective: Objective,
-    variant: Variant,
-    angle_mae_deg: f64,
-    radius_mae_mm: f64,
-    inout_accuracy: f64,
-    n: usize,
-    train_seconds: f64,
-    in_threshold_mm: f32,
-    r_max_mm: f32,
-}
-
-impl RunResult {
-    fn read(dir: &Path) -> Result<RunResult, TrainError> {
-        let run = RunDir::at(dir);
-        let manifest: RunManifest = run.manifest()?;
-        let bad = |path: &Path, e: &dyn std::fmt::Display| TrainError::Run {
-            dir: dir.to_path_buf(),
-            reason: format!("{}: {e}", path.display()),
-        };
-        let path = run.file("eval.json");
-        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
-        let eval: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| bad(&path, &e))?;
-        let m = &eval["metrics"];
-        let number = |v: &serde_json::Value, key: &str| {
-            v.as_f64()
-                .ok_or_else(|| bad(&path, &format!("`{key}` is missing or not a number")))
-        };
-        let inout = &m["inout"];
-        let count = |k: &str| inout[k].as_u64().unwrap_or(0) as f64;
-        let total = count("true_in") + count("true_out") + count("false_in") + count("false_out");
-        let metrics_path = run.file("metrics.jsonl");
-        let train_seconds = std::fs::read_to_string(&metrics_path)
-            .map_err(|e| TrainError::io(&metrics_path, e))?
-            .lines()
-            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-            .filter_map(|v| v["seconds"].as_f64())
-            .sum();
-        Ok(RunResult {
-            task: manifest.task,
-            objective: manifest.model.objective,
-            variant: manifest.model.variant,
-            angle_mae_deg: number(&m["angle_mae_deg"], "metrics.angle_mae_deg")?,
-            radius_mae_mm: number(&m["radius_mae_mm"], "metrics.radius_mae_mm")?,
-            inout_accuracy: if total > 0.0 {
-                (count("true_in") + count("true_out")) / total
-            } else {
-                f64::NAN
-            },
-            n: m["n"].as_u64().unwrap_or(0) as usize,
-            train_seconds,
-            in_threshold_mm: manifest.in_threshold_mm,
-            r_max_mm: manifest.r_max_mm,
-        })
-    }
-}
-
 /// Index of the smallest value (first on ties); `None` for an empty or all-NaN slice.
 fn argmin(values: &[f64]) -> Option<usize> {
     values
@@ -730,14 +686,18 @@ fn ordering_line(
     );
 }
 
+/// Decimals of the tables' figures (the thesis's own precision).
+const DIGITS: usize = 2;
+
 /// The Markdown of one table.
 fn render_table(
     spec: &TableSpec,
     cells: &[Resolved],
-    results: &BTreeMap<String, RunResult>,
+    results: &BTreeMap<String, FinishedRun>,
     scale: Scale,
     provenance: &Provenance,
 ) -> String {
+    let (rows, columns) = (spec.rows(), spec.columns());
     let mut s = String::new();
     let _ = writeln!(s, "# Table {}: {}\n", spec.table.number(), spec.caption);
     let _ = writeln!(s, "- **Scale**: {}.", scale.describe());
@@ -749,7 +709,7 @@ fn render_table(
     );
     let n: Vec<usize> = cells
         .iter()
-        .filter_map(|c| results.get(&c.run).map(|r| r.n))
+        .filter_map(|c| results.get(&c.run).map(|r| r.metrics.n))
         .collect();
     let (n_min, n_max) = (
         n.iter().min().copied().unwrap_or(0),
@@ -770,43 +730,40 @@ fn render_table(
             .iter()
             .find(|c| c.cell.row == row && c.cell.column == column)
     };
-    type Pick = fn(&RunResult) -> f64;
+    type Pick = fn(&FinishedRun) -> f64;
     type Thesis = fn(&Cell) -> Option<f64>;
-    let metrics: Vec<(&str, Pick, Thesis, usize)> = {
-        let mut m: Vec<(&str, Pick, Thesis, usize)> = vec![(
+    let metrics: Vec<(&str, Pick, Thesis)> = {
+        let mut m: Vec<(&str, Pick, Thesis)> = vec![(
             "Angle Estimation MAE [deg]",
-            |r| r.angle_mae_deg,
+            |r| r.metrics.angle_mae_deg,
             |c| Some(c.thesis_angle_deg),
-            2,
         )];
         if cells.iter().any(|c| c.cell.thesis_radius_mm.is_some()) {
             m.push((
                 "Radius Estimation MAE [mm]",
-                |r| r.radius_mae_mm,
+                |r| r.metrics.radius_mae_mm,
                 |c| c.thesis_radius_mm,
-                2,
             ));
         }
         m
     };
     let mut orderings = String::new();
-    for (title, pick, thesis, digits) in &metrics {
+    for (title, pick, thesis) in &metrics {
         let _ = writeln!(s, "**{title}**\n");
         let _ = write!(s, "| {} |", spec.row_header);
-        for c in &spec.columns {
+        for c in &columns {
             let _ = write!(s, " {c} |");
         }
         s.push_str("\n|---|");
-        for _ in &spec.columns {
+        for _ in &columns {
             s.push_str("---|");
         }
         s.push('\n');
         // pih's and the thesis's values, rows × columns.
         let grid = |f: &dyn Fn(&Resolved) -> Option<f64>| -> Vec<Vec<f64>> {
-            spec.rows
-                .iter()
+            rows.iter()
                 .map(|row| {
-                    spec.columns
+                    columns
                         .iter()
                         .map(|col| lookup(row, col).and_then(f).unwrap_or(f64::NAN))
                         .collect()
@@ -815,14 +772,14 @@ fn render_table(
         };
         let ours = grid(&|c: &Resolved| results.get(&c.run).map(pick));
         let theirs = grid(&|c: &Resolved| thesis(&c.cell));
-        for (i, row) in spec.rows.iter().enumerate() {
+        for (i, row) in rows.iter().enumerate() {
             let best = argmin(&ours[i]);
             let _ = write!(s, "| {row} |");
-            for j in 0..spec.columns.len() {
+            for j in 0..columns.len() {
                 let (o, t) = (ours[i][j], theirs[i][j]);
                 let value = if o.is_finite() {
-                    let v = format!("{o:.digits$}", digits = *digits);
-                    if Some(j) == best && spec.columns.len() > 1 {
+                    let v = format!("{o:.digits$}", digits = DIGITS);
+                    if Some(j) == best && columns.len() > 1 {
                         format!("**{v}**")
                     } else {
                         v
@@ -830,33 +787,32 @@ fn render_table(
                 } else {
                     "–".into()
                 };
-                let _ = write!(s, " {value} ({t:.digits$}) |", digits = *digits);
+                let _ = write!(s, " {value} ({t:.digits$}) |", digits = DIGITS);
             }
             s.push('\n');
         }
         s.push('\n');
         // Which column wins per row, and which row per column, pih vs thesis.
         let metric = title.split(' ').next().unwrap_or("").to_lowercase();
-        if spec.columns.len() > 1 {
-            let names: Vec<&str> = spec.columns.iter().map(String::as_str).collect();
-            for (i, row) in spec.rows.iter().enumerate() {
+        if columns.len() > 1 {
+            for (i, row) in rows.iter().enumerate() {
                 let label = format!("{metric}, {row}");
                 ordering_line(
                     &mut orderings,
                     &label,
                     &ours[i],
                     &theirs[i],
-                    &names,
-                    *digits,
+                    &columns,
+                    DIGITS,
                 );
             }
         }
-        if spec.rows.len() > 1 {
-            for (j, col) in spec.columns.iter().enumerate() {
+        if rows.len() > 1 {
+            for (j, col) in columns.iter().enumerate() {
                 let column = |g: &Vec<Vec<f64>>| g.iter().map(|r| r[j]).collect::<Vec<_>>();
                 let label = format!("{metric}, {col}");
                 let (o, t) = (column(&ours), column(&theirs));
-                ordering_line(&mut orderings, &label, &o, &t, &spec.rows, *digits);
+                ordering_line(&mut orderings, &label, &o, &t, &rows, DIGITS);
             }
         }
         if spec.table == Table::T63 {
@@ -867,7 +823,7 @@ fn render_table(
                 orderings,
                 "- angle over the bin counts: pih's minimum is at {} bins ({}); the thesis's \
                  at 16 (a U: 4 and 32 both worse).",
-                best.map_or("–", |b| spec.columns[b].as_str()),
+                best.map_or("–", |b| columns[b]),
                 if u_shape {
                     "a U, as in the thesis"
                 } else {
@@ -892,59 +848,16 @@ fn render_table(
                 c.cell.row,
                 c.cell.column,
                 c.run,
-                r.task,
-                r.variant,
-                r.objective,
-                r.n,
-                100.0 * r.inout_accuracy,
-                r.train_seconds
+                r.manifest.task,
+                r.manifest.model.variant,
+                r.manifest.model.objective,
+                r.metrics.n,
+                100.0 * r.metrics.inout.accuracy(),
+                r.train_seconds()
             );
         }
     }
     s
-}
-
-/// Reads a run's `estimates.csv` (written by the report) back into records.
-pub fn read_estimates(path: &Path) -> Result<Vec<Record>, TrainError> {
-    let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
-    let mut lines = text.lines();
-    let header = lines.next().unwrap_or_default();
-    let expected = "index,alpha_true_deg,r_true_mm,alpha_deg,alpha_eq51_deg,r_mm,confidence";
-    let bad = |line: usize, reason: String| TrainError::Run {
-        dir: path.to_path_buf(),
-        reason: format!("line {line}: {reason}"),
-    };
-    if header != expected {
-        return Err(bad(1, format!("expected the header `{expected}`")));
-    }
-    lines
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            let f: Vec<&str> = l.split(',').collect();
-            if f.len() != 7 {
-                return Err(bad(i + 2, format!("{} fields, expected 7", f.len())));
-            }
-            let num = |k: usize| {
-                f[k].trim()
-                    .parse::<f32>()
-                    .map_err(|e| bad(i + 2, format!("field {}: {e}", k + 1)))
-            };
-            Ok(Record {
-                index: f[0]
-                    .trim()
-                    .parse()
-                    .map_err(|e| bad(i + 2, format!("field 1: {e}")))?,
-                patch: 0,
-                alpha_true_deg: num(1)?,
-                r_true_mm: num(2)?,
-                alpha_deg: num(3)?,
-                alpha_eq51_deg: num(4)?,
-                r_mm: num(5)?,
-                confidence: num(6)?,
-            })
-        })
-        .collect()
 }
 
 /// One confidence bin of the calibration table.
@@ -1105,29 +1018,34 @@ pub fn calibration_markdown(
 fn best_model_figures(
     dir: &Path,
     name: &str,
-    result: &RunResult,
+    result: &FinishedRun,
     out: &Path,
     provenance: &Provenance,
 ) -> Result<Vec<PathBuf>, TrainError> {
     let records = read_estimates(&dir.join("estimates.csv"))?;
+    let m = &result.manifest;
     let best = out.join("best");
-    let files =
-        crate::plots::thesis_figures(&best, &records, result.r_max_mm, result.in_threshold_mm)?;
+    let files = crate::plots::thesis_figures(&best, &records, m.r_max_mm, m.in_threshold_mm)?;
     let (calibration_md, bins) = calibration_markdown(&records, CONTROLLER_MIN_CONFIDENCE);
     crate::plots::reliability(&best.join("reliability.svg"), &bins, TOLERANCE_DEG)?;
     let mut s = String::new();
     let _ = writeln!(
         s,
         "# The best model: `{name}` ({:?}, {})\n",
-        result.task, result.variant
+        m.task, m.model.variant
     );
     let _ = writeln!(
         s,
-        "The lowest angle MAE of the tables' classification runs ({:.2}° / {:.3} mm on {} test \
-         scenes). Made by `{}` at commit `{}` on {}.\n",
-        result.angle_mae_deg,
-        result.radius_mae_mm,
-        result.n,
+        "The lowest validation angle MAE ({:.2}°, last epoch) of the tables' classification \
+         runs tested on their own generator; on its {} test scenes, which did not choose it: \
+         {:.2}° / {:.3} mm. Made by `{}` at commit `{}` on {}.\n",
+        result
+            .history
+            .last()
+            .map_or(f64::NAN, |h| h.val_angle_mae_deg),
+        result.metrics.n,
+        result.metrics.angle_mae_deg,
+        result.metrics.radius_mae_mm,
         provenance.command,
         provenance.commit,
         provenance.cpu
