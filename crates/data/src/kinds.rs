@@ -54,6 +54,14 @@ impl CameraKind {
             CameraKind::Lidar => "lidar",
         }
     }
+
+    /// The other depth sensor.
+    pub fn other(self) -> CameraKind {
+        match self {
+            CameraKind::Stereo => CameraKind::Lidar,
+            CameraKind::Lidar => CameraKind::Stereo,
+        }
+    }
 }
 
 /// The scene background behind the hole part.

@@ -35,4 +35,6 @@ pub use synth::noise::{
     STEREO_SIGMA_DISPARITY_PX,
 };
 pub use synth::writer::write_synthetic;
-pub use synth::{Label, PegState, SynthConfig, SyntheticCell, TrialCamera, intrinsics_for};
+pub use synth::{
+    Colours, Label, PegState, SynthConfig, SyntheticCell, TrialCamera, intrinsics_for,
+};

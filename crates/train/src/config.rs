@@ -114,6 +114,47 @@ pub struct SynthSection {
     /// In/out threshold, mm.
     #[serde(default)]
     pub in_threshold_mm: Option<f32>,
+    // The generator's domain-randomisation and mount settings, each optional (the task's
+    // default when absent), as in `data::SynthConfig`.
+    /// Camera distance from the peg tip, mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_distance_mm: Option<f32>,
+    /// Camera tilt from the peg axis, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_tilt_deg: Option<f32>,
+    /// Camera roll about its optical axis, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_roll_deg: Option<f32>,
+    /// Per-scene mount jitter (yaw, tilt, roll), degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_jitter_deg: Option<f32>,
+    /// Per-scene aim jitter, mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_jitter_mm: Option<f32>,
+    /// Hand-eye error, mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand_eye_error_mm: Option<f32>,
+    /// Hand-eye error, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand_eye_error_deg: Option<f32>,
+    /// Key light intensity range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub light_intensity: Option<[f32; 2]>,
+    /// Exposure gain range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exposure: Option<[f32; 2]>,
+    /// Image-noise gain range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_noise: Option<[f32; 2]>,
+    /// `task` or `random` part colours.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub colours: Option<data::Colours>,
+    /// Largest bend of a flexible peg, degrees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_bend_deg: Option<f32>,
+    /// Share of scenes whose depth comes from the other sensor's model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub other_sensor_fraction: Option<f32>,
 }
 
 fn default_camera() -> CameraKind {
@@ -145,6 +186,24 @@ impl SynthSection {
         cfg.r_min_mm = self.r_min_mm.or(cfg.r_min_mm);
         cfg.r_max_mm = self.r_max_mm.or(cfg.r_max_mm);
         cfg.in_threshold_mm = self.in_threshold_mm.or(cfg.in_threshold_mm);
+        fn set<T: Copy>(dst: &mut T, v: Option<T>) {
+            if let Some(v) = v {
+                *dst = v;
+            }
+        }
+        set(&mut cfg.camera_distance_mm, self.camera_distance_mm);
+        set(&mut cfg.camera_tilt_deg, self.camera_tilt_deg);
+        set(&mut cfg.camera_roll_deg, self.camera_roll_deg);
+        set(&mut cfg.pose_jitter_deg, self.pose_jitter_deg);
+        set(&mut cfg.pose_jitter_mm, self.pose_jitter_mm);
+        set(&mut cfg.hand_eye_error_mm, self.hand_eye_error_mm);
+        set(&mut cfg.hand_eye_error_deg, self.hand_eye_error_deg);
+        set(&mut cfg.light_intensity, self.light_intensity);
+        set(&mut cfg.exposure, self.exposure);
+        set(&mut cfg.image_noise, self.image_noise);
+        set(&mut cfg.colours, self.colours);
+        set(&mut cfg.max_bend_deg, self.max_bend_deg);
+        set(&mut cfg.other_sensor_fraction, self.other_sensor_fraction);
         cfg
     }
 }

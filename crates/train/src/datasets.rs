@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use data::Dataset;
+use data::{Dataset, SynthConfig};
 
 use crate::TrainError;
 use crate::config::{LoadedConfig, SynthSection};
@@ -17,8 +17,17 @@ pub fn synthetic_dataset(
     runs_dir: &Path,
     progress: bool,
 ) -> Result<PathBuf, TrainError> {
-    let cfg = section.to_synth_config();
-    let key = serde_json::to_vec(&cfg).unwrap_or_default();
+    synthesise(&section.to_synth_config(), runs_dir, progress)
+}
+
+/// Synthesises (or reuses from `<runs_dir>/datasets/`, keyed by the whole config) the
+/// dataset of `cfg`.
+pub fn synthesise(
+    cfg: &SynthConfig,
+    runs_dir: &Path,
+    progress: bool,
+) -> Result<PathBuf, TrainError> {
+    let key = serde_json::to_vec(cfg).unwrap_or_default();
     let hash = sha256_hex(&key);
     let name = format!(
         "{:?}-{:?}-{:?}-n{}-{}",
@@ -40,7 +49,7 @@ pub fn synthetic_dataset(
     let partial = cache.join(format!(".{name}.partial-{}", std::process::id()));
     let bar = progress_bar(progress, cfg.n as u64, "synth");
     let started = Instant::now();
-    data::write_synthetic(&cfg, &partial, &|done, _| bar.set_position(done as u64))?;
+    data::write_synthetic(cfg, &partial, &|done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     if dir.exists() {
         std::fs::remove_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;

@@ -4,6 +4,7 @@ pub mod config;
 pub mod datasets;
 mod error;
 pub mod eval;
+pub mod generalise;
 pub mod labels;
 pub mod matrix;
 pub mod plateau;

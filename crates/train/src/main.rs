@@ -127,6 +127,29 @@ enum Command {
         #[command(flatten)]
         common: Common,
     },
+    /// How far a model carries off its own generator: train the config (or take a finished
+    /// run) and evaluate it on new synthetic scenes that each change one factor of its
+    /// training data (depth camera, background, light, exposure, noise, colours, geometry,
+    /// bend, camera mount, hand-eye error), beside an in-domain set; one table.
+    Generalise {
+        /// The training config (trained first unless its run is finished).
+        #[arg(long, default_value = "configs/quickstart.toml")]
+        config: PathBuf,
+        /// Override a config value, as for training.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Evaluate this finished run instead of training `--config`.
+        #[arg(long, conflicts_with_all = ["config", "overrides"])]
+        run: Option<PathBuf>,
+        /// Scenes per evaluation set.
+        #[arg(long, default_value_t = 300)]
+        scenes: usize,
+        /// Where generalisation.md / .json go (default: the run directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[command(flatten)]
+        common: Common,
+    },
 }
 
 fn options(common: &Common) -> RunOptions {
@@ -203,10 +226,7 @@ fn main() -> Result<()> {
                     .join(format!("tables-{}", scale.name()))
                     .join("results")
             });
-            let command = std::iter::once("train".to_owned())
-                .chain(std::env::args().skip(1))
-                .collect::<Vec<_>>()
-                .join(" ");
+            let command = command_line();
             let request = train::reproduce::ReproduceRequest {
                 tables,
                 scale,
@@ -220,7 +240,52 @@ fn main() -> Result<()> {
             }
             Ok(())
         }
+        Some(Command::Generalise {
+            config,
+            overrides,
+            run,
+            scenes,
+            out,
+            common,
+        }) => {
+            let options = options(&common);
+            let run = match run {
+                Some(run) => run,
+                None => {
+                    let loaded = LoadedConfig::load(&config, &overrides)?;
+                    train::matrix::run_all(std::slice::from_ref(&loaded), &options)?;
+                    options.runs_dir.join(&loaded.config.name)
+                }
+            };
+            let report = train::generalise::generalise(
+                &run,
+                &train::generalise::GeneraliseOptions {
+                    scenes,
+                    runs_dir: options.runs_dir.clone(),
+                    backend: common.backend.unwrap_or(Backend::Flex),
+                    progress: options.progress,
+                    batch_size: 64,
+                },
+            )?;
+            let provenance = train::reproduce::Provenance::now(&command_line());
+            let out = out.unwrap_or_else(|| run.clone());
+            let path = train::generalise::write(&report, &provenance, &out)?;
+            println!(
+                "{}\nwritten {}",
+                report.markdown(&provenance),
+                path.display()
+            );
+            Ok(())
+        }
     }
+}
+
+/// The command line as typed, with the binary called `train`.
+fn command_line() -> String {
+    std::iter::once("train".to_owned())
+        .chain(std::env::args().skip(1))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn train_cmd(args: TrainArgs) -> Result<()> {

@@ -60,10 +60,64 @@ pub struct SynthConfig {
     /// Range of the key light's intensity, uniform (optional; default `[0.8, 1.3]`).
     #[serde(default = "default_light_intensity")]
     pub light_intensity: [f32; 2],
+    /// Range of the camera's exposure gain, uniform (optional; default `[0.85, 1.15]`).
+    #[serde(
+        default = "default_exposure",
+        skip_serializing_if = "is_default_exposure"
+    )]
+    pub exposure: [f32; 2],
+    /// Range of the gain on the image sensor's read and shot noise, uniform (optional;
+    /// default `[1, 1]`, the nominal sensor).
+    #[serde(default = "unit_range", skip_serializing_if = "is_unit_range")]
+    pub image_noise: [f32; 2],
+    /// The camera mount's roll about its optical axis, degrees, before the jitter (optional;
+    /// default 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub camera_roll_deg: f32,
+    /// The parts' colours: the task's palettes or any colour (optional; default `task`).
+    #[serde(default, skip_serializing_if = "Colours::is_task")]
+    pub colours: Colours,
+    /// Share of the scenes whose depth goes through the *other* sensor's model (lidar for a
+    /// stereo config and back), for mixed-sensor training; the depth unit and intrinsics stay
+    /// `camera`'s (optional; default 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub other_sensor_fraction: f32,
+}
+
+/// The colours of the peg, part and connector.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Colours {
+    /// The task's palettes (steel, aluminium, plastics, tubes), lightly jittered.
+    #[default]
+    Task,
+    /// Any colour, uniformly drawn per part.
+    Random,
+}
+
+impl Colours {
+    fn is_task(&self) -> bool {
+        *self == Colours::Task
+    }
 }
 
 fn default_light_intensity() -> [f32; 2] {
     [0.8, 1.3]
+}
+fn default_exposure() -> [f32; 2] {
+    [0.85, 1.15]
+}
+fn is_default_exposure(v: &[f32; 2]) -> bool {
+    *v == default_exposure()
+}
+fn unit_range() -> [f32; 2] {
+    [1.0, 1.0]
+}
+fn is_unit_range(v: &[f32; 2]) -> bool {
+    *v == unit_range()
+}
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl SynthConfig {
@@ -93,6 +147,11 @@ impl SynthConfig {
             hand_eye_error_mm: 0.0,
             hand_eye_error_deg: 0.0,
             light_intensity: default_light_intensity(),
+            exposure: default_exposure(),
+            image_noise: unit_range(),
+            camera_roll_deg: 0.0,
+            colours: Colours::Task,
+            other_sensor_fraction: 0.0,
         }
     }
 
@@ -159,6 +218,17 @@ impl SynthConfig {
             ("hand_eye_error_deg", self.hand_eye_error_deg, 0.0, 30.0),
             ("light_intensity", self.light_intensity[0], 0.0, 5.0),
             ("light_intensity", self.light_intensity[1], 0.0, 5.0),
+            ("exposure", self.exposure[0], 0.05, 5.0),
+            ("exposure", self.exposure[1], 0.05, 5.0),
+            ("image_noise", self.image_noise[0], 0.0, 20.0),
+            ("image_noise", self.image_noise[1], 0.0, 20.0),
+            ("camera_roll_deg", self.camera_roll_deg, -180.0, 180.0),
+            (
+                "other_sensor_fraction",
+                self.other_sensor_fraction,
+                0.0,
+                1.0,
+            ),
         ] {
             if !(v.is_finite() && v >= lo && v <= hi) {
                 return bad(k, format!("must be in [{lo}, {hi}], got {v}"));
@@ -173,11 +243,14 @@ impl SynthConfig {
                 ),
             );
         }
-        if self.light_intensity[0] > self.light_intensity[1] {
-            return bad(
-                "light_intensity",
-                format!("needs low <= high, got {:?}", self.light_intensity),
-            );
+        for (key, range) in [
+            ("light_intensity", self.light_intensity),
+            ("exposure", self.exposure),
+            ("image_noise", self.image_noise),
+        ] {
+            if range[0] > range[1] {
+                return bad(key, format!("needs low <= high, got {range:?}"));
+            }
         }
         let flexible = self.task.is_flexible();
         if flexible && self.free_length_mm < 2.0 * self.peg_diameter_mm {
@@ -226,6 +299,11 @@ impl SynthConfig {
             hand_eye_error_mm: self.hand_eye_error_mm,
             hand_eye_error_rad: self.hand_eye_error_deg.to_radians(),
             light_intensity: self.light_intensity,
+            exposure: self.exposure,
+            image_noise: self.image_noise,
+            roll_rad: self.camera_roll_deg.to_radians(),
+            colours: self.colours,
+            other_sensor_fraction: self.other_sensor_fraction,
             max_bend_rad: if flexible {
                 self.max_bend_deg.to_radians()
             } else {

@@ -17,7 +17,7 @@ mod texture;
 pub(crate) mod writer;
 
 pub use camera::intrinsics_for;
-pub use config::SynthConfig;
+pub use config::{Colours, SynthConfig};
 
 use crate::error::DataError;
 use crate::frame::RgbdFrame;
@@ -58,6 +58,11 @@ pub(crate) struct Resolved {
     pub hand_eye_error_mm: f32,
     pub hand_eye_error_rad: f32,
     pub light_intensity: [f32; 2],
+    pub exposure: [f32; 2],
+    pub image_noise: [f32; 2],
+    pub roll_rad: f32,
+    pub colours: config::Colours,
+    pub other_sensor_fraction: f32,
     pub max_bend_rad: f32,
     pub depth_scale_m: f32,
 }
@@ -79,7 +84,7 @@ fn render_scene(p: &Resolved, cfg: &SynthConfig, scene: &scene::Scene, seed: u64
     let (w, h) = (cfg.width as usize, cfg.height as usize);
     let img = render::render(scene, cfg.width, cfg.height);
     let unit_mm = p.depth_scale_m * 1000.0;
-    let depth = match p.camera {
+    let depth = match scene.sensor {
         CameraKind::Stereo => noise::stereo(
             &img.z_mm,
             &img.lum,
@@ -372,6 +377,105 @@ mod tests {
                 }
             }
         }
+    }
+
+    fn cell(cfg: SynthConfig) -> SyntheticCell {
+        match SyntheticCell::new(cfg) {
+            Ok(c) => c,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn a_default_config_serialises_without_the_optional_generator_keys() {
+        // The dataset cache is keyed by this JSON: the keys added for domain randomisation
+        // must not appear at their defaults, or every cached dataset would be remade.
+        let cfg = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+        let json = serde_json::to_string(&cfg).unwrap_or_default();
+        for key in [
+            "exposure",
+            "image_noise",
+            "camera_roll_deg",
+            "colours",
+            "other_sensor_fraction",
+        ] {
+            assert!(!json.contains(key), "{key} in {json}");
+        }
+        let mut bad = cfg.clone();
+        bad.exposure = [1.2, 0.8];
+        let err = SyntheticCell::new(bad).err().map(|e| e.to_string());
+        assert!(
+            err.as_deref().is_some_and(|e| e.contains("exposure")),
+            "{err:?}"
+        );
+        bad = cfg;
+        bad.other_sensor_fraction = 1.5;
+        let err = SyntheticCell::new(bad).err().map(|e| e.to_string());
+        assert!(
+            err.as_deref()
+                .is_some_and(|e| e.contains("other_sensor_fraction")),
+            "{err:?}"
+        );
+    }
+
+    #[test]
+    fn image_noise_changes_only_the_colour_image_and_mixed_sensors_mix() {
+        let mut cfg = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+        cfg.width = 96;
+        cfg.height = 72;
+        let quiet = cell(SynthConfig {
+            image_noise: [0.0, 0.0],
+            ..cfg.clone()
+        });
+        let loud = cell(SynthConfig {
+            image_noise: [6.0, 6.0],
+            ..cfg.clone()
+        });
+        let (a, la) = quiet.scene(3);
+        let (b, lb) = loud.scene(3);
+        assert_eq!(la, lb);
+        assert_eq!(a.depth, b.depth, "the depth sensor is not the image sensor");
+        let diff: f64 = a
+            .rgb
+            .iter()
+            .zip(&b.rgb)
+            .map(|(x, y)| f64::from((i16::from(*x) - i16::from(*y)).abs()))
+            .sum::<f64>()
+            / a.rgb.len() as f64;
+        assert!(diff > 2.0, "mean |difference| {diff} of 255");
+
+        // The depth model of each scene: the config's camera, the other one, or a mix.
+        let sensors = |fraction: f32| {
+            let c = cell(SynthConfig {
+                other_sensor_fraction: fraction,
+                ..cfg.clone()
+            });
+            (0..200u64)
+                .filter(|&i| {
+                    let mut rng = SyntheticCell::rng(0, i);
+                    scene::draw_look(&c.p, &mut rng).sensor == CameraKind::Lidar
+                })
+                .count()
+        };
+        assert_eq!(sensors(0.0), 0);
+        assert_eq!(sensors(1.0), 200);
+        let half = sensors(0.5);
+        assert!((70..=130).contains(&half), "{half} of 200 lidar");
+        // A lidar scene in a stereo set has no stereo occlusion shadows: fewer holes.
+        let holes = |fraction: f32| {
+            let c = cell(SynthConfig {
+                other_sensor_fraction: fraction,
+                ..cfg.clone()
+            });
+            (0..6u64)
+                .map(|i| {
+                    let (f, _) = c.scene(i);
+                    f.depth.map_or(0, |d| d.iter().filter(|&&v| v == 0).count())
+                })
+                .sum::<usize>()
+        };
+        let (stereo, lidar) = (holes(0.0), holes(1.0));
+        assert!(lidar < stereo, "holes: lidar {lidar}, stereo {stereo}");
     }
 
     #[test]

@@ -134,7 +134,7 @@ pub(crate) fn render(scene: &Scene, w: u32, h: u32) -> Rendered {
             let g = [gauss16(hsh), gauss16(hsh >> 16), gauss16(hsh >> 32)];
             for k in 0..3 {
                 let l = (lin[k] * vig * scene.exposure).max(0.0);
-                let noisy = l + g[k] * (0.003 + 0.01 * l.sqrt());
+                let noisy = l + g[k] * scene.noise_gain * (0.003 + 0.01 * l.sqrt());
                 let q = (noisy.clamp(0.0, 1.0) * (LUT_N - 1) as f32 + 0.5) as usize;
                 out.rgb[3 * idx + k] = lut[q.min(LUT_N - 1)];
             }

@@ -8,7 +8,8 @@ use super::Resolved;
 use super::camera::Camera;
 use super::geom::{Prim, V3};
 use super::texture::{Material, Texture};
-use crate::kinds::Background;
+use crate::kinds::{Background, CameraKind};
+use crate::synth::config::Colours;
 use frames::{HandEye, Mount};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
@@ -32,6 +33,10 @@ pub(crate) struct Scene {
     pub materials: Vec<Material>,
     pub prims: Vec<Prim>,
     pub exposure: f32,
+    /// Gain on the image sensor's read and shot noise (1 = the nominal sensor).
+    pub noise_gain: f32,
+    /// The depth sensor model this scene's depth goes through.
+    pub sensor: CameraKind,
     pub noise_seed: u64,
     /// Centre of the peg's tip face (the label point), part frame, mm.
     #[cfg_attr(not(test), allow(dead_code))]
@@ -46,6 +51,10 @@ pub(crate) struct Look {
     pub prims: Vec<Prim>,
     pub light: Light,
     pub exposure: f32,
+    /// Gain on the image sensor's noise.
+    pub noise_gain: f32,
+    /// The depth sensor model (the config's camera, or the other one for a mixed set).
+    pub sensor: CameraKind,
     /// Hover height of a dataset scene's tip above the surface (mm).
     pub tip_h: f32,
     /// Bend of a dataset scene's flexible peg: (tangent turn, direction in the part frame).
@@ -288,6 +297,12 @@ pub(crate) fn draw_look(p: &Resolved, rng: &mut impl Rng) -> Look {
     let peg_c = jitter_colour(rng, peg_c, 0.12);
     let part_c = jitter_colour(rng, part_c, 0.12);
     let boss_c = jitter_colour(rng, boss_c, 0.12);
+    // Any colour at all instead of the task's palettes (drawn after them, so the default
+    // scenes' draws stay as they were).
+    let (peg_c, part_c, boss_c) = match p.colours {
+        Colours::Task => (peg_c, part_c, boss_c),
+        Colours::Random => (random_colour(rng), random_colour(rng), random_colour(rng)),
+    };
     let mut materials = vec![
         Material::plain([0.3; 3], 0.05, 2), // ground, set below
         Material {
@@ -385,7 +400,7 @@ pub(crate) fn draw_look(p: &Resolved, rng: &mut impl Rng) -> Look {
         distance_m: f64::from(p.camera_distance_mm + sym(rng, 3.0 * jm)) * 1e-3,
         tilt_rad: f64::from((p.tilt_rad + sym(rng, jd)).max(0.0)),
         side_rad: f64::from(sym(rng, jd)),
-        roll_rad: f64::from(sym(rng, jd)),
+        roll_rad: f64::from(p.roll_rad + sym(rng, jd)),
         aim_m: [
             f64::from(sym(rng, jm)) * 1e-3,
             f64::from(sym(rng, jm)) * 1e-3,
@@ -480,11 +495,25 @@ pub(crate) fn draw_look(p: &Resolved, rng: &mut impl Rng) -> Look {
             1.0 + sym(rng, 0.05),
         ],
     };
+    let exposure = uni(rng, p.exposure[0], p.exposure[1]);
+    // Drawn last and only when they vary, so a default config's scenes are unchanged.
+    let noise_gain = if p.image_noise[0] < p.image_noise[1] {
+        uni(rng, p.image_noise[0], p.image_noise[1])
+    } else {
+        p.image_noise[0]
+    };
+    let sensor = if p.other_sensor_fraction > 0.0 && rng.random::<f32>() < p.other_sensor_fraction {
+        p.camera.other()
+    } else {
+        p.camera
+    };
     Look {
         materials,
         prims,
         light,
-        exposure: uni(rng, 0.85, 1.15),
+        exposure,
+        noise_gain,
+        sensor,
         tip_h,
         bend,
         hand_eye,
@@ -583,6 +612,8 @@ pub(crate) fn compose(
         materials: look.materials.clone(),
         prims,
         exposure: look.exposure * exposure,
+        noise_gain: look.noise_gain,
+        sensor: look.sensor,
         noise_seed,
         tip: pose.tip,
     }

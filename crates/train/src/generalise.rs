@@ -1,0 +1,599 @@
+//! How far a model carries off its own generator: a trained run evaluated on fresh synthetic
+//! test sets that each change **one** factor of the run's training data — depth camera,
+//! background, lighting, exposure, image noise, part colours and geometry, peg bend, camera
+//! mount (distance, tilt, roll, hand-eye error) — beside an in-domain set of the same size
+//! drawn from the run's own settings (`train generalise`).
+//!
+//! Every set is drawn with the same seed ([`EVAL_SEED_OFFSET`] past the training seed, so no
+//! scene of the training, validation or test split is reused) and evaluated with one patch per
+//! scene (the nominal window, what `infer` sees).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use data::{Colours, Dataset, SynthConfig};
+use model::Backend;
+use serde::{Deserialize, Serialize};
+
+use crate::TrainError;
+use crate::config::LoadedConfig;
+use crate::eval::{Metrics, metrics, predict};
+use crate::reproduce::Provenance;
+use rundir::RunDir;
+
+/// The evaluation sets' seed is the training seed plus this.
+pub const EVAL_SEED_OFFSET: u64 = 7_000_001;
+
+/// The goal of a held-out factor (issue #13): angle MAE at most this multiple of the
+/// in-domain figure ...
+pub const GOAL_ANGLE_RATIO: f64 = 1.5;
+/// ... and at most this many degrees ...
+pub const GOAL_ANGLE_DEG: f64 = 10.0;
+/// ... and radius MAE at most this many mm.
+pub const GOAL_RADIUS_MM: f64 = 1.0;
+
+/// One evaluation setting: a factor and the generator config that shifts it.
+#[derive(Debug, Clone)]
+pub struct Shift {
+    /// The factor, e.g. "depth camera".
+    pub factor: &'static str,
+    /// Its value in the training data, e.g. "stereo".
+    pub trained: String,
+    /// Its value in this evaluation set, e.g. "lidar".
+    pub evaluated: String,
+    /// Whether the evaluated value lies outside what the training data randomised over (a
+    /// mixed-sensor set has seen lidar; a light range of 0.3–2.6 covers a dim light).
+    pub held_out: bool,
+    /// The generator config of the evaluation set.
+    pub config: SynthConfig,
+}
+
+fn outside(eval: [f32; 2], trained: [f32; 2]) -> bool {
+    eval[0] < trained[0] || eval[1] > trained[1]
+}
+
+fn range(r: [f32; 2]) -> String {
+    if r[0] == r[1] {
+        format!("{}", r[0])
+    } else {
+        format!("{}–{}", r[0], r[1])
+    }
+}
+
+fn sensors(c: &SynthConfig) -> String {
+    if c.other_sensor_fraction > 0.0 {
+        format!(
+            "{} + {:.0} % {}",
+            c.camera.name(),
+            100.0 * c.other_sensor_fraction,
+            c.camera.other().name()
+        )
+    } else {
+        c.camera.name().to_owned()
+    }
+}
+
+/// The in-domain set and one set per factor shifted away from `base` (the run's training
+/// generator), each of `scenes` scenes with the evaluation seed.
+pub fn shifts(base: &SynthConfig, scenes: usize) -> Vec<Shift> {
+    let mut own = base.clone();
+    own.n = scenes;
+    own.seed = base.seed.wrapping_add(EVAL_SEED_OFFSET);
+    let mut out = vec![Shift {
+        factor: "in domain",
+        trained: "its own generator".into(),
+        evaluated: "new scenes".into(),
+        held_out: false,
+        config: own.clone(),
+    }];
+    let mut push = |factor: &'static str,
+                    trained: String,
+                    evaluated: String,
+                    held_out: bool,
+                    edit: &dyn Fn(&mut SynthConfig)| {
+        let mut config = own.clone();
+        edit(&mut config);
+        out.push(Shift {
+            factor,
+            trained,
+            evaluated,
+            held_out,
+            config,
+        });
+    };
+    let other = base.camera.other();
+    if base.other_sensor_fraction > 0.0 {
+        // A mixed set's in-domain figure mixes both sensors; each alone, too.
+        push(
+            "depth camera",
+            sensors(base),
+            format!("{} only", base.camera.name()),
+            false,
+            &|c| c.other_sensor_fraction = 0.0,
+        );
+    }
+    push(
+        "depth camera",
+        sensors(base),
+        other.name().into(),
+        base.other_sensor_fraction == 0.0,
+        &|c| {
+            c.camera = other;
+            c.other_sensor_fraction = 0.0;
+        },
+    );
+    let bg = match base.background {
+        data::Background::Flat => data::Background::Cluttered,
+        data::Background::Cluttered => data::Background::Flat,
+    };
+    push(
+        "background",
+        format!("{:?}", base.background).to_lowercase(),
+        format!("{bg:?}").to_lowercase(),
+        true,
+        &|c| c.background = bg,
+    );
+    for (what, light) in [("dim", [0.35, 0.55]), ("bright", [1.8, 2.6])] {
+        push(
+            "key light",
+            range(base.light_intensity),
+            format!("{} ({what})", range(light)),
+            outside(light, base.light_intensity),
+            &move |c| c.light_intensity = light,
+        );
+    }
+    for (what, exposure) in [("under", [0.5, 0.7]), ("over", [1.35, 1.6])] {
+        push(
+            "exposure",
+            range(base.exposure),
+            format!("{} ({what})", range(exposure)),
+            outside(exposure, base.exposure),
+            &move |c| c.exposure = exposure,
+        );
+    }
+    push(
+        "image noise",
+        format!("gain {}", range(base.image_noise)),
+        "gain 4".into(),
+        outside([4.0, 4.0], base.image_noise),
+        &|c| c.image_noise = [4.0, 4.0],
+    );
+    if base.colours == Colours::Task {
+        push(
+            "part colours",
+            "the task's palettes".into(),
+            "any colour".into(),
+            true,
+            &|c| c.colours = Colours::Random,
+        );
+    }
+    push(
+        "part geometry",
+        format!(
+            "peg {} mm, hole {} mm",
+            base.peg_diameter_mm, base.hole_diameter_mm
+        ),
+        "both 15 % larger".into(),
+        true,
+        &|c| {
+            c.peg_diameter_mm *= 1.15;
+            c.hole_diameter_mm *= 1.15;
+        },
+    );
+    if base.task.is_flexible() {
+        let bend = (2.0 * base.max_bend_deg).clamp(10.0, 80.0);
+        push(
+            "peg bend",
+            format!("≤ {}°", base.max_bend_deg),
+            format!("≤ {bend}°"),
+            bend > base.max_bend_deg,
+            &move |c| c.max_bend_deg = bend,
+        );
+    }
+    for f in [0.85f32, 1.15] {
+        let d = base.camera_distance_mm * f;
+        push(
+            "camera distance",
+            format!("{} mm", base.camera_distance_mm),
+            format!("{d:.0} mm"),
+            (d - base.camera_distance_mm).abs() > 3.0 * base.pose_jitter_mm,
+            &move |c| c.camera_distance_mm = d,
+        );
+    }
+    let tilt = base.camera_tilt_deg + 6.0;
+    push(
+        "camera tilt",
+        format!("{}°", base.camera_tilt_deg),
+        format!("{tilt}°"),
+        6.0 > base.pose_jitter_deg,
+        &move |c| c.camera_tilt_deg = tilt,
+    );
+    let roll = base.camera_roll_deg + 6.0;
+    push(
+        "camera roll",
+        format!(
+            "{}° ± {}° jitter",
+            base.camera_roll_deg, base.pose_jitter_deg
+        ),
+        format!("{roll}°"),
+        6.0 > base.pose_jitter_deg,
+        &move |c| c.camera_roll_deg = roll,
+    );
+    let mm = base.hand_eye_error_mm + 1.5;
+    push(
+        "hand-eye error",
+        format!("{} mm", base.hand_eye_error_mm),
+        format!("{mm} mm"),
+        mm > base.hand_eye_error_mm.max(base.pose_jitter_mm),
+        &move |c| c.hand_eye_error_mm = mm,
+    );
+    let deg = base.hand_eye_error_deg + 1.5;
+    push(
+        "hand-eye error",
+        format!("{}°", base.hand_eye_error_deg),
+        format!("{deg}°"),
+        deg > base.hand_eye_error_deg.max(base.pose_jitter_deg),
+        &move |c| c.hand_eye_error_deg = deg,
+    );
+    out
+}
+
+/// One row of the report.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Row {
+    /// The factor.
+    pub factor: String,
+    /// Its training value.
+    pub trained: String,
+    /// Its evaluation value.
+    pub evaluated: String,
+    /// Outside the training data's randomisation.
+    pub held_out: bool,
+    /// The figures.
+    pub metrics: Metrics,
+}
+
+impl Row {
+    /// Whether this row meets the held-out goal against the in-domain figure.
+    pub fn meets_goal(&self, in_domain: &Metrics) -> bool {
+        let m = &self.metrics;
+        m.angle_mae_deg <= GOAL_ANGLE_RATIO * in_domain.angle_mae_deg
+            && m.angle_mae_deg <= GOAL_ANGLE_DEG
+            && m.radius_mae_mm <= GOAL_RADIUS_MM
+    }
+}
+
+/// A generalisation report: the in-domain row first, then one row per shift.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Report {
+    /// The run evaluated.
+    pub run: PathBuf,
+    /// Its task, variant and training data, in words.
+    pub trained_on: String,
+    /// Scenes per evaluation set.
+    pub scenes: usize,
+    /// The evaluation sets' seed.
+    pub seed: u64,
+    /// The rows, in-domain first.
+    pub rows: Vec<Row>,
+}
+
+impl Report {
+    /// The in-domain row's figures.
+    pub fn in_domain(&self) -> Option<&Metrics> {
+        self.rows.first().map(|r| &r.metrics)
+    }
+
+    /// The report as Markdown: one table, the goal checked per row.
+    pub fn markdown(&self, provenance: &Provenance) -> String {
+        let mut s = format!(
+            "# Generalisation of `{}`\n\n\
+             Trained on: {}. Each row evaluates it on {} new synthetic scenes (seed {}) that \
+             differ from its training data in one factor; *in domain* changes none. One patch \
+             per scene (the nominal window, as `infer` sees). *Held out*: the evaluated value \
+             lies outside what the training data randomised over. Goal of a held-out factor: \
+             angle MAE ≤ {GOAL_ANGLE_RATIO}x in domain and ≤ {GOAL_ANGLE_DEG}°, radius MAE ≤ \
+             {GOAL_RADIUS_MM} mm.\n\n\
+             Commit `{}`, CPU {}; `{}`.\n\n",
+            self.run.display(),
+            self.trained_on,
+            self.scenes,
+            self.seed,
+            provenance.commit,
+            provenance.cpu,
+            provenance.command,
+        );
+        s.push_str(
+            "| factor | trained on | evaluated on | held out | angle MAE | x in domain | radius MAE \
+             | in/out | goal |\n|---|---|---|---|---|---|---|---|---|\n",
+        );
+        let Some(base) = self.in_domain().copied() else {
+            return s;
+        };
+        // [inside the training ranges, held out] x [missed, met].
+        let mut counts = [[0usize; 2]; 2];
+        for (i, r) in self.rows.iter().enumerate() {
+            let m = &r.metrics;
+            let met = r.meets_goal(&base);
+            if i > 0 {
+                counts[usize::from(r.held_out)][usize::from(met)] += 1;
+            }
+            let goal = match (i, met) {
+                (0, _) => "—",
+                (_, true) => "met",
+                (_, false) => "**missed**",
+            };
+            let held = match (i, r.held_out) {
+                (0, _) => "—",
+                (_, true) => "yes",
+                (_, false) => "no (in range)",
+            };
+            s.push_str(&format!(
+                "| {} | {} | {} | {held} | {:.2}° | {:.2} | {:.3} mm | {:.1} % | {goal} |\n",
+                r.factor,
+                r.trained,
+                r.evaluated,
+                m.angle_mae_deg,
+                m.angle_mae_deg / base.angle_mae_deg.max(1e-9),
+                m.radius_mae_mm,
+                100.0 * m.inout.accuracy(),
+            ));
+        }
+        let worst = self
+            .rows
+            .iter()
+            .skip(1)
+            .max_by(|a, b| a.metrics.angle_mae_deg.total_cmp(&b.metrics.angle_mae_deg));
+        let [inside, held] = counts;
+        s.push_str(&format!(
+            "\n{} of {} held-out shifts meet the goal",
+            held[1],
+            held[0] + held[1]
+        ));
+        if inside[0] + inside[1] > 0 {
+            s.push_str(&format!(
+                " ({} of {} shifts inside the training ranges)",
+                inside[1],
+                inside[0] + inside[1]
+            ));
+        }
+        if let Some(w) = worst {
+            s.push_str(&format!(
+                "; the worst is {} → {} ({:.2}°, {:.1}x in domain)",
+                w.factor,
+                w.evaluated,
+                w.metrics.angle_mae_deg,
+                w.metrics.angle_mae_deg / base.angle_mae_deg.max(1e-9)
+            ));
+        }
+        s.push_str(".\n");
+        s
+    }
+}
+
+/// How `generalise` runs.
+#[derive(Debug, Clone)]
+pub struct GeneraliseOptions {
+    /// Scenes per evaluation set.
+    pub scenes: usize,
+    /// Folder of the synthetic-data cache's `datasets/`.
+    pub runs_dir: PathBuf,
+    /// Backend of the evaluation.
+    pub backend: Backend,
+    /// Show progress bars.
+    pub progress: bool,
+    /// Evaluation batch size.
+    pub batch_size: usize,
+}
+
+/// Evaluates the finished run at `run` on its in-domain set and every shift of
+/// [`shifts`]. The run must have trained on synthetic data (`[data.synth]`).
+pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, TrainError> {
+    let run_dir = RunDir::at(run);
+    let loaded = LoadedConfig::load(&run_dir.file("config.toml"), &[])?;
+    let Some(section) = loaded.config.data.synth.as_ref() else {
+        return Err(TrainError::Run {
+            dir: run.to_path_buf(),
+            reason: "trained on a dataset on disk, not on `[data.synth]`: there is no generator \
+                     to shift (evaluate it on other data with `train eval --data DIR`)"
+                .into(),
+        });
+    };
+    if options.scenes == 0 {
+        return Err(TrainError::InvalidConfig {
+            path: run_dir.file("config.toml"),
+            key: "--scenes".into(),
+            reason: "must be at least 1".into(),
+        });
+    }
+    let base = section.to_synth_config();
+    let device = options.backend.device()?;
+    let (manifest, model) = run_dir.load_model(&device)?;
+    let c = &loaded.config;
+    let trained_on = format!(
+        "{:?} task, `{}` network, {} scenes of {} depth, {} background (`{}`)",
+        base.task,
+        c.model.variant.name(),
+        base.n,
+        sensors(&base),
+        format!("{:?}", base.background).to_lowercase(),
+        run_dir.file("config.toml").display()
+    );
+    let mut rows = Vec::new();
+    let all = shifts(&base, options.scenes);
+    for (i, shift) in all.iter().enumerate() {
+        let dir = crate::datasets::synthesise(&shift.config, &options.runs_dir, options.progress)?;
+        let ds = Arc::new(Dataset::open(&dir)?);
+        let indices = (0..ds.len()).collect();
+        let records = predict(
+            &model,
+            ds,
+            indices,
+            &manifest.preprocess,
+            1,
+            options.batch_size,
+            2,
+            manifest.r_max_mm,
+            manifest.eval.threshold,
+            &device,
+        )?;
+        let m = metrics(&records, manifest.in_threshold_mm);
+        log::info!(
+            "[{}/{}] {} {} → {}: angle {:.2} deg, radius {:.3} mm, in/out {:.1} %",
+            i + 1,
+            all.len(),
+            shift.factor,
+            shift.trained,
+            shift.evaluated,
+            m.angle_mae_deg,
+            m.radius_mae_mm,
+            100.0 * m.inout.accuracy()
+        );
+        rows.push(Row {
+            factor: shift.factor.into(),
+            trained: shift.trained.clone(),
+            evaluated: shift.evaluated.clone(),
+            held_out: shift.held_out,
+            metrics: m,
+        });
+    }
+    Ok(Report {
+        run: run.to_path_buf(),
+        trained_on,
+        scenes: options.scenes,
+        seed: base.seed.wrapping_add(EVAL_SEED_OFFSET),
+        rows,
+    })
+}
+
+/// Writes `generalisation.md` and `generalisation.json` into `out` (atomically).
+pub fn write(report: &Report, provenance: &Provenance, out: &Path) -> Result<PathBuf, TrainError> {
+    std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, e))?;
+    let md = out.join("generalisation.md");
+    data::write_atomic(&md, report.markdown(provenance).as_bytes())?;
+    let json = serde_json::to_vec_pretty(report).map_err(|e| TrainError::Run {
+        dir: out.to_path_buf(),
+        reason: format!("serialising the report: {e}"),
+    })?;
+    data::write_atomic(&out.join("generalisation.json"), &json)?;
+    Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use data::{CameraKind, Task};
+
+    #[test]
+    fn every_shift_changes_exactly_its_factor() {
+        let base = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+        let all = shifts(&base, 300);
+        let own = &all[0].config;
+        assert_eq!(own.n, 300);
+        assert_eq!(own.seed, EVAL_SEED_OFFSET);
+        // The in-domain set differs from training only in size and seed.
+        assert_eq!(
+            SynthConfig {
+                n: base.n,
+                seed: base.seed,
+                ..own.clone()
+            },
+            base
+        );
+        for s in &all[1..] {
+            assert_ne!(&s.config, own, "{} changes nothing", s.factor);
+            assert_eq!((s.config.n, s.config.seed), (own.n, own.seed));
+            assert!(
+                data::SyntheticCell::new(s.config.clone()).is_ok(),
+                "{}",
+                s.factor
+            );
+        }
+        let factors: Vec<&str> = all.iter().map(|s| s.factor).collect();
+        for f in [
+            "depth camera",
+            "background",
+            "key light",
+            "exposure",
+            "image noise",
+            "part colours",
+            "part geometry",
+            "peg bend",
+            "camera distance",
+            "camera tilt",
+            "camera roll",
+            "hand-eye error",
+        ] {
+            assert!(factors.contains(&f), "{f} missing from {factors:?}");
+        }
+        let cam = all.iter().find(|s| s.factor == "depth camera");
+        assert!(cam.is_some_and(|s| s.config.camera == CameraKind::Lidar));
+        assert!(
+            all[1..]
+                .iter()
+                .all(|s| s.held_out || s.factor == "hand-eye error")
+        );
+        // What the training data randomised over is not held out.
+        let mixed = SynthConfig {
+            other_sensor_fraction: 0.5,
+            light_intensity: [0.3, 2.6],
+            ..base.clone()
+        };
+        let mixed = shifts(&mixed, 300);
+        let cams: Vec<&Shift> = mixed
+            .iter()
+            .filter(|s| s.factor == "depth camera")
+            .collect();
+        assert_eq!(cams.len(), 2, "stereo only and lidar only");
+        assert!(
+            cams.iter()
+                .all(|s| !s.held_out && s.config.other_sensor_fraction == 0.0)
+        );
+        assert!(
+            mixed
+                .iter()
+                .filter(|s| s.factor == "key light")
+                .all(|s| !s.held_out)
+        );
+        assert!(
+            mixed
+                .iter()
+                .filter(|s| s.factor == "exposure")
+                .all(|s| s.held_out)
+        );
+        // A rigid task has no bend to shift.
+        let rigid = shifts(
+            &SynthConfig::for_task(Task::ClassicPih, CameraKind::Lidar),
+            10,
+        );
+        assert!(rigid.iter().all(|s| s.factor != "peg bend"));
+        assert!(
+            rigid
+                .iter()
+                .any(|s| s.factor == "depth camera" && s.config.camera == CameraKind::Stereo)
+        );
+    }
+
+    #[test]
+    fn goal_needs_ratio_degrees_and_radius() {
+        let m = |a: f64, r: f64| Metrics {
+            n: 1,
+            angle_mae_deg: a,
+            angle_mae_eq51_deg: a,
+            radius_mae_mm: r,
+            inout: Default::default(),
+        };
+        let row = |a, r| Row {
+            factor: "f".into(),
+            trained: "a".into(),
+            evaluated: "b".into(),
+            held_out: true,
+            metrics: m(a, r),
+        };
+        let base = m(6.0, 0.3);
+        assert!(row(9.0, 0.9).meets_goal(&base));
+        assert!(!row(9.1, 0.3).meets_goal(&base)); // > 1.5x
+        assert!(!row(8.0, 1.1).meets_goal(&base)); // radius
+        assert!(!row(10.5, 0.3).meets_goal(&m(8.0, 0.3))); // > 10 degrees
+    }
+}

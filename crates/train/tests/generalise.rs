@@ -1,0 +1,123 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! `train generalise` on a tiny config, through the binary: it trains a lidar model with a
+//! changed light range, evaluates it on a stereo set (and every other shift) and writes the
+//! table.
+
+mod common;
+
+use std::process::Command;
+
+fn train_bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_train"))
+}
+
+#[test]
+fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = common::tiny_config(dir.path(), "tiny_lidar", 1);
+    let text = std::fs::read_to_string(&base).unwrap().replace(
+        "n = 60\n",
+        "n = 60\ncamera = \"lidar\"\nlight_intensity = [0.9, 1.1]\n",
+    );
+    std::fs::write(&base, text).unwrap();
+    let runs = dir.path().join("runs");
+    let generalise = |args: &[&str]| {
+        let out = train_bin()
+            .args(["generalise", "--no-progress", "--scenes", "8", "--runs-dir"])
+            .arg(&runs)
+            .args(args)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        (out.status.success(), stdout, stderr)
+    };
+    let (ok, stdout, stderr) = generalise(&["--config", base.to_str().unwrap()]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let run = runs.join("tiny_lidar");
+    assert!(run.join("run.json").exists(), "the config was trained");
+
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("generalisation.json")).unwrap())
+            .unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    let row = |factor: &str, evaluated: &str| {
+        rows.iter()
+            .find(|r| r["factor"] == factor && r["evaluated"].as_str().unwrap().contains(evaluated))
+            .unwrap_or_else(|| panic!("no row {factor} → {evaluated} in {rows:?}"))
+    };
+    assert_eq!(rows[0]["factor"], "in domain");
+    // Trained on lidar, evaluated on stereo; the light range came from the config.
+    let camera = row("depth camera", "stereo");
+    assert_eq!(camera["trained"], "lidar");
+    assert_eq!(row("key light", "dim")["trained"], "0.9–1.1");
+    assert!(rows.iter().all(|r| r["metrics"]["n"] == 8), "{rows:?}");
+    // A rigid task has no bend; every other factor of the issue is there.
+    for f in [
+        "background",
+        "exposure",
+        "image noise",
+        "part colours",
+        "part geometry",
+        "camera distance",
+        "camera tilt",
+        "camera roll",
+        "hand-eye error",
+    ] {
+        assert!(rows.iter().any(|r| r["factor"] == f), "{f} missing");
+    }
+    // The stereo set really is a stereo dataset, of 8 scenes.
+    let datasets: Vec<String> = std::fs::read_dir(runs.join("datasets"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        datasets
+            .iter()
+            .any(|d| d.starts_with("classicpih-stereo-flat-n8-")),
+        "{datasets:?}"
+    );
+    // The table holds the JSON's figures.
+    let md = std::fs::read_to_string(run.join("generalisation.md")).unwrap();
+    let angle = camera["metrics"]["angle_mae_deg"].as_f64().unwrap();
+    let radius = camera["metrics"]["radius_mae_mm"].as_f64().unwrap();
+    let line = format!("| depth camera | lidar | stereo | yes | {angle:.2}° |");
+    assert!(md.contains(&line), "{line} not in\n{md}");
+    assert!(md.contains(&format!("{radius:.3} mm")), "{md}");
+    assert!(md.contains("held-out shifts meet the goal"), "{md}");
+    assert!(stdout.contains(&line), "{stdout}");
+
+    // A finished run is evaluated again without training (its commit point untouched), to
+    // the same figures; so is the config of a finished run.
+    let committed = std::fs::read(run.join("run.json")).unwrap();
+    let (ok, _, stderr) = generalise(&["--run", run.to_str().unwrap()]);
+    assert!(ok, "{stderr}");
+    let (ok, stdout, stderr) = generalise(&["--config", base.to_str().unwrap()]);
+    assert!(ok && stdout.contains("done, skipped"), "{stdout}\n{stderr}");
+    assert_eq!(std::fs::read(run.join("run.json")).unwrap(), committed);
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("generalisation.json")).unwrap())
+            .unwrap();
+    assert_eq!(again["rows"], json["rows"]);
+
+    // A run trained on a dataset on disk has no generator to shift: a clear error.
+    let ds = dir.path().join("disk");
+    let cfg = data::SynthConfig {
+        n: 20,
+        ..data::SynthConfig::for_task(data::Task::ClassicPih, data::CameraKind::Stereo)
+    };
+    data::write_synthetic(&cfg, &ds, &|_, _| {}).unwrap();
+    let disk = common::tiny_config(dir.path(), "tiny_disk", 1);
+    let text = std::fs::read_to_string(&disk).unwrap();
+    let start = text.find("[data.synth]").unwrap();
+    let end = text.find("[preprocess]").unwrap();
+    // The [data] table keeps its task and workers, and reads the folder instead.
+    let text = format!("{}path = \"disk\"\n{}", &text[..start], &text[end..]);
+    std::fs::write(&disk, text).unwrap();
+    let (ok, stdout, stderr) = generalise(&["--config", disk.to_str().unwrap()]);
+    assert!(!ok, "{stdout}");
+    assert!(
+        stderr.contains("tiny_disk") && stderr.contains("no generator to shift"),
+        "{stderr}"
+    );
+}
