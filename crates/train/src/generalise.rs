@@ -41,15 +41,23 @@ pub struct Shift {
     pub trained: String,
     /// Its value in this evaluation set, e.g. "lidar".
     pub evaluated: String,
-    /// Whether the evaluated value lies outside what the training data randomised over (a
-    /// mixed-sensor set has seen lidar; a light range of 0.3–2.6 covers a dim light).
+    /// Whether at least half of the evaluated range lies outside what the training data
+    /// randomised over (a mixed-sensor set has seen lidar; a light range of 0.3–2.6 covers a
+    /// dim light; a bend of up to 40° is half outside a training range of up to 20°).
     pub held_out: bool,
     /// The generator config of the evaluation set.
     pub config: SynthConfig,
 }
 
+/// Whether at least half of the uniform range `eval` lies outside `trained` (a point range
+/// is either inside or outside).
 fn outside(eval: [f32; 2], trained: [f32; 2]) -> bool {
-    eval[0] < trained[0] || eval[1] > trained[1]
+    let width = eval[1] - eval[0];
+    if width <= 0.0 {
+        return eval[0] < trained[0] || eval[0] > trained[1];
+    }
+    let inside = (eval[1].min(trained[1]) - eval[0].max(trained[0])).max(0.0);
+    inside <= 0.5 * width
 }
 
 fn range(r: [f32; 2]) -> String {
@@ -186,7 +194,7 @@ pub fn shifts(base: &SynthConfig, scenes: usize) -> Vec<Shift> {
             "peg bend",
             format!("≤ {}°", base.max_bend_deg),
             format!("≤ {bend}°"),
-            bend > base.max_bend_deg,
+            outside([0.0, bend], [0.0, base.max_bend_deg]),
             &move |c| c.max_bend_deg = bend,
         );
     }
@@ -196,7 +204,13 @@ pub fn shifts(base: &SynthConfig, scenes: usize) -> Vec<Shift> {
             "camera distance",
             format!("{} mm", base.camera_distance_mm),
             format!("{d:.0} mm"),
-            (d - base.camera_distance_mm).abs() > 3.0 * base.pose_jitter_mm,
+            outside(
+                [d, d],
+                [
+                    base.camera_distance_mm - 3.0 * base.pose_jitter_mm,
+                    base.camera_distance_mm + 3.0 * base.pose_jitter_mm,
+                ],
+            ),
             &move |c| c.camera_distance_mm = d,
         );
     }
@@ -249,6 +263,8 @@ pub struct Row {
     pub evaluated: String,
     /// Outside the training data's randomisation.
     pub held_out: bool,
+    /// The evaluation set (in the synthetic-data cache; `train eval --data` takes it).
+    pub data: PathBuf,
     /// The figures.
     pub metrics: Metrics,
 }
@@ -290,8 +306,8 @@ impl Report {
             "# Generalisation of `{}`\n\n\
              Trained on: {}. Each row evaluates it on {} new synthetic scenes (seed {}) that \
              differ from its training data in one factor; *in domain* changes none. One patch \
-             per scene (the nominal window, as `infer` sees). *Held out*: the evaluated value \
-             lies outside what the training data randomised over. Goal of a held-out factor: \
+             per scene (the nominal window, as `infer` sees). *Held out*: at least half of the \
+             evaluated range lies outside what the training data randomised over. Goal of a held-out factor: \
              angle MAE ≤ {GOAL_ANGLE_RATIO}x in domain and ≤ {GOAL_ANGLE_DEG}°, radius MAE ≤ \
              {GOAL_RADIUS_MM} mm.\n\n\
              Commit `{}`, CPU {}; `{}`.\n\n",
@@ -384,6 +400,9 @@ pub struct GeneraliseOptions {
     pub progress: bool,
     /// Evaluation batch size.
     pub batch_size: usize,
+    /// Shift this run's training generator instead of the evaluated run's: e.g. a model
+    /// fine-tuned on a shifted setting, measured on the sets of the run it started from.
+    pub shifts_of: Option<PathBuf>,
 }
 
 /// Evaluates the finished run at `run` on its in-domain set and every shift of
@@ -391,9 +410,12 @@ pub struct GeneraliseOptions {
 pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, TrainError> {
     let run_dir = RunDir::at(run);
     let loaded = LoadedConfig::load(&run_dir.file("config.toml"), &[])?;
-    let Some(section) = loaded.config.data.synth.as_ref() else {
+    let reference = options.shifts_of.as_deref().unwrap_or(run);
+    let reference_config = RunDir::at(reference).file("config.toml");
+    let shifted = LoadedConfig::load(&reference_config, &[])?;
+    let Some(section) = shifted.config.data.synth.as_ref() else {
         return Err(TrainError::Run {
-            dir: run.to_path_buf(),
+            dir: reference.to_path_buf(),
             reason: "trained on a dataset on disk, not on `[data.synth]`: there is no generator \
                      to shift (evaluate it on other data with `train eval --data DIR`)"
                 .into(),
@@ -409,16 +431,35 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
     let base = section.to_synth_config();
     let device = options.backend.device()?;
     let (manifest, model) = run_dir.load_model(&device)?;
+    if manifest.task != base.task {
+        return Err(TrainError::Run {
+            dir: run.to_path_buf(),
+            reason: format!(
+                "is a {:?} model; the shifts of {} are {:?} scenes",
+                manifest.task,
+                reference.display(),
+                base.task
+            ),
+        });
+    }
     let c = &loaded.config;
-    let trained_on = format!(
+    let mut trained_on = format!(
         "{:?} task, `{}` network, {} scenes of {} depth, {} background (`{}`)",
         base.task,
         c.model.variant.name(),
         base.n,
         sensors(&base),
         format!("{:?}", base.background).to_lowercase(),
-        run_dir.file("config.toml").display()
+        reference_config.display()
     );
+    if options.shifts_of.is_some() {
+        trained_on = format!(
+            "`{}` (its own training data: `{}`), on the shifts of another run's training \
+             data: {trained_on}",
+            run.display(),
+            run_dir.file("config.toml").display()
+        );
+    }
     let mut rows = Vec::new();
     let all = shifts(&base, options.scenes);
     for (i, shift) in all.iter().enumerate() {
@@ -454,6 +495,7 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
             trained: shift.trained.clone(),
             evaluated: shift.evaluated.clone(),
             held_out: shift.held_out,
+            data: dir,
             metrics: m,
         });
     }
@@ -588,6 +630,7 @@ mod tests {
             trained: "a".into(),
             evaluated: "b".into(),
             held_out: true,
+            data: PathBuf::new(),
             metrics: m(a, r),
         };
         let base = m(6.0, 0.3);

@@ -144,6 +144,10 @@ enum Command {
         /// Scenes per evaluation set.
         #[arg(long, default_value_t = 300)]
         scenes: usize,
+        /// Shift this finished run's training data instead (e.g. evaluate a model fine-tuned
+        /// on a shifted setting on the sets of the run it started from).
+        #[arg(long, value_name = "RUN")]
+        shifts_of: Option<PathBuf>,
         /// Where generalisation.md / .json go (default: the run directory).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -245,6 +249,7 @@ fn main() -> Result<()> {
             overrides,
             run,
             scenes,
+            shifts_of,
             out,
             common,
         }) => {
@@ -265,6 +270,7 @@ fn main() -> Result<()> {
                     backend: common.backend.unwrap_or(Backend::Flex),
                     progress: options.progress,
                     batch_size: 64,
+                    shifts_of,
                 },
             )?;
             let provenance = train::reproduce::Provenance::now(&command_line());

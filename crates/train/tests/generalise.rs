@@ -100,6 +100,36 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
             .unwrap();
     assert_eq!(again["rows"], json["rows"]);
 
+    // Another model (here a stereo one) on the same sets: `--shifts-of` the lidar run.
+    let stereo = common::tiny_config(dir.path(), "tiny_stereo", 1);
+    let (ok, stdout, stderr) = generalise(&["--config", stereo.to_str().unwrap()]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let out = dir.path().join("on_lidar_sets");
+    let (ok, _, stderr) = generalise(&[
+        "--run",
+        runs.join("tiny_stereo").to_str().unwrap(),
+        "--shifts-of",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    let other: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
+            .unwrap();
+    let other_rows = other["rows"].as_array().unwrap();
+    assert_eq!(other_rows.len(), rows.len());
+    for (a, b) in rows.iter().zip(other_rows) {
+        assert_eq!(
+            (&a["factor"], &a["evaluated"], &a["data"]),
+            (&b["factor"], &b["evaluated"], &b["data"])
+        );
+    }
+    assert_ne!(
+        other_rows[0]["metrics"], rows[0]["metrics"],
+        "another model, other figures"
+    );
+
     // A run trained on a dataset on disk has no generator to shift: a clear error.
     let ds = dir.path().join("disk");
     let cfg = data::SynthConfig {
