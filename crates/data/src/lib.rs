@@ -27,8 +27,8 @@ pub use kinds::{Background, CameraKind, Split, Task};
 pub use loader::{Batch, EpochIter, Loader, LoaderConfig, PREFETCH_PER_WORKER};
 pub use meta::{DatasetMeta, FORMAT_VERSION, Intrinsics};
 pub use preprocess::{
-    DepthBand, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess, preprocess_into,
-    training_patch, training_patches,
+    DepthBand, DepthReference, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess,
+    preprocess_into, training_patch, training_patches,
 };
 pub use synth::noise::{
     LIDAR_RANGE_MM, STEREO_BASELINE_MM, STEREO_DISPARITY_STEP_PX, STEREO_RANGE_MM,

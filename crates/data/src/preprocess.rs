@@ -21,7 +21,8 @@
 //!    invalid or outside the band `[near_m, far_m]` (thesis Appendix B).
 //! 5. **Normalisation**: RGB `(c/255 - mean)/std` per channel; depth
 //!    `d = clamp((far - z)/(far - near), 0, 1)` (near = 1, far = 0), invalid depth = 0, then
-//!    `(d - depth_mean)/depth_std`.
+//!    `(d - depth_mean)/depth_std`. With `depth_reference = "patch_median"` the band is
+//!    centred on the patch's median valid depth instead of fixed at `[near, far]`.
 //!
 //! Output: `4 * S * S` f32, CHW planes R, G, B, D.
 
@@ -87,6 +88,25 @@ impl Default for PatchSpec {
     }
 }
 
+/// What the depth channel is measured from.
+#[derive(Serialize, Deserialize, Clone, Copy, PartialEq, Eq, Debug, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthReference {
+    /// `d = clamp((far - z)/(far - near), 0, 1)`: absolute depth in the band (the thesis).
+    #[default]
+    Absolute,
+    /// `d = clamp(½ + (m - z)/(far - near), 0, 1)` with `m` the median of the patch's valid
+    /// depths: depth relative to the scene (a camera mounted nearer or farther shifts `m`, not
+    /// `d`); the band keeps its width `far - near`.
+    PatchMedian,
+}
+
+impl DepthReference {
+    fn is_absolute(&self) -> bool {
+        *self == DepthReference::Absolute
+    }
+}
+
 /// Everything that defines the preprocessing; it travels inside every saved model.
 #[derive(Serialize, Deserialize, Clone, PartialEq, Debug)]
 #[serde(deny_unknown_fields, default)]
@@ -103,6 +123,10 @@ pub struct PreprocessSpec {
     pub depth_near_m: f32,
     /// Depth mapped to 0 (metres).
     pub depth_far_m: f32,
+    /// What the depth channel is measured from: absolute (the band `[near, far]`, default)
+    /// or the patch's median depth (optional in TOML).
+    #[serde(skip_serializing_if = "DepthReference::is_absolute")]
+    pub depth_reference: DepthReference,
     /// Per-channel mean of RGB in [0, 1].
     pub rgb_mean: [f32; 3],
     /// Per-channel standard deviation of RGB in [0, 1].
@@ -124,6 +148,7 @@ impl Default for PreprocessSpec {
             rotate_180: true,
             depth_near_m: 0.04,
             depth_far_m: 0.16,
+            depth_reference: DepthReference::Absolute,
             rgb_mean: [0.485, 0.456, 0.406],
             rgb_std: [0.229, 0.224, 0.225],
             depth_mean: 0.5,
@@ -520,12 +545,30 @@ pub(crate) fn run(
             r_out[idx] = (c[0] - spec.rgb_mean[0]) * inv_std[0];
             g_out[idx] = (c[1] - spec.rgb_mean[1]) * inv_std[1];
             b_out[idx] = (c[2] - spec.rgb_mean[2]) * inv_std[2];
-            let dn = match z {
-                Some(zm) => ((spec.depth_far_m - zm) * inv_range).clamp(0.0, 1.0),
-                None => 0.0,
-            };
-            d_out[idx] = (dn - spec.depth_mean) * inv_dstd;
+            // Metres for now (NaN = invalid); normalised below, once the reference is known.
+            d_out[idx] = z.unwrap_or(f32::NAN);
         }
+    }
+    let reference = match spec.depth_reference {
+        DepthReference::Absolute => spec.depth_far_m,
+        DepthReference::PatchMedian => {
+            let mut valid: Vec<f32> = d_out.iter().copied().filter(|z| !z.is_nan()).collect();
+            if valid.is_empty() {
+                0.0
+            } else {
+                let mid = valid.len() / 2;
+                *valid.select_nth_unstable_by(mid, f32::total_cmp).1
+                    + 0.5 * (spec.depth_far_m - spec.depth_near_m)
+            }
+        }
+    };
+    for d in d_out.iter_mut() {
+        let dn = if d.is_nan() {
+            0.0
+        } else {
+            ((reference - *d) * inv_range).clamp(0.0, 1.0)
+        };
+        *d = (dn - spec.depth_mean) * inv_dstd;
     }
     Ok(())
 }
@@ -534,6 +577,41 @@ pub(crate) fn run(
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn patch_median_depth_ignores_where_the_camera_sits() {
+        // The same scene 30 mm farther: absolute depth moves, median-relative depth does not.
+        let mut spec = PreprocessSpec {
+            input_size: 8,
+            rotate_180: false,
+            ..PreprocessSpec::default()
+        };
+        let near = frame(8, 8);
+        let mut far = near.clone();
+        if let Some(d) = far.depth.as_mut() {
+            for v in d.iter_mut().filter(|v| **v != 0) {
+                *v += 300; // 0.1 mm units
+            }
+        }
+        let plane = |spec: &PreprocessSpec, f: &RgbdFrame| -> Vec<f32> {
+            let out = preprocess(spec, f, &Patch::nominal(spec, 8, 8)).unwrap_or_default();
+            out[3 * 64..].to_vec()
+        };
+        assert_ne!(plane(&spec, &near), plane(&spec, &far));
+        spec.depth_reference = DepthReference::PatchMedian;
+        let (a, b) = (plane(&spec, &near), plane(&spec, &far));
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-4, "{x} vs {y}");
+        }
+        // Invalid depth stays 0 before the mean/std; the median pixel sits mid-band.
+        let invalid = (0.0 - spec.depth_mean) / spec.depth_std;
+        assert!(a.iter().any(|&v| v == invalid));
+        let mid = (0.5 - spec.depth_mean) / spec.depth_std;
+        assert!(a.iter().any(|&v| (v - mid).abs() < 0.05), "{a:?}");
+        // The spec's JSON (its hash is every saved model's) is unchanged at the default.
+        let json = serde_json::to_string(&PreprocessSpec::default()).unwrap_or_default();
+        assert!(!json.contains("depth_reference"), "{json}");
+    }
 
     fn frame(w: u32, h: u32) -> RgbdFrame {
         let mut rgb = Vec::new();

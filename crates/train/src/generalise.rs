@@ -202,7 +202,11 @@ pub fn shifts(base: &SynthConfig, scenes: usize) -> Vec<Shift> {
         let d = base.camera_distance_mm * f;
         push(
             "camera distance",
-            format!("{} mm", base.camera_distance_mm),
+            format!(
+                "{} ± {} mm",
+                base.camera_distance_mm,
+                3.0 * base.pose_jitter_mm
+            ),
             format!("{d:.0} mm"),
             outside(
                 [d, d],
@@ -217,7 +221,7 @@ pub fn shifts(base: &SynthConfig, scenes: usize) -> Vec<Shift> {
     let tilt = base.camera_tilt_deg + 6.0;
     push(
         "camera tilt",
-        format!("{}°", base.camera_tilt_deg),
+        format!("{}° ± {}°", base.camera_tilt_deg, base.pose_jitter_deg),
         format!("{tilt}°"),
         6.0 > base.pose_jitter_deg,
         &move |c| c.camera_tilt_deg = tilt,
@@ -236,7 +240,10 @@ pub fn shifts(base: &SynthConfig, scenes: usize) -> Vec<Shift> {
     let mm = base.hand_eye_error_mm + 1.5;
     push(
         "hand-eye error",
-        format!("{} mm", base.hand_eye_error_mm),
+        format!(
+            "{} mm (aim jitter ± {} mm)",
+            base.hand_eye_error_mm, base.pose_jitter_mm
+        ),
         format!("{mm} mm"),
         mm > base.hand_eye_error_mm.max(base.pose_jitter_mm),
         &move |c| c.hand_eye_error_mm = mm,
@@ -244,7 +251,10 @@ pub fn shifts(base: &SynthConfig, scenes: usize) -> Vec<Shift> {
     let deg = base.hand_eye_error_deg + 1.5;
     push(
         "hand-eye error",
-        format!("{}°", base.hand_eye_error_deg),
+        format!(
+            "{}° (mount jitter ± {}°)",
+            base.hand_eye_error_deg, base.pose_jitter_deg
+        ),
         format!("{deg}°"),
         deg > base.hand_eye_error_deg.max(base.pose_jitter_deg),
         &move |c| c.hand_eye_error_deg = deg,
