@@ -605,7 +605,7 @@ mod tests {
         }
         // Invalid depth stays 0 before the mean/std; the median pixel sits mid-band.
         let invalid = (0.0 - spec.depth_mean) / spec.depth_std;
-        assert!(a.iter().any(|&v| v == invalid));
+        assert!(a.contains(&invalid));
         let mid = (0.5 - spec.depth_mean) / spec.depth_std;
         assert!(a.iter().any(|&v| (v - mid).abs() < 0.05), "{a:?}");
         // The spec's JSON (its hash is every saved model's) is unchanged at the default.
