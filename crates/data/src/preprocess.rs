@@ -545,32 +545,55 @@ pub(crate) fn run(
             r_out[idx] = (c[0] - spec.rgb_mean[0]) * inv_std[0];
             g_out[idx] = (c[1] - spec.rgb_mean[1]) * inv_std[1];
             b_out[idx] = (c[2] - spec.rgb_mean[2]) * inv_std[2];
-            // Metres for now (NaN = invalid); normalised below, once the reference is known.
-            d_out[idx] = z.unwrap_or(f32::NAN);
+            d_out[idx] = match spec.depth_reference {
+                // The default: normalised here, in the one pass over the pixels.
+                DepthReference::Absolute => {
+                    normalise_depth(spec, spec.depth_far_m, z, inv_range, inv_dstd)
+                }
+                // Metres for now (NaN = invalid); normalised below, once the median is known.
+                DepthReference::PatchMedian => z.unwrap_or(f32::NAN),
+            };
         }
     }
-    let reference = match spec.depth_reference {
-        DepthReference::Absolute => spec.depth_far_m,
-        DepthReference::PatchMedian => {
-            let mut valid: Vec<f32> = d_out.iter().copied().filter(|z| !z.is_nan()).collect();
-            if valid.is_empty() {
-                0.0
-            } else {
-                let mid = valid.len() / 2;
-                *valid.select_nth_unstable_by(mid, f32::total_cmp).1
-                    + 0.5 * (spec.depth_far_m - spec.depth_near_m)
-            }
-        }
-    };
-    for d in d_out.iter_mut() {
-        let dn = if d.is_nan() {
+    if spec.depth_reference == DepthReference::PatchMedian {
+        let mut valid: Vec<f32> = d_out.iter().copied().filter(|z| !z.is_nan()).collect();
+        let reference = if valid.is_empty() {
             0.0
         } else {
-            ((reference - *d) * inv_range).clamp(0.0, 1.0)
+            let mid = valid.len() / 2;
+            *valid.select_nth_unstable_by(mid, f32::total_cmp).1
+                + 0.5 * (spec.depth_far_m - spec.depth_near_m)
         };
-        *d = (dn - spec.depth_mean) * inv_dstd;
+        for d in d_out.iter_mut() {
+            *d = normalise_depth(
+                spec,
+                reference,
+                (!d.is_nan()).then_some(*d),
+                inv_range,
+                inv_dstd,
+            );
+        }
     }
     Ok(())
+}
+
+/// The depth channel's value of depth `z` (metres; `None` = invalid) against `reference`
+/// (the depth mapped to 0): `clamp((reference - z)/(far - near), 0, 1)`, invalid = 0, then
+/// the mean/std. `inv_range` and `inv_dstd` are the reciprocals of the band's width and of
+/// the std (multiplied, as the saved models were trained with).
+#[inline]
+fn normalise_depth(
+    spec: &PreprocessSpec,
+    reference: f32,
+    z: Option<f32>,
+    inv_range: f32,
+    inv_dstd: f32,
+) -> f32 {
+    let dn = match z {
+        Some(zm) => ((reference - zm) * inv_range).clamp(0.0, 1.0),
+        None => 0.0,
+    };
+    (dn - spec.depth_mean) * inv_dstd
 }
 
 #[cfg(test)]
