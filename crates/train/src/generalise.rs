@@ -82,11 +82,11 @@ fn sensors(c: &SynthConfig) -> String {
 }
 
 /// The in-domain set and one set per factor shifted away from `base` (the run's training
-/// generator), each of `scenes` scenes with the evaluation seed.
-pub fn shifts(base: &SynthConfig, scenes: usize) -> Vec<Shift> {
+/// generator), each of `scenes` scenes drawn with `seed`.
+pub fn shifts(base: &SynthConfig, scenes: usize, seed: u64) -> Vec<Shift> {
     let mut own = base.clone();
     own.n = scenes;
-    own.seed = base.seed.wrapping_add(EVAL_SEED_OFFSET);
+    own.seed = seed;
     let mut out = vec![Shift {
         factor: "in domain",
         trained: "its own generator".into(),
@@ -410,6 +410,10 @@ pub struct GeneraliseOptions {
     pub progress: bool,
     /// Evaluation batch size.
     pub batch_size: usize,
+    /// The evaluation sets' seed; `None` = the training seed + [`EVAL_SEED_OFFSET`]. Give
+    /// another to measure a model on sets that did not choose it (a recipe picked by its
+    /// table is measured again on fresh sets).
+    pub seed: Option<u64>,
     /// Shift this run's training generator instead of the evaluated run's: e.g. a model
     /// fine-tuned on a shifted setting, measured on the sets of the run it started from.
     pub shifts_of: Option<PathBuf>,
@@ -471,7 +475,10 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
         );
     }
     let mut rows = Vec::new();
-    let all = shifts(&base, options.scenes);
+    let seed = options
+        .seed
+        .unwrap_or_else(|| base.seed.wrapping_add(EVAL_SEED_OFFSET));
+    let all = shifts(&base, options.scenes, seed);
     for (i, shift) in all.iter().enumerate() {
         let dir = crate::datasets::synthesise(&shift.config, &options.runs_dir, options.progress)?;
         let ds = Arc::new(Dataset::open(&dir)?);
@@ -513,7 +520,7 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
         run: run.to_path_buf(),
         trained_on,
         scenes: options.scenes,
-        seed: base.seed.wrapping_add(EVAL_SEED_OFFSET),
+        seed,
         rows,
     })
 }
@@ -539,7 +546,7 @@ mod tests {
     #[test]
     fn every_shift_changes_exactly_its_factor() {
         let base = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
-        let all = shifts(&base, 300);
+        let all = shifts(&base, 300, EVAL_SEED_OFFSET);
         let own = &all[0].config;
         assert_eq!(own.n, 300);
         assert_eq!(own.seed, EVAL_SEED_OFFSET);
@@ -591,7 +598,7 @@ mod tests {
             light_intensity: [0.3, 2.6],
             ..base.clone()
         };
-        let mixed = shifts(&mixed, 300);
+        let mixed = shifts(&mixed, 300, 5);
         let cams: Vec<&Shift> = mixed
             .iter()
             .filter(|s| s.factor == "depth camera")

@@ -148,6 +148,10 @@ enum Command {
         /// on a shifted setting on the sets of the run it started from).
         #[arg(long, value_name = "RUN")]
         shifts_of: Option<PathBuf>,
+        /// Seed of the evaluation sets (default: the training seed + 7000001); another seed
+        /// gives fresh sets, e.g. to measure a recipe chosen by its table.
+        #[arg(long)]
+        seed: Option<u64>,
         /// Where generalisation.md / .json go (default: the run directory).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -250,6 +254,7 @@ fn main() -> Result<()> {
             run,
             scenes,
             shifts_of,
+            seed,
             out,
             common,
         }) => {
@@ -271,6 +276,7 @@ fn main() -> Result<()> {
                     progress: options.progress,
                     batch_size: 64,
                     shifts_of,
+                    seed,
                 },
             )?;
             let provenance = train::reproduce::Provenance::now(&command_line());
