@@ -624,6 +624,7 @@ mod tests {
         let rigid = shifts(
             &SynthConfig::for_task(Task::ClassicPih, CameraKind::Lidar),
             10,
+            5,
         );
         assert!(rigid.iter().all(|s| s.factor != "peg bend"));
         assert!(
