@@ -7,6 +7,11 @@
 //! Frames are synthetic-cell scenes (320x240 stereo) of the medical-tube task; models are
 //! freshly initialised (latency does not depend on the weights' values).
 //!
+//! The first line names the CPU and its features (AVX2, AVX-512, AMX): every figure is this
+//! CPU's. The native engine runs on every kernel this CPU has (AMX bf16, AVX-512 f32, AVX2
+//! f32), so an AMX machine measures the paths of CPUs without AMX too; `PIH_NO_AMX=1` leaves
+//! AMX out (the engines `Engine::auto()` would pick on such a CPU).
+//!
 //! Environment: `PIH_BENCH_FRAMES` (default 40), `PIH_BENCH_SLOW=1` to include the slow
 //! engines (ndarray; wgpu when compiled in; the native portable f32 kernel),
 //! `PIH_BENCH_ORT=1` to run the ONNX Runtime anchor (`scripts/ort_baseline.py`, needs
@@ -38,12 +43,12 @@ fn main() -> Result<()> {
     let cell = SyntheticCell::new(SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo))?;
     let scenes: Vec<_> = (0..8).map(|i| cell.scene(1000 + i).0).collect();
 
-    let mut engines = vec![Engine::Burn(Backend::Flex)];
-    if Kernel::AmxBf16.is_available() {
-        engines.insert(0, Engine::Native(Kernel::AmxBf16));
-    } else {
-        eprintln!("bench: no AMX on this CPU: the native bf16 engine is skipped");
-    }
+    println!("CPU: {}", infer::native::CpuInfo::detect());
+    println!("Engine::auto() here: {}", Engine::auto());
+    println!();
+    let fast = fast_kernels();
+    let mut engines: Vec<Engine> = fast.iter().map(|&k| Engine::Native(k)).collect();
+    engines.push(Engine::Burn(Backend::Flex));
     if slow {
         engines.push(Engine::Native(Kernel::F32));
         engines.push(Engine::Burn(Backend::Ndarray));
@@ -62,8 +67,10 @@ fn main() -> Result<()> {
         for &engine in &engines {
             let mut estimator = Estimator::from_run_with(&dir, engine)?;
             let n = match engine {
-                Engine::Native(Kernel::AmxBf16) | Engine::Burn(Backend::Flex) => frames,
-                _ => frames.min(5),
+                Engine::Native(Kernel::F32) | Engine::Burn(Backend::Ndarray | Backend::Wgpu) => {
+                    frames.min(5)
+                }
+                _ => frames,
             };
             // Warm-up: first-call allocations, shader compilation on wgpu.
             for frame in scenes.iter().take(2) {
@@ -91,6 +98,20 @@ fn main() -> Result<()> {
     }
     steps(&scenes, frames)?;
     Ok(())
+}
+
+/// The native engine's SIMD kernels this CPU runs (the portable loops are `PIH_BENCH_SLOW`).
+fn fast_kernels() -> Vec<Kernel> {
+    let fast: Vec<Kernel> = Kernel::ALL
+        .into_iter()
+        .filter(|&k| k != Kernel::F32 && k.is_available())
+        .collect();
+    for k in Kernel::ALL {
+        if k != Kernel::F32 && !fast.contains(&k) {
+            println!("(kernel {k} does not run on this CPU)");
+        }
+    }
+    fast
 }
 
 /// One timed case: runs frame `i`.
@@ -138,11 +159,10 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
                 Ok(())
             }),
         ));
-        let kernels = if Kernel::AmxBf16.is_available() {
-            vec![(Kernel::AmxBf16, 1), (Kernel::AmxBf16, 2)]
-        } else {
-            vec![]
-        };
+        let kernels = Kernel::ALL
+            .into_iter()
+            .filter(|&k| k != Kernel::F32 && k.is_available())
+            .flat_map(|k| [(k, 1), (k, 2)]);
         for (kernel, threads) in kernels {
             let mut native = NativeModel::new(&model, kernel)?.with_threads(threads);
             let x = input.clone();

@@ -73,13 +73,20 @@ pub enum Engine {
 }
 
 impl Engine {
-    /// The fastest engine this machine runs: native on AMX when the CPU has it, else Burn
-    /// on flex (faster than the native engine's portable f32 kernel).
+    /// The fastest engine this machine runs, by its CPU's features: the native engine on
+    /// its best kernel ([`Kernel::best`]: AMX, else AVX-512, else AVX2), else (no SIMD
+    /// kernel) Burn on flex, faster than the native engine's portable loops. Logs the
+    /// choice and the CPU at `info`.
     pub fn auto() -> Engine {
-        match Kernel::best() {
-            Kernel::AmxBf16 => Engine::Native(Kernel::AmxBf16),
+        let engine = match Kernel::best() {
             Kernel::F32 => Engine::Burn(Backend::Flex),
-        }
+            kernel => Engine::Native(kernel),
+        };
+        log::info!(
+            "engine: {engine} (CPU: {})",
+            crate::native::CpuInfo::detect()
+        );
+        engine
     }
 }
 

@@ -20,14 +20,13 @@ use model::Backend;
 /// Which engine runs the network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum EngineArg {
-    /// Native on AMX when the CPU has it, else Burn on `--backend`.
+    /// The native engine on the CPU's fastest kernel (AMX, AVX-512, AVX2), else Burn on
+    /// `--backend`.
     Auto,
     /// The training-time Burn model on `--backend`.
     Burn,
-    /// The native engine on AMX tiles (bf16 inputs, f32 accumulation).
+    /// The native engine on `--kernel` (default: the CPU's fastest).
     Native,
-    /// The native engine's portable f32 kernel.
-    NativeF32,
 }
 
 #[derive(Parser, Debug)]
@@ -43,9 +42,13 @@ struct Cli {
     /// Engine for the network.
     #[arg(long, value_enum, default_value_t = EngineArg::Auto)]
     engine: EngineArg,
-    /// Burn backend (for `--engine burn`, and `auto` without AMX).
+    /// Burn backend (for `--engine burn`, and `auto` on a CPU without AVX2).
     #[arg(long, value_enum, default_value_t = Backend::Flex)]
     backend: Backend,
+    /// Kernel of the native engine: amx-bf16, avx512-f32, avx2-f32 or f32 (portable loops).
+    /// Implies `--engine native`.
+    #[arg(long)]
+    kernel: Option<Kernel>,
     /// Replay this dataset folder instead of the synthetic cell camera.
     #[arg(long)]
     dataset: Option<PathBuf>,
@@ -90,11 +93,15 @@ fn main() -> Result<()> {
         Some(run) => run,
         None => rundir::latest_run(&PathBuf::from("runs"))?,
     };
-    let engine = match cli.engine {
-        EngineArg::Auto if Kernel::AmxBf16.is_available() => Engine::Native(Kernel::AmxBf16),
-        EngineArg::Auto | EngineArg::Burn => Engine::Burn(cli.backend),
-        EngineArg::Native => Engine::Native(Kernel::AmxBf16),
-        EngineArg::NativeF32 => Engine::Native(Kernel::F32),
+    let engine = match (cli.engine, cli.kernel) {
+        (EngineArg::Burn, Some(_)) => anyhow::bail!("--kernel is for the native engine"),
+        (_, Some(kernel)) => Engine::Native(kernel),
+        (EngineArg::Auto, None) => match Engine::auto() {
+            Engine::Burn(_) => Engine::Burn(cli.backend),
+            native => native,
+        },
+        (EngineArg::Burn, None) => Engine::Burn(cli.backend),
+        (EngineArg::Native, None) => Engine::Native(Kernel::best()),
     };
     let mut estimator = Estimator::from_run_with(&run, engine)
         .with_context(|| format!("loading {}", run.display()))?;

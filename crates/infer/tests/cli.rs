@@ -48,21 +48,20 @@ fn json_lines(stdout: &[u8]) -> Vec<serde_json::Value> {
 fn synthetic_camera_and_dataset_replay_print_one_line_per_frame() {
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_run(dir.path());
-    for engine in ["burn", "native-f32", "auto"] {
+    for engine in [
+        ["--engine", "burn"],
+        ["--kernel", "f32"],
+        ["--engine", "native"],
+        ["--engine", "auto"],
+    ] {
         let out = infer()
-            .args([
-                "--run",
-                run.to_str().unwrap(),
-                "--frames",
-                "3",
-                "--engine",
-                engine,
-            ])
+            .args(["--run", run.to_str().unwrap(), "--frames", "3"])
+            .args(engine)
             .output()
             .unwrap();
         assert_success(&out);
         let lines = json_lines(&out.stdout);
-        assert_eq!(lines.len(), 3, "{engine}");
+        assert_eq!(lines.len(), 3, "{engine:?}");
         for (i, line) in lines.iter().enumerate() {
             assert_eq!(line["frame"].as_u64(), Some(i as u64));
             let alpha = line["estimate"]["alpha_deg"].as_f64().unwrap();

@@ -25,26 +25,49 @@ impl ModuleMapper for Jitter {
     }
 }
 
+/// Tiny test models: a quarter of ResNet-18's width, 32x32 inputs.
+const TINY: (f32, usize) = (0.25, 32);
+
+/// The paper's shape: full-width ResNet-18, 240x240.
+const FULL: (f32, usize) = (1.0, 240);
+
 fn model(variant: Variant, heads: HeadLayout, objective: Objective) -> PihModel {
+    model_at(TINY, variant, heads, objective)
+}
+
+fn model_at(
+    (width, size): (f32, usize),
+    variant: Variant,
+    heads: HeadLayout,
+    objective: Objective,
+) -> PihModel {
     let device = Device::flex();
     device.seed(7);
     let config = ModelConfig::new(variant)
-        .with_width(0.25)
-        .with_input_size(32)
+        .with_width(width)
+        .with_input_size(size)
         .with_heads(heads)
         .with_objective(objective);
     PihModel::new(&config, &device).unwrap().map(&mut Jitter)
 }
 
 fn input(seed: usize) -> Vec<f32> {
-    (0..4 * 32 * 32)
+    input_at(32, seed)
+}
+
+fn input_at(size: usize, seed: usize) -> Vec<f32> {
+    (0..4 * size * size)
         .map(|i| (((i * 7919 + seed * 104_729) % 1000) as f32 / 500.0) - 1.0)
         .collect()
 }
 
 /// Burn's outputs for one input, flattened: angle then radius.
 fn burn_outputs(model: &PihModel, x: &[f32]) -> (Vec<f32>, Vec<f32>) {
-    let t = Tensor::<4>::from_data(TensorData::new(x.to_vec(), [1, 4, 32, 32]), &Device::flex());
+    let size = model.config().input_size;
+    let t = Tensor::<4>::from_data(
+        TensorData::new(x.to_vec(), [1, 4, size, size]),
+        &Device::flex(),
+    );
     let read = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
     match model.forward(t).unwrap() {
         Prediction::Bins {
@@ -66,8 +89,13 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
 }
 
-fn compare(kernel: Kernel, tolerance: f32) {
-    if !kernel.is_available() {
+/// Checks that an unavailable kernel is refused and never picked; false when `kernel`
+/// runs here (the caller then compares it).
+fn refused_here(kernel: Kernel) -> bool {
+    if kernel.is_available() {
+        return false;
+    }
+    {
         // This CPU lacks the kernel: check the fallback instead of passing silently — the
         // engine refuses the kernel with a typed error and auto-selection never picks it.
         eprintln!(
@@ -82,6 +110,12 @@ fn compare(kernel: Kernel, tolerance: f32) {
         }
         assert_ne!(Kernel::best(), kernel);
         assert_ne!(infer::Engine::auto(), infer::Engine::Native(kernel));
+    }
+    true
+}
+
+fn compare(kernel: Kernel, tolerance: f32) {
+    if refused_here(kernel) {
         return;
     }
     let cases = [
@@ -138,6 +172,79 @@ fn compare(kernel: Kernel, tolerance: f32) {
 fn f32_kernel_matches_burn_to_float_rounding() {
     // Folding and reordering sums: differences of float rounding only.
     compare(Kernel::F32, 2e-4);
+}
+
+#[test]
+fn avx512_f32_kernel_matches_burn_to_float_rounding() {
+    compare(Kernel::Avx512F32, 2e-4);
+}
+
+#[test]
+fn avx2_f32_kernel_matches_burn_to_float_rounding() {
+    compare(Kernel::Avx2F32, 2e-4);
+}
+
+/// Largest |value| of the reference outputs, for the relative tolerance at full width.
+fn scale(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().chain(b).fold(1.0f32, |m, v| m.max(v.abs()))
+}
+
+/// Every kernel this CPU runs against Burn on every variant at the paper's shape (full
+/// width, 240x240), one input each: what the tiny models cannot show (channel counts past
+/// the micro-kernels' blocks, 120x120 activations split over threads, K up to 4,608).
+/// Tolerance relative to the outputs' magnitude: 1e-4 for the f32 kernels (float rounding
+/// over sums of up to 4,608 terms), 5e-2 for AMX bf16. Kernels this CPU lacks are checked to
+/// be refused and never picked (not skipped).
+#[test]
+fn every_kernel_matches_burn_at_full_width_and_240() {
+    let kernels: Vec<Kernel> = Kernel::ALL
+        .into_iter()
+        .filter(|&k| !refused_here(k))
+        .collect();
+    eprintln!("kernels run here: {kernels:?}");
+    assert!(kernels.contains(&Kernel::F32));
+    let x = input_at(FULL.1, 3);
+    for variant in Variant::ALL {
+        let m = model_at(FULL, variant, HeadLayout::Shared, Objective::Classification);
+        let (angle, radius) = burn_outputs(&m, &x);
+        let s = scale(&angle, &radius);
+        for &kernel in &kernels {
+            let tolerance = match kernel {
+                Kernel::AmxBf16 => 5e-2,
+                _ => 1e-4,
+            };
+            let out = NativeModel::new(&m, kernel).unwrap().forward(&x).unwrap();
+            let d = max_abs_diff(&out.angle, &angle).max(max_abs_diff(&out.radius, &radius));
+            eprintln!(
+                "{} {variant:?} full width 240: max |Δ| {d:.2e}, outputs up to {s:.1}",
+                kernel.name()
+            );
+            assert!(
+                d <= tolerance * s,
+                "{variant:?} on {}: {d} > {tolerance} x {s}",
+                kernel.name()
+            );
+        }
+    }
+}
+
+#[test]
+fn kernel_names_round_trip_and_best_is_the_fastest_available() {
+    for k in Kernel::ALL {
+        assert_eq!(k.name().parse::<Kernel>().unwrap(), k);
+    }
+    let err = "avx1".parse::<Kernel>().unwrap_err().to_string();
+    assert!(err.contains("avx1") && err.contains("avx2-f32"), "{err}");
+    // Without PIH_KERNEL (CI does not set it for this binary), the first available of ALL.
+    if std::env::var_os(infer::native::KERNEL_ENV).is_none() {
+        let first = Kernel::ALL.into_iter().find(|k| k.is_available()).unwrap();
+        assert_eq!(Kernel::best(), first);
+        let expected = match first {
+            Kernel::F32 => infer::Engine::Burn(model::Backend::Flex),
+            k => infer::Engine::Native(k),
+        };
+        assert_eq!(infer::Engine::auto(), expected);
+    }
 }
 
 #[test]

@@ -1,4 +1,5 @@
-//! Intel AMX bf16 matrix multiply: the one `unsafe` module of the workspace.
+//! Intel AMX bf16 matrix multiply: one of the two `unsafe` modules of the workspace (with
+//! [`super::simd`]).
 //!
 //! `C[M×N] (f32) = A[M×K] (bf16) · B[K×N] (bf16)` on the tile unit of Sapphire Rapids and
 //! later x86-64 CPUs (`TDPBF16PS`: 16×16 f32 += 16×32 bf16 · 32×16 bf16 per instruction).

@@ -3,6 +3,7 @@
 //! global average pool and the linear heads.
 
 use super::amx;
+use super::simd::{self, Isa, Packed};
 
 /// The GEMM kernel a convolution runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
@@ -10,24 +11,51 @@ use super::amx;
 pub enum Kernel {
     /// Intel AMX tiles on bf16 inputs with f32 accumulation (Sapphire Rapids and later).
     AmxBf16,
-    /// Portable f32 loops: exact to the training-time model, slow.
+    /// f32 on AVX-512F micro-kernels (Skylake-SP and later Xeons, Zen 4 and later).
+    Avx512F32,
+    /// f32 on AVX2 + FMA micro-kernels (Haswell and later, every Zen).
+    Avx2F32,
+    /// Portable f32 loops: the reference, slow.
     F32,
 }
 
+/// Set to a kernel's name (`amx-bf16`, `avx512-f32`, `avx2-f32`, `f32`) to make
+/// [`Kernel::best`] (and so `Engine::auto()`) take that kernel, when this CPU runs it: the
+/// paths a CPU without AMX or without AVX-512 takes are then measured on this one too.
+pub const KERNEL_ENV: &str = "PIH_KERNEL";
+
 impl Kernel {
-    /// The AMX kernel when this CPU and OS run it, else the portable one.
+    /// Every kernel, fastest first.
+    pub const ALL: [Kernel; 4] = [
+        Kernel::AmxBf16,
+        Kernel::Avx512F32,
+        Kernel::Avx2F32,
+        Kernel::F32,
+    ];
+
+    /// The fastest kernel this CPU and OS run, or the one [`KERNEL_ENV`] names (when it runs
+    /// here; otherwise a warning, and the fastest).
     pub fn best() -> Kernel {
-        if amx::available() {
-            Kernel::AmxBf16
-        } else {
-            Kernel::F32
+        if let Some(name) = std::env::var_os(KERNEL_ENV) {
+            let name = name.to_string_lossy();
+            match name.parse::<Kernel>() {
+                Ok(k) if k.is_available() => return k,
+                Ok(k) => log::warn!("{KERNEL_ENV}={name}: {k:?} does not run on this CPU"),
+                Err(e) => log::warn!("{KERNEL_ENV}: {e}"),
+            }
         }
+        Kernel::ALL
+            .into_iter()
+            .find(|k| k.is_available())
+            .unwrap_or(Kernel::F32)
     }
 
     /// Whether the kernel runs on this machine.
     pub fn is_available(self) -> bool {
         match self {
             Kernel::AmxBf16 => amx::available(),
+            Kernel::Avx512F32 => Isa::Avx512.available(),
+            Kernel::Avx2F32 => Isa::Avx2.available(),
             Kernel::F32 => true,
         }
     }
@@ -36,8 +64,41 @@ impl Kernel {
     pub fn name(self) -> &'static str {
         match self {
             Kernel::AmxBf16 => "amx-bf16",
+            Kernel::Avx512F32 => "avx512-f32",
+            Kernel::Avx2F32 => "avx2-f32",
             Kernel::F32 => "f32",
         }
+    }
+
+    /// The SIMD instruction set of the f32 GEMM kernels.
+    fn isa(self) -> Option<Isa> {
+        match self {
+            Kernel::Avx512F32 => Some(Isa::Avx512),
+            Kernel::Avx2F32 => Some(Isa::Avx2),
+            Kernel::AmxBf16 | Kernel::F32 => None,
+        }
+    }
+}
+
+impl std::fmt::Display for Kernel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A kernel name that is none of [`Kernel::ALL`]'s.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown kernel {0:?}: expected one of amx-bf16, avx512-f32, avx2-f32, f32")]
+pub struct UnknownKernel(pub String);
+
+impl std::str::FromStr for Kernel {
+    type Err = UnknownKernel;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Kernel::ALL
+            .into_iter()
+            .find(|k| k.name() == s.trim())
+            .ok_or_else(|| UnknownKernel(s.to_owned()))
     }
 }
 
@@ -75,6 +136,8 @@ pub(crate) struct Scratch {
     a16: Vec<u16>,
     a32: Vec<f32>,
     c: Vec<f32>,
+    /// The input with its zero border, for the implicit im2col.
+    padded: Vec<f32>,
 }
 
 /// A convolution with its batch norm folded in: `y = W' * x + b'`, with
@@ -91,10 +154,16 @@ pub(crate) struct Conv {
     bias: Vec<f32>,
     /// The weights in [`amx::pack_b`]'s layout, padded to `kp × np`.
     packed: Vec<u16>,
+    /// The weights in panels for the AVX-512 or AVX2 kernel.
+    panels: Option<Packed>,
 }
 
-/// Output pixels below which a convolution is not split over threads.
+/// Output pixels below which a convolution on AMX is not split over threads.
 const MIN_ROWS_TO_SPLIT: usize = 512;
+
+/// Multiply-adds below which a convolution on an f32 kernel is not split over threads
+/// (about 30 µs of work on one AVX-512 core, the cost of a thread start).
+const MIN_MACS_TO_SPLIT: usize = 1 << 22;
 
 fn round_up(x: usize, to: usize) -> usize {
     x.div_ceil(to) * to
@@ -102,7 +171,7 @@ fn round_up(x: usize, to: usize) -> usize {
 
 impl Conv {
     /// Builds the layer from PyTorch/Burn-layout weights `[cout][cin][k][k]` and the batch
-    /// norm's `(γ, β, μ, σ², ε)`.
+    /// norm's `(γ, β, μ, σ², ε)`, its weights packed for the `gemm` kernel.
     #[allow(clippy::too_many_arguments)]
     pub fn folded(
         weight: &[f32],
@@ -114,7 +183,7 @@ impl Conv {
         mean: &[f32],
         var: &[f32],
         epsilon: f64,
-        pack_amx: bool,
+        gemm: Kernel,
     ) -> Conv {
         let kdim = kernel * kernel * cin;
         let mut weights = vec![0.0f32; kdim * cout];
@@ -132,11 +201,12 @@ impl Conv {
                 }
             }
         }
-        let packed = if pack_amx {
+        let packed = if gemm == Kernel::AmxBf16 {
             amx::pack_b(&weights, kdim, cout, round_up(kdim, 32), round_up(cout, 32))
         } else {
             Vec::new()
         };
+        let panels = gemm.isa().map(|isa| Packed::new(isa, &weights, kdim, cout));
         Conv {
             cin,
             cout,
@@ -146,11 +216,24 @@ impl Conv {
             weights,
             bias,
             packed,
+            panels,
         }
     }
 
     fn out_size(&self, size: usize) -> usize {
         (size + 2 * self.pad - self.kernel) / self.stride + 1
+    }
+
+    /// Whether the convolution's rows are split over threads: a thread start costs more
+    /// than a small convolution's share of the work. On AMX (rows in 32-row blocks) the
+    /// large outputs of stages 1-2; on the f32 kernels everything of at least
+    /// [`MIN_MACS_TO_SPLIT`] multiply-adds.
+    fn splits(&self, m: usize, kdim: usize, amx: bool) -> bool {
+        if amx {
+            m >= MIN_ROWS_TO_SPLIT
+        } else {
+            m >= 32 && m * kdim * self.cout >= MIN_MACS_TO_SPLIT
+        }
     }
 
     /// `out = relu?(conv(x) + residual?)`, the output rows split over `threads` threads,
@@ -167,30 +250,50 @@ impl Conv {
         out: &mut Act,
     ) {
         let amx = kernel == Kernel::AmxBf16 && !self.packed.is_empty();
+        let panels = self.panels.as_ref().filter(|_| kernel.isa().is_some());
         let (ho, wo) = (self.out_size(x.h), self.out_size(x.w));
         let (m, kdim, n) = (ho * wo, self.kernel * self.kernel * self.cin, self.cout);
-        let (kp, np) = if amx {
-            (round_up(kdim, 32), round_up(n, 32))
-        } else {
-            (kdim, n)
+        let (kp, np) = match (amx, panels) {
+            (true, _) => (round_up(kdim, 32), round_up(n, 32)),
+            (false, Some(p)) => (kdim, p.np),
+            (false, None) => (kdim, n),
         };
+        // Through the scratch C: AMX (32-row blocks) and SIMD kernels whose padded
+        // columns differ from the output's.
+        let via_c = amx || np != n;
         let mp = if amx { round_up(m, 32) } else { m };
         out.reshape(ho, wo, n, amx);
-        // Rows per thread: a multiple of the 32-row AMX block. Small outputs (stages 3-4)
-        // stay on one thread: a thread start costs more than their share of the work.
-        let threads = if m >= MIN_ROWS_TO_SPLIT {
+        let threads = if self.splits(m, kdim, amx) {
             threads.max(1)
         } else {
             1
         };
-        let per = round_up(m.div_ceil(threads), 32).max(32);
-        let a_len = if amx { mp * kp } else { m * kp };
-        if amx {
-            scratch.a16.resize(a_len, 0);
+        // The SIMD kernels read the patches in place from the (padded) input: no im2col
+        // matrix (nine times a 3x3 convolution's input) written and read back. They apply
+        // the epilogue as they store, unless the output goes through the scratch C.
+        let implicit = panels.is_some();
+        let fused = implicit && !via_c;
+        // Pixels per thread: whole output rows for the implicit im2col, else a multiple of
+        // the 32-row AMX block or of 16 (AVX-512 lanes).
+        let per = if implicit {
+            ho.div_ceil(threads) * wo
         } else {
-            scratch.a32.resize(a_len, 0.0);
+            let block = if amx { 32 } else { 16 };
+            round_up(m.div_ceil(threads), block).max(block)
+        };
+        if amx {
+            scratch.a16.resize(mp * kp, 0);
+        } else if !implicit {
+            scratch.a32.resize(m * kp, 0.0);
         }
-        scratch.c.resize(mp * np, 0.0);
+        let image = if implicit {
+            Some(self.padded_input(x, &mut scratch.padded))
+        } else {
+            None
+        };
+        if via_c {
+            scratch.c.resize(mp * np, 0.0);
+        }
         let geometry = Rows { wo, kp };
         let mut jobs = Vec::new();
         {
@@ -204,8 +307,9 @@ impl Conv {
                 let rows = per.min(m - r0);
                 let padded = if amx { round_up(rows, 32) } else { rows };
                 let (a16_part, a16_rest) = a16.split_at_mut(if amx { padded * kp } else { 0 });
-                let (a32_part, a32_rest) = a32.split_at_mut(if amx { 0 } else { rows * kp });
-                let (c_part, c_rest) = c.split_at_mut(padded * np);
+                let a32_len = if amx || implicit { 0 } else { rows * kp };
+                let (a32_part, a32_rest) = a32.split_at_mut(a32_len);
+                let (c_part, c_rest) = c.split_at_mut(if via_c { padded * np } else { 0 });
                 let (o_part, o_rest) = o.split_at_mut(rows * n);
                 let (o16_part, o16_rest) = o16.split_at_mut(if amx { rows * n } else { 0 });
                 jobs.push((r0, rows, a16_part, a32_part, c_part, o_part, o16_part));
@@ -216,23 +320,67 @@ impl Conv {
         let run = |(r0, rows, a16, a32, c, o, o16): Job<'_>| {
             if amx {
                 self.im2col(x, &x.data16, &geometry, r0, rows, a16);
-                if !amx::gemm_rows(a16, &self.packed, c, kp, np) {
+                if amx::gemm_rows(a16, &self.packed, c, kp, np) {
+                    for (dst, src) in o.chunks_exact_mut(n).zip(c.chunks_exact(np)) {
+                        dst.copy_from_slice(&src[..n]);
+                    }
+                } else {
                     // Not reachable: AMX availability was checked when the model was built.
-                    c.fill(f32::NAN);
+                    o.fill(f32::NAN);
                 }
             } else {
-                self.im2col(x, &x.data, &geometry, r0, rows, a32);
-                c.fill(0.0);
-                gemm_f32(a32, &self.weights, c, kp, np);
+                if image.is_none() {
+                    self.im2col(x, &x.data, &geometry, r0, rows, a32);
+                }
+                match panels {
+                    Some(p) => {
+                        let dst = if via_c { &mut *c } else { &mut *o };
+                        let ran = match image {
+                            Some(img) => {
+                                let win = simd::Window {
+                                    kernel: self.kernel,
+                                    stride: self.stride,
+                                    wo,
+                                };
+                                let oy0 = r0 / wo;
+                                let epilogue = fused.then(|| simd::Epilogue {
+                                    bias: &self.bias,
+                                    residual: residual.map(|r| &r.data[r0 * n..(r0 + rows) * n]),
+                                    relu,
+                                });
+                                simd::conv(img, win, (oy0, oy0 + rows / wo), p, epilogue, dst)
+                            }
+                            None => simd::gemm(rows, a32, p, dst),
+                        };
+                        if !ran {
+                            // Not reachable: the kernel's CPU features were checked when
+                            // the model was built.
+                            dst.fill(f32::NAN);
+                        }
+                        if via_c {
+                            for (dst, src) in o.chunks_exact_mut(n).zip(c.chunks_exact(np)) {
+                                dst.copy_from_slice(&src[..n]);
+                            }
+                        }
+                    }
+                    None => {
+                        o.fill(0.0);
+                        gemm_f32(a32, &self.weights, o, kp, n);
+                    }
+                }
             }
-            self.epilogue(c, np, r0, rows, residual, relu, o, o16);
+            if !fused {
+                self.epilogue(r0, rows, residual, relu, o, o16);
+            }
         };
         let run = &run;
         let mut jobs = jobs.into_iter();
         let first = jobs.next();
-        std::thread::scope(|s| {
+        // The other jobs on rayon's pool (threads that persist: a fresh thread per
+        // convolution cost ~55 µs here), the first on this thread.
+        rayon::in_place_scope(|s| {
             for job in jobs {
-                s.spawn(move || run(job));
+                s.spawn(move |_| run(job));
             }
             if let Some(job) = first {
                 run(job);
@@ -240,12 +388,10 @@ impl Conv {
         });
     }
 
-    /// `out[r] = relu?(c[r] + bias + residual[r])` for the chunk's rows, and its bf16 copy.
-    #[allow(clippy::too_many_arguments)]
+    /// In place, for the chunk's rows: `out[r] = relu?(out[r] + bias + residual[r])`, and
+    /// its bf16 copy when the next layer reads one.
     fn epilogue(
         &self,
-        c: &[f32],
-        np: usize,
         r0: usize,
         rows: usize,
         residual: Option<&Act>,
@@ -256,9 +402,8 @@ impl Conv {
         let n = self.cout;
         for row in 0..rows {
             let dst = &mut out[row * n..(row + 1) * n];
-            let src = &c[row * np..row * np + n];
-            for ((d, &v), &b) in dst.iter_mut().zip(src).zip(&self.bias) {
-                *d = v + b;
+            for (d, &b) in dst.iter_mut().zip(&self.bias) {
+                *d += b;
             }
             if let Some(res) = residual {
                 let res = &res.data[(r0 + row) * n..(r0 + row + 1) * n];
@@ -276,6 +421,31 @@ impl Conv {
                     *d16 = amx::bf16(d);
                 }
             }
+        }
+    }
+
+    /// `x` as the [`simd::Image`] the implicit im2col reads: with a zero border of `pad`
+    /// pixels, copied into `buf` (or `x` itself without padding).
+    fn padded_input<'a>(&self, x: &'a Act, buf: &'a mut Vec<f32>) -> simd::Image<'a> {
+        let (p, c) = (self.pad, x.c);
+        if p == 0 {
+            return simd::Image {
+                data: &x.data,
+                w: x.w,
+                c,
+            };
+        }
+        let (hp, wp) = (x.h + 2 * p, x.w + 2 * p);
+        buf.clear();
+        buf.resize(hp * wp * c, 0.0);
+        for y in 0..x.h {
+            let dst = ((y + p) * wp + p) * c;
+            buf[dst..dst + x.w * c].copy_from_slice(&x.data[y * x.w * c..(y + 1) * x.w * c]);
+        }
+        simd::Image {
+            data: buf,
+            w: wp,
+            c,
         }
     }
 
@@ -348,17 +518,12 @@ fn gemm_f32(a: &[f32], w: &[f32], c: &mut [f32], k: usize, n: usize) {
     }
 }
 
-/// 3x3 stride-2 max-pool with one pixel of (−∞) padding.
-pub(crate) fn max_pool_3x3_s2(x: &Act) -> Act {
+/// 3x3 stride-2 max-pool with one pixel of (−∞) padding, into `out` (its buffer reused).
+pub(crate) fn max_pool_3x3_s2(x: &Act, out: &mut Act) {
     let (ho, wo) = ((x.h + 2 - 3) / 2 + 1, (x.w + 2 - 3) / 2 + 1);
     let c = x.c;
-    let mut out = Act {
-        h: ho,
-        w: wo,
-        c,
-        data: vec![f32::NEG_INFINITY; ho * wo * c],
-        data16: Vec::new(),
-    };
+    out.reshape(ho, wo, c, false);
+    out.data.fill(f32::NEG_INFINITY);
     for oy in 0..ho {
         for ox in 0..wo {
             let dst = &mut out.data[(oy * wo + ox) * c..(oy * wo + ox + 1) * c];
@@ -380,7 +545,6 @@ pub(crate) fn max_pool_3x3_s2(x: &Act) -> Act {
             }
         }
     }
-    out
 }
 
 /// Mean over all pixels: `[c]`.
@@ -441,7 +605,8 @@ mod tests {
             data: (0..16).map(|v| v as f32).collect(),
             data16: Vec::new(),
         };
-        let y = max_pool_3x3_s2(&x);
+        let mut y = Act::default();
+        max_pool_3x3_s2(&x, &mut y);
         assert_eq!((y.h, y.w), (2, 2));
         assert_eq!(y.data, vec![5.0, 7.0, 13.0, 15.0]);
     }
@@ -461,7 +626,7 @@ mod tests {
             &[1.0],
             &[1.0 - eps as f32],
             eps,
-            false,
+            Kernel::F32,
         );
         let x = Act {
             h: 3,
@@ -483,5 +648,88 @@ mod tests {
         assert!((y.data[4] - 16.5).abs() < 1e-4, "{}", y.data[4]);
         // Corner: 4 taps inside the image.
         assert!((y.data[0] - 6.5).abs() < 1e-4, "{}", y.data[0]);
+    }
+
+    /// Channel counts that are no multiple of the SIMD lanes (the output then goes through
+    /// the scratch C, its epilogue applied after), strides 1 and 2, with a residual: every
+    /// SIMD kernel this CPU runs against the portable loops.
+    #[test]
+    fn simd_kernels_match_the_portable_loops_on_odd_shapes() {
+        let (cin, cout, size) = (5, 20, 13);
+        let weight: Vec<f32> = (0..cout * cin * 9)
+            .map(|i| ((i * 37 % 101) as f32) / 50.0 - 1.0)
+            .collect();
+        let ones = vec![1.0f32; cout];
+        let bias: Vec<f32> = (0..cout).map(|o| o as f32 / 10.0 - 1.0).collect();
+        let x = Act {
+            h: size,
+            w: size,
+            c: cin,
+            data: (0..size * size * cin)
+                .map(|i| ((i * 53 % 97) as f32) / 48.0 - 1.0)
+                .collect(),
+            data16: Vec::new(),
+        };
+        for stride in [1, 2] {
+            let build = |k| {
+                Conv::folded(
+                    &weight,
+                    [cout, cin, 3],
+                    stride,
+                    1,
+                    &ones,
+                    &bias,
+                    &bias,
+                    &ones,
+                    0.0,
+                    k,
+                )
+            };
+            let reference = build(Kernel::F32);
+            let ho = reference.out_size(size);
+            let residual = Act {
+                h: ho,
+                w: ho,
+                c: cout,
+                data: (0..ho * ho * cout).map(|i| (i % 7) as f32 - 3.0).collect(),
+                data16: Vec::new(),
+            };
+            let mut want = Act::default();
+            let mut scratch = Scratch::default();
+            reference.forward(
+                &x,
+                Some(&residual),
+                true,
+                Kernel::F32,
+                1,
+                &mut scratch,
+                &mut want,
+            );
+            for kernel in [Kernel::Avx512F32, Kernel::Avx2F32] {
+                if !kernel.is_available() {
+                    eprintln!("{kernel} not on this CPU (tests/native.rs checks its refusal)");
+                    continue;
+                }
+                for threads in [1, 2] {
+                    let mut got = Act::default();
+                    build(kernel).forward(
+                        &x,
+                        Some(&residual),
+                        true,
+                        kernel,
+                        threads,
+                        &mut scratch,
+                        &mut got,
+                    );
+                    assert_eq!((got.h, got.w, got.c), (want.h, want.w, want.c));
+                    for (i, (g, w)) in got.data.iter().zip(&want.data).enumerate() {
+                        assert!(
+                            (g - w).abs() < 1e-4,
+                            "{kernel} s{stride} t{threads} [{i}] {g} vs {w}"
+                        );
+                    }
+                }
+            }
+        }
     }
 }

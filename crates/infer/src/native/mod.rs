@@ -7,12 +7,16 @@
 //! - NHWC activations, every convolution one im2col + GEMM with bias, residual and ReLU
 //!   fused into its epilogue;
 //! - the GEMM on Intel AMX tiles with bf16 inputs and f32 accumulation ([`Kernel::AmxBf16`]),
-//!   or portable f32 loops ([`Kernel::F32`]) where the CPU has no AMX;
+//!   else in f32 on AVX-512 ([`Kernel::Avx512F32`]) or AVX2 + FMA ([`Kernel::Avx2F32`])
+//!   micro-kernels, else portable f32 loops ([`Kernel::F32`]), chosen by the CPU's features
+//!   ([`Kernel::best`]);
 //! - the two streams of `late` and `parallel` on two threads, a single stream's GEMMs split
 //!   over both cores.
 
 mod amx;
+mod cpu;
 mod layers;
+mod simd;
 
 use burn::module::Param;
 use burn::nn::BatchNorm;
@@ -24,8 +28,9 @@ use model::{Network, SingleStream};
 use model::{Objective, PihModel};
 
 pub use amx::NO_AMX_ENV;
-pub use layers::Kernel;
+pub use cpu::CpuInfo;
 use layers::{Act, Conv, Dense, Scratch, global_avg_pool, log_softmax, max_pool_3x3_s2};
+pub use layers::{KERNEL_ENV, Kernel, UnknownKernel};
 
 /// Errors building the native engine from a model.
 #[derive(Debug, thiserror::Error)]
@@ -75,7 +80,7 @@ fn param<const D: usize>(p: &Param<Tensor<D>>, name: &str) -> Result<Vec<f32>, N
     read(p.val(), name)
 }
 
-fn conv_bn(conv: &Conv2d, bn: &BatchNorm, name: &str, amx: bool) -> Result<Conv, NativeError> {
+fn conv_bn(conv: &Conv2d, bn: &BatchNorm, name: &str, kernel: Kernel) -> Result<Conv, NativeError> {
     let [cout, cin, kh, kw] = conv.weight.val().dims();
     let unsupported = |reason: &str| NativeError::Unsupported {
         name: name.to_owned(),
@@ -117,7 +122,7 @@ fn conv_bn(conv: &Conv2d, bn: &BatchNorm, name: &str, amx: bool) -> Result<Conv,
         &mean,
         &var,
         bn.epsilon,
-        amx,
+        kernel,
     ))
 }
 
@@ -153,14 +158,19 @@ struct Backbone {
 }
 
 impl Backbone {
-    fn new(net: &ResNet18, first_plane: usize, name: &str, amx: bool) -> Result<Self, NativeError> {
-        let stem = conv_bn(&net.conv1, &net.bn1, &format!("{name}.conv1"), amx)?;
+    fn new(
+        net: &ResNet18,
+        first_plane: usize,
+        name: &str,
+        kernel: Kernel,
+    ) -> Result<Self, NativeError> {
+        let stem = conv_bn(&net.conv1, &net.bn1, &format!("{name}.conv1"), kernel)?;
         let block = |b: &BasicBlock, n: String| -> Result<Block, NativeError> {
             Ok(Block {
-                conv1: conv_bn(&b.conv1, &b.bn1, &format!("{n}.conv1"), amx)?,
-                conv2: conv_bn(&b.conv2, &b.bn2, &format!("{n}.conv2"), amx)?,
+                conv1: conv_bn(&b.conv1, &b.bn1, &format!("{n}.conv1"), kernel)?,
+                conv2: conv_bn(&b.conv2, &b.bn2, &format!("{n}.conv2"), kernel)?,
                 down: match &b.downsample {
-                    Some(d) => Some(conv_bn(&d.conv, &d.bn, &format!("{n}.downsample"), amx)?),
+                    Some(d) => Some(conv_bn(&d.conv, &d.bn, &format!("{n}.downsample"), kernel)?),
                     None => None,
                 },
             })
@@ -200,7 +210,7 @@ impl Backbone {
         }
         let s = &mut self.scratch;
         self.stem.forward(h, None, true, kernel, threads, s, y);
-        *x = max_pool_3x3_s2(y);
+        max_pool_3x3_s2(y, x);
         if amx {
             x.fill16();
         }
@@ -272,9 +282,9 @@ enum Net {
     Parallel((Backbone, Heads), (Backbone, Heads)),
 }
 
-fn single(s: &SingleStream, name: &str, amx: bool) -> Result<(Backbone, Heads), NativeError> {
+fn single(s: &SingleStream, name: &str, kernel: Kernel) -> Result<(Backbone, Heads), NativeError> {
     Ok((
-        Backbone::new(&s.backbone, s.first_plane, name, amx)?,
+        Backbone::new(&s.backbone, s.first_plane, name, kernel)?,
         Heads::new(&s.heads, name)?,
     ))
 }
@@ -300,20 +310,20 @@ fn both<A: Send, B: Send>(
 }
 
 impl Net {
-    fn new(net: &Network, name: &str, amx: bool) -> Result<Self, NativeError> {
+    fn new(net: &Network, name: &str, kernel: Kernel) -> Result<Self, NativeError> {
         Ok(match net {
             Network::Single(s) => {
-                let (b, h) = single(s, name, amx)?;
+                let (b, h) = single(s, name, kernel)?;
                 Net::Single(b, h)
             }
             Network::Late(l) => Net::Late(
-                Backbone::new(&l.rgb, 0, &format!("{name}.rgb"), amx)?,
-                Backbone::new(&l.depth, 3, &format!("{name}.depth"), amx)?,
+                Backbone::new(&l.rgb, 0, &format!("{name}.rgb"), kernel)?,
+                Backbone::new(&l.depth, 3, &format!("{name}.depth"), kernel)?,
                 Heads::new(&l.heads, name)?,
             ),
             Network::Parallel(p) => Net::Parallel(
-                single(&p.rgb, &format!("{name}.rgb"), amx)?,
-                single(&p.depth, &format!("{name}.depth"), amx)?,
+                single(&p.rgb, &format!("{name}.rgb"), kernel)?,
+                single(&p.depth, &format!("{name}.depth"), kernel)?,
             ),
         })
     }
@@ -422,11 +432,10 @@ impl NativeModel {
         if !kernel.is_available() {
             return Err(NativeError::KernelUnavailable(kernel.name()));
         }
-        let amx = kernel == Kernel::AmxBf16;
         Ok(Self {
-            net: Net::new(&model.net, "net", amx)?,
+            net: Net::new(&model.net, "net", kernel)?,
             radius_net: match &model.radius_net {
-                Some(n) => Some(Net::new(n, "radius_net", amx)?),
+                Some(n) => Some(Net::new(n, "radius_net", kernel)?),
                 None => None,
             },
             objective: model.config().objective,

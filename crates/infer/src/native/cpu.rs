@@ -1,0 +1,115 @@
+//! What a figure was measured on: the CPU's model name and the features the kernels use.
+
+/// The CPU, as benchmarks and `Engine::auto()` report it.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct CpuInfo {
+    /// `model name` of `/proc/cpuinfo` (Linux), else `"unknown"`.
+    pub model: String,
+    /// Logical CPUs this process may run on.
+    pub threads: usize,
+    /// The relevant features the CPU reports, in `/proc/cpuinfo`'s spelling: `avx2`, `fma`,
+    /// `avx512f`, `avx512bw`, `avx512_vnni`, `amx_tile`, `amx_bf16`, `amx_int8`.
+    pub features: Vec<&'static str>,
+}
+
+impl CpuInfo {
+    /// Reads the model name and asks CPUID for the features.
+    pub fn detect() -> CpuInfo {
+        let model = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|text| {
+                text.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split_once(':'))
+                    .map(|(_, v)| v.trim().to_owned())
+            })
+            .unwrap_or_else(|| "unknown".to_owned());
+        CpuInfo {
+            model,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            features: features(),
+        }
+    }
+
+    /// Whether the CPU reports `feature` (spelled as in [`CpuInfo::features`]).
+    pub fn has(&self, feature: &str) -> bool {
+        self.features.contains(&feature)
+    }
+}
+
+impl std::fmt::Display for CpuInfo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let absent: Vec<&str> = ["avx2", "avx512f", "amx_tile"]
+            .into_iter()
+            .filter(|x| !self.has(x))
+            .collect();
+        write!(
+            f,
+            "{}, {} threads, features: {}",
+            self.model,
+            self.threads,
+            if self.features.is_empty() {
+                "none of avx2/avx512/amx".to_owned()
+            } else {
+                self.features.join(" ")
+            }
+        )?;
+        if !absent.is_empty() {
+            write!(f, " (no {})", absent.join(", no "))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn features() -> Vec<&'static str> {
+    let mut out = Vec::new();
+    let mut push = |name: &'static str, present: bool| {
+        if present {
+            out.push(name);
+        }
+    };
+    push("avx2", std::arch::is_x86_feature_detected!("avx2"));
+    push("fma", std::arch::is_x86_feature_detected!("fma"));
+    push("avx512f", std::arch::is_x86_feature_detected!("avx512f"));
+    push("avx512bw", std::arch::is_x86_feature_detected!("avx512bw"));
+    push(
+        "avx512_vnni",
+        std::arch::is_x86_feature_detected!("avx512vnni"),
+    );
+    // CPUID.(EAX=7, ECX=0): EDX bit 24 AMX-TILE, bit 22 AMX-BF16, bit 25 AMX-INT8.
+    let edx = std::arch::x86_64::__cpuid_count(7, 0).edx;
+    push("amx_tile", edx & (1 << 24) != 0);
+    push("amx_bf16", edx & (1 << 22) != 0);
+    push("amx_int8", edx & (1 << 25) != 0);
+    out
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn features() -> Vec<&'static str> {
+    Vec::new()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn detects_this_cpu_consistently() {
+        let cpu = CpuInfo::detect();
+        assert!(!cpu.model.is_empty());
+        assert!(cpu.threads >= 1);
+        let text = cpu.to_string();
+        assert!(text.starts_with(&cpu.model), "{text}");
+        // The features the kernels' own checks see agree with what is reported.
+        assert_eq!(
+            cpu.has("avx512f"),
+            super::super::Kernel::Avx512F32.is_available(),
+            "{text}"
+        );
+        if !cpu.has("amx_tile") {
+            assert!(text.contains("no amx_tile"), "{text}");
+            assert!(!super::super::Kernel::AmxBf16.is_available());
+        }
+    }
+}

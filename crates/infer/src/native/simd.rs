@@ -1,0 +1,737 @@
+//! f32 matrix multiply on AVX-512 or AVX2 + FMA, for the convolutions of the native engine.
+//!
+//! `C[m × n] = A[m × k] · B[k × n]`, all row-major: `A` the patches of a convolution's
+//! output pixels, read in place from the (padded) NHWC input — an implicit im2col — or rows
+//! of an explicit im2col matrix, `B` the folded weights, packed once when the model is built into panels of
+//! `nr` columns ([`Packed`]), `C` the output pixels, channels fastest. Register blocks of
+//! `MR` rows × `nr` columns: on AVX-512, 6 × 64 (24 of the 32 zmm registers accumulate),
+//! 12 × 32 or 14 × 16; on AVX2, 6 × 16 or 12 × 8 of the 16 ymm registers. Each step of `k`
+//! loads `nr` weights (one row of the panel) and broadcasts one value of each of the `MR`
+//! im2col rows. `k` is walked in blocks (per tap of the window, [`depth`] deep) and the
+//! output rows in blocks of about 16 tiles, so that a panel's block stays in L1 and a row
+//! block's patches and outputs in L2 while the panels and taps run over them.
+//!
+//! Why not the `gemm` crate, which Burn's flex backend uses: it packs both operands on every
+//! call and reached 66–98 GFLOP/s on one core on the ResNet-18 shapes here, where these
+//! kernels, reading the im2col rows in place and the weights pre-packed, do better (figures
+//! in `crates/infer/README.md`); and it picks the instruction set itself, always the widest,
+//! so an AVX-512 machine could not run the AVX2 path most robot PCs take.
+//!
+//! Safety rests on two facts checked before any SIMD instruction runs: the CPU reports the
+//! instruction set (`is_x86_feature_detected!`, in [`Isa::available`], re-checked by
+//! [`gemm`]), and the slices hold what the shapes address (asserted by length first; every
+//! pointer offset below stays inside them).
+#![allow(unsafe_code)]
+
+/// An x86-64 instruction set the f32 GEMM has micro-kernels for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Isa {
+    /// AVX-512F, 16 f32 lanes (Skylake-SP and later Xeons, Zen 4 and later).
+    Avx512,
+    /// AVX2 + FMA, 8 f32 lanes (Haswell and later, every Zen).
+    Avx2,
+}
+
+/// Floats of one panel's block of `k` rows: 24 KiB, half of a recent core's L1D (48 KiB;
+/// 32 KiB on Skylake), the rest for the rows of `a` and `c` the tiles touch.
+const PANEL_BLOCK: usize = 6144;
+
+/// The depth of the equal blocks `k` (or a tap's channels) is cut into for panels `nr`
+/// wide: none deeper than fits [`PANEL_BLOCK`], and no thin last block that would cost a
+/// pass over `c`.
+fn depth(k: usize, nr: usize) -> usize {
+    let most = (PANEL_BLOCK / nr).max(8);
+    k.div_ceil(k.div_ceil(most).max(1))
+}
+
+impl Isa {
+    /// Whether this CPU runs the instruction set (CPUID, asked once by `std`).
+    pub(crate) fn available(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            match self {
+                Isa::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+                Isa::Avx2 => {
+                    std::arch::is_x86_feature_detected!("avx2")
+                        && std::arch::is_x86_feature_detected!("fma")
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
+    /// f32 lanes of one vector register.
+    fn lanes(self) -> usize {
+        match self {
+            Isa::Avx512 => 16,
+            Isa::Avx2 => 8,
+        }
+    }
+
+    /// The widest panel that divides `np` (a multiple of the lanes).
+    fn panel(self, np: usize) -> usize {
+        let widths: &[usize] = match self {
+            Isa::Avx512 => &[64, 32, 16],
+            Isa::Avx2 => &[16, 8],
+        };
+        widths
+            .iter()
+            .copied()
+            .find(|&w| np.is_multiple_of(w))
+            .unwrap_or(self.lanes())
+    }
+}
+
+/// `B` (`k × n` row-major) in panels of `nr` columns, each `k × nr` row-major, columns
+/// past `n` (up to `np`, a multiple of the ISA's lanes) zero.
+#[derive(Debug, Clone)]
+pub(crate) struct Packed {
+    pub isa: Isa,
+    pub k: usize,
+    /// `n` rounded up to the lanes: the row stride of the output the kernels write.
+    pub np: usize,
+    nr: usize,
+    data: Vec<f32>,
+}
+
+impl Packed {
+    pub(crate) fn new(isa: Isa, b: &[f32], k: usize, n: usize) -> Packed {
+        let np = n.div_ceil(isa.lanes()) * isa.lanes();
+        let nr = isa.panel(np);
+        let mut data = vec![0.0f32; k * np];
+        for panel in 0..np / nr {
+            for row in 0..k {
+                for col in 0..nr {
+                    let column = panel * nr + col;
+                    if column < n {
+                        data[(panel * k + row) * nr + col] = b[row * n + column];
+                    }
+                }
+            }
+        }
+        Packed {
+            isa,
+            k,
+            np,
+            nr,
+            data,
+        }
+    }
+}
+
+/// An NHWC image the GEMM reads its rows from in place: `h × w` pixels of `c` channels,
+/// already padded as the convolution needs.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Image<'a> {
+    pub data: &'a [f32],
+    pub w: usize,
+    pub c: usize,
+}
+
+/// Which pixels of an [`Image`] output pixel `(oy, ox)` reads: `(oy·stride + ky,
+/// ox·stride + kx)` for `ky, kx < kernel`, its `k` index `(ky·kernel + kx)·c + channel`
+/// (the weights' row order). An im2col matrix is the 1x1, stride-1 window over an image
+/// one output row wide... or any width: row `i` is pixel `i`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Window {
+    pub kernel: usize,
+    pub stride: usize,
+    /// Output width.
+    pub wo: usize,
+}
+
+/// `c = conv(x, b)` for output rows `oy0..oy1` (`wo` pixels each): the GEMM of the
+/// convolution's patches with the packed weights, the patches read in place from `x` (an
+/// implicit im2col). `c` is `(oy1 − oy0)·wo × b.np`, row-major; the columns past the weights'
+/// `n` come out zero. Returns `false`, writing nothing, when the CPU lacks the ISA or a
+/// slice is shorter than the shapes say.
+pub(crate) fn conv(
+    x: Image<'_>,
+    win: Window,
+    (oy0, oy1): (usize, usize),
+    b: &Packed,
+    epilogue: Option<Epilogue<'_>>,
+    c: &mut [f32],
+) -> bool {
+    let rows = oy1.saturating_sub(oy0) * win.wo;
+    let epilogue_fits = epilogue
+        .is_none_or(|e| e.bias.len() >= b.np && e.residual.is_none_or(|r| r.len() >= rows * b.np));
+    // The last value any tile reads: pixel ((oy1−1)·s + kernel−1, (wo−1)·s + kernel−1),
+    // channel c−1.
+    let fits = win.kernel >= 1
+        && win.stride >= 1
+        && x.c >= 1
+        && win.kernel * win.kernel * x.c == b.k
+        && (rows == 0
+            || ((win.wo - 1) * win.stride + win.kernel <= x.w
+                && x.data.len()
+                    >= (((oy1 - 1) * win.stride + win.kernel - 1) * x.w
+                        + (win.wo - 1) * win.stride
+                        + win.kernel)
+                        * x.c))
+        && c.len() >= rows * b.np
+        && b.data.len() >= b.k * b.np
+        && epilogue_fits;
+    if !fits || !b.isa.available() {
+        return false;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        let tail = match epilogue {
+            Some(e) => Tail {
+                bias: e.bias.as_ptr(),
+                residual: e.residual.map_or(std::ptr::null(), <[f32]>::as_ptr),
+                relu: e.relu,
+                apply: true,
+            },
+            None => Tail {
+                bias: std::ptr::null(),
+                residual: std::ptr::null(),
+                relu: false,
+                apply: false,
+            },
+        };
+        let job = Job {
+            x,
+            win,
+            oy0,
+            oy1,
+            b,
+            tail,
+        };
+        // Register tiles of 6 output pixels, or of 5 or 4 where that divides the output
+        // width (15 and 8 at 240x240): tiles stay within an output row.
+        let six = match win.wo {
+            w if w.is_multiple_of(6) => 6,
+            w if w.is_multiple_of(5) => 5,
+            w if w.is_multiple_of(4) => 4,
+            _ => 6,
+        };
+        // SAFETY: the ISA is available (checked above) and the lengths cover every access
+        // (checked above: `x` up to the last pixel a tile reads, `b` k × np, `c` and the
+        // residual rows × np, the bias np).
+        unsafe {
+            match (b.isa, b.nr, six) {
+                (Isa::Avx512, 64, 5) => avx512::conv::<4, 5>(job, c),
+                (Isa::Avx512, 64, 4) => avx512::conv::<4, 4>(job, c),
+                (Isa::Avx512, 64, _) => avx512::conv::<4, 6>(job, c),
+                (Isa::Avx512, 32, _) => avx512::conv::<2, 12>(job, c),
+                (Isa::Avx512, _, _) => avx512::conv::<1, 14>(job, c),
+                (Isa::Avx2, 16, 5) => avx2::conv::<2, 5>(job, c),
+                (Isa::Avx2, 16, 4) => avx2::conv::<2, 4>(job, c),
+                (Isa::Avx2, 16, _) => avx2::conv::<2, 6>(job, c),
+                (Isa::Avx2, _, _) => avx2::conv::<1, 12>(job, c),
+            }
+        }
+        true
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = c;
+        false
+    }
+}
+
+/// `c = a · b` for `m` rows: `a` is `m × b.k` row-major (im2col rows), `c` is `m × b.np`.
+/// [`conv`] over `a` as one row of `m` pixels of `k` channels.
+pub(crate) fn gemm(m: usize, a: &[f32], b: &Packed, c: &mut [f32]) -> bool {
+    let x = Image {
+        data: a,
+        w: m,
+        c: b.k,
+    };
+    let win = Window {
+        kernel: 1,
+        stride: 1,
+        wo: m,
+    };
+    m == 0 || conv(x, win, (0, 1), b, None, c)
+}
+
+/// What the last block of `k` adds to the accumulators before it stores them:
+/// `c = relu?(a · b + bias + residual?)`, the convolution's epilogue fused into the GEMM.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Epilogue<'a> {
+    /// Per output channel, `np` values.
+    pub bias: &'a [f32],
+    /// Laid out as `c`.
+    pub residual: Option<&'a [f32]>,
+    pub relu: bool,
+}
+
+/// [`Epilogue`] as the kernels read it, for one tile: raw pointers (the residual null when
+/// there is none), offset as the tiles move.
+#[derive(Clone, Copy)]
+struct Tail {
+    bias: *const f32,
+    residual: *const f32,
+    relu: bool,
+    /// False on every block of `k` but the last (and without an epilogue).
+    apply: bool,
+}
+
+impl Tail {
+    /// The residual `offset` values further on (no access happens here).
+    fn at(self, offset: usize) -> Tail {
+        Tail {
+            residual: if self.residual.is_null() {
+                self.residual
+            } else {
+                self.residual.wrapping_add(offset)
+            },
+            ..self
+        }
+    }
+}
+
+/// One call of a kernel's driver.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Job<'a> {
+    x: Image<'a>,
+    win: Window,
+    oy0: usize,
+    oy1: usize,
+    b: &'a Packed,
+    tail: Tail,
+}
+
+/// One instruction set's kernels: a register tile of `R` rows × `NV` vectors and the loops
+/// over `k` blocks, panels and row blocks of `MR` rows (then the remainder rows).
+#[cfg(target_arch = "x86_64")]
+macro_rules! kernels {
+    ($module:ident, $features:literal, $lanes:expr, $vec:ty, $zero:ident, $load:ident,
+     $store:ident, $set1:ident, $fma:ident, $add:ident, $max:ident) => {
+        mod $module {
+            use std::arch::x86_64::*;
+
+            /// `c[R × NV·lanes] (+)= a[R × kc] · b[kc × NV·lanes]`, then the [`super::Tail`]
+            /// when it applies; `a` rows `lda` apart, `c` (and the residual) rows `ldc`
+            /// apart, `b` a panel block (rows `NV·lanes` apart).
+            ///
+            /// # Safety
+            /// The CPU runs `$features`; `a` addresses `R` rows of `kc` values, `b` `kc`
+            /// rows, `c`, the residual and the bias `R` rows of `NV·lanes` values.
+            #[target_feature(enable = $features)]
+            unsafe fn tile<const NV: usize, const R: usize>(
+                kc: usize,
+                (a, lda): (*const f32, usize),
+                b: *const f32,
+                (c, ldc): (*mut f32, usize),
+                accumulate: bool,
+                tail: super::Tail,
+            ) {
+                // SAFETY (every block below): offsets stay within the ranges the caller
+                // guarantees.
+                let mut acc: [[$vec; NV]; R] = [[$zero(); NV]; R];
+                if accumulate {
+                    for (r, row) in acc.iter_mut().enumerate() {
+                        for (v, x) in row.iter_mut().enumerate() {
+                            *x = unsafe { $load(c.add(r * ldc + v * $lanes)) };
+                        }
+                    }
+                }
+                for p in 0..kc {
+                    let bp = unsafe { b.add(p * NV * $lanes) };
+                    let mut bv: [$vec; NV] = [$zero(); NV];
+                    for (v, x) in bv.iter_mut().enumerate() {
+                        *x = unsafe { $load(bp.add(v * $lanes)) };
+                    }
+                    for (r, row) in acc.iter_mut().enumerate() {
+                        let av = $set1(unsafe { *a.add(r * lda + p) });
+                        for (x, &w) in row.iter_mut().zip(&bv) {
+                            *x = $fma(av, w, *x);
+                        }
+                    }
+                }
+                if tail.apply {
+                    for v in 0..NV {
+                        let bias = unsafe { $load(tail.bias.add(v * $lanes)) };
+                        for (r, row) in acc.iter_mut().enumerate() {
+                            row[v] = $add(row[v], bias);
+                            if !tail.residual.is_null() {
+                                let res = unsafe { $load(tail.residual.add(r * ldc + v * $lanes)) };
+                                row[v] = $add(row[v], res);
+                            }
+                            if tail.relu {
+                                row[v] = $max(row[v], $zero());
+                            }
+                        }
+                    }
+                }
+                for (r, row) in acc.iter().enumerate() {
+                    for (v, &x) in row.iter().enumerate() {
+                        unsafe { $store(c.add(r * ldc + v * $lanes), x) };
+                    }
+                }
+            }
+
+            /// # Safety
+            /// As [`super::conv`] checks: the CPU runs `$features`, `job.x` holds every
+            /// pixel the window reads, `c` `rows × b.np` values, `b.nr == NV · lanes`.
+            #[target_feature(enable = $features)]
+            pub(super) unsafe fn conv<const NV: usize, const MR: usize>(
+                job: super::Job<'_>,
+                c: &mut [f32],
+            ) {
+                let super::Job {
+                    x,
+                    win,
+                    oy0,
+                    oy1,
+                    b,
+                    tail: epi,
+                } = job;
+                let (k, ldc, nr) = (b.k, b.np, NV * $lanes);
+                let (s, kw, wo) = (win.stride, win.kernel, win.wo);
+                let (xd, cd, bd) = (x.data.as_ptr(), c.as_mut_ptr(), b.data.as_ptr());
+                // k blocks: per row `ky` of the window, its `kernel · c` values are one
+                // contiguous run of the NHWC input (pixels side by side), cut into blocks.
+                let run = kw * x.c;
+                let step = super::depth(run, nr);
+                let blocks = kw * run.div_ceil(step);
+                // Output pixels in blocks of about 16 register tiles (whole rows, or a
+                // slice of one long row): a block's C stays in L2 over all k blocks, and
+                // its input pixels too.
+                let (block_rows, seg) = if wo >= 16 * MR {
+                    (1, 16 * MR)
+                } else {
+                    ((16 * MR).div_ceil(wo), wo)
+                };
+                let lda = s * x.c;
+                let mut y0 = oy0;
+                while y0 < oy1 {
+                    let y1 = (y0 + block_rows).min(oy1);
+                    let mut x0 = 0;
+                    while x0 < wo {
+                        let x1 = (x0 + seg).min(wo);
+                        let mut done = 0;
+                        for ky in 0..kw {
+                            let mut c0 = 0;
+                            while c0 < run {
+                                let kc = step.min(run - c0);
+                                let kb = ky * run + c0;
+                                done += 1;
+                                let (first, last) = (done == 1, done == blocks);
+                                for panel in 0..ldc / nr {
+                                    let ep = super::Tail {
+                                        bias: epi.bias.wrapping_add(panel * nr),
+                                        apply: last && epi.apply,
+                                        ..epi
+                                    };
+                                    // SAFETY: output pixels (y, x0..x1), y ∈ y0..y1 ⊂
+                                    // oy0..oy1, read input pixels up to the last one `conv`
+                                    // checked; panel rows kb..kb+kc < k of `b`; output pixel
+                                    // (y − oy0)·wo + ox < rows of `c` (and of the residual).
+                                    unsafe {
+                                        let bp = bd.add((panel * k + kb) * nr);
+                                        for y in y0..y1 {
+                                            let arow = xd.add((y * s + ky) * x.w * x.c + c0);
+                                            let at = (y - oy0) * wo * ldc + panel * nr;
+                                            let crow = cd.add(at);
+                                            let ep = ep.at(at);
+                                            let mut ox = x0;
+                                            while ox + MR <= x1 {
+                                                tile::<NV, MR>(
+                                                    kc,
+                                                    (arow.add(ox * lda), lda),
+                                                    bp,
+                                                    (crow.add(ox * ldc), ldc),
+                                                    !first,
+                                                    ep.at(ox * ldc),
+                                                );
+                                                ox += MR;
+                                            }
+                                            let rest = (
+                                                kc,
+                                                (arow.add(ox * lda), lda),
+                                                bp,
+                                                (crow.add(ox * ldc), ldc),
+                                                !first,
+                                                ep.at(ox * ldc),
+                                            );
+                                            remainder::<NV>(x1 - ox, rest);
+                                        }
+                                    }
+                                }
+                                c0 += kc;
+                            }
+                        }
+                        x0 = x1;
+                    }
+                    y0 = y1;
+                }
+            }
+
+            type Rest = (
+                usize,
+                (*const f32, usize),
+                *const f32,
+                (*mut f32, usize),
+                bool,
+                super::Tail,
+            );
+
+            /// The last `rows < MR` pixels of an output row.
+            ///
+            /// # Safety
+            /// As [`tile`] for `rows` rows.
+            #[target_feature(enable = $features)]
+            unsafe fn remainder<const NV: usize>(rows: usize, (kc, a, b, c, acc, t): Rest) {
+                // SAFETY: as the caller guarantees for `rows` rows.
+                unsafe {
+                    match rows {
+                        0 => {}
+                        1 => tile::<NV, 1>(kc, a, b, c, acc, t),
+                        2 => tile::<NV, 2>(kc, a, b, c, acc, t),
+                        3 => tile::<NV, 3>(kc, a, b, c, acc, t),
+                        4 => tile::<NV, 4>(kc, a, b, c, acc, t),
+                        5 => tile::<NV, 5>(kc, a, b, c, acc, t),
+                        6 => tile::<NV, 6>(kc, a, b, c, acc, t),
+                        7 => tile::<NV, 7>(kc, a, b, c, acc, t),
+                        8 => tile::<NV, 8>(kc, a, b, c, acc, t),
+                        9 => tile::<NV, 9>(kc, a, b, c, acc, t),
+                        10 => tile::<NV, 10>(kc, a, b, c, acc, t),
+                        11 => tile::<NV, 11>(kc, a, b, c, acc, t),
+                        12 => tile::<NV, 12>(kc, a, b, c, acc, t),
+                        _ => tile::<NV, 13>(kc, a, b, c, acc, t),
+                    }
+                }
+            }
+        }
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+kernels!(
+    avx512,
+    "avx512f",
+    16,
+    __m512,
+    _mm512_setzero_ps,
+    _mm512_loadu_ps,
+    _mm512_storeu_ps,
+    _mm512_set1_ps,
+    _mm512_fmadd_ps,
+    _mm512_add_ps,
+    _mm512_max_ps
+);
+
+#[cfg(target_arch = "x86_64")]
+kernels!(
+    avx2,
+    "avx2,fma",
+    8,
+    __m256,
+    _mm256_setzero_ps,
+    _mm256_loadu_ps,
+    _mm256_storeu_ps,
+    _mm256_set1_ps,
+    _mm256_fmadd_ps,
+    _mm256_add_ps,
+    _mm256_max_ps
+);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
+        let mut c = vec![0.0f32; m * n];
+        for r in 0..m {
+            for col in 0..n {
+                c[r * n + col] = (0..k).map(|t| a[r * k + t] * b[t * n + col]).sum();
+            }
+        }
+        c
+    }
+
+    /// Every panel width and remainder: `n` of 64, 32, 16 and 8 multiples and odd ones
+    /// (padded), `m` not a multiple of any row block, `k` across several blocks of [`depth`].
+    #[test]
+    fn both_isas_match_a_naive_product() {
+        for (m, k, n) in [
+            (37, 19, 23),
+            (29, 300, 64),
+            (13, 130, 32),
+            (31, 7, 16),
+            (5, 2000, 8),
+            (64, 40, 192),
+        ] {
+            let a: Vec<f32> = (0..m * k)
+                .map(|i| ((i * 37 % 101) as f32) / 50.0 - 1.0)
+                .collect();
+            let b: Vec<f32> = (0..k * n)
+                .map(|i| ((i * 53 % 97) as f32) / 48.0 - 1.0)
+                .collect();
+            let expected = naive(&a, &b, m, k, n);
+            for isa in [Isa::Avx512, Isa::Avx2] {
+                let packed = Packed::new(isa, &b, k, n);
+                let mut c = vec![f32::NAN; m * packed.np];
+                let ran = gemm(m, &a, &packed, &mut c);
+                assert_eq!(ran, isa.available(), "{isa:?}");
+                if !ran {
+                    eprintln!("{isa:?} not on this CPU: checked that it refuses");
+                    assert!(c.iter().all(|v| v.is_nan()), "{isa:?} wrote while refusing");
+                    continue;
+                }
+                for r in 0..m {
+                    for col in 0..packed.np {
+                        let got = c[r * packed.np + col];
+                        let want = if col < n { expected[r * n + col] } else { 0.0 };
+                        let tol = 1e-5 * (k as f32);
+                        assert!(
+                            (got - want).abs() <= tol,
+                            "{isa:?} m{m} k{k} n{n} [{r},{col}] {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn short_slices_are_refused() {
+        let packed = Packed::new(Isa::Avx2, &[1.0; 16], 2, 8);
+        let mut c = vec![0.0; 16];
+        assert!(!gemm(2, &[1.0; 3], &packed, &mut c));
+        assert!(!gemm(2, &[1.0; 4], &packed, &mut c[..15]));
+    }
+
+    /// A 3x3 convolution (stride 1 and 2, padded input) read in place matches the naive
+    /// convolution, for output rows split as the threads split them.
+    #[test]
+    fn implicit_im2col_matches_a_naive_convolution() {
+        let (h, w, cin, cout, kernel) = (9, 11, 20, 24, 3);
+        let x: Vec<f32> = (0..h * w * cin)
+            .map(|i| ((i * 31 % 89) as f32) / 44.0 - 1.0)
+            .collect();
+        let k = kernel * kernel * cin;
+        let b: Vec<f32> = (0..k * cout)
+            .map(|i| ((i * 17 % 83) as f32) / 41.0 - 1.0)
+            .collect();
+        for stride in [1, 2] {
+            let (ho, wo) = ((h - kernel) / stride + 1, (w - kernel) / stride + 1);
+            let mut expected = vec![0.0f32; ho * wo * cout];
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    for o in 0..cout {
+                        let mut sum = 0.0;
+                        for ky in 0..kernel {
+                            for kx in 0..kernel {
+                                for c in 0..cin {
+                                    let px = ((oy * stride + ky) * w + ox * stride + kx) * cin + c;
+                                    let row = (ky * kernel + kx) * cin + c;
+                                    sum += x[px] * b[row * cout + o];
+                                }
+                            }
+                        }
+                        expected[(oy * wo + ox) * cout + o] = sum;
+                    }
+                }
+            }
+            let image = Image {
+                data: &x,
+                w,
+                c: cin,
+            };
+            let win = Window { kernel, stride, wo };
+            for isa in [Isa::Avx512, Isa::Avx2] {
+                let packed = Packed::new(isa, &b, k, cout);
+                let np = packed.np;
+                let mut c = vec![f32::NAN; ho * wo * np];
+                let split = ho / 2;
+                let (top, bottom) = c.split_at_mut(split * wo * np);
+                let ran = conv(image, win, (0, split), &packed, None, top)
+                    && conv(image, win, (split, ho), &packed, None, bottom);
+                assert_eq!(ran, isa.available(), "{isa:?}");
+                if !ran {
+                    continue;
+                }
+                for px in 0..ho * wo {
+                    for o in 0..cout {
+                        let (got, want) = (c[px * np + o], expected[px * cout + o]);
+                        assert!((got - want).abs() < 1e-3, "{isa:?} s{stride} {px},{o}");
+                    }
+                }
+            }
+            // A window past the image is refused.
+            let packed = Packed::new(Isa::Avx2, &b, k, cout);
+            let mut c = vec![0.0; (ho + 1) * wo * packed.np];
+            assert!(!conv(image, win, (0, ho + 1), &packed, None, &mut c));
+        }
+    }
+
+    /// `cargo test --release -p infer --lib -- --ignored gflops --nocapture`: one core's
+    /// throughput on the ResNet-18 shapes at 240x240 (im2col rows × weights), best of 30
+    /// calls, these kernels against the `gemm` crate on the same operands (row-major, one
+    /// thread). No assertion: a measurement.
+    #[test]
+    #[ignore]
+    fn gflops() {
+        for (m, k, n) in [
+            (14400, 147, 64),
+            (3600, 576, 64),
+            (900, 1152, 128),
+            (225, 2304, 256),
+            (64, 4608, 512),
+            // In L1 and L2: the kernels' own ceiling.
+            (96, 128, 64),
+        ] {
+            let a = vec![0.5f32; m * k];
+            let b = vec![0.25f32; k * n];
+            for isa in [Isa::Avx512, Isa::Avx2] {
+                let packed = Packed::new(isa, &b, k, n);
+                let mut c = vec![0.0f32; m * packed.np];
+                if !gemm(m, &a, &packed, &mut c) {
+                    continue;
+                }
+                let reps = if m * k < 20_000 { 2000 } else { 30 };
+                let best = |f: &mut dyn FnMut()| {
+                    let mut s = f64::MAX;
+                    for _ in 0..reps {
+                        let t = std::time::Instant::now();
+                        f();
+                        s = s.min(t.elapsed().as_secs_f64());
+                    }
+                    2.0 * (m * k * n) as f64 / s / 1e9
+                };
+                let ours = best(&mut || {
+                    gemm(m, &a, &packed, &mut c);
+                });
+                let mut d = vec![0.0f32; m * n];
+                // SAFETY: a is m × k, b k × n, d m × n, all row-major and as long as that.
+                let theirs = best(&mut || unsafe {
+                    ::gemm::gemm(
+                        m,
+                        n,
+                        k,
+                        d.as_mut_ptr(),
+                        1,
+                        n as isize,
+                        false,
+                        a.as_ptr(),
+                        1,
+                        k as isize,
+                        b.as_ptr(),
+                        1,
+                        n as isize,
+                        0.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        ::gemm::Parallelism::None,
+                    )
+                });
+                eprintln!(
+                    "{isa:?} m{m} k{k} n{n}: {ours:.1} GFLOP/s; gemm crate, its own ISA \
+                     choice: {theirs:.1} GFLOP/s"
+                );
+            }
+        }
+    }
+}
