@@ -1,25 +1,30 @@
 //! f32 matrix multiply on AVX-512 or AVX2 + FMA, for the convolutions of the native engine.
 //!
 //! `C[m × n] = A[m × k] · B[k × n]`, all row-major: `A` the patches of a convolution's
-//! output pixels, read in place from the (padded) NHWC input — an implicit im2col — or rows
-//! of an explicit im2col matrix, `B` the folded weights, packed once when the model is built into panels of
-//! `nr` columns ([`Packed`]), `C` the output pixels, channels fastest. Register blocks of
-//! `MR` rows × `nr` columns: on AVX-512, 6 × 64 (24 of the 32 zmm registers accumulate),
-//! 12 × 32 or 14 × 16; on AVX2, 6 × 16 or 12 × 8 of the 16 ymm registers. Each step of `k`
-//! loads `nr` weights (one row of the panel) and broadcasts one value of each of the `MR`
-//! im2col rows. `k` is walked in blocks (per tap of the window, [`depth`] deep) and the
-//! output rows in blocks of about 16 tiles, so that a panel's block stays in L1 and a row
-//! block's patches and outputs in L2 while the panels and taps run over them.
+//! output pixels, read in place from the (padded) NHWC input — an implicit im2col — `B` the
+//! folded weights, packed once when the model is built into panels of `nr` columns
+//! ([`Packed`]), `C` the output pixels, channels fastest. Register tiles of `MR` pixels ×
+//! `nr` channels: on AVX-512, 6 × 64 (24 of the 32 zmm registers accumulate; 5 or 4 pixels
+//! where that divides the output width), 12 × 32 or 14 × 16; on AVX2, 6 × 16 or 12 × 8 of
+//! the 16 ymm registers. Each step of `k` loads `nr` weights (one row of the panel) and
+//! broadcasts one input value for each of the `MR` pixels. `k` is walked per row of the
+//! window (its `kernel × channels` values are contiguous in NHWC), in blocks [`depth`] deep,
+//! and the output pixels in blocks of about 16 tiles, so that a panel's block stays in L1
+//! and a pixel block's inputs and outputs in L2 while the panels and blocks run over them.
+//! The last block adds bias and residual and applies ReLU before it stores ([`Epilogue`]).
 //!
-//! Why not the `gemm` crate, which Burn's flex backend uses: it packs both operands on every
-//! call and reached 66–98 GFLOP/s on one core on the ResNet-18 shapes here, where these
-//! kernels, reading the im2col rows in place and the weights pre-packed, do better (figures
-//! in `crates/infer/README.md`); and it picks the instruction set itself, always the widest,
-//! so an AVX-512 machine could not run the AVX2 path most robot PCs take.
+//! Why not the `gemm` crate, which Burn's flex backend uses: on one GEMM in isolation it is
+//! faster (it packs both operands on every call; best of 30 on this machine's AVX-512 core,
+//! 130–173 GFLOP/s against these kernels' 129–157, the `gflops` test below), but it needs
+//! the patches as an explicit im2col matrix and the epilogue as a separate pass, and in the
+//! network that cost more than it gained: `rgb` at 240x240 on one thread took 41.7–43.7 ms
+//! on it against 38.7–40.0 ms here (same session, best of 30). And it picks the instruction
+//! set itself, always the widest, so an AVX-512 machine could not run or test the AVX2 path
+//! most robot PCs take.
 //!
 //! Safety rests on two facts checked before any SIMD instruction runs: the CPU reports the
 //! instruction set (`is_x86_feature_detected!`, in [`Isa::available`], re-checked by
-//! [`gemm`]), and the slices hold what the shapes address (asserted by length first; every
+//! [`conv`]), and the slices hold what the shapes address (asserted by length first; every
 //! pointer offset below stays inside them).
 #![allow(unsafe_code)]
 
