@@ -313,6 +313,16 @@ macro_rules! kernels {
         mod $module {
             use std::arch::x86_64::*;
 
+            /// Asks for `floats` values from `p` on into L2 (one request per cache line).
+            #[target_feature(enable = $features)]
+            fn prefetch(p: *const f32, floats: usize) {
+                for line in (0..floats).step_by(16) {
+                    // A prefetch never faults and reads nothing architecturally; the caller
+                    // keeps the range inside the weights.
+                    _mm_prefetch::<_MM_HINT_T1>(p.wrapping_add(line).cast::<i8>());
+                }
+            }
+
             /// `c[R × NV·lanes] (+)= a[R × kc] · b[kc × NV·lanes]`, then the [`super::Tail`]
             /// when it applies; `a` rows `lda` apart, `c` (and the residual) rows `ldc`
             /// apart, `b` a panel block (rows `NV·lanes` apart).
@@ -422,6 +432,17 @@ macro_rules! kernels {
                                 done += 1;
                                 let (first, last) = (done == 1, done == blocks);
                                 for panel in 0..ldc / nr {
+                                    // The next panel block (of this k block, else of the next
+                                    // one) on its way to L2 while this one runs: the weights
+                                    // come from memory once per frame.
+                                    let next = if panel + 1 < ldc / nr {
+                                        ((panel + 1) * k + kb) * nr
+                                    } else {
+                                        (kb + kc) * nr
+                                    };
+                                    if next + kc * nr <= b.data.len() {
+                                        prefetch(bd.wrapping_add(next), kc * nr);
+                                    }
                                     let ep = super::Tail {
                                         bias: epi.bias.wrapping_add(panel * nr),
                                         apply: last && epi.apply,
@@ -736,6 +757,33 @@ mod tests {
                     "{isa:?} m{m} k{k} n{n}: {ours:.1} GFLOP/s; gemm crate, its own ISA \
                      choice: {theirs:.1} GFLOP/s"
                 );
+            }
+        }
+        // The same layers as the network runs them: 3x3 stride 1, patches read in place.
+        for (size, c) in [(60, 64), (30, 128), (15, 256), (8, 512)] {
+            let wp = size + 2;
+            let x = vec![0.5f32; wp * wp * c];
+            let b = vec![0.25f32; 9 * c * c];
+            let image = Image { data: &x, w: wp, c };
+            let win = Window {
+                kernel: 3,
+                stride: 1,
+                wo: size,
+            };
+            for isa in [Isa::Avx512, Isa::Avx2] {
+                let packed = Packed::new(isa, &b, 9 * c, c);
+                let mut out = vec![0.0f32; size * size * packed.np];
+                if !conv(image, win, (0, size), &packed, None, &mut out) {
+                    continue;
+                }
+                let mut s = f64::MAX;
+                for _ in 0..30 {
+                    let t = std::time::Instant::now();
+                    conv(image, win, (0, size), &packed, None, &mut out);
+                    s = s.min(t.elapsed().as_secs_f64());
+                }
+                let gflops = 2.0 * (size * size * 9 * c * c) as f64 / s / 1e9;
+                eprintln!("{isa:?} 3x3 conv {size}x{size}x{c}, in place: {gflops:.1} GFLOP/s");
             }
         }
     }
