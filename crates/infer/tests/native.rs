@@ -233,6 +233,21 @@ fn kernel_names_round_trip_and_best_is_the_fastest_available() {
     for k in Kernel::ALL {
         assert_eq!(k.name().parse::<Kernel>().unwrap(), k);
     }
+    // The kernels' own feature checks agree with the CPU description the benches print.
+    let cpu = infer::native::CpuInfo::detect();
+    assert_eq!(
+        cpu.has("avx512f"),
+        Kernel::Avx512F32.is_available(),
+        "{cpu}"
+    );
+    assert_eq!(
+        cpu.has("avx2") && cpu.has("fma"),
+        Kernel::Avx2F32.is_available(),
+        "{cpu}"
+    );
+    if !cpu.has("amx_tile") {
+        assert!(!Kernel::AmxBf16.is_available(), "{cpu}");
+    }
     let err = "avx1".parse::<Kernel>().unwrap_err().to_string();
     assert!(err.contains("avx1") && err.contains("avx2-f32"), "{err}");
     // Without PIH_KERNEL (CI does not set it for this binary), the first available of ALL.

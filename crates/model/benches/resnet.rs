@@ -48,6 +48,8 @@ fn sync(prediction: Prediction) {
 }
 
 fn forward(c: &mut Criterion) {
+    // Every figure is this CPU's: say which it is.
+    println!("CPU: {}", cpu::CpuInfo::detect());
     let variants = selected(&Variant::ALL, Variant::name, "PIH_BENCH_VARIANTS");
     let mut group = c.benchmark_group("forward_b1_240");
     group.sample_size(10);

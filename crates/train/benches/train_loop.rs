@@ -29,6 +29,7 @@ fn main() -> anyhow::Result<()> {
             120,
         ),
     ];
+    println!("CPU: {}", cpu::CpuInfo::detect());
     println!("case | batch | input | batches | images/s | data wait");
     for (label, config, batches, scenes) in cases {
         let overrides = vec![

@@ -14,7 +14,6 @@
 //!   over both cores.
 
 mod amx;
-mod cpu;
 mod layers;
 mod simd;
 

@@ -759,6 +759,30 @@ mod tests {
                 );
             }
         }
+        // The ceiling of both cores at once: the L1-resident shape on two threads.
+        for isa in [Isa::Avx512, Isa::Avx2] {
+            let (m, k, n) = (96, 128, 64);
+            let (a, b) = (vec![0.5f32; m * k], vec![0.25f32; k * n]);
+            let packed = Packed::new(isa, &b, k, n);
+            if !isa.available() {
+                continue;
+            }
+            let reps = 20_000;
+            let t = std::time::Instant::now();
+            std::thread::scope(|scope| {
+                for _ in 0..2 {
+                    scope.spawn(|| {
+                        let mut c = vec![0.0f32; m * packed.np];
+                        for _ in 0..reps {
+                            gemm(m, &a, &packed, &mut c);
+                        }
+                    });
+                }
+            });
+            let flop = 2.0 * 2.0 * f64::from(reps) * (m * k * n) as f64;
+            let gflops = flop / t.elapsed().as_secs_f64() / 1e9;
+            eprintln!("{isa:?} two threads, L1-resident m{m} k{k} n{n}: {gflops:.1} GFLOP/s");
+        }
         // The same layers as the network runs them: 3x3 stride 1, patches read in place.
         for (size, c) in [(60, 64), (30, 128), (15, 256), (8, 512)] {
             let wp = size + 2;

@@ -1,6 +1,13 @@
-//! What a figure was measured on: the CPU's model name and the features the kernels use.
+//! What a figure was measured on: the CPU's model name and the features pih's kernels use
+//! (AVX2, AVX-512, AMX). Every benchmark prints it first, and `infer::Engine::auto()` logs it
+//! with the engine it picked.
+//!
+//! ```
+//! let cpu = cpu::CpuInfo::detect();
+//! println!("CPU: {cpu}");
+//! ```
 
-/// The CPU, as benchmarks and `Engine::auto()` report it.
+/// The CPU, as benchmarks and `infer::Engine::auto()` report it.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 pub struct CpuInfo {
     /// `model name` of `/proc/cpuinfo` (Linux), else `"unknown"`.
@@ -101,15 +108,18 @@ mod tests {
         assert!(cpu.threads >= 1);
         let text = cpu.to_string();
         assert!(text.starts_with(&cpu.model), "{text}");
-        // The features the kernels' own checks see agree with what is reported.
-        assert_eq!(
-            cpu.has("avx512f"),
-            super::super::Kernel::Avx512F32.is_available(),
-            "{text}"
-        );
-        if !cpu.has("amx_tile") {
-            assert!(text.contains("no amx_tile"), "{text}");
-            assert!(!super::super::Kernel::AmxBf16.is_available());
+        #[cfg(target_arch = "x86_64")]
+        {
+            assert_eq!(cpu.has("avx2"), std::arch::is_x86_feature_detected!("avx2"));
+            assert_eq!(
+                cpu.has("avx512f"),
+                std::arch::is_x86_feature_detected!("avx512f")
+            );
+        }
+        for absent in ["avx2", "avx512f", "amx_tile"] {
+            if !cpu.has(absent) {
+                assert!(text.contains(&format!("no {absent}")), "{text}");
+            }
         }
     }
 }
