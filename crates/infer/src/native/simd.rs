@@ -127,7 +127,7 @@ impl Packed {
     }
 }
 
-/// An NHWC image the GEMM reads its rows from in place: `h × w` pixels of `c` channels,
+/// An NHWC image the GEMM reads its rows from in place: rows of `w` pixels of `c` channels,
 /// already padded as the convolution needs.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Image<'a> {
@@ -138,8 +138,8 @@ pub(crate) struct Image<'a> {
 
 /// Which pixels of an [`Image`] output pixel `(oy, ox)` reads: `(oy·stride + ky,
 /// ox·stride + kx)` for `ky, kx < kernel`, its `k` index `(ky·kernel + kx)·c + channel`
-/// (the weights' row order). An im2col matrix is the 1x1, stride-1 window over an image
-/// one output row wide... or any width: row `i` is pixel `i`.
+/// (the weights' row order). An im2col matrix of `m` rows is the 1x1, stride-1 window over
+/// an image of one row of `m` pixels of `k` channels ([`gemm`]).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Window {
     pub kernel: usize,
