@@ -122,3 +122,20 @@ fn the_camera_and_the_cell_workflow_link_no_burn() {
         &["burn", "model", "rundir", "train", "infer", "sim"],
     );
 }
+
+#[test]
+fn the_main_command_builds_only_the_backends_it_runs() {
+    // `cargo run --release -p train` (and the robot's `infer`) build Burn's flex backend, not
+    // the deprecated ndarray one (the longest unit of a cold build: 427 s of one core here),
+    // nor the GPU backends: those are cargo features.
+    for package in ["train", "infer"] {
+        assert_absent(
+            package,
+            &[],
+            &["burn-ndarray", "burn-wgpu", "burn-cuda", "ndarray"],
+        );
+    }
+    // The tests' and benches' feature set has it.
+    let deps = tree("model", &["ndarray"]);
+    assert!(deps.iter().any(|d| d == "burn-ndarray"), "{deps:?}");
+}

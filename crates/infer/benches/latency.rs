@@ -1,5 +1,5 @@
 //! `cargo bench -p infer` (in CI's feature set: `cargo bench --workspace --features
-//! model/wgpu --bench latency`): end-to-end frame-to-estimate latency of [`Estimator`] —
+//! model/wgpu,model/ndarray --bench latency`): end-to-end frame-to-estimate latency of [`Estimator`] —
 //! preprocessing, network, decoding — for every variant at the paper's shape (ResNet-18,
 //! width 1, 240x240, batch 1) on every engine this machine runs. Prints frames/s, p50 and p99
 //! per case, one table, so that ratios come from one run.
@@ -13,7 +13,7 @@
 //! AMX out (the engines `Engine::auto()` would pick on such a CPU).
 //!
 //! Environment: `PIH_BENCH_FRAMES` (default 40), `PIH_BENCH_SLOW=1` to include the slow
-//! engines (ndarray; wgpu when compiled in; the native portable f32 kernel),
+//! engines (ndarray and wgpu when compiled in; the native portable f32 kernel),
 //! `PIH_BENCH_ORT=1` to run the ONNX Runtime anchor (`scripts/ort_baseline.py`, needs
 //! `pip install onnxruntime onnx numpy`) in the same run, before and after the Rust cases.
 
@@ -51,7 +51,9 @@ fn main() -> Result<()> {
     engines.push(Engine::Burn(Backend::Flex));
     if slow {
         engines.push(Engine::Native(Kernel::F32));
-        engines.push(Engine::Burn(Backend::Ndarray));
+        if Backend::Ndarray.is_compiled() {
+            engines.push(Engine::Burn(Backend::Ndarray));
+        }
         if Backend::Wgpu.is_compiled() {
             engines.push(Engine::Burn(Backend::Wgpu));
         }

@@ -18,6 +18,7 @@ pub enum Backend {
     #[default]
     Flex,
     /// burn-ndarray: the older pure-Rust CPU backend (deprecated upstream, kept selectable).
+    /// Needs the `ndarray` cargo feature.
     Ndarray,
     /// burn-wgpu on the machine's Vulkan/Metal/WebGPU adapter (Mesa lavapipe on a CPU-only
     /// Linux box). Needs the `wgpu` cargo feature.
@@ -48,7 +49,8 @@ impl Backend {
     /// Whether this build contains the backend.
     pub fn is_compiled(self) -> bool {
         match self {
-            Backend::Flex | Backend::Ndarray => true,
+            Backend::Flex => true,
+            Backend::Ndarray => cfg!(feature = "ndarray"),
             Backend::Wgpu => cfg!(feature = "wgpu"),
             Backend::Cuda => cfg!(feature = "cuda"),
         }
@@ -63,6 +65,7 @@ impl Backend {
     pub fn device(self) -> Result<Device, ModelError> {
         match self {
             Backend::Flex => Ok(Device::flex()),
+            #[cfg(feature = "ndarray")]
             #[allow(deprecated)]
             Backend::Ndarray => Ok(Device::ndarray()),
             #[cfg(feature = "wgpu")]

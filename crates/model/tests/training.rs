@@ -95,6 +95,7 @@ fn regression_loss_falls_on_flex() {
     assert_falls(&losses, "flex late regression");
 }
 
+#[cfg(feature = "ndarray")]
 #[test]
 fn loss_falls_on_ndarray() {
     let losses = train(

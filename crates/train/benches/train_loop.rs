@@ -1,4 +1,4 @@
-//! `cargo bench --workspace --features model/wgpu --bench train_loop`: throughput of the real
+//! `cargo bench --workspace --features model/wgpu,model/ndarray --bench train_loop`: throughput of the real
 //! training loop (loader workers, preprocessing, augmentation, forward, backward, Adam) in
 //! images/s for the quick-start config and a paper config, on the flex backend.
 //!
