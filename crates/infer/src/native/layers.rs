@@ -273,24 +273,21 @@ impl Conv {
         // the epilogue as they store, unless the output goes through the scratch C.
         let implicit = panels.is_some();
         let fused = implicit && !via_c;
-        // Pixels per thread: whole output rows for the implicit im2col, else a multiple of
-        // the 32-row AMX block or of 16 (AVX-512 lanes).
+        // Pixels per thread: whole output rows for the implicit im2col, a multiple of the
+        // 32-row block on AMX, any share for the portable loops.
         let per = if implicit {
             ho.div_ceil(threads) * wo
+        } else if amx {
+            round_up(m.div_ceil(threads), 32).max(32)
         } else {
-            let block = if amx { 32 } else { 16 };
-            round_up(m.div_ceil(threads), block).max(block)
+            m.div_ceil(threads).max(1)
         };
         if amx {
             scratch.a16.resize(mp * kp, 0);
         } else if !implicit {
             scratch.a32.resize(m * kp, 0.0);
         }
-        let image = if implicit {
-            Some(self.padded_input(x, &mut scratch.padded))
-        } else {
-            None
-        };
+        let image = panels.map(|_| self.padded_input(x, &mut scratch.padded));
         if via_c {
             scratch.c.resize(mp * np, 0.0);
         }
@@ -318,55 +315,43 @@ impl Conv {
             }
         }
         let run = |(r0, rows, a16, a32, c, o, o16): Job<'_>| {
-            if amx {
-                self.im2col(x, &x.data16, &geometry, r0, rows, a16);
-                if amx::gemm_rows(a16, &self.packed, c, kp, np) {
-                    for (dst, src) in o.chunks_exact_mut(n).zip(c.chunks_exact(np)) {
-                        dst.copy_from_slice(&src[..n]);
+            match (panels, image) {
+                (Some(p), Some(img)) => {
+                    let win = simd::Window {
+                        kernel: self.kernel,
+                        stride: self.stride,
+                        wo,
+                    };
+                    let oy0 = r0 / wo;
+                    let epilogue = fused.then(|| simd::Epilogue {
+                        bias: &self.bias,
+                        residual: residual.map(|r| &r.data[r0 * n..(r0 + rows) * n]),
+                        relu,
+                    });
+                    let dst = if via_c { &mut *c } else { &mut *o };
+                    if !simd::conv(img, win, (oy0, oy0 + rows / wo), p, epilogue, dst) {
+                        // Not reachable: the kernel's CPU features were checked when the
+                        // model was built.
+                        dst.fill(f32::NAN);
                     }
-                } else {
-                    // Not reachable: AMX availability was checked when the model was built.
-                    o.fill(f32::NAN);
+                    if via_c {
+                        copy_columns(c, np, o, n);
+                    }
                 }
-            } else {
-                if image.is_none() {
+                _ if amx => {
+                    self.im2col(x, &x.data16, &geometry, r0, rows, a16);
+                    if amx::gemm_rows(a16, &self.packed, c, kp, np) {
+                        copy_columns(c, np, o, n);
+                    } else {
+                        // Not reachable: AMX availability was checked when the model was
+                        // built.
+                        o.fill(f32::NAN);
+                    }
+                }
+                _ => {
                     self.im2col(x, &x.data, &geometry, r0, rows, a32);
-                }
-                match panels {
-                    Some(p) => {
-                        let dst = if via_c { &mut *c } else { &mut *o };
-                        let ran = match image {
-                            Some(img) => {
-                                let win = simd::Window {
-                                    kernel: self.kernel,
-                                    stride: self.stride,
-                                    wo,
-                                };
-                                let oy0 = r0 / wo;
-                                let epilogue = fused.then(|| simd::Epilogue {
-                                    bias: &self.bias,
-                                    residual: residual.map(|r| &r.data[r0 * n..(r0 + rows) * n]),
-                                    relu,
-                                });
-                                simd::conv(img, win, (oy0, oy0 + rows / wo), p, epilogue, dst)
-                            }
-                            None => simd::gemm(rows, a32, p, dst),
-                        };
-                        if !ran {
-                            // Not reachable: the kernel's CPU features were checked when
-                            // the model was built.
-                            dst.fill(f32::NAN);
-                        }
-                        if via_c {
-                            for (dst, src) in o.chunks_exact_mut(n).zip(c.chunks_exact(np)) {
-                                dst.copy_from_slice(&src[..n]);
-                            }
-                        }
-                    }
-                    None => {
-                        o.fill(0.0);
-                        gemm_f32(a32, &self.weights, o, kp, n);
-                    }
+                    o.fill(0.0);
+                    gemm_f32(a32, &self.weights, o, kp, n);
                 }
             }
             if !fused {
@@ -376,8 +361,9 @@ impl Conv {
         let run = &run;
         let mut jobs = jobs.into_iter();
         let first = jobs.next();
-        // The other jobs on rayon's pool (threads that persist: a fresh thread per
-        // convolution cost ~55 µs here), the first on this thread.
+        // The other jobs on rayon's pool (threads that persist, instead of one started per
+        // convolution; `cargo test --release -p infer --lib -- --ignored thread_start
+        // --nocapture` times the difference), the first on this thread.
         rayon::in_place_scope(|s| {
             for job in jobs {
                 s.spawn(move |_| run(job));
@@ -436,11 +422,19 @@ impl Conv {
             };
         }
         let (hp, wp) = (x.h + 2 * p, x.w + 2 * p);
-        buf.clear();
-        buf.resize(hp * wp * c, 0.0);
-        for y in 0..x.h {
-            let dst = ((y + p) * wp + p) * c;
-            buf[dst..dst + x.w * c].copy_from_slice(&x.data[y * x.w * c..(y + 1) * x.w * c]);
+        let (row, border) = (wp * c, p * c);
+        buf.resize(hp * row, 0.0);
+        // Every value written once: the border rows, then each row's two border strips and
+        // its pixels.
+        buf[..p * row].fill(0.0);
+        buf[(p + x.h) * row..].fill(0.0);
+        for (y, dst) in buf[p * row..(p + x.h) * row]
+            .chunks_exact_mut(row)
+            .enumerate()
+        {
+            dst[..border].fill(0.0);
+            dst[border..row - border].copy_from_slice(&x.data[y * x.w * c..(y + 1) * x.w * c]);
+            dst[row - border..].fill(0.0);
         }
         simd::Image {
             data: buf,
@@ -483,6 +477,13 @@ impl Conv {
             }
             row[k * k * cin..].fill(zero);
         }
+    }
+}
+
+/// The first `n` of every `np` values of `c` (a padded scratch output) into `o`'s rows of `n`.
+fn copy_columns(c: &[f32], np: usize, o: &mut [f32], n: usize) {
+    for (dst, src) in o.chunks_exact_mut(n).zip(c.chunks_exact(np)) {
+        dst.copy_from_slice(&src[..n]);
     }
 }
 
@@ -731,5 +732,36 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// `cargo test --release -p infer --lib -- --ignored thread_start --nocapture`: what one
+    /// hand-off of a job to a second thread costs, a thread started per call (as
+    /// `std::thread::scope`) against rayon's persistent pool (as `Conv::forward`). No
+    /// assertion: a measurement.
+    #[test]
+    #[ignore]
+    fn thread_start_cost() {
+        let calls: u32 = 2000;
+        let mut v = [0u64; 2];
+        let time = |v: &mut [u64; 2], pool: bool| {
+            let t = std::time::Instant::now();
+            for i in 0..calls {
+                let (a, b) = v.split_at_mut(1);
+                if pool {
+                    rayon::in_place_scope(|s| {
+                        s.spawn(|_| a[0] += u64::from(i));
+                        b[0] += u64::from(i);
+                    });
+                } else {
+                    std::thread::scope(|s| {
+                        s.spawn(|| a[0] += u64::from(i));
+                        b[0] += u64::from(i);
+                    });
+                }
+            }
+            t.elapsed().as_secs_f64() * 1e6 / f64::from(calls)
+        };
+        let (spawned, pooled) = (time(&mut v, false), time(&mut v, true));
+        eprintln!("a thread per call: {spawned:.1} us, rayon's pool: {pooled:.1} us ({v:?})");
     }
 }

@@ -14,13 +14,11 @@
 //! The last block adds bias and residual and applies ReLU before it stores ([`Epilogue`]).
 //!
 //! Why not the `gemm` crate, which Burn's flex backend uses: on one GEMM in isolation it is
-//! faster (it packs both operands on every call; best of 30 on this machine's AVX-512 core,
-//! 130–173 GFLOP/s against these kernels' 129–157, the `gflops` test below), but it needs
-//! the patches as an explicit im2col matrix and the epilogue as a separate pass, and in the
-//! network that cost more than it gained: `rgb` at 240x240 on one thread took 41.7–43.7 ms
-//! on it against 38.7–40.0 ms here (same session, best of 30). And it picks the instruction
-//! set itself, always the widest, so an AVX-512 machine could not run or test the AVX2 path
-//! most robot PCs take.
+//! faster (it packs both operands on every call; the `gflops` test below times both on the
+//! same operands), but it needs the patches as an explicit im2col matrix — nine times a 3x3
+//! convolution's input, written and read back — and the epilogue as a separate pass, which
+//! these kernels avoid. And it picks the instruction set itself, always the widest, so an
+//! AVX-512 machine could not run or test the AVX2 path most robot PCs take.
 //!
 //! Safety rests on two facts checked before any SIMD instruction runs: the CPU reports the
 //! instruction set (`is_x86_feature_detected!`, in [`Isa::available`], re-checked by
@@ -139,7 +137,7 @@ pub(crate) struct Image<'a> {
 /// Which pixels of an [`Image`] output pixel `(oy, ox)` reads: `(oy·stride + ky,
 /// ox·stride + kx)` for `ky, kx < kernel`, its `k` index `(ky·kernel + kx)·c + channel`
 /// (the weights' row order). An im2col matrix of `m` rows is the 1x1, stride-1 window over
-/// an image of one row of `m` pixels of `k` channels ([`gemm`]).
+/// an image of one row of `m` pixels of `k` channels (how the tests run a plain product).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Window {
     pub kernel: usize,
@@ -241,8 +239,10 @@ pub(crate) fn conv(
 }
 
 /// `c = a · b` for `m` rows: `a` is `m × b.k` row-major (im2col rows), `c` is `m × b.np`.
-/// [`conv`] over `a` as one row of `m` pixels of `k` channels.
-pub(crate) fn gemm(m: usize, a: &[f32], b: &Packed, c: &mut [f32]) -> bool {
+/// [`conv`] over `a` as one row of `m` pixels of `k` channels: the tests' and the probe's
+/// plain matrix product.
+#[cfg(test)]
+fn gemm(m: usize, a: &[f32], b: &Packed, c: &mut [f32]) -> bool {
     let x = Image {
         data: a,
         w: m,
@@ -691,6 +691,17 @@ mod tests {
         }
     }
 
+    /// The fastest of `reps` calls of `f`, in seconds.
+    fn best_of(reps: u32, f: &mut dyn FnMut()) -> f64 {
+        (0..reps)
+            .map(|_| {
+                let t = std::time::Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .fold(f64::MAX, f64::min)
+    }
+
     /// `cargo test --release -p infer --lib -- --ignored gflops --nocapture`: one core's
     /// throughput on the ResNet-18 shapes at 240x240 (im2col rows × weights), best of 30
     /// calls, these kernels against the `gemm` crate on the same operands (row-major, one
@@ -716,15 +727,8 @@ mod tests {
                     continue;
                 }
                 let reps = if m * k < 20_000 { 2000 } else { 30 };
-                let best = |f: &mut dyn FnMut()| {
-                    let mut s = f64::MAX;
-                    for _ in 0..reps {
-                        let t = std::time::Instant::now();
-                        f();
-                        s = s.min(t.elapsed().as_secs_f64());
-                    }
-                    2.0 * (m * k * n) as f64 / s / 1e9
-                };
+                let flop = 2.0 * (m * k * n) as f64;
+                let best = |f: &mut dyn FnMut()| flop / best_of(reps, f) / 1e9;
                 let ours = best(&mut || {
                     gemm(m, &a, &packed, &mut c);
                 });
@@ -800,12 +804,9 @@ mod tests {
                 if !conv(image, win, (0, size), &packed, None, &mut out) {
                     continue;
                 }
-                let mut s = f64::MAX;
-                for _ in 0..30 {
-                    let t = std::time::Instant::now();
+                let s = best_of(30, &mut || {
                     conv(image, win, (0, size), &packed, None, &mut out);
-                    s = s.min(t.elapsed().as_secs_f64());
-                }
+                });
                 let gflops = 2.0 * (size * size * 9 * c * c) as f64 / s / 1e9;
                 eprintln!("{isa:?} 3x3 conv {size}x{size}x{c}, in place: {gflops:.1} GFLOP/s");
             }
