@@ -148,6 +148,8 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
     println!("preprocessing alone (320x240 frame to 4x240x240) | {pre:.1} | {pre:.1}");
     let device = Backend::Flex.device()?;
     let mut rows: Vec<(String, [f64; 2])> = Vec::new();
+    // The convolutions' GFLOP per frame: a fp32 floor is these over the CPU's peak.
+    let mut flops = [0.0f64; 2];
     for (col, variant) in [Variant::Rgb, Variant::Late].into_iter().enumerate() {
         let model = model::PihModel::new(&ModelConfig::new(variant).with_input_size(240), &device)?;
         let mut cases: Vec<(String, Case)> = Vec::new();
@@ -165,6 +167,7 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
             .into_iter()
             .filter(|&k| k != Kernel::F32 && k.is_available())
             .flat_map(|k| [(k, 1), (k, 2)]);
+        flops[col] = NativeModel::new(&model, Kernel::F32)?.conv_flops() as f64 / 1e9;
         for (kernel, threads) in kernels {
             let mut native = NativeModel::new(&model, kernel)?.with_threads(threads);
             let x = input.clone();
@@ -194,6 +197,10 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
     for (name, [rgb, late]) in rows {
         println!("{name} | {rgb:.1} | {late:.1}");
     }
+    println!(
+        "convolutions, GFLOP per frame (the fp32 floor is this over the CPU's peak) | {:.2} | {:.2}",
+        flops[0], flops[1]
+    );
     Ok(())
 }
 

@@ -229,6 +229,40 @@ fn every_kernel_matches_burn_at_full_width_and_240() {
 }
 
 #[test]
+fn conv_flops_of_resnet18_at_240() {
+    // Counted by hand, layer by layer (2 × output pixels × k² × cin × cout): stem 7x7/2 to
+    // 120x120, pool to 60x60, then per stage two basic blocks (and a 1x1/2 downsample).
+    fn resnet18(cin: u64) -> u64 {
+        let mut macs = 120 * 120 * 49 * cin * 64;
+        let (mut h, mut c) = (60u64, 64u64);
+        for (cout, stride) in [(64u64, 1u64), (128, 2), (256, 2), (512, 2)] {
+            for block in 0..2 {
+                let s = if block == 0 { stride } else { 1 };
+                let ho = (h + 2 - 3) / s + 1;
+                macs += ho * ho * 9 * c * cout + ho * ho * 9 * cout * cout;
+                if s != 1 || c != cout {
+                    macs += ho * ho * c * cout;
+                }
+                (h, c) = (ho, cout);
+            }
+        }
+        2 * macs
+    }
+    assert_eq!(resnet18(3), 4_293_812_224);
+    for (variant, expected) in [
+        (Variant::Rgb, resnet18(3)),
+        (Variant::Depth, resnet18(1)),
+        (Variant::Early, resnet18(4)),
+        (Variant::Late, resnet18(3) + resnet18(1)),
+        (Variant::Parallel, resnet18(3) + resnet18(1)),
+    ] {
+        let m = model_at(FULL, variant, HeadLayout::Shared, Objective::Classification);
+        let native = NativeModel::new(&m, Kernel::F32).unwrap();
+        assert_eq!(native.conv_flops(), expected, "{variant:?}");
+    }
+}
+
+#[test]
 fn kernel_names_round_trip_and_best_is_the_fastest_available() {
     for k in Kernel::ALL {
         assert_eq!(k.name().parse::<Kernel>().unwrap(), k);

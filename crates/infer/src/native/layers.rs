@@ -220,7 +220,7 @@ impl Conv {
         }
     }
 
-    fn out_size(&self, size: usize) -> usize {
+    pub(crate) fn out_size(&self, size: usize) -> usize {
         (size + 2 * self.pad - self.kernel) / self.stride + 1
     }
 

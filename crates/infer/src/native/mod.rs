@@ -193,6 +193,26 @@ impl Backbone {
     }
 
     /// Pooled features of the planar RGB-D input `[4][size][size]`.
+    /// Floating-point operations of the convolutions on a `size × size` input: 2 per
+    /// multiply-add, the count a fp32 floor divides by the CPU's peak.
+    fn flops(&self, size: usize) -> u64 {
+        let mut total = 0u64;
+        let mut conv = |c: &Conv, h: usize| {
+            let ho = c.out_size(h);
+            total += 2 * (ho * ho * c.kernel * c.kernel * c.cin * c.cout) as u64;
+            ho
+        };
+        let mut h = (conv(&self.stem, size) + 2 - 3) / 2 + 1;
+        for b in &self.blocks {
+            if let Some(d) = &b.down {
+                conv(d, h);
+            }
+            let mid = conv(&b.conv1, h);
+            h = conv(&b.conv2, mid);
+        }
+        total
+    }
+
     fn forward(&mut self, input: &[f32], size: usize, kernel: Kernel, threads: usize) -> Vec<f32> {
         let (plane, planes) = (size * size, self.stem.cin);
         let amx = kernel == Kernel::AmxBf16;
@@ -309,6 +329,13 @@ fn both<A: Send, B: Send>(
 }
 
 impl Net {
+    fn flops(&self, size: usize) -> u64 {
+        match self {
+            Net::Single(b, _) => b.flops(size),
+            Net::Late(a, b, _) | Net::Parallel((a, _), (b, _)) => a.flops(size) + b.flops(size),
+        }
+    }
+
     fn new(net: &Network, name: &str, kernel: Kernel) -> Result<Self, NativeError> {
         Ok(match net {
             Network::Single(s) => {
@@ -447,6 +474,13 @@ impl NativeModel {
     /// The kernel the convolutions run on.
     pub fn kernel(&self) -> Kernel {
         self.kernel
+    }
+
+    /// Floating-point operations of one frame's convolutions, 2 per multiply-add (pools and
+    /// heads not counted): what a fp32 floor divides by a CPU's peak.
+    pub fn conv_flops(&self) -> u64 {
+        let size = self.input_size;
+        self.net.flops(size) + self.radius_net.as_ref().map_or(0, |n| n.flops(size))
     }
 
     /// Threads per frame (default 2, this machine's cores): `late` and `parallel` run their
