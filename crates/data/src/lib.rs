@@ -24,7 +24,9 @@ pub use format::{
 };
 pub use frame::RgbdFrame;
 pub use kinds::{Background, CameraKind, Split, Task};
-pub use loader::{Batch, EpochIter, Loader, LoaderConfig, PREFETCH_PER_WORKER};
+pub use loader::{
+    Batch, DEFAULT_CACHE_BYTES, EpochIter, Loader, LoaderConfig, PREFETCH_PER_WORKER,
+};
 pub use meta::{DatasetMeta, FORMAT_VERSION, Intrinsics};
 pub use preprocess::{
     DepthBand, DepthReference, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess,

@@ -10,13 +10,15 @@
 use crate::augment::{AugmentParams, AugmentSpec};
 use crate::dataset::Dataset;
 use crate::error::DataError;
+use crate::frame::RgbdFrame;
 use crate::preprocess::{Patch, PreprocessSpec, run, training_patch};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use sha2::{Digest, Sha256};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;
 
 /// One batch: images `[B, 4, S, S]` CHW contiguous, with their labels.
@@ -62,7 +64,16 @@ pub struct LoaderConfig {
     pub shuffle: bool,
     /// Drop a last, short batch.
     pub drop_last: bool,
+    /// Decoded frames kept in memory for the loader's lifetime, at most this many bytes
+    /// (RGB plus depth): an epoch after the first decodes no PNG that fits. 0 decodes every
+    /// sample every time it is read. Cached or not, the batches are identical.
+    pub cache_bytes: usize,
 }
+
+/// The frame cache of [`LoaderConfig::train`]: 2 GiB, which holds about 5,500 scenes of
+/// 320x240 RGB-D (384 KB each). [`LoaderConfig::eval`] caches nothing (one pass); set it for a
+/// loader read every epoch, as training's validation set is.
+pub const DEFAULT_CACHE_BYTES: usize = 2 << 30;
 
 /// Batches each worker may build ahead of the consumer.
 pub const PREFETCH_PER_WORKER: usize = 2;
@@ -77,10 +88,11 @@ impl LoaderConfig {
             patches_per_scene: 3,
             shuffle: true,
             drop_last: true,
+            cache_bytes: DEFAULT_CACHE_BYTES,
         }
     }
 
-    /// Evaluation: the nominal patch, in order, every sample kept, 2 workers.
+    /// Evaluation: the nominal patch, in order, every sample kept, 2 workers, no frame cache.
     pub fn eval(batch_size: usize) -> LoaderConfig {
         LoaderConfig {
             batch_size,
@@ -89,6 +101,7 @@ impl LoaderConfig {
             patches_per_scene: 1,
             shuffle: false,
             drop_last: false,
+            cache_bytes: 0,
         }
     }
 }
@@ -105,6 +118,57 @@ struct Inner {
     spec: PreprocessSpec,
     augment: Option<AugmentSpec>,
     cfg: LoaderConfig,
+    cache: FrameCache,
+}
+
+/// Decoded frames by dataset index (no slots when the budget is 0), filled on first read while
+/// the byte budget lasts; shared
+/// by the workers and by every epoch of one loader. A frame that fails to load is not cached,
+/// so its error comes again each time.
+struct FrameCache {
+    slots: Vec<OnceLock<Arc<RgbdFrame>>>,
+    budget: usize,
+    used: AtomicUsize,
+}
+
+impl FrameCache {
+    fn new(samples: usize, budget: usize) -> FrameCache {
+        let slots = if budget == 0 { 0 } else { samples };
+        FrameCache {
+            slots: (0..slots).map(|_| OnceLock::new()).collect(),
+            budget,
+            used: AtomicUsize::new(0),
+        }
+    }
+
+    /// Sample `idx`'s frame: from the cache, or decoded (and kept if the budget allows).
+    fn frame(&self, dataset: &Dataset, idx: usize) -> Result<Arc<RgbdFrame>, DataError> {
+        let Some(slot) = self.slots.get(idx) else {
+            return dataset.load_frame(idx).map(Arc::new);
+        };
+        if let Some(frame) = slot.get() {
+            return Ok(Arc::clone(frame));
+        }
+        let frame = Arc::new(dataset.load_frame(idx)?);
+        let bytes = frame.rgb.len() + frame.depth.as_ref().map_or(0, |d| 2 * d.len());
+        let reserved = self
+            .used
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |used| {
+                (used + bytes <= self.budget).then_some(used + bytes)
+            })
+            .is_ok();
+        // Two workers may decode the same scene at once (its patches are separate items):
+        // the loser of `set` gives its reservation back, having cost one decode.
+        if reserved && slot.set(Arc::clone(&frame)).is_err() {
+            self.used.fetch_sub(bytes, Ordering::Relaxed);
+        }
+        Ok(frame)
+    }
+
+    /// Bytes of decoded frames held.
+    fn used(&self) -> usize {
+        self.used.load(Ordering::Relaxed)
+    }
 }
 
 /// Decodes, preprocesses and augments samples on worker threads.
@@ -150,6 +214,7 @@ impl Loader {
                 len: dataset.len(),
             });
         }
+        let cache = FrameCache::new(dataset.len(), cfg.cache_bytes);
         Ok(Loader {
             inner: Arc::new(Inner {
                 dataset,
@@ -157,6 +222,7 @@ impl Loader {
                 spec,
                 augment,
                 cfg,
+                cache,
             }),
         })
     }
@@ -179,6 +245,11 @@ impl Loader {
     /// The preprocessing spec.
     pub fn spec(&self) -> &PreprocessSpec {
         &self.inner.spec
+    }
+
+    /// Bytes of decoded frames the loader holds (at most [`LoaderConfig::cache_bytes`]).
+    pub fn cached_bytes(&self) -> usize {
+        self.inner.cache.used()
     }
 
     /// The batches of epoch `epoch`, in order. Deterministic given `(seed, epoch)` whatever
@@ -270,7 +341,7 @@ fn build_batch(
     };
     let pps = inner.cfg.patches_per_scene;
     for (slot, &(idx, k)) in batch.images.chunks_exact_mut(len).zip(chunk) {
-        let frame = inner.dataset.load_frame(idx)?;
+        let frame = inner.cache.frame(&inner.dataset, idx)?;
         let patch = if pps == 1 {
             Patch::nominal(&inner.spec, frame.width, frame.height)
         } else {

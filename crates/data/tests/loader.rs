@@ -26,6 +26,19 @@ fn small_spec() -> PreprocessSpec {
     }
 }
 
+/// A training loader (augmentation on) over every scene of `ds`.
+fn augmented(ds: &Arc<Dataset>, lc: LoaderConfig) -> Loader {
+    let all = (0..ds.len()).collect();
+    Loader::new(
+        ds.clone(),
+        all,
+        small_spec(),
+        Some(AugmentSpec::default()),
+        lc,
+    )
+    .expect("loader")
+}
+
 fn collect(loader: &Loader, epoch: u64) -> Vec<Batch> {
     loader.epoch(epoch).map(|b| b.expect("batch")).collect()
 }
@@ -33,18 +46,10 @@ fn collect(loader: &Loader, epoch: u64) -> Vec<Batch> {
 #[test]
 fn batches_are_identical_whatever_the_worker_count() {
     let (_dir, ds) = dataset(9);
-    let all: Vec<usize> = (0..ds.len()).collect();
     let make = |workers| {
         let mut lc = LoaderConfig::train(4, 11);
         lc.workers = workers;
-        Loader::new(
-            ds.clone(),
-            all.clone(),
-            small_spec(),
-            Some(AugmentSpec::default()),
-            lc,
-        )
-        .expect("loader")
+        augmented(&ds, lc)
     };
     let reference = collect(&make(0), 3);
     assert_eq!(reference.len(), 27 / 4);
@@ -189,4 +194,45 @@ fn dropping_an_epoch_early_stops_the_workers_and_bad_configs_are_errors() {
         Loader::new(ds, vec![99], small_spec(), None, LoaderConfig::eval(1)),
         Err(DataError::Index { index: 99, .. })
     ));
+}
+
+#[test]
+fn the_frame_cache_changes_no_batch_keeps_its_budget_and_serves_later_epochs_from_memory() {
+    let (dir, ds) = dataset(6);
+    // 160x120 RGB-D: 57,600 bytes of RGB and 38,400 of depth per scene.
+    let frame_bytes = 160 * 120 * 3 + 160 * 120 * 2;
+    let make = |cache_bytes| {
+        let mut lc = LoaderConfig::train(4, 3);
+        lc.patches_per_scene = 2;
+        lc.cache_bytes = cache_bytes;
+        augmented(&ds, lc)
+    };
+    let uncached = make(0);
+    let full = make(data::DEFAULT_CACHE_BYTES);
+    let partial = make(2 * frame_bytes + 1);
+    for epoch in 0..2 {
+        let want = collect(&uncached, epoch);
+        assert_eq!(collect(&full, epoch), want, "full cache, epoch {epoch}");
+        assert_eq!(
+            collect(&partial, epoch),
+            want,
+            "partial cache, epoch {epoch}"
+        );
+    }
+    assert_eq!(uncached.cached_bytes(), 0);
+    assert_eq!(full.cached_bytes(), 6 * frame_bytes);
+    assert_eq!(partial.cached_bytes(), 2 * frame_bytes, "within its budget");
+
+    // With every PNG gone, the full cache still builds the epoch; the uncached loader names
+    // the missing file.
+    for s in ds.samples() {
+        std::fs::remove_file(dir.path().join(&s.rgb)).expect("remove");
+    }
+    assert_eq!(collect(&full, 2), collect(&full, 2));
+    let err = uncached
+        .epoch(2)
+        .next()
+        .expect("a batch")
+        .expect_err("no PNG");
+    assert!(err.to_string().contains("rgb/"), "{err}");
 }

@@ -69,10 +69,22 @@ pub struct DataConfig {
     /// Loader worker threads.
     #[serde(default = "default_workers")]
     pub workers: usize,
+    /// Decoded frames each loader keeps in memory across epochs, in MiB (absent: 2048;
+    /// 0 decodes every PNG every epoch). It changes no batch, only the time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cache_mb: Option<usize>,
 }
 
 fn default_workers() -> usize {
     2
+}
+
+impl DataConfig {
+    /// The loaders' frame cache, bytes.
+    pub fn cache_bytes(&self) -> usize {
+        self.cache_mb
+            .map_or(data::DEFAULT_CACHE_BYTES, |mb| mb.saturating_mul(1 << 20))
+    }
 }
 
 /// A synthetic dataset: the task, camera and background of the synthetic cell, and how many

@@ -69,6 +69,8 @@ pub fn predict(
         patches_per_scene: patches,
         shuffle: false,
         drop_last: false,
+        // One pass: a cache would be filled and never read.
+        cache_bytes: 0,
     };
     let loader = Loader::new(dataset, indices, spec.clone(), None, config)?;
     let mut records = Vec::with_capacity(loader.len_samples());

@@ -410,6 +410,7 @@ pub fn train(
             patches_per_scene: c.train.patches_per_scene,
             shuffle: true,
             drop_last: true,
+            cache_bytes: c.data.cache_bytes(),
         },
     )?;
     let val_loader = Loader::new(
@@ -424,6 +425,7 @@ pub fn train(
             patches_per_scene: 1,
             shuffle: false,
             drop_last: false,
+            cache_bytes: c.data.cache_bytes(),
         },
     )?;
 
