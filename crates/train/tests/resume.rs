@@ -117,6 +117,7 @@ fn killed_ten_times_at_random_points_the_resumed_run_matches_an_uninterrupted_on
     // one finds the synthetic data cached and every kill lands in training, checkpointing or
     // the final report.
     let reference = common::tiny_config(dir.path(), "reference", epochs);
+    let timed = Instant::now();
     let status = train_bin()
         .args([
             "--config",
@@ -129,6 +130,15 @@ fn killed_ten_times_at_random_points_the_resumed_run_matches_an_uninterrupted_on
         .status()
         .unwrap();
     assert!(status.success());
+    // Kill windows scale with this machine's speed: up to a sixth of the uninterrupted run
+    // (data cached, so about 2.7 of its 16 epochs), at least 620 ms. Shorter windows on a
+    // slow CPU kill every restart before its next checkpoint; much longer ones let the run
+    // finish within the 10 kills.
+    let window = (timed.elapsed() / 6).max(Duration::from_millis(620));
+    eprintln!(
+        "uninterrupted run: {:?}, kill window {window:?}",
+        timed.elapsed()
+    );
 
     let config = common::tiny_config(dir.path(), "tiny", epochs);
     let run = runs.join("tiny");
@@ -158,14 +168,14 @@ fn killed_ten_times_at_random_points_the_resumed_run_matches_an_uninterrupted_on
             .and_then(|v| v["epoch"].as_u64())
             .unwrap_or(0)
     };
-    // Kill points from a fixed LCG, 20-620 ms after each start.
+    // Kill points from a fixed LCG, 20 ms to the window after each start.
     let mut seed = 0x9e37_79b9_7f4a_7c15u64;
     let mut kills = Vec::new();
     let mut finished = false;
     while kills.len() < 10 {
         let mut child = start(state.exists());
         seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-        let delay = Duration::from_millis(20 + (seed >> 33) % 600);
+        let delay = Duration::from_millis(20 + (seed >> 33) % window.as_millis() as u64);
         let t = Instant::now();
         while t.elapsed() < delay && child.try_wait().unwrap().is_none() {
             std::thread::sleep(Duration::from_millis(2));
