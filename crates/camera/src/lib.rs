@@ -10,7 +10,7 @@ use std::net::TcpStream;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use data::{DataError, Dataset, Intrinsics, RgbdFrame, SynthConfig, SyntheticCell};
+use data::{DataError, Dataset, Intrinsics, RgbdFrame, Split, SynthConfig, SyntheticCell};
 use serde::Serialize;
 
 #[cfg(feature = "realsense")]
@@ -151,12 +151,15 @@ impl Paced {
     }
 }
 
-/// Replays a dataset folder in the data crate's format, in `samples.csv` order.
+/// Replays a dataset folder in the data crate's format, in `samples.csv` order (all of it,
+/// or one split).
 #[derive(Debug)]
 pub struct DatasetReplay {
     dataset: Dataset,
+    /// The samples replayed, by index.
+    order: Vec<usize>,
+    split: Option<Split>,
     next: usize,
-    end: usize,
     pacer: Pacer,
 }
 
@@ -168,12 +171,27 @@ impl DatasetReplay {
         frames: Option<usize>,
         rate_hz: Option<f64>,
     ) -> Result<Self, CameraError> {
+        Self::open_split(dir, None, frames, rate_hz)
+    }
+
+    /// As [`DatasetReplay::open`], only the samples of `split` (each row's own split, or
+    /// the deterministic one of its id) when given.
+    pub fn open_split(
+        dir: &Path,
+        split: Option<Split>,
+        frames: Option<usize>,
+        rate_hz: Option<f64>,
+    ) -> Result<Self, CameraError> {
         let dataset = Dataset::open(dir)?;
-        let end = frames.unwrap_or(dataset.len()).min(dataset.len());
+        let mut order: Vec<usize> = (0..dataset.len())
+            .filter(|&i| split.is_none_or(|want| dataset.samples()[i].effective_split() == want))
+            .collect();
+        order.truncate(frames.unwrap_or(order.len()));
         Ok(Self {
             dataset,
+            order,
+            split,
             next: 0,
-            end,
             pacer: Pacer::new(rate_hz)?,
         })
     }
@@ -186,12 +204,11 @@ impl DatasetReplay {
 
 impl FrameSource for DatasetReplay {
     fn next_frame(&mut self) -> Result<Option<SourceFrame>, CameraError> {
-        if self.next >= self.end {
+        let Some(&i) = self.order.get(self.next) else {
             return Ok(None);
-        }
-        let i = self.next;
+        };
+        self.pacer.wait(self.next as u64);
         self.next += 1;
-        self.pacer.wait(i as u64);
         let frame = self
             .dataset
             .load_frame(i)
@@ -212,9 +229,12 @@ impl FrameSource for DatasetReplay {
 
     fn describe(&self) -> String {
         format!(
-            "dataset {} ({} frames)",
+            "dataset {} ({} frames{})",
             self.dataset.root().display(),
-            self.end
+            self.order.len(),
+            self.split
+                .map(|s| format!(", {} split", s.name()))
+                .unwrap_or_default()
         )
     }
 

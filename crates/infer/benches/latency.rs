@@ -9,8 +9,9 @@
 //!
 //! The first line names the CPU and its features (AVX2, AVX-512, AMX): every figure is this
 //! CPU's. The native engine runs on every kernel this CPU has (AMX bf16, AVX-512 f32, AVX2
-//! f32), so an AMX machine measures the paths of CPUs without AMX too; `PIH_NO_AMX=1` leaves
-//! AMX out (the engines `Engine::auto()` would pick on such a CPU).
+//! f32, and AVX2 int8, calibrated on 8 other scenes), so an AMX machine measures the paths of
+//! CPUs without AMX too; `PIH_NO_AMX=1` leaves AMX out (the engines `Engine::auto()` would
+//! pick on such a CPU).
 //!
 //! Environment: `PIH_BENCH_FRAMES` (default 40), `PIH_BENCH_SLOW=1` to include the slow
 //! engines (ndarray and wgpu when compiled in; the native portable f32 kernel),
@@ -30,6 +31,12 @@ fn run_dir(root: &std::path::Path, variant: Variant) -> Result<std::path::PathBu
     let dir = root.join(variant.name());
     let config = ModelConfig::new(variant).with_input_size(240);
     rundir::write_untrained(&dir, &config, &PreprocessSpec::default(), Task::MedicalPipe)?;
+    if Kernel::Avx2Int8.is_available() {
+        let mut cfg = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+        cfg.seed = 2000;
+        let mut calibration = infer::SyntheticCamera::new(cfg, Some(8), None)?;
+        Estimator::calibrate(&dir, &mut calibration, 8)?;
+    }
     Ok(dir)
 }
 
@@ -48,6 +55,9 @@ fn main() -> Result<()> {
     println!();
     let fast = fast_kernels();
     let mut engines: Vec<Engine> = fast.iter().map(|&k| Engine::Native(k)).collect();
+    if Kernel::Avx2Int8.is_available() {
+        engines.push(Engine::Native(Kernel::Avx2Int8));
+    }
     engines.push(Engine::Burn(Backend::Flex));
     if slow {
         engines.push(Engine::Native(Kernel::F32));
@@ -168,8 +178,16 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
             .filter(|&k| k != Kernel::F32 && k.is_available())
             .flat_map(|k| [(k, 1), (k, 2)]);
         flops[col] = NativeModel::new(&model, Kernel::F32)?.conv_flops() as f64 / 1e9;
-        for (kernel, threads) in kernels {
-            let mut native = NativeModel::new(&model, kernel)?.with_threads(threads);
+        let int8 = Kernel::Avx2Int8
+            .is_available()
+            .then_some([(Kernel::Avx2Int8, 1), (Kernel::Avx2Int8, 2)]);
+        let calibration = NativeModel::calibrate(&model, [input.as_slice()])?;
+        for (kernel, threads) in kernels.chain(int8.into_iter().flatten()) {
+            let native = match kernel {
+                Kernel::Avx2Int8 => NativeModel::quantized(&model, &calibration)?,
+                _ => NativeModel::new(&model, kernel)?,
+            };
+            let mut native = native.with_threads(threads);
             let x = input.clone();
             cases.push((
                 format!(

@@ -8,7 +8,7 @@ use data::{Patch, PreprocessSpec, RgbdFrame, preprocess_into};
 use model::decode::{AngleDecoder, Decoded, decode_prediction};
 use model::{Backend, PihModel};
 
-use crate::native::{Kernel, NativeError, NativeModel};
+use crate::native::{Calibration, Kernel, NativeError, NativeModel};
 use rundir::{RunDir, RunManifest};
 use serde::Serialize;
 
@@ -40,6 +40,26 @@ pub enum InferError {
     /// The frame's depth has no valid pixel.
     #[error("frame rejected: its depth image has no valid pixel")]
     NoDepth,
+    /// The run's int8 calibration is missing, unreadable or of another training.
+    #[error("{}: {reason}", path.display())]
+    Calibration {
+        /// The calibration file.
+        path: PathBuf,
+        /// What is wrong, and what to run.
+        reason: String,
+    },
+}
+
+/// The int8 calibration of a run, in its directory ([`Estimator::calibrate`] writes it).
+pub const CALIBRATION_FILE: &str = "int8.json";
+
+/// [`CALIBRATION_FILE`]: the calibration and the training it belongs to.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+struct CalibrationFile {
+    /// The run's name and its epochs when calibrated: a run trained further needs a new one.
+    run: String,
+    epochs: usize,
+    calibration: Calibration,
 }
 
 /// One estimate of the peg's position relative to the hole (`docs/SPEC.md` §1 conventions).
@@ -136,6 +156,10 @@ impl Estimator {
                 model: Box::new(model),
                 device,
             },
+            Engine::Native(Kernel::Avx2Int8) => {
+                let calibration = load_calibration(dir, &manifest)?;
+                Runner::Native(Box::new(NativeModel::quantized(&model, &calibration)?))
+            }
             Engine::Native(kernel) => Runner::Native(Box::new(NativeModel::new(&model, kernel)?)),
         };
         let len = manifest.preprocess.tensor_len();
@@ -146,6 +170,54 @@ impl Estimator {
             dir: dir.to_path_buf(),
             input: vec![0.0; len],
         })
+    }
+
+    /// Measures the int8 activation ranges of the run in `dir` on up to `limit` frames of
+    /// `source` (frames without depth skipped; use frames like the training data, e.g. its
+    /// training split) and writes them to `dir/`[`CALIBRATION_FILE`], atomically.
+    pub fn calibrate(
+        dir: &Path,
+        source: &mut dyn camera::FrameSource,
+        limit: usize,
+    ) -> Result<Calibration, InferError> {
+        let device = Backend::Flex.device()?;
+        let (manifest, model) = RunDir::at(dir).load_model(&device)?;
+        let model = model.valid();
+        let spec = &manifest.preprocess;
+        let mut inputs = Vec::new();
+        while inputs.len() < limit {
+            let Some(f) = source.next_frame()? else {
+                break;
+            };
+            if !f
+                .frame
+                .depth
+                .as_ref()
+                .is_some_and(|d| d.iter().any(|&v| v > 0))
+            {
+                continue;
+            }
+            let mut input = vec![0.0; spec.tensor_len()];
+            let patch = Patch::nominal(spec, f.frame.width, f.frame.height);
+            preprocess_into(spec, &f.frame, &patch, &mut input)?;
+            inputs.push(input);
+        }
+        let calibration = NativeModel::calibrate(&model, inputs.iter().map(Vec::as_slice))?;
+        let path = dir.join(CALIBRATION_FILE);
+        let file = CalibrationFile {
+            run: manifest.name.clone(),
+            epochs: manifest.epochs,
+            calibration,
+        };
+        let json = serde_json::to_vec_pretty(&file).map_err(|e| InferError::Calibration {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+        data::write_atomic(&path, &json).map_err(|e| InferError::Calibration {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+        Ok(file.calibration)
     }
 
     /// Where the network runs.
@@ -219,4 +291,29 @@ impl Estimator {
             }
         }
     }
+}
+
+/// The run's [`CALIBRATION_FILE`], checked to belong to its training.
+fn load_calibration(dir: &Path, manifest: &RunManifest) -> Result<Calibration, InferError> {
+    let path = dir.join(CALIBRATION_FILE);
+    let fail = |reason: String| InferError::Calibration {
+        path: path.clone(),
+        reason,
+    };
+    let how = format!(
+        "run `infer --run {} --dataset DATA --split train --calibrate` (frames like the \
+         training data)",
+        dir.display()
+    );
+    let bytes =
+        std::fs::read(&path).map_err(|e| fail(format!("{e}: the int8 kernel needs it; {how}")))?;
+    let file: CalibrationFile = serde_json::from_slice(&bytes)
+        .map_err(|e| fail(format!("not a calibration ({e}); {how}")))?;
+    if file.run != manifest.name || file.epochs != manifest.epochs {
+        return Err(fail(format!(
+            "measured on run {} after {} epochs, but the run is {} after {}; {how}",
+            file.run, file.epochs, manifest.name, manifest.epochs
+        )));
+    }
+    Ok(file.calibration)
 }

@@ -45,13 +45,21 @@ struct Cli {
     /// Burn backend (for `--engine burn`, and `auto` on a CPU without AVX2).
     #[arg(long, value_enum, default_value_t = Backend::Flex)]
     backend: Backend,
-    /// Kernel of the native engine: amx-bf16, avx512-f32, avx2-f32 or f32 (portable loops).
-    /// Implies `--engine native`.
+    /// Kernel of the native engine: amx-bf16, avx512-f32, avx2-f32, f32 (portable loops) or
+    /// avx2-int8 (needs the run calibrated: `--calibrate`). Implies `--engine native`.
     #[arg(long)]
     kernel: Option<Kernel>,
     /// Replay this dataset folder instead of the synthetic cell camera.
     #[arg(long)]
     dataset: Option<PathBuf>,
+    /// Replay only this split of `--dataset`.
+    #[arg(long, value_enum, requires = "dataset")]
+    split: Option<data::Split>,
+    /// Measure the int8 kernel's activation ranges on the frames (default 256; use frames
+    /// like the training data, e.g. `--dataset DATA --split train`), write RUN/int8.json
+    /// and exit.
+    #[arg(long)]
+    calibrate: bool,
     /// Read frames from a RealSense camera (build with `--features realsense`).
     #[arg(long, conflicts_with = "dataset")]
     realsense: bool,
@@ -89,7 +97,7 @@ fn main() -> Result<()> {
         .target(env_logger::Target::Stderr)
         .init();
     let cli = Cli::parse();
-    let run = match cli.run {
+    let run = match cli.run.clone() {
         Some(run) => run,
         None => rundir::latest_run(&PathBuf::from("runs"))?,
     };
@@ -103,27 +111,29 @@ fn main() -> Result<()> {
         (EngineArg::Burn, None) => Engine::Burn(cli.backend),
         (EngineArg::Native, None) => Engine::Native(Kernel::best()),
     };
+    if cli.calibrate {
+        let manifest = rundir::RunDir::at(&run).manifest()?;
+        let frames = cli.frames.unwrap_or(256);
+        let mut source = open_source(&cli, &manifest, Some(frames))?;
+        eprintln!(
+            "infer: calibrating {} for int8 on {}",
+            run.display(),
+            source.describe()
+        );
+        let calibration = Estimator::calibrate(&run, source.as_mut(), frames)?;
+        eprintln!(
+            "infer: wrote {} ({} convolutions, {} frames)",
+            run.join(infer::CALIBRATION_FILE).display(),
+            calibration.input_max.len(),
+            calibration.frames
+        );
+        return Ok(());
+    }
     let mut estimator = Estimator::from_run_with(&run, engine)
         .with_context(|| format!("loading {}", run.display()))?;
     let manifest = estimator.manifest().clone();
     let mut gate = InsertGate::new(manifest.eval.gate);
-    let mut source: Box<dyn FrameSource> = if cli.realsense {
-        realsense_source()?
-    } else if let Some(port) = cli.camera_port {
-        Box::new(CellCamera::connect(
-            &format!("{}:{port}", cli.host),
-            cli.frames.map(|n| n as u64),
-            cli.rate,
-            std::time::Duration::from_secs(10),
-        )?)
-    } else if let Some(dir) = &cli.dataset {
-        Box::new(DatasetReplay::open(dir, cli.frames, cli.rate)?)
-    } else {
-        let mut cfg = SynthConfig::for_task(manifest.task, cli.camera);
-        cfg.seed = cli.seed;
-        let frames = cli.frames.unwrap_or(100) as u64;
-        Box::new(SyntheticCamera::new(cfg, Some(frames), cli.rate)?)
-    };
+    let mut source = open_source(&cli, &manifest, cli.frames)?;
     let publisher = match &cli.tcp {
         Some(addr) => Some(Publisher::bind(addr)?),
         None => None,
@@ -150,6 +160,32 @@ fn main() -> Result<()> {
     )?;
     eprintln!("infer: done, {summary}");
     Ok(())
+}
+
+/// The frames: a RealSense, the simulated cell's camera, a dataset (or one split) or the
+/// synthetic cell (`frames` of them, default 100).
+fn open_source(
+    cli: &Cli,
+    manifest: &rundir::RunManifest,
+    frames: Option<usize>,
+) -> Result<Box<dyn FrameSource>> {
+    Ok(if cli.realsense {
+        realsense_source()?
+    } else if let Some(port) = cli.camera_port {
+        Box::new(CellCamera::connect(
+            &format!("{}:{port}", cli.host),
+            frames.map(|n| n as u64),
+            cli.rate,
+            std::time::Duration::from_secs(10),
+        )?)
+    } else if let Some(dir) = &cli.dataset {
+        Box::new(DatasetReplay::open_split(dir, cli.split, frames, cli.rate)?)
+    } else {
+        let mut cfg = SynthConfig::for_task(manifest.task, cli.camera);
+        cfg.seed = cli.seed;
+        let frames = frames.unwrap_or(100) as u64;
+        Box::new(SyntheticCamera::new(cfg, Some(frames), cli.rate)?)
+    })
 }
 
 #[cfg(feature = "realsense")]

@@ -172,3 +172,86 @@ fn an_absurd_rate_is_a_clear_error() {
         "{stderr}"
     );
 }
+
+#[test]
+fn int8_runs_on_the_calibration_it_writes_and_a_split_replays_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let mut synth = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+    synth.n = 24;
+    synth.seed = 5;
+    let ds = dir.path().join("ds");
+    let dataset = write_synthetic(&synth, &ds, &|_, _| {}).unwrap();
+    let in_split = |split: data::Split| {
+        dataset
+            .samples()
+            .iter()
+            .filter(|s| s.effective_split() == split)
+            .count()
+    };
+    let (run_s, ds_s) = (run.to_str().unwrap(), ds.to_str().unwrap());
+    let int8 = || {
+        infer()
+            .args(["--run", run_s, "--dataset", ds_s, "--split", "test"])
+            .args(["--kernel", "avx2-int8"])
+            .output()
+            .unwrap()
+    };
+    let stderr = |out: &std::process::Output| String::from_utf8_lossy(&out.stderr).into_owned();
+
+    // Not calibrated yet: the error names the file and the command.
+    let out = int8();
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("int8.json") && err.contains("--calibrate"),
+        "{err}"
+    );
+
+    let out = infer()
+        .args(["--run", run_s, "--dataset", ds_s, "--split", "train"])
+        .arg("--calibrate")
+        .output()
+        .unwrap();
+    if !infer::native::Kernel::Avx2Int8.is_available() {
+        // Calibrating runs in f32 anywhere; running int8 needs AVX2.
+        assert_success(&out);
+        let out = int8();
+        assert!(!out.status.success());
+        assert!(stderr(&out).contains("not available"), "{}", stderr(&out));
+        return;
+    }
+    assert_success(&out);
+    assert!(
+        stderr(&out).contains(&format!("{} frames", in_split(data::Split::Train))),
+        "{}",
+        stderr(&out)
+    );
+    let file: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("int8.json")).unwrap()).unwrap();
+    assert_eq!(
+        file["calibration"]["frames"].as_u64(),
+        Some(in_split(data::Split::Train) as u64)
+    );
+
+    let out = int8();
+    assert_success(&out);
+    let lines = json_lines(&out.stdout);
+    let test = in_split(data::Split::Test);
+    assert!(test > 0);
+    assert_eq!(lines.len(), test, "only the test split");
+    assert!(lines.iter().all(|l| l["estimate"].is_object()), "{lines:?}");
+    assert!(
+        stderr(&out).contains("native/avx2-int8"),
+        "{}",
+        stderr(&out)
+    );
+
+    // A calibration of another training is refused.
+    let mut stale = file.clone();
+    stale["epochs"] = serde_json::json!(99);
+    std::fs::write(run.join("int8.json"), serde_json::to_vec(&stale).unwrap()).unwrap();
+    let out = int8();
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("after 99 epochs"), "{}", stderr(&out));
+}

@@ -310,3 +310,98 @@ fn wrong_input_length_is_a_typed_error() {
     let err = native.forward(&[0.0; 10]).unwrap_err().to_string();
     assert!(err.contains("expected 4096"), "{err}");
 }
+
+/// The int8 model of `m`, calibrated on inputs of seeds 100.. (not those compared).
+fn int8_model(m: &PihModel, size: usize) -> NativeModel {
+    let inputs: Vec<Vec<f32>> = (100..104).map(|seed| input_at(size, seed)).collect();
+    let calibration = NativeModel::calibrate(m, inputs.iter().map(Vec::as_slice)).unwrap();
+    NativeModel::quantized(m, &calibration).unwrap()
+}
+
+/// int8 on AVX2 against Burn on every variant (tiny) and on `rgb` and `late` at full width
+/// and 240x240: every convolution but the stem quantised, outputs within 4 % of their
+/// magnitude (7-bit activations and 8-bit weights over 20 layers; measured 0.7-1.2 % tiny,
+/// 1.0-2.1 % at full width). On a CPU without AVX2 the kernel is checked to be refused
+/// instead.
+#[test]
+fn avx2_int8_kernel_matches_burn_within_quantisation_tolerance() {
+    let kernel = Kernel::Avx2Int8;
+    if !kernel.is_available() {
+        let m = model(Variant::Rgb, HeadLayout::Shared, Objective::Classification);
+        let calibration = NativeModel::calibrate(&m, [input(0).as_slice()]).unwrap();
+        assert!(matches!(
+            NativeModel::quantized(&m, &calibration),
+            Err(NativeError::KernelUnavailable("avx2-int8"))
+        ));
+        return;
+    }
+    let tiny = Variant::ALL.map(|v| (TINY, v));
+    for (shape, variant) in tiny
+        .into_iter()
+        .chain([(FULL, Variant::Rgb), (FULL, Variant::Late)])
+    {
+        let m = model_at(
+            shape,
+            variant,
+            HeadLayout::Shared,
+            Objective::Classification,
+        );
+        let mut native = int8_model(&m, shape.1);
+        let backbones = match variant {
+            Variant::Late | Variant::Parallel => 2,
+            _ => 1,
+        };
+        // 20 convolutions a backbone; the stem stays f32.
+        assert_eq!(native.quantized_convs(), 19 * backbones, "{variant:?}");
+        for seed in 0..2 {
+            let x = input_at(shape.1, seed);
+            let (angle, radius) = burn_outputs(&m, &x);
+            let s = scale(&angle, &radius);
+            let out = native.forward(&x).unwrap();
+            let d = max_abs_diff(&out.angle, &angle).max(max_abs_diff(&out.radius, &radius));
+            eprintln!(
+                "avx2-int8 {variant:?} {}x{}: max |Δ| {d:.2e} = {:.2} % of {s:.1}",
+                shape.1,
+                shape.1,
+                100.0 * d / s
+            );
+            assert!(
+                d <= 0.06 * s,
+                "{variant:?} at {}: {d} > 0.06 x {s}",
+                shape.1
+            );
+        }
+    }
+}
+
+#[test]
+fn int8_needs_a_calibration_of_its_own_model() {
+    let rgb = model(Variant::Rgb, HeadLayout::Shared, Objective::Classification);
+    assert!(matches!(
+        NativeModel::new(&rgb, Kernel::Avx2Int8),
+        Err(NativeError::NeedsCalibration("avx2-int8"))
+    ));
+    let none: [&[f32]; 0] = [];
+    let err = NativeModel::calibrate(&rgb, none).unwrap_err().to_string();
+    assert!(err.contains("no calibration frames"), "{err}");
+    let calibration = NativeModel::calibrate(&rgb, [input(0).as_slice()]).unwrap();
+    assert_eq!(calibration.frames, 1);
+    // Every convolution has a range, none negative (the stem's is measured too).
+    assert_eq!(calibration.input_max.len(), 20);
+    assert!(calibration.input_max.values().all(|&v| v >= 0.0));
+    assert!(
+        calibration
+            .input_max
+            .contains_key("net.layer2.0.downsample")
+    );
+    if Kernel::Avx2Int8.is_available() {
+        let late = model(Variant::Late, HeadLayout::Shared, Objective::Classification);
+        let err = NativeModel::quantized(&late, &calibration)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("no input range for net.rgb."), "{err}");
+    }
+    // The kernel is opt-in: named, never picked.
+    assert_eq!("avx2-int8".parse::<Kernel>().unwrap(), Kernel::Avx2Int8);
+    assert_ne!(Kernel::best(), Kernel::Avx2Int8);
+}

@@ -3,6 +3,7 @@
 //! global average pool and the linear heads.
 
 use super::amx;
+use super::int8::{self, PackedI8};
 use super::simd::{self, Isa, Packed};
 
 /// The GEMM kernel a convolution runs on.
@@ -17,6 +18,10 @@ pub enum Kernel {
     Avx2F32,
     /// Portable f32 loops: the reference, slow.
     F32,
+    /// int8 on AVX2 (`vpmaddubsw`): 7-bit activations, per-channel 8-bit weights, the stem
+    /// in f32 (see [`super::int8`]). Needs a [`super::Calibration`], so it is never the
+    /// [`best`](Kernel::best) and not in [`Kernel::ALL`]; opt in by name.
+    Avx2Int8,
 }
 
 /// Set to a kernel's name (`amx-bf16`, `avx512-f32`, `avx2-f32`, `f32`) to make
@@ -25,7 +30,7 @@ pub enum Kernel {
 pub const KERNEL_ENV: &str = "PIH_KERNEL";
 
 impl Kernel {
-    /// Every kernel, fastest first.
+    /// Every kernel that runs a model as it is (no calibration), fastest first.
     pub const ALL: [Kernel; 4] = [
         Kernel::AmxBf16,
         Kernel::Avx512F32,
@@ -39,6 +44,10 @@ impl Kernel {
         if let Some(name) = std::env::var_os(KERNEL_ENV) {
             let name = name.to_string_lossy();
             match name.parse::<Kernel>() {
+                Ok(Kernel::Avx2Int8) => log::warn!(
+                    "{KERNEL_ENV}={name}: the int8 kernel needs a calibration; ask for it by \
+                     name (`infer --kernel avx2-int8`)"
+                ),
                 Ok(k) if k.is_available() => return k,
                 Ok(k) => log::warn!("{KERNEL_ENV}={name}: {k:?} does not run on this CPU"),
                 Err(e) => log::warn!("{KERNEL_ENV}: {e}"),
@@ -57,6 +66,7 @@ impl Kernel {
             Kernel::Avx512F32 => Isa::Avx512.available(),
             Kernel::Avx2F32 => Isa::Avx2.available(),
             Kernel::F32 => true,
+            Kernel::Avx2Int8 => int8::available(),
         }
     }
 
@@ -67,14 +77,16 @@ impl Kernel {
             Kernel::Avx512F32 => "avx512-f32",
             Kernel::Avx2F32 => "avx2-f32",
             Kernel::F32 => "f32",
+            Kernel::Avx2Int8 => "avx2-int8",
         }
     }
 
-    /// The SIMD instruction set of the f32 GEMM kernels.
+    /// The SIMD instruction set of the f32 GEMM kernels (for int8, of the layers it leaves
+    /// in f32).
     fn isa(self) -> Option<Isa> {
         match self {
             Kernel::Avx512F32 => Some(Isa::Avx512),
-            Kernel::Avx2F32 => Some(Isa::Avx2),
+            Kernel::Avx2F32 | Kernel::Avx2Int8 => Some(Isa::Avx2),
             Kernel::AmxBf16 | Kernel::F32 => None,
         }
     }
@@ -88,7 +100,7 @@ impl std::fmt::Display for Kernel {
 
 /// A kernel name that is none of [`Kernel::ALL`]'s.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown kernel {0:?}: expected one of amx-bf16, avx512-f32, avx2-f32, f32")]
+#[error("unknown kernel {0:?}: expected one of amx-bf16, avx512-f32, avx2-f32, f32, avx2-int8")]
 pub struct UnknownKernel(pub String);
 
 impl std::str::FromStr for Kernel {
@@ -97,6 +109,7 @@ impl std::str::FromStr for Kernel {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Kernel::ALL
             .into_iter()
+            .chain([Kernel::Avx2Int8])
             .find(|k| k.name() == s.trim())
             .ok_or_else(|| UnknownKernel(s.to_owned()))
     }
@@ -138,6 +151,11 @@ pub(crate) struct Scratch {
     c: Vec<f32>,
     /// The input with its zero border, for the implicit im2col.
     padded: Vec<f32>,
+    /// The same, quantised, for the int8 kernel.
+    padded8: Vec<u8>,
+    /// While calibrating: the largest input value of each convolution so far, in call
+    /// order, and the next convolution's position (reset per frame by the caller).
+    pub observed: Option<(Vec<f32>, usize)>,
 }
 
 /// A convolution with its batch norm folded in: `y = W' * x + b'`, with
@@ -156,6 +174,18 @@ pub(crate) struct Conv {
     packed: Vec<u16>,
     /// The weights in panels for the AVX-512 or AVX2 kernel.
     panels: Option<Packed>,
+    /// The int8 form, once [`Conv::quantize`]d.
+    int8: Option<Quantized>,
+}
+
+/// A convolution's int8 form (see [`int8`]).
+#[derive(Debug, Clone)]
+struct Quantized {
+    packed: PackedI8,
+    /// `1 / sa`: the input's quantisation.
+    inv_scale: f32,
+    /// `sa · sw[o]`: an output channel's integer sums back to real values.
+    mult: Vec<f32>,
 }
 
 /// Output pixels below which a convolution on AMX is not split over threads.
@@ -217,7 +247,41 @@ impl Conv {
             bias,
             packed,
             panels,
+            int8: None,
         }
+    }
+
+    /// Runs the layer on the int8 kernel from now on, its input quantised with scale
+    /// `input_max / 127` (`input_max` the largest input value seen in calibration) and its
+    /// weights per output channel. `false`, nothing changed, when the kernel does not take
+    /// the shape ([`int8::takes`]) or `input_max` is not a finite value ≥ 0.
+    pub fn quantize(&mut self, input_max: f32) -> bool {
+        let kdim = self.kernel * self.kernel * self.cin;
+        if !int8::takes(self.cin, self.cout) || !input_max.is_finite() || input_max < 0.0 {
+            return false;
+        }
+        let Some(packed) = PackedI8::new(&self.weights, kdim, self.cout) else {
+            return false;
+        };
+        let sa = if input_max > 0.0 {
+            input_max / int8::ACT_MAX
+        } else {
+            1.0
+        };
+        let mult = packed.scale.iter().map(|&sw| sa * sw).collect();
+        self.int8 = Some(Quantized {
+            packed,
+            inv_scale: 1.0 / sa,
+            mult,
+        });
+        // The f32 panels are not read again.
+        self.panels = None;
+        true
+    }
+
+    /// Whether the layer runs on the int8 kernel.
+    pub fn is_quantized(&self) -> bool {
+        self.int8.is_some()
     }
 
     pub(crate) fn out_size(&self, size: usize) -> usize {
@@ -249,6 +313,18 @@ impl Conv {
         scratch: &mut Scratch,
         out: &mut Act,
     ) {
+        if let Some((maxima, next)) = &mut scratch.observed {
+            let max = x.data.iter().copied().fold(0.0f32, f32::max);
+            match maxima.get_mut(*next) {
+                Some(m) => *m = m.max(max),
+                None => maxima.push(max),
+            }
+            *next += 1;
+        }
+        if let (Kernel::Avx2Int8, Some(q)) = (kernel, &self.int8) {
+            self.forward_int8(q, x, residual, relu, threads, scratch, out);
+            return;
+        }
         let amx = kernel == Kernel::AmxBf16 && !self.packed.is_empty();
         let panels = self.panels.as_ref().filter(|_| kernel.isa().is_some());
         let (ho, wo) = (self.out_size(x.h), self.out_size(x.w));
@@ -372,6 +448,90 @@ impl Conv {
                 run(job);
             }
         });
+    }
+
+    /// [`Conv::forward`] on the int8 kernel: the input quantised into its padded copy, the
+    /// output rows split over `threads` threads, the epilogue fused.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_int8(
+        &self,
+        q: &Quantized,
+        x: &Act,
+        residual: Option<&Act>,
+        relu: bool,
+        threads: usize,
+        scratch: &mut Scratch,
+        out: &mut Act,
+    ) {
+        let (ho, wo) = (self.out_size(x.h), self.out_size(x.w));
+        let (m, kdim, n) = (ho * wo, self.kernel * self.kernel * self.cin, self.cout);
+        out.reshape(ho, wo, n, false);
+        let threads = if self.splits(m, kdim, false) {
+            threads.max(1)
+        } else {
+            1
+        };
+        let image = self.quantized_input(x, q.inv_scale, &mut scratch.padded8);
+        let win = simd::Window {
+            kernel: self.kernel,
+            stride: self.stride,
+            wo,
+        };
+        let per = ho.div_ceil(threads).max(1) * wo * n;
+        let run = |(i, o): (usize, &mut [f32])| {
+            let (r0, rows) = (i * per, o.len());
+            let oy0 = r0 / (wo * n);
+            let epi = int8::Epilogue {
+                mult: &q.mult,
+                bias: &self.bias,
+                residual: residual.map(|r| &r.data[r0..r0 + rows]),
+                relu,
+            };
+            if !int8::conv(image, win, (oy0, oy0 + rows / (wo * n)), &q.packed, epi, o) {
+                // Not reachable: the shape and AVX2 were checked when the layer was
+                // quantised and the model built.
+                o.fill(f32::NAN);
+            }
+        };
+        let run = &run;
+        let mut chunks = out.data.chunks_mut(per).enumerate();
+        let first = chunks.next();
+        rayon::in_place_scope(|s| {
+            for chunk in chunks {
+                s.spawn(move |_| run(chunk));
+            }
+            if let Some(chunk) = first {
+                run(chunk);
+            }
+        });
+    }
+
+    /// `x` quantised with `inv` (see [`int8::quantize_into`]) into `buf`, with a zero
+    /// border of `pad` pixels: what the int8 kernel reads.
+    fn quantized_input<'a>(&self, x: &Act, inv: f32, buf: &'a mut Vec<u8>) -> int8::Image<'a> {
+        let (p, c) = (self.pad, x.c);
+        let (hp, wp) = (x.h + 2 * p, x.w + 2 * p);
+        let (row, border) = (wp * c, p * c);
+        buf.resize(hp * row, 0);
+        buf[..p * row].fill(0);
+        buf[(p + x.h) * row..].fill(0);
+        for (y, dst) in buf[p * row..(p + x.h) * row]
+            .chunks_exact_mut(row)
+            .enumerate()
+        {
+            dst[..border].fill(0);
+            int8::quantize_into(
+                &x.data[y * x.w * c..(y + 1) * x.w * c],
+                inv,
+                &mut dst[border..row - border],
+            );
+            dst[row - border..].fill(0);
+        }
+        int8::Image {
+            data: buf,
+            w: wp,
+            c,
+        }
     }
 
     /// In place, for the chunk's rows: `out[r] = relu?(out[r] + bias + residual[r])`, and

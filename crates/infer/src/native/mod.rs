@@ -11,11 +11,17 @@
 //!   micro-kernels, else portable f32 loops ([`Kernel::F32`]), chosen by the CPU's features
 //!   ([`Kernel::best`]);
 //! - the two streams of `late` and `parallel` on two threads, a single stream's GEMMs split
-//!   over both cores.
+//!   over both cores;
+//! - opt-in, int8 on AVX2 ([`Kernel::Avx2Int8`]): every convolution after the stem on 7-bit
+//!   activations and per-channel 8-bit weights, the activation scales measured on
+//!   calibration frames ([`NativeModel::calibrate`], [`NativeModel::quantized`]).
 
 mod amx;
+mod int8;
 mod layers;
 mod simd;
+
+use std::collections::BTreeMap;
 
 use burn::module::Param;
 use burn::nn::BatchNorm;
@@ -54,6 +60,15 @@ pub enum NativeError {
     /// The requested kernel does not run on this machine.
     #[error("the {0} kernel is not available on this CPU/OS")]
     KernelUnavailable(&'static str),
+    /// The kernel runs only with activation scales measured on calibration frames.
+    #[error(
+        "the {0} kernel needs a calibration: build the model with NativeModel::quantized \
+         (Estimator: `infer --run RUN --dataset DATA --calibrate` writes RUN/int8.json)"
+    )]
+    NeedsCalibration(&'static str),
+    /// The calibration does not fit the model.
+    #[error("calibration: {0}")]
+    Calibration(String),
     /// The input has the wrong length.
     #[error("input of {found} values, expected {expected} (4 planes of {size}x{size})")]
     Input {
@@ -149,6 +164,8 @@ struct Block {
 #[derive(Debug)]
 struct Backbone {
     first_plane: usize,
+    /// The convolutions' names, in [`Backbone::convs_mut`]'s order.
+    names: Vec<String>,
     stem: Conv,
     blocks: Vec<Block>,
     scratch: Scratch,
@@ -164,7 +181,12 @@ impl Backbone {
         kernel: Kernel,
     ) -> Result<Self, NativeError> {
         let stem = conv_bn(&net.conv1, &net.bn1, &format!("{name}.conv1"), kernel)?;
-        let block = |b: &BasicBlock, n: String| -> Result<Block, NativeError> {
+        let mut names = vec![format!("{name}.conv1")];
+        let mut block = |b: &BasicBlock, n: String| -> Result<Block, NativeError> {
+            if b.downsample.is_some() {
+                names.push(format!("{n}.downsample"));
+            }
+            names.extend([format!("{n}.conv1"), format!("{n}.conv2")]);
             Ok(Block {
                 conv1: conv_bn(&b.conv1, &b.bn1, &format!("{n}.conv1"), kernel)?,
                 conv2: conv_bn(&b.conv2, &b.bn2, &format!("{n}.conv2"), kernel)?,
@@ -185,6 +207,7 @@ impl Backbone {
         }
         Ok(Self {
             first_plane,
+            names,
             stem,
             blocks,
             scratch: Scratch::default(),
@@ -213,7 +236,20 @@ impl Backbone {
         total
     }
 
+    /// Every convolution, in the order `forward` runs them (stem; per block the
+    /// downsample, conv1, conv2), which is also [`Backbone::names`]'s.
+    fn convs_mut(&mut self) -> impl Iterator<Item = &mut Conv> {
+        std::iter::once(&mut self.stem).chain(
+            self.blocks
+                .iter_mut()
+                .flat_map(|b| b.down.iter_mut().chain([&mut b.conv1, &mut b.conv2])),
+        )
+    }
+
     fn forward(&mut self, input: &[f32], size: usize, kernel: Kernel, threads: usize) -> Vec<f32> {
+        if let Some((_, next)) = &mut self.scratch.observed {
+            *next = 0;
+        }
         let (plane, planes) = (size * size, self.stem.cin);
         let amx = kernel == Kernel::AmxBf16;
         let [x, h, id, y] = &mut self.acts;
@@ -329,6 +365,13 @@ fn both<A: Send, B: Send>(
 }
 
 impl Net {
+    fn backbones_mut(&mut self) -> Vec<&mut Backbone> {
+        match self {
+            Net::Single(b, _) => vec![b],
+            Net::Late(a, b, _) | Net::Parallel((a, _), (b, _)) => vec![a, b],
+        }
+    }
+
     fn flops(&self, size: usize) -> u64 {
         match self {
             Net::Single(b, _) => b.flops(size),
@@ -453,8 +496,80 @@ pub struct NativeModel {
 }
 
 impl NativeModel {
-    /// Compiles `model` (read once from its backend) for `kernel`.
+    /// Compiles `model` (read once from its backend) for `kernel`. [`Kernel::Avx2Int8`]
+    /// needs a calibration: see [`NativeModel::quantized`].
     pub fn new(model: &PihModel, kernel: Kernel) -> Result<Self, NativeError> {
+        if kernel == Kernel::Avx2Int8 {
+            return Err(NativeError::NeedsCalibration(kernel.name()));
+        }
+        Self::build(model, kernel)
+    }
+
+    /// The largest input value of every convolution of `model` over `inputs` (planar
+    /// RGB-D inputs, as [`NativeModel::forward`] takes), run in f32: what
+    /// [`NativeModel::quantized`] sets the activation scales from. Use frames like those
+    /// the model will see, e.g. a few hundred of its training split.
+    pub fn calibrate<'a>(
+        model: &PihModel,
+        inputs: impl IntoIterator<Item = &'a [f32]>,
+    ) -> Result<Calibration, NativeError> {
+        let kernel = if Kernel::Avx2F32.is_available() {
+            Kernel::Avx2F32
+        } else {
+            Kernel::F32
+        };
+        let mut native = Self::build(model, kernel)?;
+        for b in native.backbones_mut() {
+            b.scratch.observed = Some((Vec::new(), 0));
+        }
+        let mut frames = 0;
+        for input in inputs {
+            native.forward(input)?;
+            frames += 1;
+        }
+        if frames == 0 {
+            return Err(NativeError::Calibration("no calibration frames".into()));
+        }
+        let mut input_max = BTreeMap::new();
+        for b in native.backbones_mut() {
+            let observed = b
+                .scratch
+                .observed
+                .take()
+                .map(|(m, _)| m)
+                .unwrap_or_default();
+            for (name, max) in b.names.iter().zip(observed) {
+                input_max.insert(name.clone(), max);
+            }
+        }
+        Ok(Calibration { frames, input_max })
+    }
+
+    /// Compiles `model` for [`Kernel::Avx2Int8`]: every convolution the int8 kernel takes
+    /// but the stem quantised, its input scale from `calibration`, the rest in f32 on AVX2.
+    pub fn quantized(model: &PihModel, calibration: &Calibration) -> Result<Self, NativeError> {
+        let kernel = Kernel::Avx2Int8;
+        let mut native = Self::build(model, kernel)?;
+        let mut quantized = 0;
+        for b in native.backbones_mut() {
+            let names = b.names.clone();
+            // The stem's input is the signed, normalised image: it stays in f32.
+            for (name, conv) in names.iter().zip(b.convs_mut()).skip(1) {
+                let max = calibration.input_max.get(name).copied().ok_or_else(|| {
+                    NativeError::Calibration(format!(
+                        "no input range for {name} (a calibration of another model?)"
+                    ))
+                })?;
+                if conv.quantize(max) {
+                    quantized += 1;
+                }
+            }
+        }
+        log::debug!("int8: {quantized} convolutions quantised");
+        Ok(native)
+    }
+
+    fn build(model: &PihModel, kernel: Kernel) -> Result<Self, NativeError> {
         if !kernel.is_available() {
             return Err(NativeError::KernelUnavailable(kernel.name()));
         }
@@ -469,6 +584,23 @@ impl NativeModel {
             kernel,
             threads: 2,
         })
+    }
+
+    /// Every backbone, of the network and of the radius network.
+    fn backbones_mut(&mut self) -> Vec<&mut Backbone> {
+        let mut all = self.net.backbones_mut();
+        if let Some(r) = &mut self.radius_net {
+            all.extend(r.backbones_mut());
+        }
+        all
+    }
+
+    /// Convolutions that run on the int8 kernel.
+    pub fn quantized_convs(&mut self) -> usize {
+        self.backbones_mut()
+            .into_iter()
+            .map(|b| b.convs_mut().filter(|c| c.is_quantized()).count())
+            .sum()
     }
 
     /// The kernel the convolutions run on.
@@ -536,4 +668,15 @@ impl NativeModel {
             objective: self.objective,
         })
     }
+}
+
+/// The activation ranges [`NativeModel::quantized`] needs: per convolution (by its name in
+/// the model, e.g. `net.layer2.0.conv1`), the largest input value seen on the calibration
+/// frames. Saved as JSON next to a run (`int8.json`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Calibration {
+    /// Frames it was measured on.
+    pub frames: usize,
+    /// Largest input value, per convolution.
+    pub input_max: BTreeMap<String, f32>,
 }
