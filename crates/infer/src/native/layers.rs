@@ -195,6 +195,34 @@ const MIN_ROWS_TO_SPLIT: usize = 512;
 /// (about 30 µs of work on one AVX-512 core, the cost of a thread start).
 const MIN_MACS_TO_SPLIT: usize = 1 << 22;
 
+/// `x` into `buf` with a zero border of `p` pixels, each row's pixels through `fill`
+/// (a copy, or the int8 quantisation); every value written once: the border rows, then each
+/// row's two border strips and its pixels. Returns the padded width.
+fn pad_into<T: Copy + Default>(
+    x: &Act,
+    p: usize,
+    buf: &mut Vec<T>,
+    fill: impl Fn(&[f32], &mut [T]),
+) -> usize {
+    let (hp, wp, c) = (x.h + 2 * p, x.w + 2 * p, x.c);
+    let (row, border, zero) = (wp * c, p * c, T::default());
+    buf.resize(hp * row, zero);
+    buf[..p * row].fill(zero);
+    buf[(p + x.h) * row..].fill(zero);
+    for (y, dst) in buf[p * row..(p + x.h) * row]
+        .chunks_exact_mut(row)
+        .enumerate()
+    {
+        dst[..border].fill(zero);
+        fill(
+            &x.data[y * x.w * c..(y + 1) * x.w * c],
+            &mut dst[border..row - border],
+        );
+        dst[row - border..].fill(zero);
+    }
+    wp
+}
+
 fn round_up(x: usize, to: usize) -> usize {
     x.div_ceil(to) * to
 }
@@ -509,28 +537,13 @@ impl Conv {
     /// `x` quantised with `inv` (see [`int8::quantize_into`]) into `buf`, with a zero
     /// border of `pad` pixels: what the int8 kernel reads.
     fn quantized_input<'a>(&self, x: &Act, inv: f32, buf: &'a mut Vec<u8>) -> int8::Image<'a> {
-        let (p, c) = (self.pad, x.c);
-        let (hp, wp) = (x.h + 2 * p, x.w + 2 * p);
-        let (row, border) = (wp * c, p * c);
-        buf.resize(hp * row, 0);
-        buf[..p * row].fill(0);
-        buf[(p + x.h) * row..].fill(0);
-        for (y, dst) in buf[p * row..(p + x.h) * row]
-            .chunks_exact_mut(row)
-            .enumerate()
-        {
-            dst[..border].fill(0);
-            int8::quantize_into(
-                &x.data[y * x.w * c..(y + 1) * x.w * c],
-                inv,
-                &mut dst[border..row - border],
-            );
-            dst[row - border..].fill(0);
-        }
+        let w = pad_into(x, self.pad, buf, |src, dst| {
+            int8::quantize_into(src, inv, dst)
+        });
         int8::Image {
             data: buf,
-            w: wp,
-            c,
+            w,
+            c: x.c,
         }
     }
 
@@ -581,26 +594,8 @@ impl Conv {
                 c,
             };
         }
-        let (hp, wp) = (x.h + 2 * p, x.w + 2 * p);
-        let (row, border) = (wp * c, p * c);
-        buf.resize(hp * row, 0.0);
-        // Every value written once: the border rows, then each row's two border strips and
-        // its pixels.
-        buf[..p * row].fill(0.0);
-        buf[(p + x.h) * row..].fill(0.0);
-        for (y, dst) in buf[p * row..(p + x.h) * row]
-            .chunks_exact_mut(row)
-            .enumerate()
-        {
-            dst[..border].fill(0.0);
-            dst[border..row - border].copy_from_slice(&x.data[y * x.w * c..(y + 1) * x.w * c]);
-            dst[row - border..].fill(0.0);
-        }
-        simd::Image {
-            data: buf,
-            w: wp,
-            c,
-        }
+        let w = pad_into(x, p, buf, |src, dst| dst.copy_from_slice(src));
+        simd::Image { data: buf, w, c }
     }
 
     /// The patch rows `r0..r0+rows` of `src` (the input's f32 or bf16 values) into `a` (row
