@@ -19,7 +19,7 @@ pub enum Kernel {
     /// Portable f32 loops: the reference, slow.
     F32,
     /// int8 on AVX2 (`vpmaddubsw`): 7-bit activations, per-channel 8-bit weights, the stem
-    /// in f32 (see [`super::int8`]). Needs a [`super::Calibration`], so it is never the
+    /// in f32 (`native/int8.rs`). Needs a [`super::Calibration`], so it is never the
     /// [`best`](Kernel::best) and not in [`Kernel::ALL`]; opt in by name.
     Avx2Int8,
 }
