@@ -24,22 +24,12 @@
 //! (re-checked by [`conv`]), and the slices hold what the shapes address (asserted first).
 #![allow(unsafe_code)]
 
-/// Bytes of one panel's block of `k` rows: 24 KiB, as the f32 kernels' block.
-const PANEL_BLOCK: usize = 24 * 1024;
-
 /// The largest activation code: 7 bits, so `vpmaddubsw`'s pair sums cannot saturate.
 pub(crate) const ACT_MAX: f32 = 127.0;
 
-/// Whether this CPU runs the kernel (AVX2 and FMA).
+/// Whether this CPU runs the kernel: AVX2 and FMA, the f32 AVX2 kernel's features.
 pub(crate) fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    super::simd::Isa::Avx2.available()
 }
 
 /// Whether a convolution of `cin` input and `cout` output channels has the kernel's shape:
@@ -372,11 +362,10 @@ mod avx2 {
         let (s, kw, wo) = (win.stride, win.kernel, win.wo);
         let (xd, cd, bd) = (x.data.as_ptr(), c.as_mut_ptr(), b.data.as_ptr());
         // Per window row its `kernel · c` bytes are contiguous (a multiple of 4): blocks of
-        // whole groups of 4, none deeper than a panel block.
+        // whole groups of 4, a panel block the f32 kernels' size in bytes (a row of `nr`
+        // bytes here is a quarter of an f32 panel row of `nr / 4` floats).
         let run = kw * x.c;
-        let most = (super::PANEL_BLOCK / nr).max(4);
-        let parts = run.div_ceil(most).max(1);
-        let step = run.div_ceil(parts).div_ceil(4) * 4;
+        let step = super::super::simd::depth(run, nr / 4).next_multiple_of(4);
         let blocks = kw * run.div_ceil(step);
         let (block_rows, seg) = if wo >= 16 * MR {
             (1, 16 * MR)

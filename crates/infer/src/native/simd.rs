@@ -42,7 +42,7 @@ const PANEL_BLOCK: usize = 6144;
 /// The depth of the equal blocks `k` (or a tap's channels) is cut into for panels `nr`
 /// wide: none deeper than fits [`PANEL_BLOCK`], and no thin last block that would cost a
 /// pass over `c`.
-fn depth(k: usize, nr: usize) -> usize {
+pub(crate) fn depth(k: usize, nr: usize) -> usize {
     let most = (PANEL_BLOCK / nr).max(8);
     k.div_ceil(k.div_ceil(most).max(1))
 }
