@@ -162,6 +162,8 @@ pub(crate) struct Scratch {
 /// `W'[o] = W[o] · γ[o] / √(σ²[o] + ε)` and `b'[o] = β[o] − μ[o] · γ[o] / √(σ²[o] + ε)`.
 #[derive(Debug, Clone)]
 pub(crate) struct Conv {
+    /// Its place in the model (e.g. `net.layer2.0.downsample`), what a calibration names.
+    pub name: String,
     pub cin: usize,
     pub cout: usize,
     pub kernel: usize,
@@ -223,6 +225,22 @@ fn pad_into<T: Copy + Default>(
     wp
 }
 
+/// `run` on every job: the first on this thread, the others on rayon's pool (threads that
+/// persist, instead of one started per convolution; `cargo test --release -p infer --lib --
+/// --ignored thread_start --nocapture` times the difference).
+fn on_threads<J: Send>(jobs: impl IntoIterator<Item = J>, run: &(impl Fn(J) + Sync)) {
+    let mut jobs = jobs.into_iter();
+    let first = jobs.next();
+    rayon::in_place_scope(|s| {
+        for job in jobs {
+            s.spawn(move |_| run(job));
+        }
+        if let Some(job) = first {
+            run(job);
+        }
+    });
+}
+
 fn round_up(x: usize, to: usize) -> usize {
     x.div_ceil(to) * to
 }
@@ -266,6 +284,7 @@ impl Conv {
         };
         let panels = gemm.isa().map(|isa| Packed::new(isa, &weights, kdim, cout));
         Conv {
+            name: String::new(),
             cin,
             cout,
             kernel,
@@ -462,20 +481,7 @@ impl Conv {
                 self.epilogue(r0, rows, residual, relu, o, o16);
             }
         };
-        let run = &run;
-        let mut jobs = jobs.into_iter();
-        let first = jobs.next();
-        // The other jobs on rayon's pool (threads that persist, instead of one started per
-        // convolution; `cargo test --release -p infer --lib -- --ignored thread_start
-        // --nocapture` times the difference), the first on this thread.
-        rayon::in_place_scope(|s| {
-            for job in jobs {
-                s.spawn(move |_| run(job));
-            }
-            if let Some(job) = first {
-                run(job);
-            }
-        });
+        on_threads(jobs, &run);
     }
 
     /// [`Conv::forward`] on the int8 kernel: the input quantised into its padded copy, the
@@ -521,17 +527,7 @@ impl Conv {
                 o.fill(f32::NAN);
             }
         };
-        let run = &run;
-        let mut chunks = out.data.chunks_mut(per).enumerate();
-        let first = chunks.next();
-        rayon::in_place_scope(|s| {
-            for chunk in chunks {
-                s.spawn(move |_| run(chunk));
-            }
-            if let Some(chunk) = first {
-                run(chunk);
-            }
-        });
+        on_threads(out.data.chunks_mut(per).enumerate(), &run);
     }
 
     /// `x` quantised with `inv` (see [`int8::quantize_into`]) into `buf`, with a zero

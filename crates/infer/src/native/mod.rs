@@ -126,7 +126,7 @@ fn conv_bn(conv: &Conv2d, bn: &BatchNorm, name: &str, kernel: Kernel) -> Result<
     if weight.len() != cout * cin * kh * kw || gamma.len() != cout || var.len() != cout {
         return Err(unsupported("weight and batch-norm sizes disagree"));
     }
-    Ok(Conv::folded(
+    let mut folded = Conv::folded(
         &weight,
         [cout, cin, kh],
         conv.stride[0],
@@ -137,7 +137,9 @@ fn conv_bn(conv: &Conv2d, bn: &BatchNorm, name: &str, kernel: Kernel) -> Result<
         &var,
         bn.epsilon,
         kernel,
-    ))
+    );
+    folded.name = name.to_owned();
+    Ok(folded)
 }
 
 fn dense(linear: &Linear, name: &str) -> Result<Dense, NativeError> {
@@ -164,8 +166,6 @@ struct Block {
 #[derive(Debug)]
 struct Backbone {
     first_plane: usize,
-    /// The convolutions' names, in [`Backbone::convs_mut`]'s order.
-    names: Vec<String>,
     stem: Conv,
     blocks: Vec<Block>,
     scratch: Scratch,
@@ -181,12 +181,7 @@ impl Backbone {
         kernel: Kernel,
     ) -> Result<Self, NativeError> {
         let stem = conv_bn(&net.conv1, &net.bn1, &format!("{name}.conv1"), kernel)?;
-        let mut names = vec![format!("{name}.conv1")];
-        let mut block = |b: &BasicBlock, n: String| -> Result<Block, NativeError> {
-            if b.downsample.is_some() {
-                names.push(format!("{n}.downsample"));
-            }
-            names.extend([format!("{n}.conv1"), format!("{n}.conv2")]);
+        let block = |b: &BasicBlock, n: String| -> Result<Block, NativeError> {
             Ok(Block {
                 conv1: conv_bn(&b.conv1, &b.bn1, &format!("{n}.conv1"), kernel)?,
                 conv2: conv_bn(&b.conv2, &b.bn2, &format!("{n}.conv2"), kernel)?,
@@ -207,7 +202,6 @@ impl Backbone {
         }
         Ok(Self {
             first_plane,
-            names,
             stem,
             blocks,
             scratch: Scratch::default(),
@@ -237,7 +231,7 @@ impl Backbone {
     }
 
     /// Every convolution, in the order `forward` runs them (stem; per block the
-    /// downsample, conv1, conv2), which is also [`Backbone::names`]'s.
+    /// downsample, conv1, conv2): the order of [`Scratch::observed`].
     fn convs_mut(&mut self) -> impl Iterator<Item = &mut Conv> {
         std::iter::once(&mut self.stem).chain(
             self.blocks
@@ -538,8 +532,8 @@ impl NativeModel {
                 .take()
                 .map(|(m, _)| m)
                 .unwrap_or_default();
-            for (name, max) in b.names.iter().zip(observed) {
-                input_max.insert(name.clone(), max);
+            for (conv, max) in b.convs_mut().zip(observed) {
+                input_max.insert(conv.name.clone(), max);
             }
         }
         Ok(Calibration { frames, input_max })
@@ -552,14 +546,18 @@ impl NativeModel {
         let mut native = Self::build(model, kernel)?;
         let mut quantized = 0;
         for b in native.backbones_mut() {
-            let names = b.names.clone();
             // The stem's input is the signed, normalised image: it stays in f32.
-            for (name, conv) in names.iter().zip(b.convs_mut()).skip(1) {
-                let max = calibration.input_max.get(name).copied().ok_or_else(|| {
-                    NativeError::Calibration(format!(
-                        "no input range for {name} (a calibration of another model?)"
-                    ))
-                })?;
+            for conv in b.convs_mut().skip(1) {
+                let max = calibration
+                    .input_max
+                    .get(&conv.name)
+                    .copied()
+                    .ok_or_else(|| {
+                        NativeError::Calibration(format!(
+                            "no input range for {} (a calibration of another model?)",
+                            conv.name
+                        ))
+                    })?;
                 if conv.quantize(max) {
                     quantized += 1;
                 }
