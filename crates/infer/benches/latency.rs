@@ -181,10 +181,12 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
         let int8 = Kernel::Avx2Int8
             .is_available()
             .then_some([(Kernel::Avx2Int8, 1), (Kernel::Avx2Int8, 2)]);
-        let calibration = NativeModel::calibrate(&model, [input.as_slice()])?;
         for (kernel, threads) in kernels.chain(int8.into_iter().flatten()) {
             let native = match kernel {
-                Kernel::Avx2Int8 => NativeModel::quantized(&model, &calibration)?,
+                Kernel::Avx2Int8 => NativeModel::quantized(
+                    &model,
+                    &NativeModel::calibrate(&model, [input.as_slice()])?,
+                )?,
                 _ => NativeModel::new(&model, kernel)?,
             };
             let mut native = native.with_threads(threads);

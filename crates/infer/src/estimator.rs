@@ -189,18 +189,12 @@ impl Estimator {
             let Some(f) = source.next_frame()? else {
                 break;
             };
-            if !f
-                .frame
-                .depth
-                .as_ref()
-                .is_some_and(|d| d.iter().any(|&v| v > 0))
-            {
-                continue;
-            }
             let mut input = vec![0.0; spec.tensor_len()];
-            let patch = Patch::nominal(spec, f.frame.width, f.frame.height);
-            preprocess_into(spec, &f.frame, &patch, &mut input)?;
-            inputs.push(input);
+            match prepare(spec, &f.frame, &mut input) {
+                Ok(()) => inputs.push(input),
+                Err(InferError::NoDepth) => {}
+                Err(e) => return Err(e),
+            }
         }
         let calibration = NativeModel::calibrate(&model, inputs.iter().map(Vec::as_slice))?;
         let path = dir.join(CALIBRATION_FILE);
@@ -243,13 +237,7 @@ impl Estimator {
     /// Estimates the relative position from one frame.
     pub fn estimate(&mut self, frame: &RgbdFrame) -> Result<Estimate, InferError> {
         let started = Instant::now();
-        match &frame.depth {
-            Some(depth) if depth.iter().any(|&d| d > 0) => {}
-            _ => return Err(InferError::NoDepth),
-        }
-        let spec = &self.manifest.preprocess;
-        let patch = Patch::nominal(spec, frame.width, frame.height);
-        preprocess_into(spec, frame, &patch, &mut self.input)?;
+        prepare(&self.manifest.preprocess, frame, &mut self.input)?;
         let d = self.run_network()?;
         if !(d.alpha_deg.is_finite() && d.r_mm.is_finite() && d.confidence.is_finite()) {
             return Err(InferError::NotFinite);
@@ -291,6 +279,18 @@ impl Estimator {
             }
         }
     }
+}
+
+/// The network's input from one frame, as in training: the nominal patch, preprocessed into
+/// `input`; a frame whose depth has no valid pixel is [`InferError::NoDepth`].
+fn prepare(spec: &PreprocessSpec, frame: &RgbdFrame, input: &mut [f32]) -> Result<(), InferError> {
+    match &frame.depth {
+        Some(depth) if depth.iter().any(|&d| d > 0) => {}
+        _ => return Err(InferError::NoDepth),
+    }
+    let patch = Patch::nominal(spec, frame.width, frame.height);
+    preprocess_into(spec, frame, &patch, input)?;
+    Ok(())
 }
 
 /// The run's [`CALIBRATION_FILE`], checked to belong to its training.
