@@ -15,28 +15,41 @@ fn main() -> anyhow::Result<()> {
     // Cargo passes `--bench`; ignore arguments.
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
     let runs = std::env::temp_dir().join("pih-bench-train-loop");
+    // (label, config, batches, scenes, data-parallel replicas)
     let cases = [
         (
             "quickstart",
             root.join("quickstart.toml"),
             40usize,
             300usize,
+            None,
+        ),
+        (
+            "quickstart, 1 replica",
+            root.join("quickstart.toml"),
+            40,
+            300,
+            Some(1usize),
         ),
         (
             "paper medical_pipe_late",
             root.join("paper/medical_pipe_late.toml"),
             4,
             120,
+            None,
         ),
     ];
     println!("CPU: {}", cpu::CpuInfo::detect());
-    println!("case | batch | input | batches | images/s | data wait");
-    for (label, config, batches, scenes) in cases {
-        let overrides = vec![
+    println!("case | batch | input | replicas | batches | images/s | data wait");
+    for (label, config, batches, scenes, replicas) in cases {
+        let mut overrides = vec![
             "train.epochs=1".to_owned(),
             format!("data.synth.n={scenes}"),
-            format!("name=bench_{}", label.replace(' ', "_")),
+            format!("name=bench_{}", label.replace([' ', ','], "_")),
         ];
+        if let Some(r) = replicas {
+            overrides.push(format!("train.replicas={r}"));
+        }
         let loaded = LoadedConfig::load(&config, &overrides)?;
         let options = RunOptions {
             runs_dir: runs.clone(),
@@ -52,10 +65,11 @@ fn main() -> anyhow::Result<()> {
         };
         let train_s = m.seconds.max(1e-9);
         println!(
-            "{label} | {} | {}x{} | {batches} | {:.2} | {:.1} %",
+            "{label} | {} | {}x{} | {} | {batches} | {:.2} | {:.1} %",
             loaded.config.train.batch_size,
             loaded.config.model.input_size,
             loaded.config.model.input_size,
+            loaded.config.train.replicas,
             m.samples_per_s,
             100.0 * m.data_wait_s / train_s
         );

@@ -270,6 +270,16 @@ pub struct LoopConfig {
     /// high one left them.
     #[serde(default, skip_serializing_if = "LrSchedule::is_plateau")]
     pub schedule: LrSchedule,
+    /// Data-parallel replicas per step (default 1): each batch is cut into this many shards
+    /// whose forward and backward passes run on their own threads, on copies of the weights,
+    /// and whose gradients are summed (each shard's loss weighted by its share of the batch)
+    /// before one optimiser step. On a 2-core CPU, 2 keeps both cores busy through the
+    /// serial parts of Burn's backward pass. Batch norm then normalises over each shard
+    /// (shards of `batch_size / replicas`, "ghost" batches) and its running statistics follow
+    /// the first shard, so a run's figures depend on this value, never on the machine's core
+    /// count.
+    #[serde(default = "default_replicas", skip_serializing_if = "is_one")]
+    pub replicas: usize,
     /// Hard or soft bin labels.
     #[serde(default)]
     pub labels: LabelConfig,
@@ -306,6 +316,14 @@ impl LrSchedule {
 
 fn default_patches() -> usize {
     3
+}
+
+fn default_replicas() -> usize {
+    1
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 /// A config as read from disk, with the file it came from.
@@ -420,6 +438,16 @@ impl LoadedConfig {
         }
         if t.patches_per_scene == 0 {
             return Err(bad("train.patches_per_scene", "must be at least 1".into()));
+        }
+        if t.replicas == 0 || 2 * t.replicas > t.batch_size {
+            return Err(bad(
+                "train.replicas",
+                format!(
+                    "must be at least 1 and leave each shard at least 2 samples (batch_size {}), \
+                     got {}",
+                    t.batch_size, t.replicas
+                ),
+            ));
         }
         let p = &t.plateau;
         if !(p.factor > 0.0 && p.factor < 1.0) {
@@ -577,10 +605,12 @@ mod tests {
             patches_per_scene: 3,
             plateau: PlateauConfig::default(),
             schedule: LrSchedule::Plateau,
+            replicas: 1,
             labels: LabelConfig::default(),
         })
         .unwrap();
         assert!(!text.contains("schedule"), "{text}");
+        assert!(!text.contains("replicas"), "{text}");
     }
 
     #[test]

@@ -4,7 +4,7 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use data::{Batch, Loader, LoaderConfig, Split};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -108,6 +108,101 @@ fn scalar(t: Tensor<1>) -> f64 {
         .ok()
         .and_then(|v| v.first().copied())
         .map_or(f64::NAN, f64::from)
+}
+
+/// The loss of one shard of a batch, weighted by `weight`, and its gradients for `model`'s
+/// parameters.
+fn shard_gradients(
+    model: &PihModel,
+    shard: &Batch,
+    weight: Option<f32>,
+    c: &TrainConfig,
+    r_max_mm: f32,
+    device: &Device,
+) -> Result<(f64, GradientsParams), TrainError> {
+    let x = batch_tensor(shard, device);
+    let t = targets(shard, &c.model, &c.train.labels, r_max_mm, device);
+    let mut l = loss(model.forward(x)?, t);
+    if let Some(w) = weight {
+        l = l.mul_scalar(w);
+    }
+    let grads = GradientsParams::from_grads(l.backward(), model);
+    Ok((scalar(l), grads))
+}
+
+/// Samples `from..to` of `batch`.
+fn shard_of(batch: &Batch, range: std::ops::Range<usize>) -> Batch {
+    let len = 4 * batch.input_size as usize * batch.input_size as usize;
+    Batch {
+        images: batch.images[range.start * len..range.end * len].to_vec(),
+        alpha_deg: batch.alpha_deg[range.clone()].to_vec(),
+        r_mm: batch.r_mm[range.clone()].to_vec(),
+        indices: batch.indices[range.clone()].to_vec(),
+        patches: batch.patches[range.clone()].to_vec(),
+        batch_size: range.len(),
+        input_size: batch.input_size,
+    }
+}
+
+/// The batch's mean loss and its gradients, over `train.replicas` data-parallel shards.
+///
+/// Shard 0 runs on this thread on `model` itself; each other shard on a thread of its own, on
+/// a replica (`valid().train()`: the same parameter ids on fresh autodiff leaves and batch-norm
+/// states, so the shards' graphs share no node and Burn records them under separate locks).
+/// Shards are contiguous and their gradients are summed in shard order, each loss weighted by
+/// its share of the batch: the result does not depend on thread timing.
+fn step_gradients(
+    model: &PihModel,
+    batch: &Batch,
+    c: &TrainConfig,
+    r_max_mm: f32,
+    device: &Device,
+) -> Result<(f64, GradientsParams), TrainError> {
+    let n = batch.alpha_deg.len();
+    let k = c.train.replicas.min(n / 2).max(1);
+    if k == 1 {
+        return shard_gradients(model, batch, None, c, r_max_mm, device);
+    }
+    let shards: Vec<Batch> = (0..k)
+        .map(|i| shard_of(batch, i * n / k..(i + 1) * n / k))
+        .collect();
+    let weight = |b: &Batch| Some(b.alpha_deg.len() as f32 / n as f32);
+    let replicas: Vec<PihModel> = (1..k).map(|_| model.valid().train()).collect();
+    let results = std::thread::scope(|scope| {
+        let handles: Vec<_> = replicas
+            .iter()
+            .zip(&shards[1..])
+            .map(|(replica, shard)| {
+                scope.spawn(move || {
+                    shard_gradients(replica, shard, weight(shard), c, r_max_mm, device)
+                })
+            })
+            .collect();
+        let mut results = vec![shard_gradients(
+            model,
+            &shards[0],
+            weight(&shards[0]),
+            c,
+            r_max_mm,
+            device,
+        )];
+        for handle in handles {
+            results.push(
+                handle
+                    .join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
+            );
+        }
+        results
+    });
+    let mut total = 0.0;
+    let mut sum = GradientsAccumulator::<PihModel>::new();
+    for result in results {
+        let (value, grads) = result?;
+        total += value;
+        sum.accumulate(model, grads);
+    }
+    Ok((total, sum.grads()))
 }
 
 /// One epoch's record in `metrics.jsonl`.
@@ -550,17 +645,13 @@ pub fn train(
             let Some(batch) = iter.next() else { break };
             data_wait += wait.elapsed().as_secs_f64();
             let batch = batch?;
-            let x = batch_tensor(&batch, &device);
-            let t = targets(&batch, &c.model, &c.train.labels, r_max_mm, &device);
-            let l = loss(model.forward(x)?, t);
-            let grads = GradientsParams::from_grads(l.backward(), &model);
+            let (value, grads) = step_gradients(&model, &batch, c, r_max_mm, &device)?;
             lr = c.train.schedule.lr_at(
                 epoch_lr,
                 c.train.lr,
                 epoch * steps_per_epoch + batches,
                 c.train.epochs * steps_per_epoch,
             );
-            let value = scalar(l);
             if !value.is_finite() {
                 // Diverged: stop before the step, so no NaN weight is ever checkpointed; the
                 // last complete epoch's checkpoint stays the one `--resume` continues from.
@@ -756,4 +847,158 @@ fn checkpoint(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::module::{ModuleVisitor, Param};
+
+    use super::*;
+
+    /// The quick-start config at tiny sizes (width 1/16, 32x32), batch 8.
+    fn tiny(replicas: usize) -> TrainConfig {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/quickstart.toml");
+        let overrides = [
+            "model.width=0.0625",
+            "model.input_size=32",
+            "preprocess.input_size=32",
+            "train.batch_size=8",
+        ]
+        .iter()
+        .map(|s| (*s).to_owned())
+        .chain([format!("train.replicas={replicas}")])
+        .collect::<Vec<_>>();
+        LoadedConfig::load(&path, &overrides).unwrap().config
+    }
+
+    /// `n` samples of 32x32 pseudo-random RGB-D and labels; with `twice`, the first half
+    /// repeated, so both halves are the same samples.
+    fn batch(n: usize, twice: bool) -> Batch {
+        let s = 32usize;
+        let mut state = 0x2545_f491_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state as f32 / u32::MAX as f32
+        };
+        let unique = if twice { n / 2 } else { n };
+        let mut images: Vec<f32> = (0..unique * 4 * s * s)
+            .map(|_| next() * 2.0 - 1.0)
+            .collect();
+        let mut alpha_deg: Vec<f32> = (0..unique).map(|_| next() * 360.0).collect();
+        let mut r_mm: Vec<f32> = (0..unique).map(|_| 1.5 + next() * 4.5).collect();
+        if twice {
+            images.extend_from_within(..);
+            alpha_deg.extend_from_within(..);
+            r_mm.extend_from_within(..);
+        }
+        Batch {
+            images,
+            alpha_deg,
+            r_mm,
+            indices: (0..n).collect(),
+            patches: vec![0; n],
+            batch_size: n,
+            input_size: s as u32,
+        }
+    }
+
+    /// Every parameter's gradient, in the module's visiting order.
+    fn gradients(model: &PihModel, grads: &GradientsParams) -> Vec<Vec<f32>> {
+        struct Collect<'a>(&'a GradientsParams, Vec<Vec<f32>>);
+        impl ModuleVisitor for Collect<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                if let Some(g) = self.0.get::<D>(param.id) {
+                    self.1.push(g.into_data().try_to_vec::<f32>().unwrap());
+                }
+            }
+        }
+        let mut collect = Collect(grads, Vec::new());
+        model.visit(&mut collect);
+        collect.1
+    }
+
+    fn model(config: &TrainConfig, device: &Device) -> PihModel {
+        PihModel::new(&config.model, device).unwrap()
+    }
+
+    /// The largest difference between `a` and `b` relative to `b`'s largest magnitude.
+    fn relative(a: &[Vec<f32>], b: &[Vec<f32>]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().flatten().fold(0.0f32, |m, v| m.max(v.abs()));
+        let diff = a
+            .iter()
+            .zip(b)
+            .flat_map(|(x, y)| {
+                assert_eq!(x.len(), y.len());
+                x.iter().zip(y).map(|(p, q)| (p - q).abs())
+            })
+            .fold(0.0f32, f32::max);
+        diff / scale
+    }
+
+    /// When both halves of a batch are the same samples, each shard's batch statistics are the
+    /// whole batch's, so two replicas must give one replica's loss, gradients and running
+    /// statistics: this checks the sharding, the weighting and the sum.
+    #[test]
+    fn two_replicas_on_two_equal_halves_equal_one() {
+        let device = model::Backend::Flex.training_device().unwrap();
+        let (one, two) = (tiny(1), tiny(2));
+        let b = batch(8, true);
+        let m1 = model(&one, &device);
+        // The same weights with batch-norm running statistics of their own.
+        let m2 = m1.valid().train();
+        let (loss1, g1) = step_gradients(&m1, &b, &one, 6.0, &device).unwrap();
+        let (loss2, g2) = step_gradients(&m2, &b, &two, 6.0, &device).unwrap();
+        assert!(loss1.is_finite() && loss1 > 0.0);
+        assert!((loss1 - loss2).abs() <= 1e-5 * loss1, "{loss1} vs {loss2}");
+        let (g1, g2) = (gradients(&m1, &g1), gradients(&m2, &g2));
+        assert!(!g1.is_empty());
+        let err = relative(&g2, &g1);
+        assert!(err < 1e-4, "gradients differ by {err} of their size");
+        // Batch norm's running statistics (shard 0's) equal the whole batch's.
+        let x = batch_tensor(&batch(2, false), &device.clone().inner());
+        let out = |m: &PihModel| match m.valid().forward(x.clone()).unwrap() {
+            Prediction::Bins {
+                angle_log_probs, ..
+            } => angle_log_probs.into_data().try_to_vec::<f32>().unwrap(),
+            Prediction::Values { .. } => unreachable!("classification config"),
+        };
+        let err = relative(&[out(&m2)], &[out(&m1)]);
+        assert!(err < 1e-4, "running statistics differ: {err}");
+    }
+
+    /// Different halves: the shards differ, the result does not depend on thread timing, and
+    /// it differs from one replica's (each shard normalises over its own samples).
+    #[test]
+    fn replicas_are_deterministic_and_shard_batch_norm() {
+        let device = model::Backend::Flex.training_device().unwrap();
+        let b = batch(8, false);
+        let one = tiny(1);
+        let m = model(&one, &device);
+        let (_, g1) = step_gradients(&m, &b, &one, 6.0, &device).unwrap();
+        let g1 = gradients(&m, &g1);
+        for replicas in [2, 3] {
+            let c = tiny(replicas);
+            let runs: Vec<(f64, Vec<Vec<f32>>)> = (0..3)
+                .map(|_| {
+                    let (loss, g) = step_gradients(&m, &b, &c, 6.0, &device).unwrap();
+                    (loss, gradients(&m, &g))
+                })
+                .collect();
+            for run in &runs[1..] {
+                assert_eq!(run.0.to_bits(), runs[0].0.to_bits(), "{replicas} replicas");
+                assert_eq!(
+                    run.1, runs[0].1,
+                    "{replicas} replicas: gradients not bit-identical"
+                );
+            }
+            assert!(relative(&runs[0].1, &g1) > 1e-3, "{replicas} replicas");
+        }
+        // A batch too short to give each replica two samples runs on fewer.
+        let (loss, _) = step_gradients(&m, &batch(3, false), &tiny(2), 6.0, &device).unwrap();
+        let (reference, _) = step_gradients(&m, &batch(3, false), &one, 6.0, &device).unwrap();
+        assert_eq!(loss.to_bits(), reference.to_bits());
+    }
 }

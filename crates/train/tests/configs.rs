@@ -105,6 +105,17 @@ fn out_of_range_values_fail_before_any_work() {
             "input_size = 48\n[train]",
             "model.input_size",
         ),
+        (
+            "batch_size = 8",
+            "batch_size = 8\nreplicas = 0",
+            "train.replicas",
+        ),
+        // Batch norm needs two samples a shard: at most 4 replicas of 8.
+        (
+            "batch_size = 8",
+            "batch_size = 8\nreplicas = 5",
+            "train.replicas",
+        ),
     ] {
         let text = base().replacen(from, to, 1);
         assert_ne!(text, base(), "{from}");
