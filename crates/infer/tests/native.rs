@@ -405,3 +405,56 @@ fn int8_needs_a_calibration_of_its_own_model() {
     assert_eq!("avx2-int8".parse::<Kernel>().unwrap(), Kernel::Avx2Int8);
     assert_ne!(Kernel::best(), Kernel::Avx2Int8);
 }
+
+/// Timing probe, run by hand (`cargo test --release --workspace --features
+/// model/wgpu,model/ndarray --test native -- --ignored threads_probe --nocapture
+/// --test-threads=1`): `rgb` at full width and 240x240, network only, on 1 and 2 threads for
+/// the AVX2 f32 and int8 kernels; the four are timed in turn, 40 rounds, so that a noisy
+/// machine's drift reaches each alike; medians.
+#[test]
+#[ignore = "a timing probe, run by hand"]
+fn threads_probe() {
+    let m = model_at(
+        FULL,
+        Variant::Rgb,
+        HeadLayout::Shared,
+        Objective::Classification,
+    );
+    let x = input_at(240, 1);
+    let mut cases: Vec<(String, NativeModel, Vec<f64>)> = Vec::new();
+    for kernel in [Kernel::Avx2F32, Kernel::Avx2Int8] {
+        assert!(kernel.is_available(), "the probe needs {}", kernel.name());
+        for threads in [1, 2] {
+            let native = match kernel {
+                Kernel::Avx2Int8 => int8_model(&m, 240),
+                _ => NativeModel::new(&m, kernel).unwrap(),
+            };
+            let name = format!("{} on {threads} thread(s)", kernel.name());
+            cases.push((name, native.with_threads(threads), Vec::new()));
+        }
+    }
+    for round in 0..41 {
+        for (_, native, ms) in &mut cases {
+            let start = std::time::Instant::now();
+            native.forward(&x).unwrap();
+            if round > 0 {
+                ms.push(start.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+    }
+    let mut p50 = Vec::new();
+    for (name, _, ms) in &mut cases {
+        ms.sort_by(f64::total_cmp);
+        p50.push(ms[ms.len() / 2]);
+        println!(
+            "{name}: p50 {:.1} ms (p10 {:.1})",
+            ms[ms.len() / 2],
+            ms[ms.len() / 10]
+        );
+    }
+    println!(
+        "2 threads over 1: f32 {:.2}x, int8 {:.2}x",
+        p50[0] / p50[1],
+        p50[2] / p50[3]
+    );
+}

@@ -612,11 +612,29 @@ mod tests {
                 assert!(conv(image, win, (0, wo), &p, epi, &mut out));
                 best = best.min(t.elapsed().as_secs_f64());
             }
+            // The same convolution, its output rows halved over two threads of rayon's pool,
+            // as `Conv::forward` splits them.
+            let half = wo.div_ceil(2);
+            let mut best2 = f64::MAX;
+            for _ in 0..30 {
+                let (top, bottom) = out.split_at_mut(half * wo * n);
+                let t = std::time::Instant::now();
+                let (a, b) = rayon::join(
+                    || conv(image, win, (0, half), &p, epi, top),
+                    || conv(image, win, (half, wo), &p, epi, bottom),
+                );
+                assert!(a && b);
+                best2 = best2.min(t.elapsed().as_secs_f64());
+            }
             let ops = 2.0 * (wo * wo * k * n) as f64;
             println!(
-                "3x3/{stride} {c}->{n} at {wo}x{wo}: {:.3} ms, {:.1} GOP/s",
+                "3x3/{stride} {c}->{n} at {wo}x{wo}: {:.3} ms, {:.1} GOP/s on 1 thread; {:.3} ms, \
+                 {:.1} GOP/s on 2 ({:.2}x)",
                 best * 1e3,
-                ops / best / 1e9
+                ops / best / 1e9,
+                best2 * 1e3,
+                ops / best2 / 1e9,
+                best / best2
             );
         }
     }
