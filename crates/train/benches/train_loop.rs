@@ -57,7 +57,8 @@ fn main() -> anyhow::Result<()> {
             progress: false,
             verbose: false,
             max_train_batches: Some(batches),
-            force: false,
+            // A rerun trains afresh (the synthesised dataset stays cached).
+            force: true,
         };
         let summary = train(&loaded, &options, false)?;
         let Some(m) = summary.history.first() else {
