@@ -422,7 +422,12 @@ fn threads_probe() {
     );
     let x = input_at(240, 1);
     let mut cases: Vec<(String, NativeModel, Vec<f64>)> = Vec::new();
+    // `PIH_PROBE_KERNEL=avx2-int8` times one kernel alone (e.g. under `perf record`).
+    let only = std::env::var("PIH_PROBE_KERNEL").ok();
     for kernel in [Kernel::Avx2F32, Kernel::Avx2Int8] {
+        if only.as_deref().is_some_and(|name| name != kernel.name()) {
+            continue;
+        }
         assert!(kernel.is_available(), "the probe needs {}", kernel.name());
         for threads in [1, 2] {
             let native = match kernel {
@@ -452,9 +457,11 @@ fn threads_probe() {
             ms[ms.len() / 10]
         );
     }
-    println!(
-        "2 threads over 1: f32 {:.2}x, int8 {:.2}x",
-        p50[0] / p50[1],
-        p50[2] / p50[3]
-    );
+    for (pair, names) in p50.chunks(2).zip(cases.chunks(2)) {
+        println!(
+            "{}: 2 threads over 1: {:.2}x",
+            names[0].0,
+            pair[0] / pair[1]
+        );
+    }
 }

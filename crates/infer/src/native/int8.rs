@@ -92,8 +92,21 @@ impl PackedI8 {
     }
 }
 
-/// `out[i] = round(x[i] / sa)` clamped to `0..=127`, for `inv = 1 / sa`.
+/// `out[i] = round(x[i] / sa)` clamped to `0..=127`, for `inv = 1 / sa`; on AVX2 32 values
+/// at a time, with the same result as [`quantize_scalar`] for every input (tested).
 pub(crate) fn quantize_into(x: &[f32], inv: f32, out: &mut [u8]) {
+    let n = x.len().min(out.len());
+    let mut done = 0;
+    if available() {
+        done = n - n % 32;
+        // SAFETY: AVX2 checked just above; both slices hold `done` values.
+        unsafe { avx2::quantize(&x[..done], inv, &mut out[..done]) };
+    }
+    quantize_scalar(&x[done..n], inv, &mut out[done..n]);
+}
+
+/// [`quantize_into`] one value at a time.
+fn quantize_scalar(x: &[f32], inv: f32, out: &mut [u8]) {
     for (q, &v) in out.iter_mut().zip(x) {
         // Negative values clamp to 0, NaN stays NaN and `as` makes it 0.
         *q = (v * inv + 0.5).clamp(0.0, ACT_MAX) as u8;
@@ -228,6 +241,36 @@ pub(crate) fn conv_reference(
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
+
+    /// [`super::quantize_into`] on whole groups of 32 values: `v · inv + 0.5` (a multiply,
+    /// then an add, unfused, as the scalar code rounds them), `max` with 0 first — `maxps`
+    /// returns its second operand when the first is NaN, so NaN becomes 0 as `as u8` makes
+    /// it —, `min` with 127, truncated to i32, packed to bytes (the packs work per 128-bit
+    /// lane; one permute restores the order).
+    ///
+    /// # Safety
+    /// The CPU runs AVX2; `x.len() == out.len()`, a multiple of 32.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn quantize(x: &[f32], inv: f32, out: &mut [u8]) {
+        assert!(x.len() == out.len() && x.len().is_multiple_of(32));
+        let (scale, half) = (_mm256_set1_ps(inv), _mm256_set1_ps(0.5));
+        let (zero, top) = (_mm256_setzero_ps(), _mm256_set1_ps(super::ACT_MAX));
+        let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+        for (src, dst) in x.chunks_exact(32).zip(out.chunks_exact_mut(32)) {
+            let mut codes = [_mm256_setzero_si256(); 4];
+            for (code, eight) in codes.iter_mut().zip(src.chunks_exact(8)) {
+                // SAFETY: `eight` holds 8 values.
+                let v = unsafe { _mm256_loadu_ps(eight.as_ptr()) };
+                let t = _mm256_add_ps(_mm256_mul_ps(v, scale), half);
+                *code = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(t, zero), top));
+            }
+            let ab = _mm256_packs_epi32(codes[0], codes[1]);
+            let cd = _mm256_packs_epi32(codes[2], codes[3]);
+            let bytes = _mm256_permutevar8x32_epi32(_mm256_packus_epi16(ab, cd), order);
+            // SAFETY: `dst` holds 32 bytes.
+            unsafe { _mm256_storeu_si256(dst.as_mut_ptr().cast(), bytes) };
+        }
+    }
 
     /// One call of the driver.
     #[derive(Clone, Copy)]
@@ -462,6 +505,47 @@ mod tests {
             .collect()
     }
 
+    /// The AVX2 quantisation equals the scalar one on every kind of value: ties, negatives,
+    /// NaN, infinities, denormals, the 127 cap, and a length that leaves a scalar tail.
+    #[test]
+    fn quantisation_on_avx2_equals_the_scalar_code() {
+        let mut x: Vec<f32> = noise(3, 1000).iter().map(|v| (v - 0.2) * 80.0).collect();
+        let special = [
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -0.0,
+            0.0,
+            f32::MIN_POSITIVE / 4.0,
+            0.25,
+            0.75,
+            31.25,
+            63.5,
+            63.75,
+            126.75,
+            127.0,
+            1e9,
+        ];
+        for (i, v) in special.into_iter().enumerate() {
+            x[i * 37] = v;
+        }
+        for (len, inv) in [(1000, 2.0), (999, 1.0), (32, 0.37), (31, 4.0)] {
+            let (mut fast, mut slow) = (vec![1u8; len], vec![2u8; len]);
+            quantize_into(&x[..len], inv, &mut fast);
+            quantize_scalar(&x[..len], inv, &mut slow);
+            assert_eq!(fast, slow, "{len} values at {inv}");
+        }
+        // Ties (x · inv + 0.5 an integer) round up.
+        let mut q = [0u8; 32];
+        quantize_into(&[0.25f32; 32], 2.0, &mut q);
+        assert_eq!(q, [1u8; 32]);
+        assert_eq!(
+            available(),
+            std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+        );
+    }
+
     #[test]
     fn weights_are_quantised_per_channel_within_half_a_step() {
         let (k, n) = (36, 24);
@@ -571,6 +655,31 @@ mod tests {
     /// and the first strided one), one core, best of 30, 2 operations per multiply-add — the
     /// int8 counterpart of the f32 `gflops` probe: `cargo test --release -p infer --lib --
     /// --ignored int8_gops --nocapture`.
+    /// `cargo test --release --workspace --features model/wgpu,model/ndarray --lib --
+    /// --ignored quantize_probe --nocapture`: one stage-1 input of ResNet-18 at 240x240
+    /// (60x60x64), scalar against AVX2, best of 50 each, timed in turn.
+    #[test]
+    #[ignore = "a timing probe, run by hand"]
+    fn quantize_probe() {
+        let x: Vec<f32> = noise(4, 60 * 60 * 64).iter().map(|v| v * 3.0).collect();
+        let mut out = vec![0u8; x.len()];
+        let (mut scalar, mut simd) = (f64::MAX, f64::MAX);
+        for _ in 0..50 {
+            let t = std::time::Instant::now();
+            quantize_scalar(&x, 40.0, &mut out);
+            scalar = scalar.min(t.elapsed().as_secs_f64());
+            let t = std::time::Instant::now();
+            quantize_into(&x, 40.0, &mut out);
+            simd = simd.min(t.elapsed().as_secs_f64());
+        }
+        println!(
+            "quantise 60x60x64: scalar {:.1} us, quantize_into {:.1} us ({:.1}x)",
+            scalar * 1e6,
+            simd * 1e6,
+            scalar / simd
+        );
+    }
+
     #[test]
     #[ignore = "a timing probe, run by hand"]
     fn int8_gops() {
