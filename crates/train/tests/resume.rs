@@ -22,11 +22,17 @@ fn metrics(run: &Path) -> (String, serde_json::Value) {
     )
 }
 
+/// On two data-parallel replicas (`train.replicas = 2`; the ten-kill test below runs on
+/// one): the kill, and the threads' timing in three processes, must not change what is learned.
 #[test]
 fn sigkilled_and_resumed_run_matches_an_uninterrupted_one() {
     let dir = tempfile::tempdir().unwrap();
     let epochs = 4;
     let config = common::tiny_config(dir.path(), "tiny", epochs);
+    let text = std::fs::read_to_string(&config).unwrap();
+    let two = text.replace("batch_size = 8\n", "batch_size = 8\nreplicas = 2\n");
+    assert_ne!(two, text);
+    std::fs::write(&config, two).unwrap();
 
     // Uninterrupted reference.
     let status = train_bin()
@@ -84,6 +90,8 @@ fn sigkilled_and_resumed_run_matches_an_uninterrupted_one() {
         .unwrap();
     assert!(status.success());
 
+    let resolved = std::fs::read_to_string(dir.path().join("a/tiny/config.toml")).unwrap();
+    assert!(resolved.contains("replicas = 2"), "{resolved}");
     // Wall-clock fields differ; everything learned must not.
     assert_eq!(
         learned(&dir.path().join("a/tiny")),
