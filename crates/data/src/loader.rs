@@ -46,6 +46,24 @@ impl Batch {
         let len = 4 * self.input_size as usize * self.input_size as usize;
         self.images.get(i * len..(i + 1) * len)
     }
+
+    /// Samples `range` as a batch of their own (e.g. one data-parallel shard); `None` when
+    /// the range reaches past any of the batch's vectors.
+    pub fn samples(&self, range: std::ops::Range<usize>) -> Option<Batch> {
+        let len = 4 * self.input_size as usize * self.input_size as usize;
+        Some(Batch {
+            images: self
+                .images
+                .get(range.start * len..range.end * len)?
+                .to_vec(),
+            alpha_deg: self.alpha_deg.get(range.clone())?.to_vec(),
+            r_mm: self.r_mm.get(range.clone())?.to_vec(),
+            indices: self.indices.get(range.clone())?.to_vec(),
+            patches: self.patches.get(range.clone())?.to_vec(),
+            batch_size: range.len(),
+            input_size: self.input_size,
+        })
+    }
 }
 
 /// How a [`Loader`] batches and threads.

@@ -236,3 +236,24 @@ fn the_frame_cache_changes_no_batch_keeps_its_budget_and_serves_later_epochs_fro
         .expect_err("no PNG");
     assert!(err.to_string().contains("rgb/"), "{err}");
 }
+
+#[test]
+fn samples_of_a_batch_are_a_batch_of_those_samples() {
+    let (_dir, ds) = dataset(9);
+    let batch = collect(&augmented(&ds, LoaderConfig::train(4, 11)), 0)
+        .into_iter()
+        .next()
+        .expect("a batch");
+    let part = batch.samples(1..3).expect("inside the batch");
+    assert_eq!(part.batch_size, 2);
+    assert_eq!(part.input_size, batch.input_size);
+    assert_eq!(part.alpha_deg, batch.alpha_deg[1..3]);
+    assert_eq!(part.r_mm, batch.r_mm[1..3]);
+    assert_eq!(part.indices, batch.indices[1..3]);
+    assert_eq!(part.patches, batch.patches[1..3]);
+    for i in 0..2 {
+        assert_eq!(part.image(i), batch.image(i + 1));
+    }
+    assert!(part.image(2).is_none());
+    assert!(batch.samples(3..5).is_none(), "past the end");
+}

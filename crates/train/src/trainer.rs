@@ -130,20 +130,6 @@ fn shard_gradients(
     Ok((scalar(l), grads))
 }
 
-/// Samples `from..to` of `batch`.
-fn shard_of(batch: &Batch, range: std::ops::Range<usize>) -> Batch {
-    let len = 4 * batch.input_size as usize * batch.input_size as usize;
-    Batch {
-        images: batch.images[range.start * len..range.end * len].to_vec(),
-        alpha_deg: batch.alpha_deg[range.clone()].to_vec(),
-        r_mm: batch.r_mm[range.clone()].to_vec(),
-        indices: batch.indices[range.clone()].to_vec(),
-        patches: batch.patches[range.clone()].to_vec(),
-        batch_size: range.len(),
-        input_size: batch.input_size,
-    }
-}
-
 /// The batch's mean loss and its gradients, over `train.replicas` data-parallel shards.
 ///
 /// Shard 0 runs on this thread on `model` itself; each other shard on a thread of its own, on
@@ -159,13 +145,34 @@ fn step_gradients(
     device: &Device,
 ) -> Result<(f64, GradientsParams), TrainError> {
     let n = batch.alpha_deg.len();
+    let len = 4 * batch.input_size as usize * batch.input_size as usize;
+    let inconsistent = || -> TrainError {
+        data::DataError::Frame {
+            message: format!(
+                "a batch of {n} labels holds {} image values (expected {}), {} radii, {} \
+                 indices and {} patch numbers",
+                batch.images.len(),
+                n * len,
+                batch.r_mm.len(),
+                batch.indices.len(),
+                batch.patches.len()
+            ),
+        }
+        .into()
+    };
+    if batch.images.len() != n * len
+        || [batch.r_mm.len(), batch.indices.len(), batch.patches.len()] != [n; 3]
+    {
+        return Err(inconsistent());
+    }
     let k = c.train.replicas.min(n / 2).max(1);
     if k == 1 {
         return shard_gradients(model, batch, None, c, r_max_mm, device);
     }
     let shards: Vec<Batch> = (0..k)
-        .map(|i| shard_of(batch, i * n / k..(i + 1) * n / k))
-        .collect();
+        .map(|i| batch.samples(i * n / k..(i + 1) * n / k))
+        .collect::<Option<_>>()
+        .ok_or_else(inconsistent)?;
     let weight = |b: &Batch| Some(b.alpha_deg.len() as f32 / n as f32);
     let replicas: Vec<PihModel> = (1..k).map(|_| model.valid().train()).collect();
     let results = std::thread::scope(|scope| {
@@ -996,6 +1003,11 @@ mod tests {
             }
             assert!(relative(&runs[0].1, &g1) > 1e-3, "{replicas} replicas");
         }
+        // An inconsistent batch is a typed error, not a panic.
+        let mut short = batch(8, false);
+        short.images.truncate(100);
+        let err = step_gradients(&m, &short, &tiny(2), 6.0, &device).unwrap_err();
+        assert!(err.to_string().contains("100 image values"), "{err}");
         // A batch too short to give each replica two samples runs on fewer.
         let (loss, _) = step_gradients(&m, &batch(3, false), &tiny(2), 6.0, &device).unwrap();
         let (reference, _) = step_gradients(&m, &batch(3, false), &one, 6.0, &device).unwrap();
