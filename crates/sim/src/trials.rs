@@ -21,16 +21,58 @@ use ur::{DashboardClient, PortError, RobotError, UrRobot};
 
 use crate::{CameraSettings, CellOptions, CellServer, SimTask, TrialCase};
 
-/// Vision for the controller: a camera frame every `period_s` of robot time through the
-/// estimator, delivered after the estimator's measured latency (robot clock), as the real
-/// cell would see it.
-pub struct CameraVision<'a> {
-    camera: CellCamera,
-    estimator: &'a mut Estimator,
+/// When frames are captured and their estimates delivered, in robot time: a frame every
+/// `period_s` while the estimator is free, its estimate delivered `latency` after the
+/// capture; a frame that arrives while the estimator is still busy is dropped (as a real
+/// camera's would be), so an estimator slower than the camera delivers every `latency`
+/// instead of never.
+#[derive(Debug, Clone)]
+struct FrameClock {
     period_s: f64,
     next_capture_s: f64,
     pending: Option<(f64, VisionEstimate)>,
     latest: Option<VisionEstimate>,
+}
+
+impl FrameClock {
+    fn new(rate_hz: f64) -> Self {
+        Self {
+            period_s: 1.0 / rate_hz.max(1e-3),
+            next_capture_s: 0.0,
+            pending: None,
+            latest: None,
+        }
+    }
+
+    /// Delivers the pending estimate if it is ready at `now_s`; whether a frame is captured
+    /// now (the estimator free and the camera's next frame due).
+    fn tick(&mut self, now_s: f64) -> bool {
+        if let Some((ready, e)) = self.pending
+            && now_s >= ready
+        {
+            self.latest = Some(e);
+            self.pending = None;
+        }
+        if self.pending.is_none() && now_s >= self.next_capture_s {
+            self.next_capture_s = now_s + self.period_s;
+            return true;
+        }
+        false
+    }
+
+    /// The estimate of the frame captured at `now_s`, ready `latency_s` later.
+    fn submit(&mut self, now_s: f64, latency_s: f64, estimate: VisionEstimate) {
+        self.pending = Some((now_s + latency_s, estimate));
+    }
+}
+
+/// Vision for the controller: a camera frame every `period_s` of robot time through the
+/// estimator, delivered after the estimator's measured latency (robot clock), as the real
+/// cell would see it ([`FrameClock`]).
+pub struct CameraVision<'a> {
+    camera: CellCamera,
+    estimator: &'a mut Estimator,
+    clock: FrameClock,
     /// Estimates made.
     pub estimates: usize,
     /// Estimator failures (frames rejected).
@@ -43,10 +85,7 @@ impl<'a> CameraVision<'a> {
         Self {
             camera,
             estimator,
-            period_s: 1.0 / rate_hz.max(1e-3),
-            next_capture_s: 0.0,
-            pending: None,
-            latest: None,
+            clock: FrameClock::new(rate_hz),
             estimates: 0,
             failures: 0,
         }
@@ -55,14 +94,7 @@ impl<'a> CameraVision<'a> {
 
 impl EstimateSource for CameraVision<'_> {
     fn latest(&mut self, now_s: f64) -> Option<VisionEstimate> {
-        if let Some((ready, e)) = self.pending
-            && now_s >= ready
-        {
-            self.latest = Some(e);
-            self.pending = None;
-        }
-        if now_s >= self.next_capture_s {
-            self.next_capture_s = now_s + self.period_s;
+        if self.clock.tick(now_s) {
             let started = Instant::now();
             let estimate = self
                 .camera
@@ -73,20 +105,21 @@ impl EstimateSource for CameraVision<'_> {
                 Ok(e) => {
                     self.estimates += 1;
                     let latency = started.elapsed().as_secs_f64();
-                    self.pending = Some((
-                        now_s + latency,
+                    self.clock.submit(
+                        now_s,
+                        latency,
                         VisionEstimate {
                             stamp_s: now_s,
                             alpha_rad: f64::from(e.alpha_deg).to_radians(),
                             r_mm: f64::from(e.r_mm),
                             confidence: f64::from(e.confidence),
                         },
-                    ));
+                    );
                 }
                 Err(_) => self.failures += 1,
             }
         }
-        self.latest
+        self.clock.latest
     }
 
     fn in_threshold_mm(&self) -> Option<f64> {
@@ -435,6 +468,47 @@ fn robot_program_running(robot: &mut UrRobot) -> Result<bool, TrialError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// One second of a 500 Hz control loop against a 30 Hz camera whose estimator takes
+    /// `latency_s`: how many estimates arrive, and the oldest estimate the loop held after
+    /// the first one arrived.
+    fn deliveries(latency_s: f64) -> (usize, f64) {
+        let mut clock = FrameClock::new(30.0);
+        let (mut delivered, mut oldest, mut last_stamp) = (0, 0.0f64, f64::NAN);
+        for i in 0..500 {
+            let now = f64::from(i) * 0.002;
+            if clock.tick(now) {
+                let e = VisionEstimate {
+                    stamp_s: now,
+                    alpha_rad: 0.0,
+                    r_mm: 1.0,
+                    confidence: 1.0,
+                };
+                clock.submit(now, latency_s, e);
+            }
+            if let Some(e) = clock.latest {
+                if e.stamp_s != last_stamp {
+                    delivered += 1;
+                    last_stamp = e.stamp_s;
+                }
+                oldest = oldest.max(now - e.stamp_s);
+            }
+        }
+        (delivered, oldest)
+    }
+
+    #[test]
+    fn a_busy_estimator_drops_frames_instead_of_never_delivering() {
+        // Faster than the camera: every frame, each held until the next (≤ 33 ms + latency).
+        let (n, oldest) = deliveries(0.010);
+        assert!((29..=31).contains(&n), "{n}");
+        assert!(oldest < 1.0 / 30.0 + 0.010 + 0.004, "{oldest}");
+        // Slower than the camera (50 ms): an estimate every ~50 ms, none older than ~100 ms —
+        // not one frame restarted before its estimate is out, which delivered nothing.
+        let (n, oldest) = deliveries(0.050);
+        assert!((18..=20).contains(&n), "{n}");
+        assert!(oldest < 0.050 + 0.050 + 0.004, "{oldest}");
+    }
 
     #[test]
     fn seeds_past_u64_max_are_refused_before_any_trial() {
