@@ -68,7 +68,7 @@ impl FrameClock {
 
 /// Vision for the controller: a camera frame every `period_s` of robot time through the
 /// estimator, delivered after the estimator's measured latency (robot clock), as the real
-/// cell would see it ([`FrameClock`]).
+/// cell would see it; a frame that arrives while the estimator is busy is dropped.
 pub struct CameraVision<'a> {
     camera: CellCamera,
     estimator: &'a mut Estimator,
