@@ -458,10 +458,7 @@ fn threads_probe() {
         );
     }
     for (pair, names) in p50.chunks(2).zip(cases.chunks(2)) {
-        println!(
-            "{}: 2 threads over 1: {:.2}x",
-            names[0].0,
-            pair[0] / pair[1]
-        );
+        let kernel = names[0].0.split(" on ").next().unwrap_or_default();
+        println!("{kernel}: 2 threads over 1: {:.2}x", pair[0] / pair[1]);
     }
 }

@@ -96,7 +96,9 @@ impl PackedI8 {
 /// at a time, with the same result as [`quantize_scalar`] for every input (tested).
 pub(crate) fn quantize_into(x: &[f32], inv: f32, out: &mut [u8]) {
     let n = x.len().min(out.len());
+    #[allow(unused_mut)]
     let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
     if available() {
         done = n - n % 32;
         // SAFETY: AVX2 checked just above; both slices hold `done` values.
@@ -242,6 +244,8 @@ pub(crate) fn conv_reference(
 mod avx2 {
     use std::arch::x86_64::*;
 
+    use super::super::simd;
+
     /// [`super::quantize_into`] on whole groups of 32 values: `v · inv + 0.5` (a multiply,
     /// then an add, unfused, as the scalar code rounds them), `max` with 0 first — `maxps`
     /// returns its second operand when the first is NaN, so NaN becomes 0 as `as u8` makes
@@ -276,7 +280,7 @@ mod avx2 {
     #[derive(Clone, Copy)]
     pub(super) struct Job<'a> {
         pub x: super::Image<'a>,
-        pub win: super::super::simd::Window,
+        pub win: simd::Window,
         pub oy0: usize,
         pub oy1: usize,
         pub b: &'a super::PackedI8,
@@ -408,81 +412,62 @@ mod avx2 {
         // whole groups of 4, a panel block the f32 kernels' size in bytes (a row of `nr`
         // bytes here is a quarter of an f32 panel row of `nr / 4` floats).
         let run = kw * x.c;
-        let step = super::super::simd::depth(run, nr / 4).next_multiple_of(4);
-        let blocks = kw * run.div_ceil(step);
-        let (block_rows, seg) = if wo >= 16 * MR {
-            (1, 16 * MR)
-        } else {
-            ((16 * MR).div_ceil(wo), wo)
-        };
+        let step = simd::depth(run, nr / 4).next_multiple_of(4);
         let lda = s * x.c;
         let residual = epi.residual.map_or(std::ptr::null(), <[f32]>::as_ptr);
-        let mut y0 = oy0;
-        while y0 < oy1 {
-            let y1 = (y0 + block_rows).min(oy1);
-            let mut x0 = 0;
-            while x0 < wo {
-                let x1 = (x0 + seg).min(wo);
-                let mut done = 0;
-                for ky in 0..kw {
-                    let mut c0 = 0;
-                    while c0 < run {
-                        let kc = step.min(run - c0);
-                        let kb = ky * run + c0;
-                        done += 1;
-                        let (first, last) = (done == 1, done == blocks);
-                        for panel in 0..ldc / nr {
-                            // SAFETY: output pixels (y, x0..x1), y ∈ y0..y1 ⊂ oy0..oy1, read
-                            // input pixels up to the last one `conv` checked; panel rows
-                            // kb..kb+kc < k; output pixel (y − oy0)·wo + ox < rows of `c`
-                            // and of the residual; channels panel·nr.. < n.
-                            unsafe {
-                                let bp = bd.add((panel * k + kb) * nr);
-                                for y in y0..y1 {
-                                    let arow = xd.add((y * s + ky) * x.w * x.c + c0);
-                                    let at = (y - oy0) * wo * ldc + panel * nr;
-                                    let crow = cd.add(at);
-                                    let mut ox = x0;
-                                    let tail = |ox: usize| Tail {
-                                        mult: epi.mult.as_ptr().add(panel * nr),
-                                        bias: epi.bias.as_ptr().add(panel * nr),
-                                        residual: if residual.is_null() {
-                                            residual
-                                        } else {
-                                            residual.add(at + ox * ldc)
-                                        },
-                                        relu: epi.relu,
-                                        apply: last,
-                                    };
-                                    while ox + MR <= x1 {
-                                        tile::<NV, MR>(
-                                            kc,
-                                            (arow.add(ox * lda), lda),
-                                            bp,
-                                            (crow.add(ox * ldc), ldc),
-                                            !first,
-                                            tail(ox),
-                                        );
-                                        ox += MR;
-                                    }
-                                    let rest = (
-                                        kc,
-                                        (arow.add(ox * lda), lda),
-                                        bp,
-                                        (crow.add(ox * ldc), ldc),
-                                        !first,
-                                        tail(ox),
-                                    );
-                                    remainder::<NV>(x1 - ox, rest);
-                                }
-                            }
+        for blk in simd::blocks((oy0, oy1), win, MR, run, step) {
+            let simd::Block {
+                kc,
+                kb,
+                first,
+                last,
+                ..
+            } = blk;
+            for panel in 0..ldc / nr {
+                // SAFETY: output pixels (y, x0..x1), y ∈ y0..y1 ⊂ oy0..oy1, read input pixels
+                // up to the last one `conv` checked; panel rows kb..kb+kc < k; output pixel
+                // (y − oy0)·wo + ox < rows of `c` and of the residual; channels panel·nr.. < n.
+                unsafe {
+                    let bp = bd.add((panel * k + kb) * nr);
+                    for y in blk.y0..blk.y1 {
+                        let arow = xd.add((y * s + blk.ky) * x.w * x.c + blk.c0);
+                        let at = (y - oy0) * wo * ldc + panel * nr;
+                        let crow = cd.add(at);
+                        let mut ox = blk.x0;
+                        let tail = |ox: usize| Tail {
+                            mult: epi.mult.as_ptr().add(panel * nr),
+                            bias: epi.bias.as_ptr().add(panel * nr),
+                            residual: if residual.is_null() {
+                                residual
+                            } else {
+                                residual.add(at + ox * ldc)
+                            },
+                            relu: epi.relu,
+                            apply: last,
+                        };
+                        while ox + MR <= blk.x1 {
+                            tile::<NV, MR>(
+                                kc,
+                                (arow.add(ox * lda), lda),
+                                bp,
+                                (crow.add(ox * ldc), ldc),
+                                !first,
+                                tail(ox),
+                            );
+                            ox += MR;
                         }
-                        c0 += kc;
+                        let rest = (
+                            kc,
+                            (arow.add(ox * lda), lda),
+                            bp,
+                            (crow.add(ox * ldc), ldc),
+                            !first,
+                            tail(ox),
+                        );
+                        remainder::<NV>(blk.x1 - ox, rest);
                     }
                 }
-                x0 = x1;
             }
-            y0 = y1;
         }
     }
 }
@@ -540,6 +525,7 @@ mod tests {
         let mut q = [0u8; 32];
         quantize_into(&[0.25f32; 32], 2.0, &mut q);
         assert_eq!(q, [1u8; 32]);
+        #[cfg(target_arch = "x86_64")]
         assert_eq!(
             available(),
             std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")

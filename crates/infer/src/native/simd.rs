@@ -146,6 +146,65 @@ pub(crate) struct Window {
     pub wo: usize,
 }
 
+/// One step of the convolution drivers' loop nest (f32 here, int8 in `int8.rs`): output rows
+/// `y0..y1`, pixels `x0..x1` of each, times the `kc` values of `k` from `kb` — window row
+/// `ky`, offset `c0` in that row's run of `kernel · c` contiguous NHWC values. `first` and
+/// `last`: the pixel block's first and last block of `k` (start the sums, apply the epilogue).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Block {
+    pub y0: usize,
+    pub y1: usize,
+    pub x0: usize,
+    pub x1: usize,
+    pub ky: usize,
+    pub c0: usize,
+    pub kc: usize,
+    pub kb: usize,
+    pub first: bool,
+    pub last: bool,
+}
+
+/// The [`Block`]s of output rows `oy0..oy1` of `win` for register tiles of `mr` pixels and
+/// k blocks `step` deep: output pixels in blocks of about 16 tiles (whole rows, or a slice of
+/// one long row), so a block's C stays in L2 over all its k blocks, and its input pixels too;
+/// each pixel block visits every window row's run of `run` values cut into blocks of `step`.
+pub(crate) fn blocks(
+    (oy0, oy1): (usize, usize),
+    win: Window,
+    mr: usize,
+    run: usize,
+    step: usize,
+) -> impl Iterator<Item = Block> {
+    let (kw, wo, step) = (win.kernel, win.wo, step.max(1));
+    let (block_rows, seg) = if wo >= 16 * mr {
+        (1, 16 * mr)
+    } else {
+        ((16 * mr).div_ceil(wo.max(1)), wo.max(1))
+    };
+    let per_pixel_block = kw * run.div_ceil(step);
+    (oy0..oy1).step_by(block_rows).flat_map(move |y0| {
+        let y1 = (y0 + block_rows).min(oy1);
+        (0..wo).step_by(seg).flat_map(move |x0| {
+            let x1 = (x0 + seg).min(wo);
+            (0..kw)
+                .flat_map(move |ky| (0..run).step_by(step).map(move |c0| (ky, c0)))
+                .enumerate()
+                .map(move |(i, (ky, c0))| Block {
+                    y0,
+                    y1,
+                    x0,
+                    x1,
+                    ky,
+                    c0,
+                    kc: step.min(run - c0),
+                    kb: ky * run + c0,
+                    first: i == 0,
+                    last: i + 1 == per_pixel_block,
+                })
+        })
+    })
+}
+
 /// `c = conv(x, b)` for output rows `oy0..oy1` (`wo` pixels each): the GEMM of the
 /// convolution's patches with the packed weights, the patches read in place from `x` (an
 /// implicit im2col). `c` is `(oy1 − oy0)·wo × b.np`, row-major; the columns past the weights'
@@ -407,88 +466,67 @@ macro_rules! kernels {
                 // contiguous run of the NHWC input (pixels side by side), cut into blocks.
                 let run = kw * x.c;
                 let step = super::depth(run, nr);
-                let blocks = kw * run.div_ceil(step);
-                // Output pixels in blocks of about 16 register tiles (whole rows, or a
-                // slice of one long row): a block's C stays in L2 over all k blocks, and
-                // its input pixels too.
-                let (block_rows, seg) = if wo >= 16 * MR {
-                    (1, 16 * MR)
-                } else {
-                    ((16 * MR).div_ceil(wo), wo)
-                };
                 let lda = s * x.c;
-                let mut y0 = oy0;
-                while y0 < oy1 {
-                    let y1 = (y0 + block_rows).min(oy1);
-                    let mut x0 = 0;
-                    while x0 < wo {
-                        let x1 = (x0 + seg).min(wo);
-                        let mut done = 0;
-                        for ky in 0..kw {
-                            let mut c0 = 0;
-                            while c0 < run {
-                                let kc = step.min(run - c0);
-                                let kb = ky * run + c0;
-                                done += 1;
-                                let (first, last) = (done == 1, done == blocks);
-                                for panel in 0..ldc / nr {
-                                    // The next panel block (of this k block, else of the next
-                                    // one) on its way to L2 while this one runs: the weights
-                                    // come from memory once per frame.
-                                    let next = if panel + 1 < ldc / nr {
-                                        ((panel + 1) * k + kb) * nr
-                                    } else {
-                                        (kb + kc) * nr
-                                    };
-                                    if next + kc * nr <= b.data.len() {
-                                        prefetch(bd.wrapping_add(next), kc * nr);
-                                    }
-                                    let ep = super::Tail {
-                                        bias: epi.bias.wrapping_add(panel * nr),
-                                        apply: last && epi.apply,
-                                        ..epi
-                                    };
-                                    // SAFETY: output pixels (y, x0..x1), y ∈ y0..y1 ⊂
-                                    // oy0..oy1, read input pixels up to the last one `conv`
-                                    // checked; panel rows kb..kb+kc < k of `b`; output pixel
-                                    // (y − oy0)·wo + ox < rows of `c` (and of the residual).
-                                    unsafe {
-                                        let bp = bd.add((panel * k + kb) * nr);
-                                        for y in y0..y1 {
-                                            let arow = xd.add((y * s + ky) * x.w * x.c + c0);
-                                            let at = (y - oy0) * wo * ldc + panel * nr;
-                                            let crow = cd.add(at);
-                                            let ep = ep.at(at);
-                                            let mut ox = x0;
-                                            while ox + MR <= x1 {
-                                                tile::<NV, MR>(
-                                                    kc,
-                                                    (arow.add(ox * lda), lda),
-                                                    bp,
-                                                    (crow.add(ox * ldc), ldc),
-                                                    !first,
-                                                    ep.at(ox * ldc),
-                                                );
-                                                ox += MR;
-                                            }
-                                            let rest = (
-                                                kc,
-                                                (arow.add(ox * lda), lda),
-                                                bp,
-                                                (crow.add(ox * ldc), ldc),
-                                                !first,
-                                                ep.at(ox * ldc),
-                                            );
-                                            remainder::<NV>(x1 - ox, rest);
-                                        }
-                                    }
+                for blk in super::blocks((oy0, oy1), win, MR, run, step) {
+                    let super::Block {
+                        kc,
+                        kb,
+                        first,
+                        last,
+                        ..
+                    } = blk;
+                    for panel in 0..ldc / nr {
+                        // The next panel block (of this k block, else of the next one) on its
+                        // way to L2 while this one runs: the weights come from memory once
+                        // per frame.
+                        let next = if panel + 1 < ldc / nr {
+                            ((panel + 1) * k + kb) * nr
+                        } else {
+                            (kb + kc) * nr
+                        };
+                        if next + kc * nr <= b.data.len() {
+                            prefetch(bd.wrapping_add(next), kc * nr);
+                        }
+                        let ep = super::Tail {
+                            bias: epi.bias.wrapping_add(panel * nr),
+                            apply: last && epi.apply,
+                            ..epi
+                        };
+                        // SAFETY: output pixels (y, x0..x1), y ∈ y0..y1 ⊂ oy0..oy1, read input
+                        // pixels up to the last one `conv` checked; panel rows kb..kb+kc < k
+                        // of `b`; output pixel (y − oy0)·wo + ox < rows of `c` (and of the
+                        // residual).
+                        unsafe {
+                            let bp = bd.add((panel * k + kb) * nr);
+                            for y in blk.y0..blk.y1 {
+                                let arow = xd.add((y * s + blk.ky) * x.w * x.c + blk.c0);
+                                let at = (y - oy0) * wo * ldc + panel * nr;
+                                let crow = cd.add(at);
+                                let ep = ep.at(at);
+                                let mut ox = blk.x0;
+                                while ox + MR <= blk.x1 {
+                                    tile::<NV, MR>(
+                                        kc,
+                                        (arow.add(ox * lda), lda),
+                                        bp,
+                                        (crow.add(ox * ldc), ldc),
+                                        !first,
+                                        ep.at(ox * ldc),
+                                    );
+                                    ox += MR;
                                 }
-                                c0 += kc;
+                                let rest = (
+                                    kc,
+                                    (arow.add(ox * lda), lda),
+                                    bp,
+                                    (crow.add(ox * ldc), ldc),
+                                    !first,
+                                    ep.at(ox * ldc),
+                                );
+                                remainder::<NV>(blk.x1 - ox, rest);
                             }
                         }
-                        x0 = x1;
                     }
-                    y0 = y1;
                 }
             }
 
