@@ -32,6 +32,9 @@ pub const GOAL_ANGLE_DEG: f64 = 10.0;
 /// ... and radius MAE at most this many mm.
 pub const GOAL_RADIUS_MM: f64 = 1.0;
 
+/// Resamples behind each row's interval of the angle ratio ([`ratio_interval`]).
+pub const BOOTSTRAP_RESAMPLES: usize = 2000;
+
 /// One evaluation setting: a factor and the generator config that shifts it.
 #[derive(Debug, Clone)]
 pub struct Shift {
@@ -277,6 +280,43 @@ pub struct Row {
     pub data: PathBuf,
     /// The figures.
     pub metrics: Metrics,
+    /// 95 % interval of the angle MAE's ratio to the in-domain set's, over scenes
+    /// resampled with replacement ([`ratio_interval`]); `None` on the in-domain row (and in
+    /// reports written before it existed).
+    #[serde(default)]
+    pub angle_ratio_ci95: Option<[f64; 2]>,
+}
+
+/// The 95 % bootstrap interval of `mean(shifted) / mean(base)`: [`BOOTSTRAP_RESAMPLES`]
+/// resamples of the scenes with replacement, percentiles 2.5 and 97.5. The sets are paired
+/// — every set draws scene `i`'s pose from the same seed — so one resample takes the same
+/// scenes from both, and the interval shows how far the ratio moves with the draw of scenes
+/// alone (not with the training seed). Deterministic in `seed`. `None` when the sets differ
+/// in length, are empty, or the base's resampled mean can be 0.
+pub fn ratio_interval(base: &[f32], shifted: &[f32], seed: u64) -> Option<[f64; 2]> {
+    use rand::{Rng, SeedableRng};
+    let n = base.len();
+    if n == 0 || shifted.len() != n {
+        return None;
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut ratios = Vec::with_capacity(BOOTSTRAP_RESAMPLES);
+    for _ in 0..BOOTSTRAP_RESAMPLES {
+        let (mut b, mut s) = (0.0f64, 0.0f64);
+        for _ in 0..n {
+            let i = rng.random_range(0..n);
+            b += f64::from(base[i]);
+            s += f64::from(shifted[i]);
+        }
+        if b <= 0.0 || !b.is_finite() || !s.is_finite() {
+            return None;
+        }
+        ratios.push(s / b);
+    }
+    ratios.sort_by(f64::total_cmp);
+    let at =
+        |q: f64| ratios[((q * (ratios.len() - 1) as f64).round() as usize).min(ratios.len() - 1)];
+    Some([at(0.025), at(0.975)])
 }
 
 impl Row {
@@ -319,7 +359,9 @@ impl Report {
              per scene (the nominal window, as `infer` sees). *Held out*: at least half of the \
              evaluated range lies outside what the training data randomised over. Goal of a held-out factor: \
              angle MAE ≤ {GOAL_ANGLE_RATIO}x in domain and ≤ {GOAL_ANGLE_DEG}°, radius MAE ≤ \
-             {GOAL_RADIUS_MM} mm.\n\n\
+             {GOAL_RADIUS_MM} mm. In brackets: the 95 % bootstrap interval of the ratio \
+             ({BOOTSTRAP_RESAMPLES} resamples of the scenes, paired across sets) — how far \
+             the draw of scenes alone moves it; the training seed moves it further.\n\n\
              Commit `{}`, CPU {}; `{}`.\n\n",
             self.run.display(),
             self.trained_on,
@@ -330,7 +372,7 @@ impl Report {
             provenance.command,
         );
         s.push_str(
-            "| factor | trained on | evaluated on | held out | angle MAE | x in domain | radius MAE \
+            "| factor | trained on | evaluated on | held out | angle MAE | x in domain (95 % interval) | radius MAE \
              | in/out | goal |\n|---|---|---|---|---|---|---|---|---|\n",
         );
         let Some(base) = self.in_domain().copied() else {
@@ -338,16 +380,31 @@ impl Report {
         };
         // [inside the training ranges, held out] x [missed, met].
         let mut counts = [[0usize; 2]; 2];
+        let mut undecided = 0usize;
         for (i, r) in self.rows.iter().enumerate() {
             let m = &r.metrics;
             let met = r.meets_goal(&base);
             if i > 0 {
                 counts[usize::from(r.held_out)][usize::from(met)] += 1;
             }
-            let goal = match (i, met) {
-                (0, _) => "—",
-                (_, true) => "met",
-                (_, false) => "**missed**",
+            // Whether the draw of scenes alone could move the ratio across the goal.
+            let unsure = r
+                .angle_ratio_ci95
+                .is_some_and(|[lo, hi]| lo <= GOAL_ANGLE_RATIO && GOAL_ANGLE_RATIO <= hi);
+            if i > 0 && r.held_out && unsure {
+                undecided += 1;
+            }
+            let goal = match (i, met, unsure) {
+                (0, _, _) => "—",
+                (_, true, false) => "met",
+                (_, true, true) => "met (1.5x in the interval)",
+                (_, false, false) => "**missed**",
+                (_, false, true) => "**missed** (1.5x in the interval)",
+            };
+            let ratio = m.angle_mae_deg / base.angle_mae_deg.max(1e-9);
+            let ratio = match (i, r.angle_ratio_ci95) {
+                (0, _) | (_, None) => format!("{ratio:.2}"),
+                (_, Some([lo, hi])) => format!("{ratio:.2} ({lo:.2}–{hi:.2})"),
             };
             let held = match (i, r.held_out) {
                 (0, _) => "—",
@@ -355,12 +412,11 @@ impl Report {
                 (_, false) => "no (in range)",
             };
             s.push_str(&format!(
-                "| {} | {} | {} | {held} | {:.2}° | {:.2} | {:.3} mm | {:.1} % | {goal} |\n",
+                "| {} | {} | {} | {held} | {:.2}° | {ratio} | {:.3} mm | {:.1} % | {goal} |\n",
                 r.factor,
                 r.trained,
                 r.evaluated,
                 m.angle_mae_deg,
-                m.angle_mae_deg / base.angle_mae_deg.max(1e-9),
                 m.radius_mae_mm,
                 100.0 * m.inout.accuracy(),
             ));
@@ -381,6 +437,13 @@ impl Report {
                 " ({} of {} shifts inside the training ranges)",
                 inside[1],
                 inside[0] + inside[1]
+            ));
+        }
+        if undecided > 0 {
+            s.push_str(&format!(
+                "; for {undecided} of the {}, {GOAL_ANGLE_RATIO}x lies inside the 95 % interval \
+                 of the ratio, so another draw of scenes could turn the verdict",
+                held[0] + held[1]
             ));
         }
         if let Some(w) = worst {
@@ -479,6 +542,7 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
         .seed
         .unwrap_or_else(|| base.seed.wrapping_add(EVAL_SEED_OFFSET));
     let all = shifts(&base, options.scenes, seed);
+    let mut base_errors: Option<Vec<(usize, f32)>> = None;
     for (i, shift) in all.iter().enumerate() {
         let dir = crate::datasets::synthesise(&shift.config, &options.runs_dir, options.progress)?;
         let ds = Arc::new(Dataset::open(&dir)?);
@@ -496,6 +560,23 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
             &device,
         )?;
         let m = metrics(&records, manifest.in_threshold_mm);
+        // Angle errors in scene order, for the paired interval of the ratio.
+        let mut errors: Vec<(usize, f32)> = records
+            .iter()
+            .map(|r| (r.index, r.angle_error_deg()))
+            .collect();
+        errors.sort_by_key(|e| e.0);
+        let angle_ratio_ci95 = match &base_errors {
+            None => {
+                base_errors = Some(errors);
+                None
+            }
+            Some(base) if base.iter().map(|e| e.0).eq(errors.iter().map(|e| e.0)) => {
+                let pick = |v: &[(usize, f32)]| v.iter().map(|e| e.1).collect::<Vec<f32>>();
+                ratio_interval(&pick(base), &pick(&errors), seed ^ i as u64)
+            }
+            Some(_) => None,
+        };
         log::info!(
             "[{}/{}] {} {} → {}: angle {:.2} deg, radius {:.3} mm, in/out {:.1} %",
             i + 1,
@@ -514,6 +595,7 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
             held_out: shift.held_out,
             data: dir,
             metrics: m,
+            angle_ratio_ci95,
         });
     }
     Ok(Report {
@@ -650,11 +732,98 @@ mod tests {
             held_out: true,
             data: PathBuf::new(),
             metrics: m(a, r),
+            angle_ratio_ci95: None,
         };
         let base = m(6.0, 0.3);
         assert!(row(9.0, 0.9).meets_goal(&base));
         assert!(!row(9.1, 0.3).meets_goal(&base)); // > 1.5x
         assert!(!row(8.0, 1.1).meets_goal(&base)); // radius
         assert!(!row(10.5, 0.3).meets_goal(&m(8.0, 0.3))); // > 10 degrees
+    }
+
+    #[test]
+    fn ratio_interval_is_paired_deterministic_and_covers_the_ratio() {
+        let base: Vec<f32> = (0..300).map(|i| 2.0 + (i % 17) as f32).collect();
+        // The same scenes: every resample's ratio is exactly 1.
+        assert_eq!(ratio_interval(&base, &base, 1), Some([1.0, 1.0]));
+        // Every error doubled: paired resamples keep the ratio at 2 exactly; unpaired ones
+        // would not.
+        let twice: Vec<f32> = base.iter().map(|e| 2.0 * e).collect();
+        assert_eq!(ratio_interval(&base, &twice, 1), Some([2.0, 2.0]));
+        // Noisy shifted errors: the interval holds the point ratio, has width, and repeats.
+        let noisy: Vec<f32> = base
+            .iter()
+            .enumerate()
+            .map(|(i, e)| e * 1.5 + ((i * 7919) % 13) as f32 - 6.0)
+            .collect();
+        let point = noisy.iter().sum::<f32>() / base.iter().sum::<f32>();
+        let [lo, hi] = ratio_interval(&base, &noisy, 7).unwrap();
+        assert!(
+            lo < f64::from(point) && f64::from(point) < hi,
+            "{lo} {point} {hi}"
+        );
+        assert!(hi - lo > 0.01 && hi - lo < 0.5, "{lo} {hi}");
+        assert_eq!(ratio_interval(&base, &noisy, 7), Some([lo, hi]));
+        assert_ne!(ratio_interval(&base, &noisy, 8), Some([lo, hi]));
+        // Unpairable or degenerate sets have no interval.
+        assert_eq!(ratio_interval(&base, &noisy[1..], 7), None);
+        assert_eq!(ratio_interval(&[], &[], 7), None);
+        assert_eq!(ratio_interval(&[0.0; 5], &[1.0; 5], 7), None);
+    }
+
+    #[test]
+    fn the_table_flags_verdicts_the_draw_of_scenes_could_turn() {
+        let m = |a: f64| Metrics {
+            n: 300,
+            angle_mae_deg: a,
+            angle_mae_eq51_deg: a,
+            radius_mae_mm: 0.3,
+            inout: Default::default(),
+        };
+        let row = |f: &str, a, ci| Row {
+            factor: f.into(),
+            trained: "a".into(),
+            evaluated: "b".into(),
+            held_out: true,
+            data: PathBuf::new(),
+            metrics: m(a),
+            angle_ratio_ci95: ci,
+        };
+        let report = Report {
+            run: PathBuf::from("runs/x"),
+            trained_on: "t".into(),
+            scenes: 300,
+            seed: 1,
+            rows: vec![
+                row("in domain", 6.0, None),
+                row("near", 8.7, Some([1.36, 1.55])),
+                row("far", 9.6, Some([1.51, 1.70])),
+                row("sure", 6.6, Some([1.02, 1.18])),
+            ],
+        };
+        let provenance = Provenance {
+            commit: "c".into(),
+            cpu: "cpu".into(),
+            command: "cmd".into(),
+        };
+        let md = report.markdown(&provenance);
+        assert!(md.contains("| 1.45 (1.36–1.55) |"), "{md}");
+        assert!(md.contains("met (1.5x in the interval)"), "{md}");
+        let line = |f: &str| md.lines().find(|l| l.starts_with(&format!("| {f} |")));
+        assert!(
+            line("far").is_some_and(
+                |l| l.contains("| 1.60 (1.51–1.70) |") && l.ends_with("| **missed** |")
+            ),
+            "{md}"
+        );
+        assert!(
+            line("sure")
+                .is_some_and(|l| l.contains("| 1.10 (1.02–1.18) |") && l.ends_with("| met |")),
+            "{md}"
+        );
+        assert!(
+            md.contains("2 of 3 held-out shifts meet the goal; for 1 of the 3, 1.5x lies"),
+            "{md}"
+        );
     }
 }

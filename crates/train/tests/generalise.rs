@@ -85,6 +85,14 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     assert!(md.contains(&line), "{line} not in\n{md}");
     assert!(md.contains(&format!("{radius:.3} mm")), "{md}");
     assert!(md.contains("held-out shifts meet the goal"), "{md}");
+    // Every shifted row carries the bootstrap interval of its angle ratio; in domain none.
+    assert!(rows[0]["angle_ratio_ci95"].is_null(), "{:?}", rows[0]);
+    for r in &rows[1..] {
+        let ci = r["angle_ratio_ci95"].as_array().expect("an interval");
+        let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
+        assert!(lo.is_finite() && lo > 0.0 && lo <= hi, "{r:?}");
+    }
+    assert!(md.contains("x in domain (95 % interval)"), "{md}");
     assert!(stdout.contains(&line), "{stdout}");
 
     // A finished run is evaluated again without training (its commit point untouched), to
