@@ -6,7 +6,7 @@
 use burn::module::{Module, ModuleMapper, Param};
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use infer::native::{Kernel, NativeError, NativeModel};
+use infer::native::{Calibration, Kernel, NativeError, NativeModel};
 use model::{HeadLayout, ModelConfig, Objective, PihModel, Prediction, Variant};
 
 /// Replaces every 1-D float (batch-norm γ, β, running mean and variance; biases) with
@@ -319,9 +319,10 @@ fn int8_model(m: &PihModel, size: usize) -> NativeModel {
 }
 
 /// int8 on AVX2 against Burn on every variant (tiny) and on `rgb` and `late` at full width
-/// and 240x240: every convolution but the stem quantised, outputs within 4 % of their
+/// and 240x240: every convolution quantised (the stem about a zero point), outputs within 6 % of their
 /// magnitude (7-bit activations and 8-bit weights over 20 layers; measured 0.7-1.2 % tiny,
-/// 1.0-2.1 % at full width). On a CPU without AVX2 the kernel is checked to be refused
+/// 1.0-2.1 % at full width with the stem in f32; 0.5-1.7 % and 0.6-1.1 % with it quantised).
+/// On a CPU without AVX2 the kernel is checked to be refused
 /// instead.
 #[test]
 fn avx2_int8_kernel_matches_burn_within_quantisation_tolerance() {
@@ -351,8 +352,8 @@ fn avx2_int8_kernel_matches_burn_within_quantisation_tolerance() {
             Variant::Late | Variant::Parallel => 2,
             _ => 1,
         };
-        // 20 convolutions a backbone; the stem stays f32.
-        assert_eq!(native.quantized_convs(), 19 * backbones, "{variant:?}");
+        // 20 convolutions a backbone, the stem included.
+        assert_eq!(native.quantized_convs(), 20 * backbones, "{variant:?}");
         for seed in 0..2 {
             let x = input_at(shape.1, seed);
             let (angle, radius) = burn_outputs(&m, &x);
@@ -386,9 +387,38 @@ fn int8_needs_a_calibration_of_its_own_model() {
     assert!(err.contains("no calibration frames"), "{err}");
     let calibration = NativeModel::calibrate(&rgb, [input(0).as_slice()]).unwrap();
     assert_eq!(calibration.frames, 1);
-    // Every convolution has a range, none negative (the stem's is measured too).
+    // Every convolution has a range, none negative (the stem's is measured too), and an
+    // absolute range at least as large.
     assert_eq!(calibration.input_max.len(), 20);
     assert!(calibration.input_max.values().all(|&v| v >= 0.0));
+    assert_eq!(
+        calibration.input_abs_max.keys().collect::<Vec<_>>(),
+        calibration.input_max.keys().collect::<Vec<_>>()
+    );
+    assert!(
+        calibration
+            .input_abs_max
+            .iter()
+            .all(|(name, &abs)| abs >= calibration.input_max[name])
+    );
+    // The stem's input is signed: its absolute range is larger than its largest value.
+    assert!(calibration.input_abs_max["net.conv1"] > calibration.input_max["net.conv1"]);
+    if Kernel::Avx2Int8.is_available() {
+        // A calibration written before absolute ranges were recorded leaves the stem in
+        // f32 and quantises the rest.
+        let old = Calibration {
+            input_abs_max: Default::default(),
+            ..calibration.clone()
+        };
+        let mut native = NativeModel::quantized(&rgb, &old).unwrap();
+        assert_eq!(native.quantized_convs(), 19);
+        let json = serde_json::to_string(&old)
+            .unwrap()
+            .replace(",\"input_abs_max\":{}", "");
+        assert!(!json.contains("input_abs_max"), "{json}");
+        let back: Calibration = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, old);
+    }
     assert!(
         calibration
             .input_max
@@ -409,7 +439,8 @@ fn int8_needs_a_calibration_of_its_own_model() {
 /// Timing probe, run by hand (`cargo test --release --workspace --features
 /// model/wgpu,model/ndarray --test native -- --ignored threads_probe --nocapture
 /// --test-threads=1`): `rgb` at full width and 240x240, network only, on 1 and 2 threads for
-/// the AVX2 f32 and int8 kernels; the four are timed in turn, 40 rounds, so that a noisy
+/// the AVX2 f32 and int8 kernels and int8 with its stem in f32; the six are timed in turn,
+/// 40 rounds, so that a noisy
 /// machine's drift reaches each alike; medians.
 #[test]
 #[ignore = "a timing probe, run by hand"]
@@ -424,17 +455,31 @@ fn threads_probe() {
     let mut cases: Vec<(String, NativeModel, Vec<f64>)> = Vec::new();
     // `PIH_PROBE_KERNEL=avx2-int8` times one kernel alone (e.g. under `perf record`).
     let only = std::env::var("PIH_PROBE_KERNEL").ok();
-    for kernel in [Kernel::Avx2F32, Kernel::Avx2Int8] {
+    // int8 with its stem left in f32 (a calibration without absolute ranges) beside it:
+    // what quantising the stem buys, in the same rounds.
+    for (kernel, f32_stem) in [
+        (Kernel::Avx2F32, false),
+        (Kernel::Avx2Int8, false),
+        (Kernel::Avx2Int8, true),
+    ] {
         if only.as_deref().is_some_and(|name| name != kernel.name()) {
             continue;
         }
         assert!(kernel.is_available(), "the probe needs {}", kernel.name());
         for threads in [1, 2] {
             let native = match kernel {
+                Kernel::Avx2Int8 if f32_stem => {
+                    let inputs: Vec<Vec<f32>> = (100..104).map(|s| input_at(240, s)).collect();
+                    let mut c =
+                        NativeModel::calibrate(&m, inputs.iter().map(Vec::as_slice)).unwrap();
+                    c.input_abs_max.clear();
+                    NativeModel::quantized(&m, &c).unwrap()
+                }
                 Kernel::Avx2Int8 => int8_model(&m, 240),
                 _ => NativeModel::new(&m, kernel).unwrap(),
             };
-            let name = format!("{} on {threads} thread(s)", kernel.name());
+            let stem = if f32_stem { " (f32 stem)" } else { "" };
+            let name = format!("{}{stem} on {threads} thread(s)", kernel.name());
             cases.push((name, native.with_threads(threads), Vec::new()));
         }
     }
@@ -460,5 +505,14 @@ fn threads_probe() {
     for (pair, names) in p50.chunks(2).zip(cases.chunks(2)) {
         let kernel = names[0].0.split(" on ").next().unwrap_or_default();
         println!("{kernel}: 2 threads over 1: {:.2}x", pair[0] / pair[1]);
+    }
+    if let [_, _, int8 @ ..] = p50.as_slice()
+        && int8.len() == 4
+    {
+        println!(
+            "int8 stem over f32 stem: {:.2}x on 1 thread, {:.2}x on 2",
+            int8[2] / int8[0],
+            int8[3] / int8[1]
+        );
     }
 }

@@ -7,8 +7,12 @@
 //! scale `sa = max / 127` measured on calibration frames ([`super::Calibration`]); inputs
 //! are post-ReLU, so non-negative, and are rounded into `0..=127` ([`quantize_into`]).
 //! `y = acc · (sa · sw[o]) + bias[o] (+ residual) (ReLU)`, computed in f32 as the tile
-//! stores. The stem (its input the signed, normalised image) and any layer whose shape the
-//! kernel does not take stay in f32.
+//! stores. The stem's input, the signed normalised image, is coded about a zero point
+//! ([`SIGNED_ZERO`]: `round(x / sa) + 64`, `sa = max |x| / 63`), its channels padded to a
+//! multiple of 4 at that point, and the zero point's share of each sum (`64 · Σ q[·, o]`,
+//! exact in the integers) taken off its bias; one fused multiply-add keeps that subtraction
+//! from losing the small result. Any layer whose shape the kernel does not take stays in
+//! f32.
 //!
 //! The kernel: `vpmaddubsw` multiplies 32 pairs of u8 × i8 and adds neighbours into 16 i16
 //! lanes, `vpmaddwd` against ones adds those pairs into 8 i32 lanes — 4 consecutive `k`
@@ -48,6 +52,9 @@ pub(crate) struct PackedI8 {
     data: Vec<i8>,
     /// Per output channel: `max |W[·, o]| / 127` (1 for an all-zero channel).
     pub scale: Vec<f32>,
+    /// Per output channel: the sum of its quantised weights (what a zero point adds to
+    /// every integer sum).
+    pub sums: Vec<i32>,
 }
 
 impl PackedI8 {
@@ -66,12 +73,14 @@ impl PackedI8 {
             })
             .collect();
         let mut data = vec![0i8; k * n];
+        let mut sums = vec![0i32; n];
         for panel in 0..n / nr {
             for row in 0..k {
                 for col in 0..nr {
                     let o = panel * nr + col;
                     let q = (b[row * n + o] / scale[o]).round().clamp(-127.0, 127.0) as i8;
                     data[((panel * (k / 4) + row / 4) * nr + col) * 4 + row % 4] = q;
+                    sums[o] += i32::from(q);
                 }
             }
         }
@@ -81,20 +90,26 @@ impl PackedI8 {
             nr,
             data,
             scale,
+            sums,
         })
     }
 
     /// The quantised weight of row `row`, column `o`.
     #[cfg(test)]
-    fn at(&self, row: usize, o: usize) -> i8 {
+    pub(crate) fn at(&self, row: usize, o: usize) -> i8 {
         let (panel, col) = (o / self.nr, o % self.nr);
         self.data[((panel * (self.k / 4) + row / 4) * self.nr + col) * 4 + row % 4]
     }
 }
 
-/// `out[i] = round(x[i] / sa)` clamped to `0..=127`, for `inv = 1 / sa`; on AVX2 32 values
-/// at a time, with the same result as [`quantize_scalar`] for every input (tested).
-pub(crate) fn quantize_into(x: &[f32], inv: f32, out: &mut [u8]) {
+/// The zero point of a signed input (the stem's normalised image): real 0 is code 64, so
+/// `−64..=63` steps of the scale fit the 7 bits.
+pub(crate) const SIGNED_ZERO: u8 = 64;
+
+/// `out[i] = round(x[i] / sa) + zero` clamped to `0..=127`, for `inv = 1 / sa` (`zero` 0
+/// for the post-ReLU inputs, [`SIGNED_ZERO`] for a signed one); on AVX2 32 values at a
+/// time, with the same result as [`quantize_scalar`] for every input (tested).
+pub(crate) fn quantize_into(x: &[f32], inv: f32, zero: u8, out: &mut [u8]) {
     let n = x.len().min(out.len());
     #[allow(unused_mut)]
     let mut done = 0;
@@ -102,16 +117,17 @@ pub(crate) fn quantize_into(x: &[f32], inv: f32, out: &mut [u8]) {
     if available() {
         done = n - n % 32;
         // SAFETY: AVX2 checked just above; both slices hold `done` values.
-        unsafe { avx2::quantize(&x[..done], inv, &mut out[..done]) };
+        unsafe { avx2::quantize(&x[..done], inv, zero, &mut out[..done]) };
     }
-    quantize_scalar(&x[done..n], inv, &mut out[done..n]);
+    quantize_scalar(&x[done..n], inv, zero, &mut out[done..n]);
 }
 
 /// [`quantize_into`] one value at a time.
-fn quantize_scalar(x: &[f32], inv: f32, out: &mut [u8]) {
+fn quantize_scalar(x: &[f32], inv: f32, zero: u8, out: &mut [u8]) {
+    let offset = f32::from(zero) + 0.5;
     for (q, &v) in out.iter_mut().zip(x) {
-        // Negative values clamp to 0, NaN stays NaN and `as` makes it 0.
-        *q = (v * inv + 0.5).clamp(0.0, ACT_MAX) as u8;
+        // Values below the range clamp to 0, NaN stays NaN and `as` makes it 0.
+        *q = (v * inv + offset).clamp(0.0, ACT_MAX) as u8;
     }
 }
 
@@ -246,8 +262,8 @@ mod avx2 {
 
     use super::super::simd;
 
-    /// [`super::quantize_into`] on whole groups of 32 values: `v · inv + 0.5` (a multiply,
-    /// then an add, unfused, as the scalar code rounds them), `max` with 0 first — `maxps`
+    /// [`super::quantize_into`] on whole groups of 32 values: `v · inv + (zero + 0.5)` (a
+    /// multiply, then an add, unfused, as the scalar code rounds them), `max` with 0 first — `maxps`
     /// returns its second operand when the first is NaN, so NaN becomes 0 as `as u8` makes
     /// it —, `min` with 127, truncated to i32, packed to bytes (the packs work per 128-bit
     /// lane; one permute restores the order).
@@ -255,9 +271,9 @@ mod avx2 {
     /// # Safety
     /// The CPU runs AVX2; `x.len() == out.len()`, a multiple of 32.
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn quantize(x: &[f32], inv: f32, out: &mut [u8]) {
+    pub(super) unsafe fn quantize(x: &[f32], inv: f32, zero: u8, out: &mut [u8]) {
         assert!(x.len() == out.len() && x.len().is_multiple_of(32));
-        let (scale, half) = (_mm256_set1_ps(inv), _mm256_set1_ps(0.5));
+        let (scale, half) = (_mm256_set1_ps(inv), _mm256_set1_ps(f32::from(zero) + 0.5));
         let (zero, top) = (_mm256_setzero_ps(), _mm256_set1_ps(super::ACT_MAX));
         let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
         for (src, dst) in x.chunks_exact(32).zip(out.chunks_exact_mut(32)) {
@@ -517,14 +533,18 @@ mod tests {
         }
         for (len, inv) in [(1000, 2.0), (999, 1.0), (32, 0.37), (31, 4.0)] {
             let (mut fast, mut slow) = (vec![1u8; len], vec![2u8; len]);
-            quantize_into(&x[..len], inv, &mut fast);
-            quantize_scalar(&x[..len], inv, &mut slow);
-            assert_eq!(fast, slow, "{len} values at {inv}");
+            for zero in [0, SIGNED_ZERO] {
+                quantize_into(&x[..len], inv, zero, &mut fast);
+                quantize_scalar(&x[..len], inv, zero, &mut slow);
+                assert_eq!(fast, slow, "{len} values at {inv}, zero point {zero}");
+            }
         }
         // Ties (x · inv + 0.5 an integer) round up.
         let mut q = [0u8; 32];
-        quantize_into(&[0.25f32; 32], 2.0, &mut q);
+        quantize_into(&[0.25f32; 32], 2.0, 0, &mut q);
         assert_eq!(q, [1u8; 32]);
+        quantize_into(&[-0.25f32; 32], 2.0, SIGNED_ZERO, &mut q);
+        assert_eq!(q, [64u8; 32]);
         #[cfg(target_arch = "x86_64")]
         assert_eq!(
             available(),
@@ -556,10 +576,18 @@ mod tests {
     #[test]
     fn activations_round_into_seven_bits() {
         let mut q = [0u8; 6];
-        quantize_into(&[-1.0, 0.0, 0.24, 0.26, 12.6, f32::NAN], 2.0, &mut q);
+        quantize_into(&[-1.0, 0.0, 0.24, 0.26, 12.6, f32::NAN], 2.0, 0, &mut q);
         assert_eq!(q, [0, 0, 0, 1, 25, 0]);
-        quantize_into(&[100.0; 6], 2.0, &mut q);
+        quantize_into(&[100.0; 6], 2.0, 0, &mut q);
         assert_eq!(q, [127; 6]);
+        // Signed: real 0 is code 64; −64 … 63 steps fit, beyond clamps.
+        quantize_into(
+            &[-40.0, -32.0, -0.26, 0.0, 31.4, 40.0],
+            2.0,
+            SIGNED_ZERO,
+            &mut q,
+        );
+        assert_eq!(q, [0, 0, 63, 64, 127, 127]);
     }
 
     /// Every tile shape, remainder, panel width, stride, residual, several k blocks and a
@@ -652,10 +680,10 @@ mod tests {
         let (mut scalar, mut simd) = (f64::MAX, f64::MAX);
         for _ in 0..50 {
             let t = std::time::Instant::now();
-            quantize_scalar(&x, 40.0, &mut out);
+            quantize_scalar(&x, 40.0, 0, &mut out);
             scalar = scalar.min(t.elapsed().as_secs_f64());
             let t = std::time::Instant::now();
-            quantize_into(&x, 40.0, &mut out);
+            quantize_into(&x, 40.0, 0, &mut out);
             simd = simd.min(t.elapsed().as_secs_f64());
         }
         println!(

@@ -153,9 +153,10 @@ pub(crate) struct Scratch {
     padded: Vec<f32>,
     /// The same, quantised, for the int8 kernel.
     padded8: Vec<u8>,
-    /// While calibrating: the largest input value of each convolution so far, in call
-    /// order, and the next convolution's position (reset per frame by the caller).
-    pub observed: Option<(Vec<f32>, usize)>,
+    /// While calibrating: the largest input value and the largest absolute input value of
+    /// each convolution so far, in call order, and the next convolution's position (reset
+    /// per frame by the caller).
+    pub observed: Option<(Vec<[f32; 2]>, usize)>,
 }
 
 /// A convolution with its batch norm folded in: `y = W' * x + b'`, with
@@ -186,8 +187,15 @@ struct Quantized {
     packed: PackedI8,
     /// `1 / sa`: the input's quantisation.
     inv_scale: f32,
+    /// The input's code of real 0: 0 after a ReLU, [`int8::SIGNED_ZERO`] for the stem.
+    zero: u8,
+    /// Input channels the kernel reads: the layer's, rounded up to whole groups of 4 (the
+    /// extra ones at the zero point, their weights 0).
+    cin: usize,
     /// `sa · sw[o]`: an output channel's integer sums back to real values.
     mult: Vec<f32>,
+    /// The bias less what the zero point adds: `b[o] − mult[o] · zero · Σ q[·, o]`.
+    bias: Vec<f32>,
 }
 
 /// Output pixels below which a convolution on AMX is not split over threads.
@@ -200,14 +208,15 @@ const MIN_MACS_TO_SPLIT: usize = 1 << 22;
 /// `x` into `buf` with a zero border of `p` pixels, each row's pixels through `fill`
 /// (a copy, or the int8 quantisation); every value written once: the border rows, then each
 /// row's two border strips and its pixels. Returns the padded width.
-fn pad_into<T: Copy + Default>(
+fn pad_into<T: Copy>(
     x: &Act,
     p: usize,
+    zero: T,
     buf: &mut Vec<T>,
     fill: impl Fn(&[f32], &mut [T]),
 ) -> usize {
     let (hp, wp, c) = (x.h + 2 * p, x.w + 2 * p, x.c);
-    let (row, border, zero) = (wp * c, p * c, T::default());
+    let (row, border) = (wp * c, p * c);
     buf.resize(hp * row, zero);
     buf[..p * row].fill(zero);
     buf[(p + x.h) * row..].fill(zero);
@@ -319,11 +328,63 @@ impl Conv {
         self.int8 = Some(Quantized {
             packed,
             inv_scale: 1.0 / sa,
+            zero: 0,
+            cin: self.cin,
             mult,
+            bias: self.bias.clone(),
         });
         // The f32 panels are not read again.
         self.panels = None;
         true
+    }
+
+    /// [`Conv::quantize`] for a signed input (the stem's normalised image): codes
+    /// `round(x / sa) + 64` with `sa = abs_max / 63` (`abs_max` the largest absolute input
+    /// seen in calibration), the zero point's share of every sum taken off the bias, and
+    /// the input channels padded to a multiple of 4 (at the zero point, weights 0) — the
+    /// zero border too is the zero point. `false`, nothing changed, when `abs_max` is not a
+    /// finite value ≥ 0 or the output channels are not whole groups of 8.
+    pub fn quantize_signed(&mut self, abs_max: f32) -> bool {
+        let cin = round_up(self.cin, 4);
+        if !int8::takes(cin, self.cout) || !abs_max.is_finite() || abs_max < 0.0 {
+            return false;
+        }
+        let (k2, n) = (self.kernel * self.kernel, self.cout);
+        let mut padded = vec![0.0f32; k2 * cin * n];
+        for tap in 0..k2 {
+            for c in 0..self.cin {
+                let (src, dst) = ((tap * self.cin + c) * n, (tap * cin + c) * n);
+                padded[dst..dst + n].copy_from_slice(&self.weights[src..src + n]);
+            }
+        }
+        let Some(packed) = PackedI8::new(&padded, k2 * cin, n) else {
+            return false;
+        };
+        let zero = int8::SIGNED_ZERO;
+        let levels = int8::ACT_MAX - f32::from(zero);
+        let sa = if abs_max > 0.0 { abs_max / levels } else { 1.0 };
+        let mult: Vec<f32> = packed.scale.iter().map(|&sw| sa * sw).collect();
+        let bias = (0..n)
+            .map(|o| {
+                let shift = f64::from(mult[o]) * f64::from(zero) * f64::from(packed.sums[o]);
+                (f64::from(self.bias[o]) - shift) as f32
+            })
+            .collect();
+        self.int8 = Some(Quantized {
+            packed,
+            inv_scale: 1.0 / sa,
+            zero,
+            cin,
+            mult,
+            bias,
+        });
+        self.panels = None;
+        true
+    }
+
+    /// Input channels [`Conv::forward`] reads: the layer's, or the int8 form's padded count.
+    pub fn input_channels(&self) -> usize {
+        self.int8.as_ref().map_or(self.cin, |q| q.cin)
     }
 
     /// Whether the layer runs on the int8 kernel.
@@ -361,10 +422,13 @@ impl Conv {
         out: &mut Act,
     ) {
         if let Some((maxima, next)) = &mut scratch.observed {
-            let max = x.data.iter().copied().fold(0.0f32, f32::max);
+            let (max, abs) = x
+                .data
+                .iter()
+                .fold((0.0f32, 0.0f32), |(m, a), &v| (m.max(v), a.max(v.abs())));
             match maxima.get_mut(*next) {
-                Some(m) => *m = m.max(max),
-                None => maxima.push(max),
+                Some([m, a]) => (*m, *a) = (m.max(max), a.max(abs)),
+                None => maxima.push([max, abs]),
             }
             *next += 1;
         }
@@ -498,14 +562,14 @@ impl Conv {
         out: &mut Act,
     ) {
         let (ho, wo) = (self.out_size(x.h), self.out_size(x.w));
-        let (m, kdim, n) = (ho * wo, self.kernel * self.kernel * self.cin, self.cout);
+        let (m, kdim, n) = (ho * wo, q.packed.k, self.cout);
         out.reshape(ho, wo, n, false);
         let threads = if self.splits(m, kdim, false) {
             threads.max(1)
         } else {
             1
         };
-        let image = self.quantized_input(x, q.inv_scale, &mut scratch.padded8);
+        let image = self.quantized_input(x, q, &mut scratch.padded8);
         let win = simd::Window {
             kernel: self.kernel,
             stride: self.stride,
@@ -517,7 +581,7 @@ impl Conv {
             let oy0 = r0 / (wo * n);
             let epi = int8::Epilogue {
                 mult: &q.mult,
-                bias: &self.bias,
+                bias: &q.bias,
                 residual: residual.map(|r| &r.data[r0..r0 + rows]),
                 relu,
             };
@@ -530,11 +594,13 @@ impl Conv {
         on_threads(out.data.chunks_mut(per).enumerate(), &run);
     }
 
-    /// `x` quantised with `inv` (see [`int8::quantize_into`]) into `buf`, with a zero
-    /// border of `pad` pixels: what the int8 kernel reads.
-    fn quantized_input<'a>(&self, x: &Act, inv: f32, buf: &'a mut Vec<u8>) -> int8::Image<'a> {
-        let w = pad_into(x, self.pad, buf, |src, dst| {
-            int8::quantize_into(src, inv, dst)
+    /// `x` quantised as `q` says (see [`int8::quantize_into`]) into `buf`, with a border of
+    /// `pad` pixels at the zero point: what the int8 kernel reads. `x` has `q.cin` channels
+    /// (the caller pads the stem's).
+    fn quantized_input<'a>(&self, x: &Act, q: &Quantized, buf: &'a mut Vec<u8>) -> int8::Image<'a> {
+        let (inv, zero) = (q.inv_scale, q.zero);
+        let w = pad_into(x, self.pad, zero, buf, |src, dst| {
+            int8::quantize_into(src, inv, zero, dst)
         });
         int8::Image {
             data: buf,
@@ -590,7 +656,7 @@ impl Conv {
                 c,
             };
         }
-        let w = pad_into(x, p, buf, |src, dst| dst.copy_from_slice(src));
+        let w = pad_into(x, p, 0.0, buf, |src, dst| dst.copy_from_slice(src));
         simd::Image { data: buf, w, c }
     }
 
@@ -800,6 +866,130 @@ mod tests {
         assert!((y.data[4] - 16.5).abs() < 1e-4, "{}", y.data[4]);
         // Corner: 4 taps inside the image.
         assert!((y.data[0] - 6.5).abs() < 1e-4, "{}", y.data[0]);
+    }
+
+    /// The stem on int8 (signed input about the zero point, 3 and 1 channels padded to 4,
+    /// the border at the zero point): its output equals, to f32 rounding, the sum of its
+    /// dequantised codes times its dequantised weights plus the bias — so the zero point's
+    /// share is taken off exactly — and stays within quantisation error of the f32 layer.
+    #[test]
+    fn signed_int8_stem_is_its_dequantised_sum() {
+        assert!(
+            int8::available() || !cfg!(target_arch = "x86_64"),
+            "every x86-64 CPU this project targets has AVX2"
+        );
+        if !int8::available() {
+            return;
+        }
+        let (cout, k, size) = (16, 7, 21);
+        for cin in [3, 1] {
+            let weight: Vec<f32> = (0..cout * cin * k * k)
+                .map(|i| ((i * 37 % 101) as f32) / 50.0 - 1.0)
+                .collect();
+            let bias: Vec<f32> = (0..cout).map(|o| o as f32 / 10.0 - 0.7).collect();
+            let ones = vec![1.0f32; cout];
+            let zeros = vec![0.0f32; cout];
+            let mut conv = Conv::folded(
+                &weight,
+                [cout, cin, k],
+                2,
+                3,
+                &ones,
+                &bias,
+                &zeros,
+                &vec![1.0 - 1e-5; cout],
+                1e-5,
+                Kernel::Avx2Int8,
+            );
+            let f32_conv = conv.clone();
+            let data: Vec<f32> = (0..size * size * cin)
+                .map(|i| ((i * 53 % 97) as f32) / 21.0 - 2.1)
+                .collect();
+            let abs_max = data.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+            assert!(conv.quantize_signed(abs_max));
+            assert_eq!(conv.input_channels(), 4);
+            let mut x4 = Act::default();
+            x4.reshape(size, size, 4, false);
+            x4.data.fill(0.0);
+            for (px, src) in data.chunks_exact(cin).enumerate() {
+                x4.data[px * 4..px * 4 + cin].copy_from_slice(src);
+            }
+            let mut y = Act::default();
+            conv.forward(
+                &x4,
+                None,
+                false,
+                Kernel::Avx2Int8,
+                2,
+                &mut Scratch::default(),
+                &mut y,
+            );
+            let q = conv.int8.as_ref().unwrap();
+            let sa = 1.0 / q.inv_scale;
+            let ho = conv.out_size(size);
+            assert_eq!((y.h, y.w, y.c), (ho, ho, cout));
+            let code = |v: f32| {
+                let mut c = [0u8];
+                int8::quantize_into(&[v], q.inv_scale, int8::SIGNED_ZERO, &mut c);
+                f64::from(i32::from(c[0]) - 64)
+            };
+            let mut f32_out = Act::default();
+            f32_conv.forward(
+                &x4_unpadded(&data, size, cin),
+                None,
+                false,
+                Kernel::Avx2F32,
+                1,
+                &mut Scratch::default(),
+                &mut f32_out,
+            );
+            let scale = f32_out.data.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+            for oy in 0..ho {
+                for ox in 0..ho {
+                    for (o, &b) in bias.iter().enumerate() {
+                        let mut acc = f64::from(b);
+                        for ky in 0..k {
+                            for kx in 0..k {
+                                let (iy, ix) =
+                                    ((oy * 2 + ky) as isize - 3, (ox * 2 + kx) as isize - 3);
+                                if iy < 0 || ix < 0 || iy >= size as isize || ix >= size as isize {
+                                    continue;
+                                }
+                                for c in 0..cin {
+                                    let v = data[(iy as usize * size + ix as usize) * cin + c];
+                                    let w = q.packed.at((ky * k + kx) * 4 + c, o);
+                                    acc += code(v)
+                                        * f64::from(sa)
+                                        * f64::from(w)
+                                        * f64::from(q.packed.scale[o]);
+                                }
+                            }
+                        }
+                        let at = (oy * ho + ox) * cout + o;
+                        let got = y.data[at];
+                        assert!(
+                            (f64::from(got) - acc).abs() <= 1e-5 * f64::from(scale),
+                            "cin {cin} ({oy},{ox},{o}): {got} vs {acc}"
+                        );
+                        let real = f32_out.data[at];
+                        assert!(
+                            (got - real).abs() <= 0.03 * scale,
+                            "cin {cin}: int8 {got} vs f32 {real} (scale {scale})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    fn x4_unpadded(data: &[f32], size: usize, cin: usize) -> Act {
+        Act {
+            h: size,
+            w: size,
+            c: cin,
+            data: data.to_vec(),
+            data16: Vec::new(),
+        }
     }
 
     /// Channel counts that are no multiple of the SIMD lanes (the output then goes through

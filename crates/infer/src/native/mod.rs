@@ -12,9 +12,10 @@
 //!   ([`Kernel::best`]);
 //! - the two streams of `late` and `parallel` on two threads, a single stream's GEMMs split
 //!   over both cores;
-//! - opt-in, int8 on AVX2 ([`Kernel::Avx2Int8`]): every convolution after the stem on 7-bit
-//!   activations and per-channel 8-bit weights, the activation scales measured on
-//!   calibration frames ([`NativeModel::calibrate`], [`NativeModel::quantized`]).
+//! - opt-in, int8 on AVX2 ([`Kernel::Avx2Int8`]): every convolution on 7-bit activations
+//!   (the stem's signed input about a zero point) and per-channel 8-bit weights, the
+//!   activation scales measured on calibration frames ([`NativeModel::calibrate`],
+//!   [`NativeModel::quantized`]).
 
 mod amx;
 mod int8;
@@ -245,13 +246,18 @@ impl Backbone {
             *next = 0;
         }
         let (plane, planes) = (size * size, self.stem.cin);
+        // An int8 stem reads whole groups of 4 channels: the extra ones are real zeros.
+        let channels = self.stem.input_channels();
         let amx = kernel == Kernel::AmxBf16;
         let [x, h, id, y] = &mut self.acts;
-        h.reshape(size, size, planes, false);
+        h.reshape(size, size, channels, false);
+        if channels > planes {
+            h.data.fill(0.0);
+        }
         for p in 0..planes {
             let src = &input[(self.first_plane + p) * plane..(self.first_plane + p + 1) * plane];
             for (i, &v) in src.iter().enumerate() {
-                h.data[i * planes + p] = v;
+                h.data[i * channels + p] = v;
             }
         }
         if amx {
@@ -524,7 +530,7 @@ impl NativeModel {
         if frames == 0 {
             return Err(NativeError::Calibration("no calibration frames".into()));
         }
-        let mut input_max = BTreeMap::new();
+        let (mut input_max, mut input_abs_max) = (BTreeMap::new(), BTreeMap::new());
         for b in native.backbones_mut() {
             let observed = b
                 .scratch
@@ -532,21 +538,38 @@ impl NativeModel {
                 .take()
                 .map(|(m, _)| m)
                 .unwrap_or_default();
-            for (conv, max) in b.convs_mut().zip(observed) {
+            for (conv, [max, abs]) in b.convs_mut().zip(observed) {
                 input_max.insert(conv.name.clone(), max);
+                input_abs_max.insert(conv.name.clone(), abs);
             }
         }
-        Ok(Calibration { frames, input_max })
+        Ok(Calibration {
+            frames,
+            input_max,
+            input_abs_max,
+        })
     }
 
     /// Compiles `model` for [`Kernel::Avx2Int8`]: every convolution the int8 kernel takes
-    /// but the stem quantised, its input scale from `calibration`, the rest in f32 on AVX2.
+    /// quantised, its input scale from `calibration`, the rest in f32 on AVX2. The stem,
+    /// whose input is the signed normalised image, is quantised about a zero point from the
+    /// largest absolute input; a calibration written before those were recorded leaves it
+    /// in f32.
     pub fn quantized(model: &PihModel, calibration: &Calibration) -> Result<Self, NativeError> {
         let kernel = Kernel::Avx2Int8;
         let mut native = Self::build(model, kernel)?;
         let mut quantized = 0;
         for b in native.backbones_mut() {
-            // The stem's input is the signed, normalised image: it stays in f32.
+            let stem = &mut b.stem;
+            match calibration.input_abs_max.get(&stem.name) {
+                Some(&abs) if stem.quantize_signed(abs) => quantized += 1,
+                Some(_) => {}
+                None => log::info!(
+                    "int8: {} stays in f32 (its calibration predates signed inputs; \
+                     recalibrate to quantise it)",
+                    stem.name
+                ),
+            }
             for conv in b.convs_mut().skip(1) {
                 let max = calibration
                     .input_max
@@ -677,4 +700,8 @@ pub struct Calibration {
     pub frames: usize,
     /// Largest input value, per convolution.
     pub input_max: BTreeMap<String, f32>,
+    /// Largest absolute input value, per convolution: the signed stem's range (empty in
+    /// calibrations written before it was recorded).
+    #[serde(default)]
+    pub input_abs_max: BTreeMap<String, f32>,
 }
