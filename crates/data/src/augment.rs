@@ -19,7 +19,11 @@
 //!   small pan/tilt of the camera (a pure camera rotation is, to first order, an image
 //!   shift). Translating the hole alone would change `r` and `alpha`; that is not done.
 //! * **Zoom** (`zoom`) scales the whole patch about its centre: a small change of camera
-//!   distance. The relative position in millimetres is unchanged.
+//!   distance. The relative position in millimetres is unchanged. With
+//!   `depth_follows_zoom` the depths scale with it (a patch zoomed out by `s` shows the
+//!   scene as from `s` times as far, so every depth is multiplied by `s`), which makes the
+//!   zoom a consistent change of camera distance for the depth channel too; off, the depth
+//!   keeps its absolute value (the default, and what every earlier run trained with).
 //! * **Colour, lighting and noise** (brightness, contrast, saturation, channel gains, a
 //!   linear lighting gradient, pixel noise) and **depth corruption** (Gaussian depth noise,
 //!   random dropouts) change appearance only.
@@ -58,6 +62,10 @@ pub struct AugmentSpec {
     pub depth_noise_std_m: f32,
     /// Largest fraction of depth pixels dropped to invalid (0.02).
     pub depth_dropout: f32,
+    /// Multiply every depth by the zoom factor (see the module docs; default off, and not
+    /// written when off, so earlier configs keep their hashes).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub depth_follows_zoom: bool,
 }
 
 impl Default for AugmentSpec {
@@ -74,6 +82,7 @@ impl Default for AugmentSpec {
             zoom: 0.05,
             depth_noise_std_m: 0.0005,
             depth_dropout: 0.02,
+            depth_follows_zoom: false,
         }
     }
 }
@@ -93,6 +102,7 @@ impl AugmentSpec {
             zoom: 0.0,
             depth_noise_std_m: 0.0,
             depth_dropout: 0.0,
+            depth_follows_zoom: false,
         }
     }
 
@@ -155,6 +165,7 @@ impl AugmentSpec {
             shift_frac,
             roll_rad,
             zoom,
+            depth_gain: if self.depth_follows_zoom { zoom } else { 1.0 },
             depth_noise_std_m,
             depth_dropout,
             noise_seed,
@@ -175,6 +186,8 @@ pub struct AugmentParams {
     pub(crate) shift_frac: [f32; 2],
     pub(crate) roll_rad: f32,
     pub(crate) zoom: f32,
+    /// Every depth times this: the zoom with `depth_follows_zoom`, else 1.
+    depth_gain: f32,
     depth_noise_std_m: f32,
     depth_dropout: f32,
     noise_seed: u64,
@@ -194,6 +207,7 @@ impl AugmentParams {
             shift_frac: [0.0; 2],
             roll_rad: 0.0,
             zoom: 1.0,
+            depth_gain: 1.0,
             depth_noise_std_m: 0.0,
             depth_dropout: 0.0,
             noise_seed: 0,
@@ -229,7 +243,7 @@ impl AugmentParams {
     /// Applies depth corruption to a depth in metres (`None` = invalid).
     #[inline]
     pub(crate) fn apply_depth(&self, z: Option<f32>, idx: usize) -> Option<f32> {
-        let z = z?;
+        let z = z? * self.depth_gain;
         if self.depth_dropout <= 0.0 && self.depth_noise_std_m <= 0.0 {
             return Some(z);
         }
@@ -305,6 +319,37 @@ mod tests {
             p.apply_rgb(&mut c, 0.3, -0.2, 7);
             assert!(c.iter().all(|v| (0.0..=1.0).contains(v)));
         }
+    }
+
+    #[test]
+    fn depth_follows_the_zoom_only_when_asked() {
+        let quiet = AugmentSpec {
+            depth_noise_std_m: 0.0,
+            depth_dropout: 0.0,
+            zoom: 0.1,
+            ..AugmentSpec::default()
+        };
+        let follows = AugmentSpec {
+            depth_follows_zoom: true,
+            ..quiet
+        };
+        for seed in 0..20 {
+            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (off, on) = (quiet.sample(&mut a), follows.sample(&mut b));
+            // The same draws: only the depth changes.
+            assert_eq!(off.zoom, on.zoom);
+            assert_eq!(off.apply_depth(Some(0.1), 5), Some(0.1));
+            let z = on.apply_depth(Some(0.1), 5).unwrap();
+            assert!((z - 0.1 * on.zoom).abs() < 1e-7, "{z} vs {}", on.zoom);
+            assert!((0.09..=0.11).contains(&z), "{z}");
+            assert_eq!(on.apply_depth(None, 5), None);
+        }
+        // Off is not written: configs from before the option keep their text and hash.
+        let json = serde_json::to_string(&quiet).unwrap();
+        assert!(!json.contains("depth_follows_zoom"), "{json}");
+        let json = serde_json::to_string(&follows).unwrap();
+        assert!(json.contains("\"depth_follows_zoom\":true"), "{json}");
     }
 
     #[test]
