@@ -189,9 +189,6 @@ struct Quantized {
     inv_scale: f32,
     /// The input's code of real 0: 0 after a ReLU, [`int8::SIGNED_ZERO`] for the stem.
     zero: u8,
-    /// Input channels the kernel reads: the layer's, rounded up to whole groups of 4 (the
-    /// extra ones at the zero point, their weights 0).
-    cin: usize,
     /// `sa · sw[o]`: an output channel's integer sums back to real values.
     mult: Vec<f32>,
     /// The bias less what the zero point adds: `b[o] − mult[o] · zero · Σ q[·, o]`.
@@ -205,17 +202,18 @@ const MIN_ROWS_TO_SPLIT: usize = 512;
 /// (about 30 µs of work on one AVX-512 core, the cost of a thread start).
 const MIN_MACS_TO_SPLIT: usize = 1 << 22;
 
-/// `x` into `buf` with a zero border of `p` pixels, each row's pixels through `fill`
-/// (a copy, or the int8 quantisation); every value written once: the border rows, then each
-/// row's two border strips and its pixels. Returns the padded width.
+/// `x` into `buf` as `c` channels a pixel with a border of `p` pixels at `zero`, each row's
+/// pixels through `fill` (a copy, or the int8 quantisation, which also pads the channels);
+/// every value written once: the border rows, then each row's two border strips and its
+/// pixels. Returns the padded width.
 fn pad_into<T: Copy>(
     x: &Act,
-    p: usize,
+    (p, c): (usize, usize),
     zero: T,
     buf: &mut Vec<T>,
-    fill: impl Fn(&[f32], &mut [T]),
+    mut fill: impl FnMut(&[f32], &mut [T]),
 ) -> usize {
-    let (hp, wp, c) = (x.h + 2 * p, x.w + 2 * p, x.c);
+    let (hp, wp) = (x.h + 2 * p, x.w + 2 * p);
     let (row, border) = (wp * c, p * c);
     buf.resize(hp * row, zero);
     buf[..p * row].fill(zero);
@@ -226,7 +224,7 @@ fn pad_into<T: Copy>(
     {
         dst[..border].fill(zero);
         fill(
-            &x.data[y * x.w * c..(y + 1) * x.w * c],
+            &x.data[y * x.w * x.c..(y + 1) * x.w * x.c],
             &mut dst[border..row - border],
         );
         dst[row - border..].fill(zero);
@@ -329,7 +327,6 @@ impl Conv {
             packed,
             inv_scale: 1.0 / sa,
             zero: 0,
-            cin: self.cin,
             mult,
             bias: self.bias.clone(),
         });
@@ -374,17 +371,11 @@ impl Conv {
             packed,
             inv_scale: 1.0 / sa,
             zero,
-            cin,
             mult,
             bias,
         });
         self.panels = None;
         true
-    }
-
-    /// Input channels [`Conv::forward`] reads: the layer's, or the int8 form's padded count.
-    pub fn input_channels(&self) -> usize {
-        self.int8.as_ref().map_or(self.cin, |q| q.cin)
     }
 
     /// Whether the layer runs on the int8 kernel.
@@ -595,18 +586,27 @@ impl Conv {
     }
 
     /// `x` quantised as `q` says (see [`int8::quantize_into`]) into `buf`, with a border of
-    /// `pad` pixels at the zero point: what the int8 kernel reads. `x` has `q.cin` channels
-    /// (the caller pads the stem's).
+    /// `pad` pixels at the zero point: what the int8 kernel reads. The channels are padded to
+    /// the weights' count (the stem's 1–3 to 4) at the zero point.
     fn quantized_input<'a>(&self, x: &Act, q: &Quantized, buf: &'a mut Vec<u8>) -> int8::Image<'a> {
         let (inv, zero) = (q.inv_scale, q.zero);
-        let w = pad_into(x, self.pad, zero, buf, |src, dst| {
-            int8::quantize_into(src, inv, zero, dst)
+        let c = q.packed.k / (self.kernel * self.kernel);
+        let mut row = Vec::new();
+        let w = pad_into(x, (self.pad, c), zero, buf, |src, dst| {
+            if c == x.c {
+                int8::quantize_into(src, inv, zero, dst);
+                return;
+            }
+            row.resize(src.len(), 0);
+            int8::quantize_into(src, inv, zero, &mut row);
+            // Element by element: a pixel is 4 bytes, too short for a `memcpy` call each.
+            for (d, s) in dst.chunks_exact_mut(c).zip(row.chunks_exact(x.c)) {
+                for (i, v) in d.iter_mut().enumerate() {
+                    *v = s.get(i).copied().unwrap_or(zero);
+                }
+            }
         });
-        int8::Image {
-            data: buf,
-            w,
-            c: x.c,
-        }
+        int8::Image { data: buf, w, c }
     }
 
     /// In place, for the chunk's rows: `out[r] = relu?(out[r] + bias + residual[r])`, and
@@ -656,7 +656,7 @@ impl Conv {
                 c,
             };
         }
-        let w = pad_into(x, p, 0.0, buf, |src, dst| dst.copy_from_slice(src));
+        let w = pad_into(x, (p, c), 0.0, buf, |src, dst| dst.copy_from_slice(src));
         simd::Image { data: buf, w, c }
     }
 
@@ -907,16 +907,18 @@ mod tests {
                 .collect();
             let abs_max = data.iter().fold(0.0f32, |a, v| a.max(v.abs()));
             assert!(conv.quantize_signed(abs_max));
-            assert_eq!(conv.input_channels(), 4);
-            let mut x4 = Act::default();
-            x4.reshape(size, size, 4, false);
-            x4.data.fill(0.0);
-            for (px, src) in data.chunks_exact(cin).enumerate() {
-                x4.data[px * 4..px * 4 + cin].copy_from_slice(src);
-            }
+            // The weights read 4 channels a tap; the layer takes its own `cin` and pads them.
+            assert_eq!(conv.int8.as_ref().map(|q| q.packed.k), Some(k * k * 4));
+            let x = Act {
+                h: size,
+                w: size,
+                c: cin,
+                data: data.clone(),
+                data16: Vec::new(),
+            };
             let mut y = Act::default();
             conv.forward(
-                &x4,
+                &x,
                 None,
                 false,
                 Kernel::Avx2Int8,
@@ -935,7 +937,7 @@ mod tests {
             };
             let mut f32_out = Act::default();
             f32_conv.forward(
-                &x4_unpadded(&data, size, cin),
+                &x,
                 None,
                 false,
                 Kernel::Avx2F32,
@@ -979,16 +981,6 @@ mod tests {
                     }
                 }
             }
-        }
-    }
-
-    fn x4_unpadded(data: &[f32], size: usize, cin: usize) -> Act {
-        Act {
-            h: size,
-            w: size,
-            c: cin,
-            data: data.to_vec(),
-            data16: Vec::new(),
         }
     }
 

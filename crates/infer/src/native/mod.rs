@@ -246,18 +246,13 @@ impl Backbone {
             *next = 0;
         }
         let (plane, planes) = (size * size, self.stem.cin);
-        // An int8 stem reads whole groups of 4 channels: the extra ones are real zeros.
-        let channels = self.stem.input_channels();
         let amx = kernel == Kernel::AmxBf16;
         let [x, h, id, y] = &mut self.acts;
-        h.reshape(size, size, channels, false);
-        if channels > planes {
-            h.data.fill(0.0);
-        }
+        h.reshape(size, size, planes, false);
         for p in 0..planes {
             let src = &input[(self.first_plane + p) * plane..(self.first_plane + p + 1) * plane];
             for (i, &v) in src.iter().enumerate() {
-                h.data[i * channels + p] = v;
+                h.data[i * planes + p] = v;
             }
         }
         if amx {
