@@ -54,7 +54,12 @@ fn estimates_arrive_from_the_thread_stamped_with_the_robots_clock() {
     // its frame was asked for, never a time from the future.
     let started = Instant::now();
     let mut stamps = Vec::new();
-    while started.elapsed() < Duration::from_millis(600) {
+    // Until five distinct estimates (not a fixed time: a loaded CI machine is slower).
+    while stamps.len() < 5 {
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "five estimates did not come in 120 s: {stamps:?}"
+        );
         let now = 10.0 * started.elapsed().as_secs_f64();
         if let Some(e) = vision.latest(now) {
             assert!(e.stamp_s <= now && e.r_mm.is_finite(), "{e:?} at {now}");

@@ -116,15 +116,19 @@ fn learned(run: &Path) -> (Vec<serde_json::Value>, serde_json::Value) {
     (lines, eval)
 }
 
+/// Ten kills at random points, each restart allowed to save at most one more epoch, so the
+/// run cannot finish within the ten however fast the CPU is (a fixed time budget per restart
+/// did let a fast machine finish after eight); then one more kill after the last epoch's
+/// checkpoint, while the final model and report are written.
 #[test]
 fn killed_ten_times_at_random_points_the_resumed_run_matches_an_uninterrupted_one() {
     let dir = tempfile::tempdir().unwrap();
-    let epochs = 16;
+    let epochs: u64 = 16;
     let runs = dir.path().join("runs");
     // The reference run and the interrupted one share the runs folder, so the interrupted
-    // one finds the synthetic data cached and every kill lands in training, checkpointing or
-    // the final report.
-    let reference = common::tiny_config(dir.path(), "reference", epochs);
+    // one finds the synthetic data cached and every kill lands in start-up, training,
+    // checkpointing or the final report.
+    let reference = common::tiny_config(dir.path(), "reference", epochs as usize);
     let timed = Instant::now();
     let status = train_bin()
         .args([
@@ -138,17 +142,21 @@ fn killed_ten_times_at_random_points_the_resumed_run_matches_an_uninterrupted_on
         .status()
         .unwrap();
     assert!(status.success());
-    // Kill windows scale with this machine's speed: up to a sixth of the uninterrupted run
-    // (data cached, so about 2.7 of its 16 epochs), at least 620 ms. Shorter windows on a
-    // slow CPU kill every restart before its next checkpoint; much longer ones let the run
-    // finish within the 10 kills.
+    // Kill windows scale with this machine's speed: up to a sixth of the uninterrupted run, at
+    // least 620 ms, so that on a slow CPU restarts still reach checkpoints. The shortest epoch
+    // bounds how long a restart may run on after saving one.
     let window = (timed.elapsed() / 6).max(Duration::from_millis(620));
+    let shortest_epoch = learned_seconds(&runs.join("reference"))
+        .into_iter()
+        .fold(f64::INFINITY, f64::min);
+    assert!(shortest_epoch.is_finite() && shortest_epoch > 0.0);
+    let after_save = Duration::from_secs_f64(shortest_epoch / 2.0);
     eprintln!(
-        "uninterrupted run: {:?}, kill window {window:?}",
+        "uninterrupted run: {:?}, kill window {window:?}, at most {after_save:?} after a save",
         timed.elapsed()
     );
 
-    let config = common::tiny_config(dir.path(), "tiny", epochs);
+    let config = common::tiny_config(dir.path(), "tiny", epochs as usize);
     let run = runs.join("tiny");
     let state = run.join("checkpoint/state.json");
     let start = |resume: bool| {
@@ -176,43 +184,63 @@ fn killed_ten_times_at_random_points_the_resumed_run_matches_an_uninterrupted_on
             .and_then(|v| v["epoch"].as_u64())
             .unwrap_or(0)
     };
-    // Kill points from a fixed LCG, 20 ms to the window after each start.
+    // Kill points from a fixed LCG.
     let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-    let mut kills = Vec::new();
-    let mut finished = false;
-    while kills.len() < 10 {
-        let mut child = start(state.exists());
+    let mut draw = |max: Duration| -> Duration {
         seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-        let delay = Duration::from_millis(20 + (seed >> 33) % window.as_millis() as u64);
-        let t = Instant::now();
-        while t.elapsed() < delay && child.try_wait().unwrap().is_none() {
-            std::thread::sleep(Duration::from_millis(2));
-        }
-        let _ = child.kill();
-        let out = child.wait_with_output().unwrap();
-        if out.status.success() {
-            finished = true;
-            break;
-        }
-        // Killed (no exit code), never a failure of its own.
-        assert!(
-            out.status.code().is_none(),
-            "a run failed by itself after {} kills: {}",
-            kills.len(),
-            String::from_utf8_lossy(&out.stderr)
-        );
+        Duration::from_micros((seed >> 33) % (max.as_micros() as u64).max(1))
+    };
+    // Runs `child` until `delay` has passed or, once the saved epoch reaches `until`, for
+    // `after` more; kills it then. Returns whether it finished by itself first.
+    let run_then_kill =
+        |mut child: std::process::Child, delay: Duration, until: u64, after: Duration| -> bool {
+            let t = Instant::now();
+            let mut saved_at: Option<Instant> = None;
+            while child.try_wait().unwrap().is_none() {
+                if t.elapsed() >= delay || saved_at.is_some_and(|s| s.elapsed() >= after) {
+                    break;
+                }
+                if saved_at.is_none() && epoch_saved() >= until {
+                    saved_at = Some(Instant::now());
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            if !out.status.success() {
+                // Killed (no exit code), never a failure of its own.
+                assert!(
+                    out.status.code().is_none(),
+                    "a run failed by itself: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            out.status.success()
+        };
+
+    let mut kills = Vec::new();
+    while kills.len() < 10 {
+        let before = epoch_saved();
+        let delay = Duration::from_millis(20) + draw(window);
+        let after = draw(after_save);
+        let finished = run_then_kill(start(state.exists()), delay, before + 1, after);
+        assert!(!finished, "the run finished after only {kills:?}");
         kills.push((delay, epoch_saved()));
     }
     eprintln!("kills (delay, epochs saved after it): {kills:?}");
-    assert_eq!(kills.len(), 10, "the run finished after only {kills:?}");
     // The kills interrupted training itself, not only its start-up.
     let progressed = kills.last().map_or(0, |k| k.1);
     assert!(
         progressed >= 2,
         "no checkpoint between the kills: {kills:?}"
     );
+    assert!(progressed < epochs, "{kills:?}");
+
+    // Once more after the last epoch's checkpoint: the final model and report are being
+    // written (the run may also finish first; both must resume to the same end).
+    let finished = run_then_kill(start(true), Duration::MAX, epochs, draw(window));
     if !finished {
-        let out = start(state.exists()).wait_with_output().unwrap();
+        let out = start(true).wait_with_output().unwrap();
         assert!(
             out.status.success(),
             "{}",
@@ -225,6 +253,18 @@ fn killed_ten_times_at_random_points_the_resumed_run_matches_an_uninterrupted_on
         "after {kills:?}"
     );
     assert!(!run.join("lock").exists());
+}
+
+/// Each epoch's wall-clock seconds from a run's metrics.jsonl.
+fn learned_seconds(run: &Path) -> Vec<f64> {
+    let (jsonl, _) = metrics(run);
+    jsonl
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v["seconds"].as_f64().unwrap()
+        })
+        .collect()
 }
 
 #[test]
