@@ -18,8 +18,8 @@ pub enum Kernel {
     Avx2F32,
     /// Portable f32 loops: the reference, slow.
     F32,
-    /// int8 on AVX2 (`vpmaddubsw`): 7-bit activations, per-channel 8-bit weights, the stem
-    /// in f32 (`native/int8.rs`). Needs a [`super::Calibration`], so it is never the
+    /// int8 on AVX2 (`vpmaddubsw`): 7-bit activations, per-channel 8-bit weights, every
+    /// convolution, the stem included (`native/int8.rs`). Needs a [`super::Calibration`], so it is never the
     /// [`best`](Kernel::best) and not in [`Kernel::ALL`]; opt in by name.
     Avx2Int8,
 }
@@ -153,6 +153,8 @@ pub(crate) struct Scratch {
     padded: Vec<f32>,
     /// The same, quantised, for the int8 kernel.
     padded8: Vec<u8>,
+    /// The int8 stem's patch rows (an explicit im2col, see [`Quantized::im2col`]).
+    cols8: Vec<u8>,
     /// While calibrating: the largest input value and the largest absolute input value of
     /// each convolution so far, in call order, and the next convolution's position (reset
     /// per frame by the caller).
@@ -193,6 +195,11 @@ struct Quantized {
     mult: Vec<f32>,
     /// The bias less what the zero point adds: `b[o] − mult[o] · zero · Σ q[·, o]`.
     bias: Vec<f32>,
+    /// The patches copied into rows of `packed.k` bytes first (the stem: its 7 window rows
+    /// of 7 pixels of 1–4 channels would be 7 short blocks of `k` each, every one a pass
+    /// over the output tile, and 1 or 3 channels would need padding to 4), instead of read
+    /// in place.
+    im2col: bool,
 }
 
 /// Output pixels below which a convolution on AMX is not split over threads.
@@ -246,6 +253,20 @@ fn on_threads<J: Send>(jobs: impl IntoIterator<Item = J>, run: &(impl Fn(J) + Sy
             run(job);
         }
     });
+}
+
+/// `dst = src` (equal lengths): the stem's window rows (7 pixels of 1, 3 or 4 channels) as
+/// copies of a constant size, a few moves each instead of a `memcpy` call.
+fn copy_run(src: &[u8], dst: &mut [u8]) {
+    fn fixed<const N: usize>(src: &[u8], dst: &mut [u8]) {
+        dst[..N].copy_from_slice(&src[..N]);
+    }
+    match src.len() {
+        7 => fixed::<7>(src, dst),
+        21 => fixed::<21>(src, dst),
+        28 => fixed::<28>(src, dst),
+        _ => dst.copy_from_slice(src),
+    }
 }
 
 fn round_up(x: usize, to: usize) -> usize {
@@ -329,6 +350,7 @@ impl Conv {
             zero: 0,
             mult,
             bias: self.bias.clone(),
+            im2col: false,
         });
         // The f32 panels are not read again.
         self.panels = None;
@@ -337,24 +359,19 @@ impl Conv {
 
     /// [`Conv::quantize`] for a signed input (the stem's normalised image): codes
     /// `round(x / sa) + 64` with `sa = abs_max / 63` (`abs_max` the largest absolute input
-    /// seen in calibration), the zero point's share of every sum taken off the bias, and
-    /// the input channels padded to a multiple of 4 (at the zero point, weights 0) — the
-    /// zero border too is the zero point. `false`, nothing changed, when `abs_max` is not a
-    /// finite value ≥ 0 or the output channels are not whole groups of 8.
+    /// seen in calibration), the zero point's share of every sum taken off the bias, the
+    /// border at the zero point; the patches are copied into rows of `k` rounded up to 4
+    /// ([`Quantized::im2col`]; the extra weights 0). `false`, nothing changed, when
+    /// `abs_max` is not a finite value ≥ 0 or the output channels are not whole groups of 8.
     pub fn quantize_signed(&mut self, abs_max: f32) -> bool {
-        let cin = round_up(self.cin, 4);
-        if !int8::takes(cin, self.cout) || !abs_max.is_finite() || abs_max < 0.0 {
+        let (k, n) = (self.kernel * self.kernel * self.cin, self.cout);
+        let kp = round_up(k, 4);
+        if !int8::takes(kp, n) || !abs_max.is_finite() || abs_max < 0.0 {
             return false;
         }
-        let (k2, n) = (self.kernel * self.kernel, self.cout);
-        let mut padded = vec![0.0f32; k2 * cin * n];
-        for tap in 0..k2 {
-            for c in 0..self.cin {
-                let (src, dst) = ((tap * self.cin + c) * n, (tap * cin + c) * n);
-                padded[dst..dst + n].copy_from_slice(&self.weights[src..src + n]);
-            }
-        }
-        let Some(packed) = PackedI8::new(&padded, k2 * cin, n) else {
+        let mut padded = vec![0.0f32; kp * n];
+        padded[..k * n].copy_from_slice(&self.weights[..k * n]);
+        let Some(packed) = PackedI8::new(&padded, kp, n) else {
             return false;
         };
         let zero = int8::SIGNED_ZERO;
@@ -373,6 +390,7 @@ impl Conv {
             zero,
             mult,
             bias,
+            im2col: true,
         });
         self.panels = None;
         true
@@ -560,6 +578,10 @@ impl Conv {
         } else {
             1
         };
+        if q.im2col {
+            self.forward_int8_im2col(q, x, residual, relu, threads, scratch, out);
+            return;
+        }
         let image = self.quantized_input(x, q, &mut scratch.padded8);
         let win = simd::Window {
             kernel: self.kernel,
@@ -586,27 +608,91 @@ impl Conv {
     }
 
     /// `x` quantised as `q` says (see [`int8::quantize_into`]) into `buf`, with a border of
-    /// `pad` pixels at the zero point: what the int8 kernel reads. The channels are padded to
-    /// the weights' count (the stem's 1–3 to 4) at the zero point.
+    /// `pad` pixels at the zero point: what the int8 kernel (or the stem's im2col) reads.
     fn quantized_input<'a>(&self, x: &Act, q: &Quantized, buf: &'a mut Vec<u8>) -> int8::Image<'a> {
         let (inv, zero) = (q.inv_scale, q.zero);
-        let c = q.packed.k / (self.kernel * self.kernel);
-        let mut row = Vec::new();
-        let w = pad_into(x, (self.pad, c), zero, buf, |src, dst| {
-            if c == x.c {
-                int8::quantize_into(src, inv, zero, dst);
-                return;
-            }
-            row.resize(src.len(), 0);
-            int8::quantize_into(src, inv, zero, &mut row);
-            // Element by element: a pixel is 4 bytes, too short for a `memcpy` call each.
-            for (d, s) in dst.chunks_exact_mut(c).zip(row.chunks_exact(x.c)) {
-                for (i, v) in d.iter_mut().enumerate() {
-                    *v = s.get(i).copied().unwrap_or(zero);
-                }
-            }
+        let w = pad_into(x, (self.pad, x.c), zero, buf, |src, dst| {
+            int8::quantize_into(src, inv, zero, dst);
         });
-        int8::Image { data: buf, w, c }
+        int8::Image {
+            data: buf,
+            w,
+            c: x.c,
+        }
+    }
+
+    /// [`Conv::forward_int8`] through an explicit im2col ([`Quantized::im2col`]): each
+    /// thread copies its output rows' patches into its share of `scratch.cols8`, rows of
+    /// `q.packed.k` bytes, and runs the kernel on them as a 1x1 convolution.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_int8_im2col(
+        &self,
+        q: &Quantized,
+        x: &Act,
+        residual: Option<&Act>,
+        relu: bool,
+        threads: usize,
+        scratch: &mut Scratch,
+        out: &mut Act,
+    ) {
+        let (wo, n, kp) = (out.w, self.cout, q.packed.k);
+        let Scratch { padded8, cols8, .. } = scratch;
+        let image = self.quantized_input(x, q, padded8);
+        cols8.resize(out.h * wo * kp, 0);
+        let rows_per = out.h.div_ceil(threads).max(1);
+        let jobs = out
+            .data
+            .chunks_mut(rows_per * wo * n)
+            .zip(cols8.chunks_mut(rows_per * wo * kp))
+            .enumerate();
+        let run = |(i, (o, cols)): (usize, (&mut [f32], &mut [u8]))| {
+            let (oy0, rows) = (i * rows_per, o.len() / (wo * n));
+            self.im2col8(image, (oy0, rows, wo), kp, cols);
+            let epi = int8::Epilogue {
+                mult: &q.mult,
+                bias: &q.bias,
+                residual: residual.map(|r| &r.data[oy0 * wo * n..(oy0 + rows) * wo * n]),
+                relu,
+            };
+            let patches = int8::Image {
+                data: cols,
+                w: wo,
+                c: kp,
+            };
+            let win = simd::Window {
+                kernel: 1,
+                stride: 1,
+                wo,
+            };
+            if !int8::conv(patches, win, (0, rows), &q.packed, epi, o) {
+                // Not reachable: the shape and AVX2 were checked when the layer was
+                // quantised and the model built.
+                o.fill(f32::NAN);
+            }
+        };
+        on_threads(jobs, &run);
+    }
+
+    /// The patches of output rows `oy0..oy0 + rows` (`wo` pixels each) of the padded
+    /// quantised `image` into `cols`, one row of `kp` bytes a pixel: per window row its
+    /// `kernel · c` contiguous bytes, then zeros up to `kp`.
+    fn im2col8(
+        &self,
+        image: int8::Image<'_>,
+        (oy0, rows, wo): (usize, usize, usize),
+        kp: usize,
+        cols: &mut [u8],
+    ) {
+        let (k, s, c) = (self.kernel, self.stride, image.c);
+        let run = k * c;
+        for (i, dst) in cols.chunks_exact_mut(kp).take(rows * wo).enumerate() {
+            let (oy, ox) = (oy0 + i / wo, i % wo);
+            for (ky, d) in dst[..k * run].chunks_exact_mut(run).enumerate() {
+                let at = ((oy * s + ky) * image.w + ox * s) * c;
+                copy_run(&image.data[at..at + run], d);
+            }
+            dst[k * run..].fill(0);
+        }
     }
 
     /// In place, for the chunk's rows: `out[r] = relu?(out[r] + bias + residual[r])`, and
@@ -736,29 +822,57 @@ fn gemm_f32(a: &[f32], w: &[f32], c: &mut [f32], k: usize, n: usize) {
     }
 }
 
-/// 3x3 stride-2 max-pool with one pixel of (−∞) padding, into `out` (its buffer reused).
-pub(crate) fn max_pool_3x3_s2(x: &Act, out: &mut Act) {
-    let (ho, wo) = ((x.h + 2 - 3) / 2 + 1, (x.w + 2 - 3) / 2 + 1);
-    let c = x.c;
-    out.reshape(ho, wo, c, false);
-    out.data.fill(f32::NEG_INFINITY);
-    for oy in 0..ho {
-        for ox in 0..wo {
-            let dst = &mut out.data[(oy * wo + ox) * c..(oy * wo + ox + 1) * c];
-            for ky in 0..3 {
-                let iy = (oy * 2 + ky) as isize - 1;
-                if iy < 0 || iy >= x.h as isize {
-                    continue;
-                }
-                for kx in 0..3 {
-                    let ix = (ox * 2 + kx) as isize - 1;
-                    if ix < 0 || ix >= x.w as isize {
-                        continue;
-                    }
-                    let src = (iy as usize * x.w + ix as usize) * c;
-                    for (d, &s) in dst.iter_mut().zip(&x.data[src..src + c]) {
-                        *d = d.max(s);
-                    }
+/// 3x3 max pool, stride 2, padding 1 (padding never wins), NHWC; output rows split over
+/// `threads`. Separable: each output row's three input rows reduced to one first, then
+/// each output pixel's three columns of it.
+pub(crate) fn max_pool_3x3_s2(x: &Act, out: &mut Act, threads: usize) {
+    if x.h == 0 || x.w == 0 || x.c == 0 {
+        out.reshape(0, 0, x.c, false);
+        return;
+    }
+    let (ho, wo) = ((x.h - 1) / 2 + 1, (x.w - 1) / 2 + 1);
+    out.reshape(ho, wo, x.c, false);
+    let threads = if ho * wo * x.c >= MIN_VALUES_TO_SPLIT_POOL {
+        threads.max(1)
+    } else {
+        1
+    };
+    let per = ho.div_ceil(threads) * wo * x.c;
+    on_threads(out.data.chunks_mut(per).enumerate(), &|(i, o)| {
+        pool_rows(x, i * per / (wo * x.c), o);
+    });
+}
+
+/// The larger of two values, as one `maxps` lane (a NaN `v` loses; `f32::max`'s NaN
+/// rules cost three instructions a vector, a third of the pool's time).
+#[inline(always)]
+fn max(m: f32, v: f32) -> f32 {
+    if v > m { v } else { m }
+}
+
+/// Output pixel values below which the max pool runs on one thread.
+const MIN_VALUES_TO_SPLIT_POOL: usize = 1 << 16;
+
+/// Output rows from `oy0` of [`max_pool_3x3_s2`] into `out` (whole rows).
+fn pool_rows(x: &Act, oy0: usize, out: &mut [f32]) {
+    let (w, c) = (x.w, x.c);
+    let (row, wo) = (w * c, (w - 1) / 2 + 1);
+    let mut col = vec![0.0f32; row];
+    for (r, dst) in out.chunks_exact_mut(wo * c).enumerate() {
+        let oy = oy0 + r;
+        let (y0, y1) = ((2 * oy).saturating_sub(1), (2 * oy + 1).min(x.h - 1));
+        col.copy_from_slice(&x.data[y0 * row..(y0 + 1) * row]);
+        for src in x.data[(y0 + 1) * row..(y1 + 1) * row].chunks_exact(row) {
+            for (m, &v) in col.iter_mut().zip(src) {
+                *m = max(*m, v);
+            }
+        }
+        for (ox, d) in dst.chunks_exact_mut(c).enumerate() {
+            let (x0, x1) = ((2 * ox).saturating_sub(1), (2 * ox + 1).min(w - 1));
+            d.copy_from_slice(&col[x0 * c..(x0 + 1) * c]);
+            for src in col[(x0 + 1) * c..(x1 + 1) * c].chunks_exact(c) {
+                for (m, &v) in d.iter_mut().zip(src) {
+                    *m = max(*m, v);
                 }
             }
         }
@@ -824,9 +938,51 @@ mod tests {
             data16: Vec::new(),
         };
         let mut y = Act::default();
-        max_pool_3x3_s2(&x, &mut y);
+        max_pool_3x3_s2(&x, &mut y, 1);
         assert_eq!((y.h, y.w), (2, 2));
         assert_eq!(y.data, vec![5.0, 7.0, 13.0, 15.0]);
+    }
+
+    /// The window by its definition: every in-bounds tap of each output pixel.
+    fn naive_pool(x: &Act) -> Vec<f32> {
+        let (ho, wo) = ((x.h - 1) / 2 + 1, (x.w - 1) / 2 + 1);
+        let mut out = vec![f32::NEG_INFINITY; ho * wo * x.c];
+        for oy in 0..ho {
+            for ox in 0..wo {
+                for iy in (2 * oy).saturating_sub(1)..(2 * oy + 2).min(x.h) {
+                    for ix in (2 * ox).saturating_sub(1)..(2 * ox + 2).min(x.w) {
+                        for ch in 0..x.c {
+                            let o = &mut out[(oy * wo + ox) * x.c + ch];
+                            *o = o.max(x.data[(iy * x.w + ix) * x.c + ch]);
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn max_pool_matches_its_definition_on_every_shape_and_split() {
+        // Odd and even sides, one channel to the stem's 64, the network's 120x120x64 (split
+        // over threads), signed values.
+        for (h, w, c) in [(1, 1, 1), (2, 3, 2), (5, 4, 3), (7, 9, 8), (120, 120, 64)] {
+            let x = Act {
+                h,
+                w,
+                c,
+                data: (0..h * w * c)
+                    .map(|i| ((i * 7919 % 1013) as f32 - 500.0) * 0.01)
+                    .collect(),
+                data16: Vec::new(),
+            };
+            for threads in [1, 2, 3] {
+                let mut y = Act::default();
+                max_pool_3x3_s2(&x, &mut y, threads);
+                assert_eq!((y.h, y.w, y.c), ((h - 1) / 2 + 1, (w - 1) / 2 + 1, c));
+                assert_eq!(y.data, naive_pool(&x), "{h}x{w}x{c} on {threads}");
+            }
+        }
     }
 
     #[test]
@@ -868,8 +1024,8 @@ mod tests {
         assert!((y.data[0] - 6.5).abs() < 1e-4, "{}", y.data[0]);
     }
 
-    /// The stem on int8 (signed input about the zero point, 3 and 1 channels padded to 4,
-    /// the border at the zero point): its output equals, to f32 rounding, the sum of its
+    /// The stem on int8 (signed input about the zero point, its patches copied into rows of
+    /// 148, 52 or 196 bytes for 3, 1 and 4 channels, the border at the zero point): its output equals, to f32 rounding, the sum of its
     /// dequantised codes times its dequantised weights plus the bias — so the zero point's
     /// share is taken off exactly — and stays within quantisation error of the f32 layer.
     #[test]
@@ -882,7 +1038,7 @@ mod tests {
             return;
         }
         let (cout, k, size) = (16, 7, 21);
-        for cin in [3, 1] {
+        for cin in [3, 1, 4] {
             let weight: Vec<f32> = (0..cout * cin * k * k)
                 .map(|i| ((i * 37 % 101) as f32) / 50.0 - 1.0)
                 .collect();
@@ -907,8 +1063,11 @@ mod tests {
                 .collect();
             let abs_max = data.iter().fold(0.0f32, |a, v| a.max(v.abs()));
             assert!(conv.quantize_signed(abs_max));
-            // The weights read 4 channels a tap; the layer takes its own `cin` and pads them.
-            assert_eq!(conv.int8.as_ref().map(|q| q.packed.k), Some(k * k * 4));
+            // The patch rows: k·k·cin rounded up to whole groups of 4.
+            assert_eq!(
+                conv.int8.as_ref().map(|q| q.packed.k),
+                Some((k * k * cin).next_multiple_of(4))
+            );
             let x = Act {
                 h: size,
                 w: size,
@@ -959,7 +1118,7 @@ mod tests {
                                 }
                                 for c in 0..cin {
                                     let v = data[(iy as usize * size + ix as usize) * cin + c];
-                                    let w = q.packed.at((ky * k + kx) * 4 + c, o);
+                                    let w = q.packed.at((ky * k + kx) * cin + c, o);
                                     acc += code(v)
                                         * f64::from(sa)
                                         * f64::from(w)
@@ -1071,6 +1230,36 @@ mod tests {
     /// hand-off of a job to a second thread costs, a thread started per call (as
     /// `std::thread::scope`) against rayon's persistent pool (as `Conv::forward`). No
     /// assertion: a measurement.
+    /// `cargo test --release -p infer --lib -- --ignored wake_latency --nocapture`: how long
+    /// rayon's pool takes to start a job after this thread has worked alone for a while (the
+    /// serial gap between two split convolutions): median µs from the spawn to the job's
+    /// start, by gap. No assertion: a measurement.
+    #[test]
+    #[ignore]
+    fn wake_latency() {
+        for gap_us in [0u64, 20, 100, 300, 1000, 3000] {
+            let mut lat = Vec::new();
+            for _ in 0..300 {
+                let t = std::time::Instant::now();
+                while t.elapsed() < std::time::Duration::from_micros(gap_us) {
+                    std::hint::spin_loop();
+                }
+                let spawned = std::time::Instant::now();
+                let started = std::sync::Mutex::new(None);
+                rayon::in_place_scope(|s| {
+                    s.spawn(|_| *started.lock().unwrap() = Some(spawned.elapsed()));
+                });
+                lat.push(started.into_inner().unwrap().unwrap().as_secs_f64() * 1e6);
+            }
+            lat.sort_by(f64::total_cmp);
+            eprintln!(
+                "gap {gap_us} us: wake p50 {:.1} us, p90 {:.1} us",
+                lat[lat.len() / 2],
+                lat[lat.len() * 9 / 10]
+            );
+        }
+    }
+
     #[test]
     #[ignore]
     fn thread_start_cost() {
