@@ -30,7 +30,7 @@ pub use loader::{
 pub use meta::{DatasetMeta, FORMAT_VERSION, Intrinsics};
 pub use preprocess::{
     DepthBand, DepthReference, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess,
-    preprocess_into, training_patch, training_patches,
+    preprocess_into, preprocess_into_split, training_patch, training_patches,
 };
 pub use synth::noise::{
     LIDAR_RANGE_MM, STEREO_BASELINE_MM, STEREO_DISPARITY_STEP_PX, STEREO_RANGE_MM,

@@ -369,6 +369,20 @@ pub fn preprocess_into(
     run(spec, frame, patch, &AugmentParams::identity(), out)
 }
 
+/// [`preprocess_into`] with the output rows split into `parts` (the first on this thread,
+/// the others on rayon's pool): every pixel is computed alone, so the values are the same
+/// bits for any `parts` (tested). For a single frame on an idle robot PC; training
+/// preprocesses many samples at once on its loader threads instead.
+pub fn preprocess_into_split(
+    spec: &PreprocessSpec,
+    frame: &RgbdFrame,
+    patch: &Patch,
+    out: &mut [f32],
+    parts: usize,
+) -> Result<(), DataError> {
+    run_split(spec, frame, patch, &AugmentParams::identity(), out, parts)
+}
+
 /// The affine map from output-square coordinates `q ∈ [-½, ½]²` to source pixels:
 /// `src = c + A q`.
 #[derive(Clone, Copy, Debug)]
@@ -402,6 +416,18 @@ pub(crate) fn run(
     patch: &Patch,
     aug: &AugmentParams,
     out: &mut [f32],
+) -> Result<(), DataError> {
+    run_split(spec, frame, patch, aug, out, 1)
+}
+
+/// [`run`] with the output rows in `parts` (see [`preprocess_into_split`]).
+fn run_split(
+    spec: &PreprocessSpec,
+    frame: &RgbdFrame,
+    patch: &Patch,
+    aug: &AugmentParams,
+    out: &mut [f32],
+    parts: usize,
 ) -> Result<(), DataError> {
     frame.validate()?;
     let n = spec.input_size as usize;
@@ -486,9 +512,12 @@ pub(crate) fn run(
         c
     };
 
-    for v in 0..n {
-        let qv = (v as f32 + 0.5) * inv_n - 0.5;
-        for u in 0..n {
+    // The pixels of output rows `v0..`, one plane slice each: every pixel on its own.
+    let rows = |v0: usize, [r_out, g_out, b_out, d_out]: [&mut [f32]; 4]| {
+        for at in 0..r_out.len() {
+            let idx = v0 * n + at;
+            let (v, u) = (idx / n, idx % n);
+            let qv = (v as f32 + 0.5) * inv_n - 0.5;
             let qu = (u as f32 + 0.5) * inv_n - 0.5;
             let sx = warp.c[0] + warp.a[0][0] * qu + warp.a[0][1] * qv;
             let sy = warp.c[1] + warp.a[1][0] * qu + warp.a[1][1] * qv;
@@ -514,7 +543,6 @@ pub(crate) fn run(
             for ck in c.iter_mut() {
                 *ck *= 1.0 / 255.0;
             }
-            let idx = v * n + u;
             if photometric {
                 aug.apply_rgb(&mut c, qu, qv, idx);
             }
@@ -542,10 +570,10 @@ pub(crate) fn run(
                     c = [0.0; 3];
                 }
             }
-            r_out[idx] = (c[0] - spec.rgb_mean[0]) * inv_std[0];
-            g_out[idx] = (c[1] - spec.rgb_mean[1]) * inv_std[1];
-            b_out[idx] = (c[2] - spec.rgb_mean[2]) * inv_std[2];
-            d_out[idx] = match spec.depth_reference {
+            r_out[at] = (c[0] - spec.rgb_mean[0]) * inv_std[0];
+            g_out[at] = (c[1] - spec.rgb_mean[1]) * inv_std[1];
+            b_out[at] = (c[2] - spec.rgb_mean[2]) * inv_std[2];
+            d_out[at] = match spec.depth_reference {
                 // The default: normalised here, in the one pass over the pixels.
                 DepthReference::Absolute => {
                     normalise_depth(spec, spec.depth_far_m, z, inv_range, inv_dstd)
@@ -554,7 +582,24 @@ pub(crate) fn run(
                 DepthReference::PatchMedian => z.unwrap_or(f32::NAN),
             };
         }
-    }
+    };
+    let per = n.div_ceil(parts.max(1)).max(1) * n;
+    let mut chunks = r_out
+        .chunks_mut(per)
+        .zip(g_out.chunks_mut(per))
+        .zip(b_out.chunks_mut(per).zip(d_out.chunks_mut(per)))
+        .enumerate()
+        .map(|(i, ((r, g), (b, d)))| (i * per / n, [r, g, b, d]));
+    let first = chunks.next();
+    rayon::in_place_scope(|s| {
+        for (v0, planes) in chunks {
+            let rows = &rows;
+            s.spawn(move |_| rows(v0, planes));
+        }
+        if let Some((v0, planes)) = first {
+            rows(v0, planes);
+        }
+    });
     if spec.depth_reference == DepthReference::PatchMedian {
         let mut valid: Vec<f32> = d_out.iter().copied().filter(|z| !z.is_nan()).collect();
         let reference = if valid.is_empty() {
@@ -666,6 +711,50 @@ mod tests {
             depth_far_m: 0.1,
             ..PreprocessSpec::default()
         }
+    }
+
+    #[test]
+    fn split_preprocessing_gives_the_same_bits_for_any_split() -> Result<(), DataError> {
+        // Default spec (rotation, normalisation), a patch larger than the output (the
+        // supersampled path), the median-relative depth, the background filter; 29 rows so
+        // no split divides them evenly.
+        let f = frame(64, 48);
+        let n = 29;
+        let base = PreprocessSpec {
+            input_size: n,
+            ..PreprocessSpec::default()
+        };
+        let median = PreprocessSpec {
+            depth_reference: DepthReference::PatchMedian,
+            ..base.clone()
+        };
+        let filtered = PreprocessSpec {
+            background_filter: Some(DepthBand {
+                near_m: 0.05,
+                far_m: 0.08,
+            }),
+            ..base.clone()
+        };
+        for spec in [base, median, filtered] {
+            for patch in [
+                Patch::nominal(&spec, 64, 48),
+                Patch {
+                    x0: -5.0,
+                    y0: 2.0,
+                    width: 70.0,
+                    height: 60.0,
+                },
+            ] {
+                let one = preprocess(&spec, &f, &patch)?;
+                for parts in [0, 1, 2, 3, 7, 29, 40] {
+                    let mut split = vec![f32::NAN; one.len()];
+                    preprocess_into_split(&spec, &f, &patch, &mut split, parts)?;
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&split), bits(&one), "{parts} parts, {patch:?}");
+                }
+            }
+        }
+        Ok(())
     }
 
     #[test]

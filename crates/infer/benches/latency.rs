@@ -148,14 +148,23 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
         Ok(percentile(&ms, 0.5))
     };
     let patch = data::Patch::nominal(&spec, scenes[0].width, scenes[0].height);
-    let pre = time(frames, &mut |i| {
-        data::preprocess_into(&spec, &scenes[i % scenes.len()], &patch, &mut input)?;
-        Ok(())
-    })?;
+    let mut pre = [0.0f64; 2];
+    for (parts, p) in [1, infer::PREPROCESS_PARTS].into_iter().zip(&mut pre) {
+        *p = time(frames, &mut |i| {
+            let frame = &scenes[i % scenes.len()];
+            data::preprocess_into_split(&spec, frame, &patch, &mut input, parts)?;
+            Ok(())
+        })?;
+    }
     println!();
     println!("step (network only, p50 ms) | rgb | late");
     println!("---|---|---");
-    println!("preprocessing alone (320x240 frame to 4x240x240) | {pre:.1} | {pre:.1}");
+    for (parts, p) in [1, infer::PREPROCESS_PARTS].into_iter().zip(pre) {
+        println!(
+            "preprocessing alone (320x240 frame to 4x240x240), rows in {parts} part(s) | {p:.1} \
+             | {p:.1}"
+        );
+    }
     let device = Backend::Flex.device()?;
     let mut rows: Vec<(String, [f64; 2])> = Vec::new();
     // The convolutions' GFLOP per frame: a fp32 floor is these over the CPU's peak.

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use burn::prelude::*;
-use data::{Patch, PreprocessSpec, RgbdFrame, preprocess_into};
+use data::{Patch, PreprocessSpec, RgbdFrame, preprocess_into_split};
 use model::decode::{AngleDecoder, Decoded, decode_prediction};
 use model::{Backend, PihModel};
 
@@ -281,6 +281,10 @@ impl Estimator {
     }
 }
 
+/// How many parts [`Estimator::estimate`] splits a frame's preprocessing into (the same
+/// bits for any count): the two cores the native engine runs on.
+pub const PREPROCESS_PARTS: usize = 2;
+
 /// The network's input from one frame, as in training: the nominal patch, preprocessed into
 /// `input`; a frame whose depth has no valid pixel is [`InferError::NoDepth`].
 fn prepare(spec: &PreprocessSpec, frame: &RgbdFrame, input: &mut [f32]) -> Result<(), InferError> {
@@ -289,7 +293,7 @@ fn prepare(spec: &PreprocessSpec, frame: &RgbdFrame, input: &mut [f32]) -> Resul
         _ => return Err(InferError::NoDepth),
     }
     let patch = Patch::nominal(spec, frame.width, frame.height);
-    preprocess_into(spec, frame, &patch, input)?;
+    preprocess_into_split(spec, frame, &patch, input, PREPROCESS_PARTS)?;
     Ok(())
 }
 
