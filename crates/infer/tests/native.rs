@@ -441,16 +441,21 @@ fn int8_needs_a_calibration_of_its_own_model() {
 /// --test-threads=1`): `rgb` at full width and 240x240, network only, on 1 and 2 threads for
 /// the AVX2 f32 and int8 kernels and int8 with its stem in f32; the six are timed in turn,
 /// 40 rounds, so that a noisy
-/// machine's drift reaches each alike; medians.
+/// machine's drift reaches each alike; medians. `PIH_PROBE_VARIANT=late` (or another
+/// variant) times that network instead of `rgb`.
 #[test]
 #[ignore = "a timing probe, run by hand"]
 fn threads_probe() {
-    let m = model_at(
-        FULL,
-        Variant::Rgb,
-        HeadLayout::Shared,
-        Objective::Classification,
-    );
+    let variant = match std::env::var("PIH_PROBE_VARIANT").as_deref() {
+        Ok("depth") => Variant::Depth,
+        Ok("early") => Variant::Early,
+        Ok("late") => Variant::Late,
+        Ok("parallel") => Variant::Parallel,
+        Ok("rgb") | Err(_) => Variant::Rgb,
+        Ok(other) => panic!("PIH_PROBE_VARIANT={other}: rgb, depth, early, late or parallel"),
+    };
+    println!("{variant:?}");
+    let m = model_at(FULL, variant, HeadLayout::Shared, Objective::Classification);
     let x = input_at(240, 1);
     let mut cases: Vec<(String, NativeModel, Vec<f64>)> = Vec::new();
     // `PIH_PROBE_KERNEL=avx2-int8` times one kernel alone (e.g. under `perf record`).
