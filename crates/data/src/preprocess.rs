@@ -583,23 +583,12 @@ fn run_split(
             };
         }
     };
-    let per = n.div_ceil(parts.max(1)).max(1) * n;
-    let mut chunks = r_out
-        .chunks_mut(per)
-        .zip(g_out.chunks_mut(per))
-        .zip(b_out.chunks_mut(per).zip(d_out.chunks_mut(per)))
-        .enumerate()
-        .map(|(i, ((r, g), (b, d)))| (i * per / n, [r, g, b, d]));
-    let first = chunks.next();
-    rayon::in_place_scope(|s| {
-        for (v0, planes) in chunks {
-            let rows = &rows;
-            s.spawn(move |_| rows(v0, planes));
-        }
-        if let Some((v0, planes)) = first {
-            rows(v0, planes);
-        }
-    });
+    if parts <= 1 {
+        // Training's case (one sample on each loader thread): no pool involved.
+        rows(0, [r_out, g_out, b_out, d_out]);
+    } else {
+        split_rows(n, parts, [r_out, g_out, b_out, d_out], &rows);
+    }
     if spec.depth_reference == DepthReference::PatchMedian {
         let mut valid: Vec<f32> = d_out.iter().copied().filter(|z| !z.is_nan()).collect();
         let reference = if valid.is_empty() {
@@ -620,6 +609,32 @@ fn run_split(
         }
     }
     Ok(())
+}
+
+/// `rows` on the four planes of `n` rows of `n` pixels cut into `parts` bands of whole
+/// rows: the first band on this thread, the others on rayon's pool.
+fn split_rows(
+    n: usize,
+    parts: usize,
+    [r, g, b, d]: [&mut [f32]; 4],
+    rows: &(impl Fn(usize, [&mut [f32]; 4]) + Sync),
+) {
+    let per = n.div_ceil(parts).max(1) * n;
+    let mut bands = r
+        .chunks_mut(per)
+        .zip(g.chunks_mut(per))
+        .zip(b.chunks_mut(per).zip(d.chunks_mut(per)))
+        .enumerate()
+        .map(|(i, ((r, g), (b, d)))| (i * per / n, [r, g, b, d]));
+    let first = bands.next();
+    rayon::in_place_scope(|s| {
+        for (v0, planes) in bands {
+            s.spawn(move |_| rows(v0, planes));
+        }
+        if let Some((v0, planes)) = first {
+            rows(v0, planes);
+        }
+    });
 }
 
 /// The depth channel's value of depth `z` (metres; `None` = invalid) against `reference`
