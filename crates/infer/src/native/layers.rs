@@ -558,7 +558,8 @@ impl Conv {
     }
 
     /// [`Conv::forward`] on the int8 kernel: the input quantised into its padded copy, the
-    /// output rows split over `threads` threads, the epilogue fused.
+    /// output rows split over `threads` threads, the epilogue fused; the patches read in
+    /// place, or copied first ([`Quantized::im2col`]).
     #[allow(clippy::too_many_arguments)]
     fn forward_int8(
         &self,
@@ -579,7 +580,43 @@ impl Conv {
             1
         };
         if q.im2col {
-            self.forward_int8_im2col(q, x, residual, relu, threads, scratch, out);
+            // Each thread copies its output rows' patches into its share of `cols8`, rows
+            // of `q.packed.k` bytes, and runs the kernel on them as a 1x1 convolution.
+            let Scratch { padded8, cols8, .. } = scratch;
+            let image = self.quantized_input(x, q, padded8);
+            cols8.resize(m * kdim, 0);
+            let rows_per = ho.div_ceil(threads).max(1);
+            let jobs = out
+                .data
+                .chunks_mut(rows_per * wo * n)
+                .zip(cols8.chunks_mut(rows_per * wo * kdim))
+                .enumerate();
+            let run = |(i, (o, cols)): (usize, (&mut [f32], &mut [u8]))| {
+                let (oy0, rows) = (i * rows_per, o.len() / (wo * n));
+                self.im2col8(image, (oy0, rows, wo), kdim, cols);
+                let epi = int8::Epilogue {
+                    mult: &q.mult,
+                    bias: &q.bias,
+                    residual: residual.map(|r| &r.data[oy0 * wo * n..(oy0 + rows) * wo * n]),
+                    relu,
+                };
+                let patches = int8::Image {
+                    data: cols,
+                    w: wo,
+                    c: kdim,
+                };
+                let win = simd::Window {
+                    kernel: 1,
+                    stride: 1,
+                    wo,
+                };
+                if !int8::conv(patches, win, (0, rows), &q.packed, epi, o) {
+                    // Not reachable: the shape and AVX2 were checked when the layer was
+                    // quantised and the model built.
+                    o.fill(f32::NAN);
+                }
+            };
+            on_threads(jobs, &run);
             return;
         }
         let image = self.quantized_input(x, q, &mut scratch.padded8);
@@ -619,58 +656,6 @@ impl Conv {
             w,
             c: x.c,
         }
-    }
-
-    /// [`Conv::forward_int8`] through an explicit im2col ([`Quantized::im2col`]): each
-    /// thread copies its output rows' patches into its share of `scratch.cols8`, rows of
-    /// `q.packed.k` bytes, and runs the kernel on them as a 1x1 convolution.
-    #[allow(clippy::too_many_arguments)]
-    fn forward_int8_im2col(
-        &self,
-        q: &Quantized,
-        x: &Act,
-        residual: Option<&Act>,
-        relu: bool,
-        threads: usize,
-        scratch: &mut Scratch,
-        out: &mut Act,
-    ) {
-        let (wo, n, kp) = (out.w, self.cout, q.packed.k);
-        let Scratch { padded8, cols8, .. } = scratch;
-        let image = self.quantized_input(x, q, padded8);
-        cols8.resize(out.h * wo * kp, 0);
-        let rows_per = out.h.div_ceil(threads).max(1);
-        let jobs = out
-            .data
-            .chunks_mut(rows_per * wo * n)
-            .zip(cols8.chunks_mut(rows_per * wo * kp))
-            .enumerate();
-        let run = |(i, (o, cols)): (usize, (&mut [f32], &mut [u8]))| {
-            let (oy0, rows) = (i * rows_per, o.len() / (wo * n));
-            self.im2col8(image, (oy0, rows, wo), kp, cols);
-            let epi = int8::Epilogue {
-                mult: &q.mult,
-                bias: &q.bias,
-                residual: residual.map(|r| &r.data[oy0 * wo * n..(oy0 + rows) * wo * n]),
-                relu,
-            };
-            let patches = int8::Image {
-                data: cols,
-                w: wo,
-                c: kp,
-            };
-            let win = simd::Window {
-                kernel: 1,
-                stride: 1,
-                wo,
-            };
-            if !int8::conv(patches, win, (0, rows), &q.packed, epi, o) {
-                // Not reachable: the shape and AVX2 were checked when the layer was
-                // quantised and the model built.
-                o.fill(f32::NAN);
-            }
-        };
-        on_threads(jobs, &run);
     }
 
     /// The patches of output rows `oy0..oy0 + rows` (`wo` pixels each) of the padded
