@@ -19,8 +19,8 @@ pub enum Kernel {
     /// Portable f32 loops: the reference, slow.
     F32,
     /// int8 on AVX2 (`vpmaddubsw`): 7-bit activations, per-channel 8-bit weights, every
-    /// convolution, the stem included (`native/int8.rs`). Needs a [`super::Calibration`], so it is never the
-    /// [`best`](Kernel::best) and not in [`Kernel::ALL`]; opt in by name.
+    /// convolution, the stem included (`native/int8.rs`). Needs a [`super::Calibration`],
+    /// so it is never the [`best`](Kernel::best) and not in [`Kernel::ALL`]; opt in by name.
     Avx2Int8,
 }
 
@@ -209,18 +209,17 @@ const MIN_ROWS_TO_SPLIT: usize = 512;
 /// (about 30 µs of work on one AVX-512 core, the cost of a thread start).
 const MIN_MACS_TO_SPLIT: usize = 1 << 22;
 
-/// `x` into `buf` as `c` channels a pixel with a border of `p` pixels at `zero`, each row's
-/// pixels through `fill` (a copy, or the int8 quantisation, which also pads the channels);
-/// every value written once: the border rows, then each row's two border strips and its
-/// pixels. Returns the padded width.
+/// `x` into `buf` with a border of `p` pixels at `zero`, each row's pixels through `fill`
+/// (a copy, or the int8 quantisation); every value written once: the border rows, then each
+/// row's two border strips and its pixels. Returns the padded width.
 fn pad_into<T: Copy>(
     x: &Act,
-    (p, c): (usize, usize),
+    p: usize,
     zero: T,
     buf: &mut Vec<T>,
-    mut fill: impl FnMut(&[f32], &mut [T]),
+    fill: impl Fn(&[f32], &mut [T]),
 ) -> usize {
-    let (hp, wp) = (x.h + 2 * p, x.w + 2 * p);
+    let (hp, wp, c) = (x.h + 2 * p, x.w + 2 * p, x.c);
     let (row, border) = (wp * c, p * c);
     buf.resize(hp * row, zero);
     buf[..p * row].fill(zero);
@@ -231,7 +230,7 @@ fn pad_into<T: Copy>(
     {
         dst[..border].fill(zero);
         fill(
-            &x.data[y * x.w * x.c..(y + 1) * x.w * x.c],
+            &x.data[y * x.w * c..(y + 1) * x.w * c],
             &mut dst[border..row - border],
         );
         dst[row - border..].fill(zero);
@@ -648,7 +647,7 @@ impl Conv {
     /// `pad` pixels at the zero point: what the int8 kernel (or the stem's im2col) reads.
     fn quantized_input<'a>(&self, x: &Act, q: &Quantized, buf: &'a mut Vec<u8>) -> int8::Image<'a> {
         let (inv, zero) = (q.inv_scale, q.zero);
-        let w = pad_into(x, (self.pad, x.c), zero, buf, |src, dst| {
+        let w = pad_into(x, self.pad, zero, buf, |src, dst| {
             int8::quantize_into(src, inv, zero, dst);
         });
         int8::Image {
@@ -727,7 +726,7 @@ impl Conv {
                 c,
             };
         }
-        let w = pad_into(x, (p, c), 0.0, buf, |src, dst| dst.copy_from_slice(src));
+        let w = pad_into(x, p, 0.0, buf, |src, dst| dst.copy_from_slice(src));
         simd::Image { data: buf, w, c }
     }
 
@@ -1010,9 +1009,10 @@ mod tests {
     }
 
     /// The stem on int8 (signed input about the zero point, its patches copied into rows of
-    /// 148, 52 or 196 bytes for 3, 1 and 4 channels, the border at the zero point): its output equals, to f32 rounding, the sum of its
-    /// dequantised codes times its dequantised weights plus the bias — so the zero point's
-    /// share is taken off exactly — and stays within quantisation error of the f32 layer.
+    /// 148, 52 or 196 bytes for 3, 1 and 4 channels, the border at the zero point): its
+    /// output equals, to f32 rounding, the sum of its dequantised codes times its
+    /// dequantised weights plus the bias — so the zero point's share is taken off exactly —
+    /// and stays within quantisation error of the f32 layer.
     #[test]
     fn signed_int8_stem_is_its_dequantised_sum() {
         assert!(
@@ -1211,10 +1211,6 @@ mod tests {
         }
     }
 
-    /// `cargo test --release -p infer --lib -- --ignored thread_start --nocapture`: what one
-    /// hand-off of a job to a second thread costs, a thread started per call (as
-    /// `std::thread::scope`) against rayon's persistent pool (as `Conv::forward`). No
-    /// assertion: a measurement.
     /// `cargo test --release -p infer --lib -- --ignored wake_latency --nocapture`: how long
     /// rayon's pool takes to start a job after this thread has worked alone for a while (the
     /// serial gap between two split convolutions): median µs from the spawn to the job's
@@ -1245,6 +1241,10 @@ mod tests {
         }
     }
 
+    /// `cargo test --release -p infer --lib -- --ignored thread_start --nocapture`: what one
+    /// hand-off of a job to a second thread costs, a thread started per call (as
+    /// `std::thread::scope`) against rayon's persistent pool (as `Conv::forward`). No
+    /// assertion: a measurement.
     #[test]
     #[ignore]
     fn thread_start_cost() {
