@@ -512,75 +512,78 @@ fn run_split(
         c
     };
 
-    // The pixels of output rows `v0..`, one plane slice each: every pixel on its own.
+    // The output rows from `v0` on, a slice of each plane (whole rows): every pixel on its
+    // own.
     let rows = |v0: usize, [r_out, g_out, b_out, d_out]: [&mut [f32]; 4]| {
-        for at in 0..r_out.len() {
-            let idx = v0 * n + at;
-            let (v, u) = (idx / n, idx % n);
+        for (row, at0) in (0..r_out.len()).step_by(n).enumerate() {
+            let v = v0 + row;
             let qv = (v as f32 + 0.5) * inv_n - 0.5;
-            let qu = (u as f32 + 0.5) * inv_n - 0.5;
-            let sx = warp.c[0] + warp.a[0][0] * qu + warp.a[0][1] * qv;
-            let sy = warp.c[1] + warp.a[1][0] * qu + warp.a[1][1] * qv;
-            let mut c = if ss == 1 {
-                bilinear(sx, sy)
-            } else {
-                let mut acc = [0.0f32; 3];
-                for j in 0..ss {
-                    let oj = (j as f32 + 0.5) / ss as f32 - 0.5;
-                    for i in 0..ss {
-                        let oi = (i as f32 + 0.5) / ss as f32 - 0.5;
-                        let t = bilinear(
-                            sx + step_u[0] * oi + step_v[0] * oj,
-                            sy + step_u[1] * oi + step_v[1] * oj,
-                        );
-                        acc[0] += t[0];
-                        acc[1] += t[1];
-                        acc[2] += t[2];
+            for u in 0..n {
+                let (at, idx) = (at0 + u, v * n + u);
+                let qu = (u as f32 + 0.5) * inv_n - 0.5;
+                let sx = warp.c[0] + warp.a[0][0] * qu + warp.a[0][1] * qv;
+                let sy = warp.c[1] + warp.a[1][0] * qu + warp.a[1][1] * qv;
+                let mut c = if ss == 1 {
+                    bilinear(sx, sy)
+                } else {
+                    let mut acc = [0.0f32; 3];
+                    for j in 0..ss {
+                        let oj = (j as f32 + 0.5) / ss as f32 - 0.5;
+                        for i in 0..ss {
+                            let oi = (i as f32 + 0.5) / ss as f32 - 0.5;
+                            let t = bilinear(
+                                sx + step_u[0] * oi + step_v[0] * oj,
+                                sy + step_u[1] * oi + step_v[1] * oj,
+                            );
+                            acc[0] += t[0];
+                            acc[1] += t[1];
+                            acc[2] += t[2];
+                        }
+                    }
+                    [acc[0] * inv_ss2, acc[1] * inv_ss2, acc[2] * inv_ss2]
+                };
+                for ck in c.iter_mut() {
+                    *ck *= 1.0 / 255.0;
+                }
+                if photometric {
+                    aug.apply_rgb(&mut c, qu, qv, idx);
+                }
+                // Depth: nearest neighbour, metres; None = invalid.
+                let mut z = None;
+                if let Some(d) = depth
+                    && sx >= 0.0
+                    && sy >= 0.0
+                    && sx < wf
+                    && sy < hf
+                {
+                    let xi = (sx as usize).min(fw - 1);
+                    let yi = (sy as usize).min(fh - 1);
+                    let raw = d[yi * fw + xi];
+                    if raw != 0 {
+                        z = Some(raw as f32 * scale_m);
                     }
                 }
-                [acc[0] * inv_ss2, acc[1] * inv_ss2, acc[2] * inv_ss2]
-            };
-            for ck in c.iter_mut() {
-                *ck *= 1.0 / 255.0;
-            }
-            if photometric {
-                aug.apply_rgb(&mut c, qu, qv, idx);
-            }
-            // Depth: nearest neighbour, metres; None = invalid.
-            let mut z = None;
-            if let Some(d) = depth
-                && sx >= 0.0
-                && sy >= 0.0
-                && sx < wf
-                && sy < hf
-            {
-                let xi = (sx as usize).min(fw - 1);
-                let yi = (sy as usize).min(fh - 1);
-                let raw = d[yi * fw + xi];
-                if raw != 0 {
-                    z = Some(raw as f32 * scale_m);
+                if photometric {
+                    z = aug.apply_depth(z, idx);
                 }
-            }
-            if photometric {
-                z = aug.apply_depth(z, idx);
-            }
-            if let Some(band) = spec.background_filter {
-                let keep = matches!(z, Some(zm) if zm >= band.near_m && zm <= band.far_m);
-                if !keep {
-                    c = [0.0; 3];
+                if let Some(band) = spec.background_filter {
+                    let keep = matches!(z, Some(zm) if zm >= band.near_m && zm <= band.far_m);
+                    if !keep {
+                        c = [0.0; 3];
+                    }
                 }
+                r_out[at] = (c[0] - spec.rgb_mean[0]) * inv_std[0];
+                g_out[at] = (c[1] - spec.rgb_mean[1]) * inv_std[1];
+                b_out[at] = (c[2] - spec.rgb_mean[2]) * inv_std[2];
+                d_out[at] = match spec.depth_reference {
+                    // The default: normalised here, in the one pass over the pixels.
+                    DepthReference::Absolute => {
+                        normalise_depth(spec, spec.depth_far_m, z, inv_range, inv_dstd)
+                    }
+                    // Metres for now (NaN = invalid); normalised below, once the median is known.
+                    DepthReference::PatchMedian => z.unwrap_or(f32::NAN),
+                };
             }
-            r_out[at] = (c[0] - spec.rgb_mean[0]) * inv_std[0];
-            g_out[at] = (c[1] - spec.rgb_mean[1]) * inv_std[1];
-            b_out[at] = (c[2] - spec.rgb_mean[2]) * inv_std[2];
-            d_out[at] = match spec.depth_reference {
-                // The default: normalised here, in the one pass over the pixels.
-                DepthReference::Absolute => {
-                    normalise_depth(spec, spec.depth_far_m, z, inv_range, inv_dstd)
-                }
-                // Metres for now (NaN = invalid); normalised below, once the median is known.
-                DepthReference::PatchMedian => z.unwrap_or(f32::NAN),
-            };
         }
     };
     if parts <= 1 {
