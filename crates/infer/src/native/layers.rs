@@ -155,6 +155,8 @@ pub(crate) struct Scratch {
     padded8: Vec<u8>,
     /// The int8 stem's patch rows (an explicit im2col, see [`Quantized::im2col`]).
     cols8: Vec<u8>,
+    /// The max pool's reduced input rows, one per thread.
+    pool: Vec<f32>,
     /// While calibrating: the largest input value and the largest absolute input value of
     /// each convolution so far, in call order, and the next convolution's position (reset
     /// per frame by the caller).
@@ -809,7 +811,7 @@ fn gemm_f32(a: &[f32], w: &[f32], c: &mut [f32], k: usize, n: usize) {
 /// 3x3 max pool, stride 2, padding 1 (padding never wins), NHWC; output rows split over
 /// `threads`. Separable: each output row's three input rows reduced to one first, then
 /// each output pixel's three columns of it.
-pub(crate) fn max_pool_3x3_s2(x: &Act, out: &mut Act, threads: usize) {
+pub(crate) fn max_pool_3x3_s2(x: &Act, out: &mut Act, threads: usize, scratch: &mut Scratch) {
     if x.h == 0 || x.w == 0 || x.c == 0 {
         out.reshape(0, 0, x.c, false);
         return;
@@ -822,8 +824,15 @@ pub(crate) fn max_pool_3x3_s2(x: &Act, out: &mut Act, threads: usize) {
         1
     };
     let per = ho.div_ceil(threads) * wo * x.c;
-    on_threads(out.data.chunks_mut(per).enumerate(), &|(i, o)| {
-        pool_rows(x, i * per / (wo * x.c), o);
+    let row = x.w * x.c;
+    scratch.pool.resize(threads * row, 0.0);
+    let jobs = out
+        .data
+        .chunks_mut(per)
+        .zip(scratch.pool.chunks_exact_mut(row))
+        .enumerate();
+    on_threads(jobs, &|(i, (o, col))| {
+        pool_rows(x, i * per / (wo * x.c), o, col);
     });
 }
 
@@ -837,11 +846,11 @@ fn max(m: f32, v: f32) -> f32 {
 /// Output pixel values below which the max pool runs on one thread.
 const MIN_VALUES_TO_SPLIT_POOL: usize = 1 << 16;
 
-/// Output rows from `oy0` of [`max_pool_3x3_s2`] into `out` (whole rows).
-fn pool_rows(x: &Act, oy0: usize, out: &mut [f32]) {
+/// Output rows from `oy0` of [`max_pool_3x3_s2`] into `out` (whole rows), `col` one input
+/// row's room.
+fn pool_rows(x: &Act, oy0: usize, out: &mut [f32], col: &mut [f32]) {
     let (w, c) = (x.w, x.c);
     let (row, wo) = (w * c, (w - 1) / 2 + 1);
-    let mut col = vec![0.0f32; row];
     for (r, dst) in out.chunks_exact_mut(wo * c).enumerate() {
         let oy = oy0 + r;
         let (y0, y1) = ((2 * oy).saturating_sub(1), (2 * oy + 1).min(x.h - 1));
@@ -922,7 +931,7 @@ mod tests {
             data16: Vec::new(),
         };
         let mut y = Act::default();
-        max_pool_3x3_s2(&x, &mut y, 1);
+        max_pool_3x3_s2(&x, &mut y, 1, &mut Scratch::default());
         assert_eq!((y.h, y.w), (2, 2));
         assert_eq!(y.data, vec![5.0, 7.0, 13.0, 15.0]);
     }
@@ -962,7 +971,7 @@ mod tests {
             };
             for threads in [1, 2, 3] {
                 let mut y = Act::default();
-                max_pool_3x3_s2(&x, &mut y, threads);
+                max_pool_3x3_s2(&x, &mut y, threads, &mut Scratch::default());
                 assert_eq!((y.h, y.w, y.c), ((h - 1) / 2 + 1, (w - 1) / 2 + 1, c));
                 assert_eq!(y.data, naive_pool(&x), "{h}x{w}x{c} on {threads}");
             }
