@@ -155,7 +155,7 @@ pub(crate) struct Scratch {
     padded8: Vec<u8>,
     /// The int8 stem's patch rows (an explicit im2col, see [`Quantized::im2col`]).
     cols8: Vec<u8>,
-    /// The max pool's reduced input rows, one per thread.
+    /// The max pool's reduced input row.
     pool: Vec<f32>,
     /// While calibrating: the largest input value and the largest absolute input value of
     /// each convolution so far, in call order, and the next convolution's position (reset
@@ -808,51 +808,21 @@ fn gemm_f32(a: &[f32], w: &[f32], c: &mut [f32], k: usize, n: usize) {
     }
 }
 
-/// 3x3 max pool, stride 2, padding 1 (padding never wins), NHWC; output rows split over
-/// `threads`. Separable: each output row's three input rows reduced to one first, then
-/// each output pixel's three columns of it.
-pub(crate) fn max_pool_3x3_s2(x: &Act, out: &mut Act, threads: usize, scratch: &mut Scratch) {
+/// 3x3 max pool, stride 2, padding 1 (padding never wins), NHWC. Separable: each output
+/// row's three input rows reduced to one first (in `scratch`), then each output pixel's
+/// three columns of it. One thread: split over two it was no faster (`pool_probe`).
+pub(crate) fn max_pool_3x3_s2(x: &Act, out: &mut Act, scratch: &mut Scratch) {
     if x.h == 0 || x.w == 0 || x.c == 0 {
         out.reshape(0, 0, x.c, false);
         return;
     }
     let (ho, wo) = ((x.h - 1) / 2 + 1, (x.w - 1) / 2 + 1);
     out.reshape(ho, wo, x.c, false);
-    let threads = if ho * wo * x.c >= MIN_VALUES_TO_SPLIT_POOL {
-        threads.max(1)
-    } else {
-        1
-    };
-    let per = ho.div_ceil(threads) * wo * x.c;
-    let row = x.w * x.c;
-    scratch.pool.resize(threads * row, 0.0);
-    let jobs = out
-        .data
-        .chunks_mut(per)
-        .zip(scratch.pool.chunks_exact_mut(row))
-        .enumerate();
-    on_threads(jobs, &|(i, (o, col))| {
-        pool_rows(x, i * per / (wo * x.c), o, col);
-    });
-}
-
-/// The larger of two values, as one `maxps` lane (a NaN `v` loses; `f32::max`'s NaN
-/// rules cost three instructions a vector, a third of the pool's time).
-#[inline(always)]
-fn max(m: f32, v: f32) -> f32 {
-    if v > m { v } else { m }
-}
-
-/// Output pixel values below which the max pool runs on one thread.
-const MIN_VALUES_TO_SPLIT_POOL: usize = 1 << 16;
-
-/// Output rows from `oy0` of [`max_pool_3x3_s2`] into `out` (whole rows), `col` one input
-/// row's room.
-fn pool_rows(x: &Act, oy0: usize, out: &mut [f32], col: &mut [f32]) {
     let (w, c) = (x.w, x.c);
-    let (row, wo) = (w * c, (w - 1) / 2 + 1);
-    for (r, dst) in out.chunks_exact_mut(wo * c).enumerate() {
-        let oy = oy0 + r;
+    let row = w * c;
+    let col = &mut scratch.pool;
+    col.resize(row, 0.0);
+    for (oy, dst) in out.data.chunks_exact_mut(wo * c).enumerate() {
         let (y0, y1) = ((2 * oy).saturating_sub(1), (2 * oy + 1).min(x.h - 1));
         col.copy_from_slice(&x.data[y0 * row..(y0 + 1) * row]);
         for src in x.data[(y0 + 1) * row..(y1 + 1) * row].chunks_exact(row) {
@@ -870,6 +840,13 @@ fn pool_rows(x: &Act, oy0: usize, out: &mut [f32], col: &mut [f32]) {
             }
         }
     }
+}
+
+/// The larger of two values, as one `maxps` lane (a NaN `v` loses; `f32::max`'s NaN
+/// rules cost three instructions a vector, a third of the pool's time).
+#[inline(always)]
+fn max(m: f32, v: f32) -> f32 {
+    if v > m { v } else { m }
 }
 
 /// Mean over all pixels: `[c]`.
@@ -931,7 +908,7 @@ mod tests {
             data16: Vec::new(),
         };
         let mut y = Act::default();
-        max_pool_3x3_s2(&x, &mut y, 1, &mut Scratch::default());
+        max_pool_3x3_s2(&x, &mut y, &mut Scratch::default());
         assert_eq!((y.h, y.w), (2, 2));
         assert_eq!(y.data, vec![5.0, 7.0, 13.0, 15.0]);
     }
@@ -956,9 +933,9 @@ mod tests {
     }
 
     #[test]
-    fn max_pool_matches_its_definition_on_every_shape_and_split() {
-        // Odd and even sides, one channel to the stem's 64, the network's 120x120x64 (split
-        // over threads), signed values.
+    fn max_pool_matches_its_definition_on_every_shape() {
+        // Odd and even sides, one channel to the stem's 64, the network's 120x120x64, signed
+        // values.
         for (h, w, c) in [(1, 1, 1), (2, 3, 2), (5, 4, 3), (7, 9, 8), (120, 120, 64)] {
             let x = Act {
                 h,
@@ -969,13 +946,73 @@ mod tests {
                     .collect(),
                 data16: Vec::new(),
             };
-            for threads in [1, 2, 3] {
-                let mut y = Act::default();
-                max_pool_3x3_s2(&x, &mut y, threads, &mut Scratch::default());
-                assert_eq!((y.h, y.w, y.c), ((h - 1) / 2 + 1, (w - 1) / 2 + 1, c));
-                assert_eq!(y.data, naive_pool(&x), "{h}x{w}x{c} on {threads}");
-            }
+            // A scratch left holding another shape's values.
+            let mut scratch = Scratch {
+                pool: vec![f32::NAN; 3],
+                ..Default::default()
+            };
+            let mut y = Act::default();
+            max_pool_3x3_s2(&x, &mut y, &mut scratch);
+            assert_eq!((y.h, y.w, y.c), ((h - 1) / 2 + 1, (w - 1) / 2 + 1, c));
+            assert_eq!(y.data, naive_pool(&x), "{h}x{w}x{c}");
         }
+    }
+
+    /// `cargo test --release --workspace --features model/wgpu,model/ndarray --lib --
+    /// --ignored pool_probe --nocapture`: the stem's 120x120x64 output pooled by the window's
+    /// definition (every tap through `f32::max`, as the pool was before it was separable)
+    /// against [`max_pool_3x3_s2`], and the latter's rows halved over two threads, timed in
+    /// turn, 200 rounds, medians.
+    /// No assertion: a measurement.
+    #[test]
+    #[ignore]
+    fn pool_probe() {
+        let (h, w, c) = (120, 120, 64);
+        let x = Act {
+            h,
+            w,
+            c,
+            data: (0..h * w * c).map(|i| (i % 977) as f32 * 0.01).collect(),
+            data16: Vec::new(),
+        };
+        let (mut y, mut scratch) = (Act::default(), Scratch::default());
+        let mut ms = [Vec::new(), Vec::new(), Vec::new()];
+        // Two halves of the rows, each pooled alone (the top one with the row below it).
+        let half = |rows: std::ops::Range<usize>| Act {
+            h: rows.len(),
+            w,
+            c,
+            data: x.data[rows.start * w * c..rows.end * w * c].to_vec(),
+            data16: Vec::new(),
+        };
+        let (top, bottom) = (half(0..61), half(59..120));
+        let (mut ya, mut sa, mut yb, mut sb) = Default::default();
+        for _ in 0..200 {
+            let t = std::time::Instant::now();
+            std::hint::black_box(naive_pool(&x));
+            ms[0].push(t.elapsed().as_secs_f64() * 1e3);
+            let t = std::time::Instant::now();
+            max_pool_3x3_s2(&x, &mut y, &mut scratch);
+            ms[1].push(t.elapsed().as_secs_f64() * 1e3);
+            let t = std::time::Instant::now();
+            rayon::join(
+                || max_pool_3x3_s2(&top, &mut ya, &mut sa),
+                || max_pool_3x3_s2(&bottom, &mut yb, &mut sb),
+            );
+            ms[2].push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let p50: Vec<f64> = ms
+            .iter_mut()
+            .map(|v| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            })
+            .collect();
+        eprintln!(
+            "max pool 120x120x64: by definition {:.3} ms; separable {:.3} ms, its rows halved \
+             over 2 threads {:.3} ms",
+            p50[0], p50[1], p50[2]
+        );
     }
 
     #[test]

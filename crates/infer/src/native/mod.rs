@@ -260,7 +260,7 @@ impl Backbone {
         }
         let s = &mut self.scratch;
         self.stem.forward(h, None, true, kernel, threads, s, y);
-        max_pool_3x3_s2(y, x, threads, s);
+        max_pool_3x3_s2(y, x, s);
         if amx {
             x.fill16();
         }
