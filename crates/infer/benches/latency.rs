@@ -149,7 +149,10 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
     };
     let patch = data::Patch::nominal(&spec, scenes[0].width, scenes[0].height);
     let mut pre = [0.0f64; 2];
-    for (parts, p) in [1, infer::PREPROCESS_PARTS].into_iter().zip(&mut pre) {
+    for (parts, p) in [1, infer::native::DEFAULT_THREADS]
+        .into_iter()
+        .zip(&mut pre)
+    {
         *p = time(frames, &mut |i| {
             let frame = &scenes[i % scenes.len()];
             data::preprocess_into_split(&spec, frame, &patch, &mut input, parts)?;
@@ -159,7 +162,7 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
     println!();
     println!("step (network only, p50 ms) | rgb | late");
     println!("---|---|---");
-    for (parts, p) in [1, infer::PREPROCESS_PARTS].into_iter().zip(pre) {
+    for (parts, p) in [1, infer::native::DEFAULT_THREADS].into_iter().zip(pre) {
         println!(
             "preprocessing alone (320x240 frame to 4x240x240), rows in {parts} part(s) | {p:.1} \
              | {p:.1}"

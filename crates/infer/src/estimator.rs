@@ -190,7 +190,7 @@ impl Estimator {
                 break;
             };
             let mut input = vec![0.0; spec.tensor_len()];
-            match prepare(spec, &f.frame, &mut input) {
+            match prepare(spec, &f.frame, &mut input, 1) {
                 Ok(()) => inputs.push(input),
                 Err(InferError::NoDepth) => {}
                 Err(e) => return Err(e),
@@ -237,7 +237,12 @@ impl Estimator {
     /// Estimates the relative position from one frame.
     pub fn estimate(&mut self, frame: &RgbdFrame) -> Result<Estimate, InferError> {
         let started = Instant::now();
-        prepare(&self.manifest.preprocess, frame, &mut self.input)?;
+        // The preprocessing on as many threads as the network (the same bits for any).
+        let parts = match &self.runner {
+            Runner::Native(net) => net.threads(),
+            Runner::Burn { .. } => crate::native::DEFAULT_THREADS,
+        };
+        prepare(&self.manifest.preprocess, frame, &mut self.input, parts)?;
         let d = self.run_network()?;
         if !(d.alpha_deg.is_finite() && d.r_mm.is_finite() && d.confidence.is_finite()) {
             return Err(InferError::NotFinite);
@@ -281,19 +286,20 @@ impl Estimator {
     }
 }
 
-/// How many parts [`Estimator::estimate`] splits a frame's preprocessing into (the same
-/// bits for any count): the two cores the native engine runs on.
-pub const PREPROCESS_PARTS: usize = 2;
-
 /// The network's input from one frame, as in training: the nominal patch, preprocessed into
-/// `input`; a frame whose depth has no valid pixel is [`InferError::NoDepth`].
-fn prepare(spec: &PreprocessSpec, frame: &RgbdFrame, input: &mut [f32]) -> Result<(), InferError> {
+/// `input` in `parts` bands of rows; a frame whose depth has no valid pixel is [`InferError::NoDepth`].
+fn prepare(
+    spec: &PreprocessSpec,
+    frame: &RgbdFrame,
+    input: &mut [f32],
+    parts: usize,
+) -> Result<(), InferError> {
     match &frame.depth {
         Some(depth) if depth.iter().any(|&d| d > 0) => {}
         _ => return Err(InferError::NoDepth),
     }
     let patch = Patch::nominal(spec, frame.width, frame.height);
-    preprocess_into_split(spec, frame, &patch, input, PREPROCESS_PARTS)?;
+    preprocess_into_split(spec, frame, &patch, input, parts)?;
     Ok(())
 }
 

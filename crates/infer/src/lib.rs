@@ -13,7 +13,7 @@ pub mod native;
 pub mod publish;
 pub mod stream;
 
-pub use estimator::{CALIBRATION_FILE, Engine, Estimate, Estimator, InferError, PREPROCESS_PARTS};
+pub use estimator::{CALIBRATION_FILE, Engine, Estimate, Estimator, InferError};
 pub use gate::InsertGate;
 pub use publish::Publisher;
 // The frame sources live in the Burn-free `camera` crate (shared with `cell collect`).

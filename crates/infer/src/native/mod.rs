@@ -163,6 +163,10 @@ struct Block {
     down: Option<Conv>,
 }
 
+/// Threads a [`NativeModel`] runs a frame on unless [`NativeModel::with_threads`] says
+/// otherwise: the two cores of the robot PCs the project targets.
+pub const DEFAULT_THREADS: usize = 2;
+
 /// One ResNet-18 backbone on a range of input planes, with its scratch buffers.
 #[derive(Debug)]
 struct Backbone {
@@ -598,7 +602,7 @@ impl NativeModel {
             objective: model.config().objective,
             input_size: model.config().input_size,
             kernel,
-            threads: 2,
+            threads: DEFAULT_THREADS,
         })
     }
 
@@ -629,6 +633,11 @@ impl NativeModel {
     pub fn conv_flops(&self) -> u64 {
         let size = self.input_size;
         self.net.flops(size) + self.radius_net.as_ref().map_or(0, |n| n.flops(size))
+    }
+
+    /// Threads per frame ([`DEFAULT_THREADS`] unless set).
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     /// Threads per frame (default 2, this machine's cores): `late` and `parallel` run their
