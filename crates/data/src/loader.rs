@@ -379,7 +379,7 @@ fn build_batch(
             }
             _ => AugmentParams::identity(),
         };
-        run(&inner.spec, &frame, &patch, &params, slot).map_err(|error| {
+        run(&inner.spec, &frame, &patch, &params, slot, 1).map_err(|error| {
             let s = &inner.dataset.samples()[idx];
             DataError::InRow {
                 dataset: inner.dataset.root().to_path_buf(),

@@ -366,7 +366,7 @@ pub fn preprocess_into(
     patch: &Patch,
     out: &mut [f32],
 ) -> Result<(), DataError> {
-    run(spec, frame, patch, &AugmentParams::identity(), out)
+    run(spec, frame, patch, &AugmentParams::identity(), out, 1)
 }
 
 /// [`preprocess_into`] with the output rows split into `parts` (the first on this thread,
@@ -380,7 +380,7 @@ pub fn preprocess_into_split(
     out: &mut [f32],
     parts: usize,
 ) -> Result<(), DataError> {
-    run_split(spec, frame, patch, &AugmentParams::identity(), out, parts)
+    run(spec, frame, patch, &AugmentParams::identity(), out, parts)
 }
 
 /// The affine map from output-square coordinates `q ∈ [-½, ½]²` to source pixels:
@@ -409,19 +409,9 @@ impl Warp {
     }
 }
 
-/// The inner loop shared by inference (identity augmentation) and training.
+/// The inner loop shared by inference (identity augmentation) and training, its output
+/// rows in `parts` bands (see [`preprocess_into_split`]; training runs one).
 pub(crate) fn run(
-    spec: &PreprocessSpec,
-    frame: &RgbdFrame,
-    patch: &Patch,
-    aug: &AugmentParams,
-    out: &mut [f32],
-) -> Result<(), DataError> {
-    run_split(spec, frame, patch, aug, out, 1)
-}
-
-/// [`run`] with the output rows in `parts` (see [`preprocess_into_split`]).
-fn run_split(
     spec: &PreprocessSpec,
     frame: &RgbdFrame,
     patch: &Patch,
