@@ -76,6 +76,11 @@ enum Command {
         /// Batch size.
         #[arg(long, default_value_t = 16)]
         batch_size: usize,
+        /// Also write every sample's truth and estimates here (CSV with the columns of a
+        /// run's `estimates.csv`; `index` is the dataset's row), e.g. to find the scenes of
+        /// a cell's data it gets wrong.
+        #[arg(long)]
+        estimates: Option<PathBuf>,
         #[command(flatten)]
         common: Common,
     },
@@ -190,8 +195,16 @@ fn main() -> Result<()> {
             data,
             split,
             batch_size,
+            estimates,
             common,
-        }) => eval_cmd(&run, &data, split, batch_size, &common),
+        }) => eval_cmd(
+            &run,
+            &data,
+            split,
+            batch_size,
+            estimates.as_deref(),
+            &common,
+        ),
         Some(Command::Matrix {
             configs,
             out,
@@ -337,6 +350,7 @@ fn eval_cmd(
     dataset: &std::path::Path,
     split: Option<data::Split>,
     batch_size: usize,
+    estimates: Option<&std::path::Path>,
     common: &Common,
 ) -> Result<()> {
     let run_dir = RunDir::at(run);
@@ -388,5 +402,9 @@ fn eval_cmd(
         m.inout.false_in,
         m.inout.false_out
     );
+    if let Some(path) = estimates {
+        data::write_atomic(path, train::report::estimates_csv(&records).as_bytes())?;
+        println!("estimates of {} samples: {}", records.len(), path.display());
+    }
     Ok(())
 }

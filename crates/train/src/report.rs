@@ -99,7 +99,8 @@ pub fn evaluate_and_report(
 pub const ESTIMATES_HEADER: &str =
     "index,alpha_true_deg,r_true_mm,alpha_deg,alpha_eq51_deg,r_mm,confidence";
 
-fn estimates_csv(records: &[Record]) -> String {
+/// `records` as the CSV of a run's `estimates.csv` (header [`ESTIMATES_HEADER`]).
+pub fn estimates_csv(records: &[Record]) -> String {
     let mut s = format!("{ESTIMATES_HEADER}\n");
     for r in records {
         let _ = writeln!(

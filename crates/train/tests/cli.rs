@@ -71,7 +71,8 @@ fn matrix_trains_skips_finished_runs_and_writes_a_table_then_eval_reads_any_data
         .arg(runs.join("tiny"))
         .arg("--data")
         .arg(&dataset)
-        .args(["--split", "test"])
+        .args(["--split", "test", "--estimates"])
+        .arg(dir.path().join("estimates.csv"))
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -117,6 +118,32 @@ fn matrix_trains_skips_finished_runs_and_writes_a_table_then_eval_reads_any_data
     assert!(
         (radius - m["radius_mae_mm"].as_f64().unwrap()).abs() < 6e-4,
         "{stdout} vs {m}"
+    );
+    // `--estimates`: one row per sample, whose errors average to the printed figures.
+    let csv = std::fs::read_to_string(dir.path().join("estimates.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some(train::report::ESTIMATES_HEADER));
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len() as u64, m["n"].as_u64().unwrap());
+    let n = rows.len() as f64;
+    let angle_rows = rows
+        .iter()
+        .map(|r| {
+            let d = (r[3] - r[1]).rem_euclid(360.0);
+            d.min(360.0 - d)
+        })
+        .sum::<f64>()
+        / n;
+    let radius_rows = rows.iter().map(|r| (r[5] - r[2]).abs()).sum::<f64>() / n;
+    assert!(
+        (angle_rows - angle).abs() < 0.006,
+        "{angle_rows} vs {angle}"
+    );
+    assert!(
+        (radius_rows - radius).abs() < 6e-4,
+        "{radius_rows} vs {radius}"
     );
 
     // A dataset of another task is refused, naming both.
