@@ -27,6 +27,9 @@
 //! * **Colour, lighting and noise** (brightness, contrast, saturation, channel gains, a
 //!   linear lighting gradient, pixel noise) and **depth corruption** (Gaussian depth noise,
 //!   random dropouts) change appearance only.
+//! * **Erasing** (`erase_prob`, `erase_frac`; off by default) covers one random rectangle of
+//!   the patch with a random colour and invalid depth, as something in front of the scene
+//!   would hide part of it (a bent tube's end over the hole): it hides, it moves nothing.
 //!
 //! So no augmentation relabels a sample: [`crate::Batch`] labels are the recorded ones.
 
@@ -66,6 +69,18 @@ pub struct AugmentSpec {
     /// written when off, so earlier configs keep their hashes).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub depth_follows_zoom: bool,
+    /// Probability that a sample has one rectangle erased (0 = off, the default; not written
+    /// when 0, so earlier configs keep their hashes).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub erase_prob: f32,
+    /// Largest side of the erased rectangle, fraction of the patch side; each side draws
+    /// from `[erase_frac / 4, erase_frac]` (needs `erase_prob > 0`; not written when 0).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub erase_frac: f32,
+}
+
+fn is_zero(x: &f32) -> bool {
+    *x == 0.0
 }
 
 impl Default for AugmentSpec {
@@ -83,6 +98,8 @@ impl Default for AugmentSpec {
             depth_noise_std_m: 0.0005,
             depth_dropout: 0.02,
             depth_follows_zoom: false,
+            erase_prob: 0.0,
+            erase_frac: 0.0,
         }
     }
 }
@@ -103,6 +120,8 @@ impl AugmentSpec {
             depth_noise_std_m: 0.0,
             depth_dropout: 0.0,
             depth_follows_zoom: false,
+            erase_prob: 0.0,
+            erase_frac: 0.0,
         }
     }
 
@@ -120,6 +139,8 @@ impl AugmentSpec {
             ("zoom", self.zoom, 0.9),
             ("depth_noise_std_m", self.depth_noise_std_m, 0.1),
             ("depth_dropout", self.depth_dropout, 1.0),
+            ("erase_prob", self.erase_prob, 1.0),
+            ("erase_frac", self.erase_frac, 1.0),
         ];
         for (key, v, max) in fields {
             if !(v.is_finite() && (0.0..=max).contains(&v)) {
@@ -129,6 +150,17 @@ impl AugmentSpec {
                     format!("must be in [0, {max}], got {v}"),
                 ));
             }
+        }
+        if self.erase_prob > 0.0 && self.erase_frac <= 0.0 {
+            return Err(DataError::invalid(
+                "AugmentSpec",
+                "erase_frac",
+                format!(
+                    "must be > 0 when erase_prob is {} (the rectangle's largest side, a \
+                     fraction of the patch)",
+                    self.erase_prob
+                ),
+            ));
         }
         Ok(())
     }
@@ -153,6 +185,23 @@ impl AugmentSpec {
         let depth_noise_std_m = rng.random::<f32>() * self.depth_noise_std_m;
         let depth_dropout = rng.random::<f32>() * self.depth_dropout;
         let noise_seed = rng.random::<u64>();
+        // Drawn last and only when on: every other draw is what it was without erasing.
+        let erase = if self.erase_prob > 0.0 && rng.random::<f32>() < self.erase_prob {
+            let mut side = || self.erase_frac * (0.25 + 0.75 * rng.random::<f32>());
+            let (w, h) = (side(), side());
+            let (cu, cv) = (rng.random::<f32>() - 0.5, rng.random::<f32>() - 0.5);
+            let colour = [
+                rng.random::<f32>(),
+                rng.random::<f32>(),
+                rng.random::<f32>(),
+            ];
+            Some(Erase {
+                rect: [cu - 0.5 * w, cv - 0.5 * h, cu + 0.5 * w, cv + 0.5 * h],
+                colour,
+            })
+        } else {
+            None
+        };
         let (s, c) = grad_dir.sin_cos();
         AugmentParams {
             active: true,
@@ -169,8 +218,17 @@ impl AugmentSpec {
             depth_noise_std_m,
             depth_dropout,
             noise_seed,
+            erase,
         }
     }
+}
+
+/// One erased rectangle: output positions `[u0, v0, u1, v1]` (in [-½, ½]², may reach past
+/// the patch) and the colour (RGB in [0, 1]) that covers it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Erase {
+    rect: [f32; 4],
+    colour: [f32; 3],
 }
 
 /// The drawn augmentation of one sample. [`AugmentParams::identity`] changes nothing.
@@ -191,6 +249,7 @@ pub struct AugmentParams {
     depth_noise_std_m: f32,
     depth_dropout: f32,
     noise_seed: u64,
+    erase: Option<Erase>,
 }
 
 impl AugmentParams {
@@ -211,7 +270,17 @@ impl AugmentParams {
             depth_noise_std_m: 0.0,
             depth_dropout: 0.0,
             noise_seed: 0,
+            erase: None,
         }
+    }
+
+    /// The erased rectangle's colour if output position `q` (in [-½, ½]²) lies in it: that
+    /// pixel is then this colour with invalid depth.
+    #[inline]
+    pub(crate) fn erased(&self, qu: f32, qv: f32) -> Option<[f32; 3]> {
+        let e = self.erase?;
+        let [u0, v0, u1, v1] = e.rect;
+        (qu >= u0 && qu < u1 && qv >= v0 && qv < v1).then_some(e.colour)
     }
 
     /// Whether the per-pixel (photometric and depth) steps run.
@@ -350,6 +419,50 @@ mod tests {
         assert!(!json.contains("depth_follows_zoom"), "{json}");
         let json = serde_json::to_string(&follows).unwrap();
         assert!(json.contains("\"depth_follows_zoom\":true"), "{json}");
+    }
+
+    #[test]
+    fn erasing_hides_one_rectangle_and_changes_no_other_draw() {
+        let off = AugmentSpec::default();
+        let on = AugmentSpec {
+            erase_prob: 0.5,
+            erase_frac: 0.4,
+            ..off
+        };
+        let mut erased = 0;
+        for seed in 0..400 {
+            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (p, q) = (off.sample(&mut a), on.sample(&mut b));
+            assert_eq!(p.erase, None);
+            // Every draw but the rectangle is the same.
+            assert_eq!(AugmentParams { erase: None, ..q }, p);
+            let Some(e) = q.erase else { continue };
+            erased += 1;
+            let [u0, v0, u1, v1] = e.rect;
+            for side in [u1 - u0, v1 - v0] {
+                assert!((0.1 - 1e-6..=0.4 + 1e-6).contains(&side), "{side}");
+            }
+            let (cu, cv) = (0.5 * (u0 + u1), 0.5 * (v0 + v1));
+            assert!((-0.5..=0.5).contains(&cu) && (-0.5..=0.5).contains(&cv));
+            assert_eq!(q.erased(cu, cv), Some(e.colour));
+            assert_eq!(q.erased(u1 + 1e-3, cv), None);
+            assert_eq!(q.erased(cu, v0 - 1e-3), None);
+            assert!(e.colour.iter().all(|c| (0.0..=1.0).contains(c)));
+        }
+        // About half the samples (binomial, n = 400: 4 sigma is 40).
+        assert!((160..=240).contains(&erased), "{erased}");
+        // Off is not written (earlier configs keep their hashes); on needs a size.
+        let json = serde_json::to_string(&off).unwrap();
+        assert!(!json.contains("erase"), "{json}");
+        assert!(on.validate().is_ok());
+        let sizeless = AugmentSpec {
+            erase_frac: 0.0,
+            ..on
+        };
+        assert!(
+            matches!(sizeless.validate(), Err(DataError::Invalid { key, .. }) if key == "erase_frac")
+        );
     }
 
     #[test]

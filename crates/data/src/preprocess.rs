@@ -555,6 +555,10 @@ pub(crate) fn run(
                 }
                 if photometric {
                     z = aug.apply_depth(z, idx);
+                    if let Some(colour) = aug.erased(qu, qv) {
+                        c = colour;
+                        z = None;
+                    }
                 }
                 if let Some(band) = spec.background_filter {
                     let keep = matches!(z, Some(zm) if zm >= band.near_m && zm <= band.far_m);
@@ -719,6 +723,59 @@ mod tests {
             depth_far_m: 0.1,
             ..PreprocessSpec::default()
         }
+    }
+
+    #[test]
+    fn an_erased_rectangle_is_its_colour_with_invalid_depth_and_nothing_else_changes()
+    -> Result<(), DataError> {
+        let n = 16usize;
+        let spec = plain_spec(n as u32);
+        let f = frame(16, 16);
+        let patch = Patch::nominal(&spec, 16, 16);
+        let on = crate::AugmentSpec {
+            erase_prob: 1.0,
+            erase_frac: 0.6,
+            ..crate::AugmentSpec::none()
+        };
+        let plane = n * n;
+        for seed in 0..5 {
+            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (erasing, plain) = (on.sample(&mut a), crate::AugmentSpec::none().sample(&mut b));
+            let mut with = vec![0.0; spec.tensor_len()];
+            let mut without = vec![0.0; spec.tensor_len()];
+            run(&spec, &f, &patch, &erasing, &mut with, 1)?;
+            run(&spec, &f, &patch, &plain, &mut without, 1)?;
+            let mut hidden = 0;
+            for v in 0..n {
+                for u in 0..n {
+                    let (qu, qv) = (
+                        (u as f32 + 0.5) / n as f32 - 0.5,
+                        (v as f32 + 0.5) / n as f32 - 0.5,
+                    );
+                    let i = v * n + u;
+                    let px = |o: &[f32]| [o[i], o[plane + i], o[2 * plane + i], o[3 * plane + i]];
+                    match erasing.erased(qu, qv) {
+                        // Plain spec: mean 0, std 1, so the colour itself; invalid depth is 0.
+                        Some(c) => {
+                            hidden += 1;
+                            assert_eq!(
+                                px(&with),
+                                [c[0], c[1], c[2], 0.0],
+                                "seed {seed} ({u}, {v})"
+                            );
+                        }
+                        None => assert_eq!(px(&with), px(&without), "seed {seed} ({u}, {v})"),
+                    }
+                }
+            }
+            // Sides of 0.15-0.6 of the patch centred inside it: at least a 2x2 block.
+            assert!(
+                (4..n * n).contains(&hidden),
+                "seed {seed}: {hidden} pixels erased"
+            );
+        }
+        Ok(())
     }
 
     #[test]
