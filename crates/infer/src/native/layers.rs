@@ -964,6 +964,54 @@ mod tests {
     /// against [`max_pool_3x3_s2`], and the latter's rows halved over two threads, timed in
     /// turn, 200 rounds, medians.
     /// No assertion: a measurement.
+    /// `cargo test --release --workspace --features model/wgpu,model/ndarray --lib --
+    /// --ignored pad_probe --nocapture`: the padded copies one `rgb` frame's f32 convolutions
+    /// make of their inputs at 240x240 (stem, 15 3x3 convolutions; the 1x1 ones read in
+    /// place), on one thread as `Conv::forward` does, 200 rounds, median. No assertion: a
+    /// measurement.
+    #[test]
+    #[ignore]
+    fn pad_probe() {
+        let shapes = [
+            (240, 3, 3, 1),
+            (60, 64, 1, 5),
+            (30, 128, 1, 3),
+            (15, 256, 1, 3),
+            (8, 512, 1, 3),
+        ];
+        let acts: Vec<(Act, usize, usize)> = shapes
+            .iter()
+            .map(|&(s, c, p, n)| {
+                let data = (0..s * s * c).map(|i| (i % 977) as f32).collect();
+                let x = Act {
+                    h: s,
+                    w: s,
+                    c,
+                    data,
+                    data16: Vec::new(),
+                };
+                (x, p, n)
+            })
+            .collect();
+        let mut buf = Vec::new();
+        let mut ms = Vec::new();
+        for _ in 0..200 {
+            let t = std::time::Instant::now();
+            for (x, p, n) in &acts {
+                for _ in 0..*n {
+                    pad_into(x, *p, 0.0, &mut buf, |src, dst| dst.copy_from_slice(src));
+                    std::hint::black_box(&buf);
+                }
+            }
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        ms.sort_by(f64::total_cmp);
+        eprintln!(
+            "padded input copies of one rgb frame (240x240, f32): {:.3} ms",
+            ms[ms.len() / 2]
+        );
+    }
+
     #[test]
     #[ignore]
     fn pool_probe() {

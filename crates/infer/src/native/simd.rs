@@ -825,6 +825,35 @@ mod tests {
             let gflops = flop / t.elapsed().as_secs_f64() / 1e9;
             eprintln!("{isa:?} two threads, L1-resident m{m} k{k} n{n}: {gflops:.1} GFLOP/s");
         }
+        // The stem as the network runs it: 7x7 stride 2 over the padded 240x240 image, 1
+        // or 3 channels, its 7 window rows of 7·c values read in place.
+        for c in [1, 3] {
+            let (wp, wo) = (246, 120);
+            let x = vec![0.5f32; wp * wp * c];
+            let b = vec![0.25f32; 49 * c * 64];
+            let image = Image { data: &x, w: wp, c };
+            let win = Window {
+                kernel: 7,
+                stride: 2,
+                wo,
+            };
+            for isa in [Isa::Avx512, Isa::Avx2] {
+                let packed = Packed::new(isa, &b, 49 * c, 64);
+                let mut out = vec![0.0f32; wo * wo * packed.np];
+                if !conv(image, win, (0, wo), &packed, None, &mut out) {
+                    continue;
+                }
+                let s = best_of(30, &mut || {
+                    conv(image, win, (0, wo), &packed, None, &mut out);
+                });
+                let gflops = 2.0 * (wo * wo * 49 * c * 64) as f64 / s / 1e9;
+                eprintln!(
+                    "{isa:?} 7x7/2 stem conv {wo}x{wo}x64 from {c} channel(s), in place: \
+                     {gflops:.1} GFLOP/s ({:.2} ms)",
+                    s * 1e3
+                );
+            }
+        }
         // The same layers as the network runs them: 3x3 stride 1, patches read in place.
         for (size, c) in [(60, 64), (30, 128), (15, 256), (8, 512)] {
             let wp = size + 2;
