@@ -874,8 +874,24 @@ mod tests {
                 let s = best_of(30, &mut || {
                     conv(image, win, (0, size), &packed, None, &mut out);
                 });
-                let gflops = 2.0 * (size * size * 9 * c * c) as f64 / s / 1e9;
-                eprintln!("{isa:?} 3x3 conv {size}x{size}x{c}, in place: {gflops:.1} GFLOP/s");
+                // Its output rows halved over two threads of rayon's pool, as
+                // `Conv::forward` splits them.
+                let half = size.div_ceil(2);
+                let (top, bottom) = out.split_at_mut(half * size * packed.np);
+                let s2 = best_of(30, &mut || {
+                    rayon::join(
+                        || conv(image, win, (0, half), &packed, None, &mut *top),
+                        || conv(image, win, (half, size), &packed, None, &mut *bottom),
+                    );
+                });
+                let flop = 2.0 * (size * size * 9 * c * c) as f64;
+                eprintln!(
+                    "{isa:?} 3x3 conv {size}x{size}x{c}, in place: {:.1} GFLOP/s; rows halved \
+                     over 2 threads {:.1} GFLOP/s ({:.2}x)",
+                    flop / s / 1e9,
+                    flop / s2 / 1e9,
+                    s / s2
+                );
             }
         }
     }
