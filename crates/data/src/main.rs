@@ -23,7 +23,8 @@ struct Cli {
 enum Cmd {
     /// Render a labelled synthetic dataset of the robotic cell.
     Synth {
-        /// A SynthConfig TOML file (see --print-config); flags below override it.
+        /// A SynthConfig TOML file: `task` and the keys to change (the others take the task's
+        /// defaults; --print-config shows them all); flags below override it.
         #[arg(long)]
         config: Option<PathBuf>,
         /// The insertion task (required without --config).
@@ -95,7 +96,7 @@ fn main() -> Result<()> {
                 (Some(path), _) => {
                     let text = std::fs::read_to_string(path)
                         .with_context(|| format!("reading {}", path.display()))?;
-                    let mut cfg = SynthConfig::from_toml_str(&text, path)?;
+                    let mut cfg = SynthConfig::from_partial_toml_str(&text, path)?;
                     if let Some(t) = task
                         && t != cfg.task
                     {

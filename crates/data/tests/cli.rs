@@ -62,3 +62,64 @@ fn synth_then_check_then_break_it() {
         .expect("run");
     assert!(!bad_task.status.success());
 }
+
+#[test]
+fn synth_reads_a_partial_config_and_names_a_typo_by_line() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let config = dir.path().join("bent.toml");
+    std::fs::write(
+        &config,
+        "task = \"medical_pipe\"\nn = 2\nmax_bend_deg = 40.0\n",
+    )
+    .expect("write");
+    // The resolved config: the given keys, the task's defaults for the rest.
+    let shown = data()
+        .args(["synth", "--print-config", "--config"])
+        .arg(&config)
+        .output()
+        .expect("run");
+    let text = String::from_utf8_lossy(&shown.stdout);
+    assert!(
+        shown.status.success(),
+        "{}",
+        String::from_utf8_lossy(&shown.stderr)
+    );
+    for line in [
+        "n = 2",
+        "max_bend_deg = 40.0",
+        "camera = \"stereo\"",
+        "peg_diameter_mm = 8.5",
+    ] {
+        assert!(text.lines().any(|l| l == line), "no {line:?} in\n{text}");
+    }
+    let out = dir.path().join("ds");
+    let written = data()
+        .args(["synth", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run");
+    assert!(
+        written.status.success(),
+        "{}",
+        String::from_utf8_lossy(&written.stderr)
+    );
+    let csv = std::fs::read_to_string(out.join("samples.csv")).expect("csv");
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+
+    std::fs::write(&config, "task = \"medical_pipe\"\nn = 2\nmax_bend = 40.0\n").expect("write");
+    let typo = data()
+        .args(["synth", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.path().join("never"))
+        .output()
+        .expect("run");
+    assert!(!typo.status.success());
+    let stderr = String::from_utf8_lossy(&typo.stderr);
+    assert!(
+        stderr.contains("bent.toml:3:") && stderr.contains("unknown field `max_bend`"),
+        "{stderr}"
+    );
+}

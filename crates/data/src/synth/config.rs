@@ -164,6 +164,63 @@ impl SynthConfig {
         Ok(cfg)
     }
 
+    /// Parses a TOML config that may give only some keys: `task` is required, `camera`
+    /// defaults to stereo, and every other absent key takes [`SynthConfig::for_task`]'s value
+    /// (a complete file, e.g. `data synth --print-config`'s, reads as with
+    /// [`SynthConfig::from_toml_str`]). Unknown keys and bad values are errors with the
+    /// `file:line:col` of this text; the result is validated.
+    pub fn from_partial_toml_str(
+        text: &str,
+        path: &std::path::Path,
+    ) -> Result<SynthConfig, DataError> {
+        let user: toml::Table =
+            toml::from_str(text).map_err(|e| DataError::from_toml(path, text, &e))?;
+        let task: Task = match user.get("task") {
+            Some(v) => v
+                .clone()
+                .try_into()
+                .map_err(|e| DataError::from_toml(path, text, &e))?,
+            None => {
+                return Err(DataError::invalid(
+                    path.display().to_string(),
+                    "task",
+                    "is required (classic_pih, electric_wire or medical_pipe); the keys not \
+                     given take that task's defaults",
+                ));
+            }
+        };
+        let camera: CameraKind = match user.get("camera") {
+            Some(v) => v
+                .clone()
+                .try_into()
+                .map_err(|e| DataError::from_toml(path, text, &e))?,
+            None => CameraKind::Stereo,
+        };
+        let defaults = toml::Table::try_from(SynthConfig::for_task(task, camera)).map_err(|e| {
+            DataError::invalid(path.display().to_string(), "task", format!("defaults: {e}"))
+        })?;
+        // The defaults of the keys not given, then the text itself: the parser then reports
+        // positions in `text` once the prefix is taken off.
+        let mut prefix = String::new();
+        for (key, value) in defaults.iter().filter(|(k, _)| !user.contains_key(*k)) {
+            prefix.push_str(&format!("{key} = {value}\n"));
+        }
+        let full = format!("{prefix}{text}");
+        let cfg: SynthConfig = toml::from_str(&full).map_err(|e| {
+            let mut err = DataError::from_toml(path, &full, &e);
+            if let (DataError::Toml { line, .. }, Some(span)) = (&mut err, e.span()) {
+                *line = if span.start >= prefix.len() {
+                    *line - prefix.matches('\n').count()
+                } else {
+                    0
+                };
+            }
+            err
+        })?;
+        cfg.resolve()?;
+        Ok(cfg)
+    }
+
     /// The camera's nominal mount on the tool (`camera_distance_mm`, `camera_tilt_deg`, on the
     /// tool's +y side, aimed at the tip): what a cell's mount is checked against before it is
     /// measured, and what the renderer jitters.
@@ -341,5 +398,65 @@ mod tests {
             }
             other => panic!("expected a TOML error, got {other:?}"),
         }
+    }
+
+    #[test]
+    fn a_partial_file_takes_the_tasks_defaults_and_errors_keep_its_lines() {
+        let path = std::path::Path::new("s.toml");
+        let text = "task = \"medical_pipe\"\ncamera = \"lidar\"\nn = 300\nmax_bend_deg = 40.0\n";
+        let cfg = SynthConfig::from_partial_toml_str(text, path).unwrap();
+        let expected = SynthConfig {
+            n: 300,
+            max_bend_deg: 40.0,
+            ..SynthConfig::for_task(Task::MedicalPipe, CameraKind::Lidar)
+        };
+        assert_eq!(cfg, expected);
+        // Only the task: its defaults, stereo.
+        let cfg = SynthConfig::from_partial_toml_str("task = \"electric_wire\"\n", path).unwrap();
+        assert_eq!(
+            cfg,
+            SynthConfig::for_task(Task::ElectricWire, CameraKind::Stereo)
+        );
+        // A complete file reads as before.
+        let full = SynthConfig {
+            r_max_mm: Some(2.5),
+            ..SynthConfig::for_task(Task::ElectricWire, CameraKind::Lidar)
+        };
+        let text = toml::to_string(&full).unwrap();
+        assert_eq!(
+            SynthConfig::from_partial_toml_str(&text, path).unwrap(),
+            full
+        );
+        // A typo and a bad value are reported at their line of this text.
+        for (bad, says, at) in [
+            (
+                "task = \"medical_pipe\"\nn = 10\nmax_bend = 3.0\n",
+                "unknown field `max_bend`",
+                3,
+            ),
+            (
+                "task = \"medical_pipe\"\n\nseed = \"x\"\n",
+                "expected u64",
+                3,
+            ),
+        ] {
+            match SynthConfig::from_partial_toml_str(bad, path) {
+                Err(DataError::Toml { line, message, .. }) => {
+                    assert_eq!(line, at, "{message}");
+                    assert!(message.contains(says), "{message}");
+                }
+                other => panic!("expected a TOML error, got {other:?}"),
+            }
+        }
+        // Without a task: which key is missing.
+        assert!(matches!(
+            SynthConfig::from_partial_toml_str("n = 10\n", path),
+            Err(DataError::Invalid { key, .. }) if key == "task"
+        ));
+        // Out of range: validated.
+        assert!(
+            SynthConfig::from_partial_toml_str("task = \"medical_pipe\"\nwidth = 1\n", path)
+                .is_err()
+        );
     }
 }
