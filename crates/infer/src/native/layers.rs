@@ -959,24 +959,18 @@ mod tests {
     }
 
     /// `cargo test --release --workspace --features model/wgpu,model/ndarray --lib --
-    /// --ignored pool_probe --nocapture`: the stem's 120x120x64 output pooled by the window's
-    /// definition (every tap through `f32::max`, as the pool was before it was separable)
-    /// against [`max_pool_3x3_s2`], and the latter's rows halved over two threads, timed in
-    /// turn, 200 rounds, medians.
-    /// No assertion: a measurement.
-    /// `cargo test --release --workspace --features model/wgpu,model/ndarray --lib --
     /// --ignored pad_probe --nocapture`: the padded copies one `rgb` frame's f32 convolutions
-    /// make of their inputs at 240x240 (stem, 15 3x3 convolutions; the 1x1 ones read in
-    /// place), on one thread as `Conv::forward` does, 200 rounds, median. No assertion: a
-    /// measurement.
+    /// make of their inputs at 240x240 (the stem and the 16 3x3 convolutions, each stage's
+    /// first reading the previous stage's output; the 1x1 ones read in place), on one thread
+    /// as `Conv::forward` does, 200 rounds, median. No assertion: a measurement.
     #[test]
     #[ignore]
     fn pad_probe() {
         let shapes = [
             (240, 3, 3, 1),
             (60, 64, 1, 5),
-            (30, 128, 1, 3),
-            (15, 256, 1, 3),
+            (30, 128, 1, 4),
+            (15, 256, 1, 4),
             (8, 512, 1, 3),
         ];
         let acts: Vec<(Act, usize, usize)> = shapes
@@ -1012,6 +1006,12 @@ mod tests {
         );
     }
 
+    /// `cargo test --release --workspace --features model/wgpu,model/ndarray --lib --
+    /// --ignored pool_probe --nocapture`: the stem's 120x120x64 output pooled by the window's
+    /// definition (every tap through `f32::max`, as the pool was before it was separable)
+    /// against [`max_pool_3x3_s2`], and the latter's rows halved over two threads, timed in
+    /// turn, 200 rounds, medians.
+    /// No assertion: a measurement.
     #[test]
     #[ignore]
     fn pool_probe() {
