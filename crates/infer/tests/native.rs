@@ -446,13 +446,14 @@ fn int8_needs_a_calibration_of_its_own_model() {
 #[test]
 #[ignore = "a timing probe, run by hand"]
 fn threads_probe() {
-    let variant = match std::env::var("PIH_PROBE_VARIANT").as_deref() {
-        Ok("depth") => Variant::Depth,
-        Ok("early") => Variant::Early,
-        Ok("late") => Variant::Late,
-        Ok("parallel") => Variant::Parallel,
-        Ok("rgb") | Err(_) => Variant::Rgb,
-        Ok(other) => panic!("PIH_PROBE_VARIANT={other}: rgb, depth, early, late or parallel"),
+    let variant = match std::env::var("PIH_PROBE_VARIANT") {
+        Ok(name) => *Variant::ALL
+            .iter()
+            .find(|v| v.name() == name)
+            .unwrap_or_else(|| {
+                panic!("PIH_PROBE_VARIANT={name}: rgb, depth, early, late or parallel")
+            }),
+        Err(_) => Variant::Rgb,
     };
     println!("{variant:?}");
     let m = model_at(FULL, variant, HeadLayout::Shared, Objective::Classification);
