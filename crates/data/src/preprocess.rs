@@ -366,7 +366,7 @@ pub fn preprocess_into(
     patch: &Patch,
     out: &mut [f32],
 ) -> Result<(), DataError> {
-    run(spec, frame, patch, &AugmentParams::identity(), out, 1)
+    preprocess_into_split(spec, frame, patch, out, 1)
 }
 
 /// [`preprocess_into`] with the output rows split into `parts` (the first on this thread,
