@@ -119,24 +119,24 @@ fn matrix_trains_skips_finished_runs_and_writes_a_table_then_eval_reads_any_data
         (radius - m["radius_mae_mm"].as_f64().unwrap()).abs() < 6e-4,
         "{stdout} vs {m}"
     );
-    // `--estimates`: one row per sample, whose errors average to the printed figures.
-    let csv = std::fs::read_to_string(dir.path().join("estimates.csv")).unwrap();
-    let mut lines = csv.lines();
-    assert_eq!(lines.next(), Some(train::report::ESTIMATES_HEADER));
-    let rows: Vec<Vec<f64>> = lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect();
+    // `--estimates`: a file the runs' own reader takes (header checked there), one row per
+    // sample, whose errors average to the printed figures.
+    let rows = train::report::read_estimates(&dir.path().join("estimates.csv")).unwrap();
     assert_eq!(rows.len() as u64, m["n"].as_u64().unwrap());
     let n = rows.len() as f64;
     let angle_rows = rows
         .iter()
         .map(|r| {
-            let d = (r[3] - r[1]).rem_euclid(360.0);
+            let d = f64::from(r.alpha_deg - r.alpha_true_deg).rem_euclid(360.0);
             d.min(360.0 - d)
         })
         .sum::<f64>()
         / n;
-    let radius_rows = rows.iter().map(|r| (r[5] - r[2]).abs()).sum::<f64>() / n;
+    let radius_rows = rows
+        .iter()
+        .map(|r| f64::from(r.r_mm - r.r_true_mm).abs())
+        .sum::<f64>()
+        / n;
     assert!(
         (angle_rows - angle).abs() < 0.006,
         "{angle_rows} vs {angle}"
