@@ -96,7 +96,7 @@ fn main() -> Result<()> {
                 (Some(path), _) => {
                     let text = std::fs::read_to_string(path)
                         .with_context(|| format!("reading {}", path.display()))?;
-                    let mut cfg = SynthConfig::from_partial_toml_str(&text, path)?;
+                    let mut cfg = SynthConfig::from_toml_str(&text, path)?;
                     if let Some(t) = task
                         && t != cfg.task
                     {

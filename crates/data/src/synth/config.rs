@@ -155,24 +155,12 @@ impl SynthConfig {
         }
     }
 
-    /// Parses a TOML config (every key required, unknown keys are errors with
-    /// `file:line:col`) and validates it; `path` is only used in error messages.
-    pub fn from_toml_str(text: &str, path: &std::path::Path) -> Result<SynthConfig, DataError> {
-        let cfg: SynthConfig =
-            toml::from_str(text).map_err(|e| DataError::from_toml(path, text, &e))?;
-        cfg.resolve()?;
-        Ok(cfg)
-    }
-
     /// Parses a TOML config that may give only some keys: `task` is required, `camera`
     /// defaults to stereo, and every other absent key takes [`SynthConfig::for_task`]'s value
-    /// (a complete file, e.g. `data synth --print-config`'s, reads as with
-    /// [`SynthConfig::from_toml_str`]). Unknown keys and bad values are errors with the
-    /// `file:line:col` of this text; the result is validated.
-    pub fn from_partial_toml_str(
-        text: &str,
-        path: &std::path::Path,
-    ) -> Result<SynthConfig, DataError> {
+    /// (a complete file, e.g. `data synth --print-config`'s, gives every key itself).
+    /// Unknown keys and bad values are errors with the `file:line:col` of this text
+    /// (`path` is only used in messages); the result is validated.
+    pub fn from_toml_str(text: &str, path: &std::path::Path) -> Result<SynthConfig, DataError> {
         let user: toml::Table =
             toml::from_str(text).map_err(|e| DataError::from_toml(path, text, &e))?;
         let task: Task = match user.get("task") {
@@ -404,7 +392,7 @@ mod tests {
     fn a_partial_file_takes_the_tasks_defaults_and_errors_keep_its_lines() {
         let path = std::path::Path::new("s.toml");
         let text = "task = \"medical_pipe\"\ncamera = \"lidar\"\nn = 300\nmax_bend_deg = 40.0\n";
-        let cfg = SynthConfig::from_partial_toml_str(text, path).unwrap();
+        let cfg = SynthConfig::from_toml_str(text, path).unwrap();
         let expected = SynthConfig {
             n: 300,
             max_bend_deg: 40.0,
@@ -412,7 +400,7 @@ mod tests {
         };
         assert_eq!(cfg, expected);
         // Only the task: its defaults, stereo.
-        let cfg = SynthConfig::from_partial_toml_str("task = \"electric_wire\"\n", path).unwrap();
+        let cfg = SynthConfig::from_toml_str("task = \"electric_wire\"\n", path).unwrap();
         assert_eq!(
             cfg,
             SynthConfig::for_task(Task::ElectricWire, CameraKind::Stereo)
@@ -423,10 +411,7 @@ mod tests {
             ..SynthConfig::for_task(Task::ElectricWire, CameraKind::Lidar)
         };
         let text = toml::to_string(&full).unwrap();
-        assert_eq!(
-            SynthConfig::from_partial_toml_str(&text, path).unwrap(),
-            full
-        );
+        assert_eq!(SynthConfig::from_toml_str(&text, path).unwrap(), full);
         // A typo and a bad value are reported at their line of this text.
         for (bad, says, at) in [
             (
@@ -440,7 +425,7 @@ mod tests {
                 3,
             ),
         ] {
-            match SynthConfig::from_partial_toml_str(bad, path) {
+            match SynthConfig::from_toml_str(bad, path) {
                 Err(DataError::Toml { line, message, .. }) => {
                     assert_eq!(line, at, "{message}");
                     assert!(message.contains(says), "{message}");
@@ -450,13 +435,10 @@ mod tests {
         }
         // Without a task: which key is missing.
         assert!(matches!(
-            SynthConfig::from_partial_toml_str("n = 10\n", path),
+            SynthConfig::from_toml_str("n = 10\n", path),
             Err(DataError::Invalid { key, .. }) if key == "task"
         ));
         // Out of range: validated.
-        assert!(
-            SynthConfig::from_partial_toml_str("task = \"medical_pipe\"\nwidth = 1\n", path)
-                .is_err()
-        );
+        assert!(SynthConfig::from_toml_str("task = \"medical_pipe\"\nwidth = 1\n", path).is_err());
     }
 }
