@@ -280,6 +280,13 @@ pub struct LoopConfig {
     /// count.
     #[serde(default = "default_replicas", skip_serializing_if = "is_one")]
     pub replicas: usize,
+    /// Keep an exponential moving average of the weights with this decay per step (0 = off,
+    /// the default; e.g. 0.998: an average over the last ~500 steps, see [`crate::ema`]). The
+    /// run's model, its test figures and its checkpoints' `ema.bpk` are the average's; the
+    /// schedule still follows the optimiser's own weights, whose validation figures are
+    /// logged beside the average's.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub ema_decay: f64,
     /// Hard or soft bin labels.
     #[serde(default)]
     pub labels: LabelConfig,
@@ -324,6 +331,10 @@ fn default_replicas() -> usize {
 
 fn is_one(n: &usize) -> bool {
     *n == 1
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// A config as read from disk, with the file it came from.
@@ -447,6 +458,12 @@ impl LoadedConfig {
                      got {}",
                     t.batch_size, t.replicas
                 ),
+            ));
+        }
+        if !(t.ema_decay.is_finite() && (0.0..1.0).contains(&t.ema_decay)) {
+            return Err(bad(
+                "train.ema_decay",
+                format!("must be in [0, 1) (0 = off), got {}", t.ema_decay),
             ));
         }
         let p = &t.plateau;
@@ -606,11 +623,13 @@ mod tests {
             plateau: PlateauConfig::default(),
             schedule: LrSchedule::Plateau,
             replicas: 1,
+            ema_decay: 0.0,
             labels: LabelConfig::default(),
         })
         .unwrap();
         assert!(!text.contains("schedule"), "{text}");
         assert!(!text.contains("replicas"), "{text}");
+        assert!(!text.contains("ema"), "{text}");
     }
 
     #[test]

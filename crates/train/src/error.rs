@@ -83,6 +83,12 @@ pub enum TrainError {
         /// The loss.
         value: f64,
     },
+    /// The weight average (`train.ema_decay`) and the model it follows disagree.
+    #[error("weight average (train.ema_decay): {reason}")]
+    Ema {
+        /// What differs.
+        reason: String,
+    },
     /// Writing a plot failed.
     #[error("plot {}: {reason}", path.display())]
     Plot {

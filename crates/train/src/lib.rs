@@ -2,6 +2,7 @@
 
 pub mod config;
 pub mod datasets;
+pub mod ema;
 mod error;
 pub mod eval;
 pub mod generalise;

@@ -6,7 +6,7 @@ use plotters::prelude::*;
 
 use crate::TrainError;
 use crate::eval::Record;
-use crate::trainer::EpochMetrics;
+use crate::trainer::{EmaMetrics, EpochMetrics};
 
 type Band = (f64, f64, f64, f64, f64);
 
@@ -172,12 +172,25 @@ fn training(path: &Path, history: &[EpochMetrics]) -> Result<(), TrainError> {
     let epochs = history.len().max(2) as f64;
     let max_loss = history
         .iter()
-        .flat_map(|m| [m.train_loss, m.val_loss])
+        .flat_map(|m| {
+            [
+                m.train_loss,
+                m.val_loss,
+                m.ema.map_or(f64::NAN, |e| e.val_loss),
+            ]
+        })
         .filter(|v| v.is_finite())
         .fold(1e-3, f64::max);
     let max_mae = history
         .iter()
-        .flat_map(|m| [m.val_angle_mae_deg / 10.0, m.val_radius_mae_mm])
+        .flat_map(|m| {
+            [
+                m.val_angle_mae_deg / 10.0,
+                m.val_radius_mae_mm,
+                m.ema.map_or(f64::NAN, |e| e.val_angle_mae_deg / 10.0),
+                m.ema.map_or(f64::NAN, |e| e.val_radius_mae_mm),
+            ]
+        })
         .filter(|v| v.is_finite())
         .fold(1e-3, f64::max);
     let mut chart = ChartBuilder::on(&root)
@@ -226,6 +239,41 @@ fn training(path: &Path, history: &[EpochMetrics]) -> Result<(), TrainError> {
             .map_err(|e| plot_error(path, e))?
             .label(label)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], color));
+    }
+    // With a weight average (the model the run keeps): its validation figures, dashed.
+    if history.iter().all(|m| m.ema.is_some()) {
+        let ema = |f: fn(&EmaMetrics) -> f64| -> Vec<(f64, f64)> {
+            history
+                .iter()
+                .filter_map(|m| m.ema.as_ref().map(|e| (m.epoch as f64, f(e))))
+                .collect()
+        };
+        let dashed = |data: Vec<(f64, f64)>, color: RGBColor| {
+            DashedLineSeries::new(data, 6, 4, color.stroke_width(2))
+        };
+        chart
+            .draw_series(dashed(ema(|e| e.val_loss), RED))
+            .map_err(|e| plot_error(path, e))?
+            .label("val loss, weight average")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 6, y)], RED));
+        for (data, color, label) in [
+            (
+                ema(|e| e.val_angle_mae_deg / 10.0),
+                GREEN,
+                "val angle MAE / 10, average",
+            ),
+            (
+                ema(|e| e.val_radius_mae_mm),
+                MAGENTA,
+                "val radius MAE, average",
+            ),
+        ] {
+            chart
+                .draw_secondary_series(dashed(data, color))
+                .map_err(|e| plot_error(path, e))?
+                .label(label)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 6, y)], color));
+        }
     }
     chart
         .configure_series_labels()

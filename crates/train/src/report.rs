@@ -205,6 +205,18 @@ fn markdown(
             last.samples_per_s,
             last.lr
         );
+        if let Some(e) = &last.ema {
+            let _ = writeln!(
+                s,
+                "The model is the moving average of the weights (`train.ema_decay`): last \
+                 epoch's validation angle MAE {:.2}° and radius MAE {:.3} mm, against {:.2}° \
+                 and {:.3} mm for the last step's weights.\n",
+                e.val_angle_mae_deg,
+                e.val_radius_mae_mm,
+                last.val_angle_mae_deg,
+                last.val_radius_mae_mm
+            );
+        }
     }
     let _ = writeln!(s, "## Plots\n");
     for p in plots {

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::TrainError;
 use crate::config::{LoadedConfig, TrainConfig};
 use crate::datasets::datasets;
+use crate::ema::Ema;
 use crate::eval::{self, Metrics, Record};
 use crate::labels::{LabelConfig, angle_target, radius_target};
 use crate::plateau::Plateau;
@@ -227,12 +228,27 @@ pub struct EpochMetrics {
     pub val_angle_mae_deg: f64,
     /// Validation radius MAE, mm.
     pub val_radius_mae_mm: f64,
+    /// With `train.ema_decay`: the weight average's validation figures (the model the run
+    /// keeps); the fields above are the optimiser's own weights', which the schedule follows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ema: Option<EmaMetrics>,
     /// Training samples per second (data loading included).
     pub samples_per_s: f64,
     /// Wall time of the epoch (training + validation), seconds.
     pub seconds: f64,
     /// Time the training loop waited for the loader, seconds.
     pub data_wait_s: f64,
+}
+
+/// The validation figures of the weight average in one epoch's record.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EmaMetrics {
+    /// Validation loss.
+    pub val_loss: f64,
+    /// Validation angle MAE (circular decoder), degrees.
+    pub val_angle_mae_deg: f64,
+    /// Validation radius MAE, mm.
+    pub val_radius_mae_mm: f64,
 }
 
 /// What `--resume` needs besides the weights and the optimiser.
@@ -244,10 +260,13 @@ struct CheckpointState {
     history: Vec<EpochMetrics>,
     /// SHA-256 of the resolved config the run started with.
     config_sha256: String,
-    /// SHA-256 of the checkpoint's files by name (`epoch-NNNN.model.bpk`, `...optim.bin`),
-    /// checked before resuming from them.
+    /// SHA-256 of the checkpoint's files by name (`epoch-NNNN.model.bpk`, `...optim.bin`,
+    /// `...ema.bpk`), checked before resuming from them.
     #[serde(default)]
     files: std::collections::BTreeMap<String, String>,
+    /// Updates the weight average (`epoch-NNNN.ema.bpk`) has had, when the run keeps one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    ema_steps: Option<u64>,
 }
 
 /// Checks a checkpoint file against the hash its state recorded.
@@ -543,7 +562,9 @@ pub fn train(
     let mut plateau = Plateau::new(c.train.plateau, c.train.lr);
     let mut history: Vec<EpochMetrics> = Vec::new();
     let mut start_epoch = 0;
+    let mut ema = (c.train.ema_decay > 0.0).then(|| Ema::new(&model, c.train.ema_decay));
 
+    let eval_device = device.clone().without_autodiff();
     let state_path = run.checkpoint_dir().join(STATE_FILE);
     if resume {
         let bytes = std::fs::read(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
@@ -576,6 +597,22 @@ pub fn train(
                 dir: run.root().to_path_buf(),
                 reason: format!("{}: {e}", optim_path.display()),
             })?;
+        if ema.is_some() {
+            let path = stem.with_extension("ema.bpk");
+            let (Some(steps), Ok(bytes)) = (state.ema_steps, std::fs::read(&path)) else {
+                return Err(TrainError::Run {
+                    dir: run.root().to_path_buf(),
+                    reason: format!(
+                        "the config keeps a weight average (train.ema_decay) but the checkpoint \
+                         has none readable at {}",
+                        path.display()
+                    ),
+                });
+            };
+            verify_checkpoint_file(&run, &path, &bytes, &state)?;
+            let average = PihModel::from_file_bytes(&c.model, bytes, &path, &eval_device)?;
+            ema = Some(Ema::resume(average, c.train.ema_decay, steps));
+        }
         plateau = state.plateau;
         history = state.history;
         start_epoch = state.epoch;
@@ -589,10 +626,12 @@ pub fn train(
     } else {
         run.write("config.toml", resolved.as_bytes())?;
     }
-    let eval_device = device.clone().without_autodiff();
     let mut initial_val_loss = None;
     if let (Some(source), false) = (&c.init, resume) {
         model = initial_weights(source, c, &loaded.path, &device)?;
+        if ema.is_some() {
+            ema = Some(Ema::new(&model, c.train.ema_decay));
+        }
         let (val_loss, _) = validate(
             &model,
             &val_loader,
@@ -669,6 +708,9 @@ pub fn train(
                 });
             }
             model = optim.step(lr, model, grads);
+            if let Some(ema) = &mut ema {
+                ema.update(&model)?;
+            }
             loss_sum += value;
             batches += 1;
             samples += batch.alpha_deg.len();
@@ -692,6 +734,24 @@ pub fn train(
             &eval_device,
         )?;
         plateau.step(val_loss);
+        let ema_metrics = match &ema {
+            Some(ema) => {
+                let (val_loss, val) = validate(
+                    ema.model(),
+                    &val_loader,
+                    c,
+                    r_max_mm,
+                    meta.in_threshold_mm,
+                    &eval_device,
+                )?;
+                Some(EmaMetrics {
+                    val_loss,
+                    val_angle_mae_deg: val.angle_mae_deg,
+                    val_radius_mae_mm: val.radius_mae_mm,
+                })
+            }
+            None => None,
+        };
         let m = EpochMetrics {
             epoch: epoch + 1,
             lr,
@@ -699,6 +759,7 @@ pub fn train(
             val_loss,
             val_angle_mae_deg: val.angle_mae_deg,
             val_radius_mae_mm: val.radius_mae_mm,
+            ema: ema_metrics,
             samples_per_s: samples as f64 / train_seconds.max(1e-9),
             seconds: epoch_start.elapsed().as_secs_f64(),
             data_wait_s: data_wait,
@@ -718,12 +779,22 @@ pub fn train(
                 m.seconds,
                 m.data_wait_s
             );
+            if let Some(e) = &m.ema {
+                log::info!(
+                    "          weight average: val_loss {:.4} val_angle_mae {:.2} deg \
+                     val_radius_mae {:.3} mm",
+                    e.val_loss,
+                    e.val_angle_mae_deg,
+                    e.val_radius_mae_mm
+                );
+            }
         }
         history.push(m);
         write_metrics(&run, &history)?;
         checkpoint(
             &run,
             &model,
+            ema.as_ref(),
             &optim,
             epoch + 1,
             &plateau,
@@ -732,8 +803,13 @@ pub fn train(
         )?;
     }
 
-    // Final model, evaluation, and the manifest last: a run without one never finished.
-    model.save(&run.file(MODEL_FILE))?;
+    // Final model (the weight average, when the run keeps one), evaluation, and the manifest
+    // last: a run without one never finished.
+    let valid = match &ema {
+        Some(ema) => ema.model().clone(),
+        None => model.valid(),
+    };
+    valid.save(&run.file(MODEL_FILE))?;
     let manifest = RunManifest {
         format: RUN_FORMAT,
         name: c.name.clone(),
@@ -749,7 +825,6 @@ pub fn train(
     };
 
     let test_ds = test_dataset.unwrap_or_else(|| dataset.clone());
-    let valid = model.valid();
     let report = report::evaluate_and_report(
         &run,
         &manifest,
@@ -801,9 +876,11 @@ fn write_metrics(run: &RunDir, history: &[EpochMetrics]) -> Result<(), TrainErro
 
 /// Writes the epoch's weights and optimiser state, then the state file that points at them.
 /// Older checkpoints are removed only after the new state file is in place.
+#[allow(clippy::too_many_arguments)]
 fn checkpoint(
     run: &RunDir,
     model: &PihModel,
+    ema: Option<&Ema>,
     optim: &ModuleOptimizer,
     epoch: usize,
     plateau: &Plateau,
@@ -819,7 +896,7 @@ fn checkpoint(
         reason: format!("cannot serialise the optimiser: {e}"),
     })?;
     data::write_atomic(&stem.with_extension("optim.bin"), &optim_bytes)?;
-    let files = [
+    let mut files: std::collections::BTreeMap<String, String> = [
         (
             format!("epoch-{epoch:04}.model.bpk"),
             sha256_hex(&model_bytes),
@@ -831,12 +908,17 @@ fn checkpoint(
     ]
     .into_iter()
     .collect();
+    if let Some(ema) = ema {
+        let bytes = ema.model().save_bytes(&stem.with_extension("ema.bpk"))?;
+        files.insert(format!("epoch-{epoch:04}.ema.bpk"), sha256_hex(&bytes));
+    }
     let state = CheckpointState {
         epoch,
         plateau: plateau.clone(),
         history: history.to_vec(),
         config_sha256: config_sha256.to_owned(),
         files,
+        ema_steps: ema.map(Ema::steps),
     };
     let json = serde_json::to_vec_pretty(&state).map_err(|e| TrainError::Run {
         dir: run.root().to_path_buf(),

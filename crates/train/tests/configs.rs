@@ -116,6 +116,17 @@ fn out_of_range_values_fail_before_any_work() {
             "batch_size = 8\nreplicas = 5",
             "train.replicas",
         ),
+        // A decay of 1 would keep the initial weights for ever.
+        (
+            "batch_size = 8",
+            "batch_size = 8\nema_decay = 1.0",
+            "train.ema_decay",
+        ),
+        (
+            "batch_size = 8",
+            "batch_size = 8\nema_decay = -0.5",
+            "train.ema_decay",
+        ),
     ] {
         let text = base().replacen(from, to, 1);
         assert_ne!(text, base(), "{from}");

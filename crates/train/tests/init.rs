@@ -91,3 +91,39 @@ fn fine_tuning_starts_from_the_source_weights_and_refuses_a_mismatch() {
     .unwrap_err();
     assert!(err.to_string().contains("never"), "{err}");
 }
+
+/// A run that keeps a weight average (`train.ema_decay`) hands on the average: fine-tuning
+/// from it starts at the average's final validation loss, not at its last step's weights'.
+#[test]
+fn fine_tuning_from_a_run_with_a_weight_average_starts_from_the_average() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::tiny_config(dir.path(), "source", 2);
+    let opts = options(dir.path());
+    let source = train(
+        &load(&config, &["train.ema_decay=0.9".into()]),
+        &opts,
+        false,
+    )
+    .unwrap();
+    let last = source.history.last().unwrap();
+    let average = last.ema.unwrap().val_loss;
+    assert_ne!(average, last.val_loss, "the average is the last weights");
+    let tuned = train(
+        &load(
+            &config,
+            &[
+                "name=\"tuned\"".into(),
+                format!("init={:?}", source.dir.display().to_string()),
+                "train.epochs=1".into(),
+            ],
+        ),
+        &opts,
+        false,
+    )
+    .unwrap();
+    let before = tuned.initial_val_loss.unwrap();
+    assert!(
+        (before - average).abs() <= 1e-6 * average.abs().max(1.0),
+        "step 0 of the fine-tuning {before} vs the source's average {average}"
+    );
+}

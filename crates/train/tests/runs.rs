@@ -120,10 +120,11 @@ fn a_forced_run_killed_mid_training_leaves_no_stale_manifest() {
 #[test]
 fn a_truncated_checkpoint_is_named_on_resume() {
     // Regression: a checkpoint cut short was never tested; resume must say exactly what is
-    // wrong.
-    for file in ["model.bpk", "optim.bin"] {
+    // wrong. The run keeps a weight average, whose file is checked the same way.
+    for file in ["model.bpk", "optim.bin", "ema.bpk"] {
         let (_dir, config, runs) = setup("cut", 2);
-        assert!(train(&config, &runs, &[]).status.success());
+        let ema = ["--set", "train.ema_decay=0.9"];
+        assert!(train(&config, &runs, &ema).status.success());
         // The last checkpoint stays after a run; cut one of its files in half.
         let target = runs.join(format!("cut/checkpoint/epoch-0002.{file}"));
         let bytes = std::fs::read(&target).unwrap();
