@@ -23,14 +23,18 @@ fn metrics(run: &Path) -> (String, serde_json::Value) {
 }
 
 /// On two data-parallel replicas (`train.replicas = 2`; the ten-kill test below runs on
-/// one): the kill, and the threads' timing in three processes, must not change what is learned.
+/// one) and with a weight average (`train.ema_decay`, checkpointed beside the weights): the
+/// kill, and the threads' timing in three processes, must not change what is learned.
 #[test]
 fn sigkilled_and_resumed_run_matches_an_uninterrupted_one() {
     let dir = tempfile::tempdir().unwrap();
     let epochs = 4;
     let config = common::tiny_config(dir.path(), "tiny", epochs);
     let text = std::fs::read_to_string(&config).unwrap();
-    let two = text.replace("batch_size = 8\n", "batch_size = 8\nreplicas = 2\n");
+    let two = text.replace(
+        "batch_size = 8\n",
+        "batch_size = 8\nreplicas = 2\nema_decay = 0.9\n",
+    );
     assert_ne!(two, text);
     std::fs::write(&config, two).unwrap();
 
@@ -92,6 +96,24 @@ fn sigkilled_and_resumed_run_matches_an_uninterrupted_one() {
 
     let resolved = std::fs::read_to_string(dir.path().join("a/tiny/config.toml")).unwrap();
     assert!(resolved.contains("replicas = 2"), "{resolved}");
+    assert!(resolved.contains("ema_decay = 0.9"), "{resolved}");
+    // The run keeps the average: its model is the last checkpoint's average, not its weights.
+    let a = dir.path().join("a/tiny");
+    let last = a.join(format!("checkpoint/epoch-{epochs:04}"));
+    let kept = std::fs::read(a.join("model.bpk")).unwrap();
+    assert_eq!(kept, std::fs::read(last.with_extension("ema.bpk")).unwrap());
+    assert_ne!(
+        kept,
+        std::fs::read(last.with_extension("model.bpk")).unwrap()
+    );
+    let (jsonl, _) = metrics(&a);
+    assert_eq!(
+        jsonl.matches("\"ema\":{\"val_loss\"").count(),
+        epochs,
+        "{jsonl}"
+    );
+    let report = std::fs::read_to_string(a.join("report.md")).unwrap();
+    assert!(report.contains("moving average of the weights"), "{report}");
     // Wall-clock fields differ; everything learned must not.
     assert_eq!(
         learned(&dir.path().join("a/tiny")),
@@ -143,9 +165,11 @@ fn killed_ten_times_at_random_points_the_resumed_run_matches_an_uninterrupted_on
         .unwrap();
     assert!(status.success());
     // Kill windows scale with this machine's speed: up to a sixth of the uninterrupted run, at
-    // least 620 ms, so that on a slow CPU restarts still reach checkpoints. The shortest epoch
-    // bounds how long a restart may run on after saving one.
-    let window = (timed.elapsed() / 6).max(Duration::from_millis(620));
+    // least 1.5 s, so that restarts still reach checkpoints on a slow CPU or while the tests
+    // beside this one load it (with at least 620 ms, ten restarts under the full suite once
+    // all died in start-up). The shortest epoch bounds how long a restart may run on after
+    // saving one, so a long window cannot let the run finish within the ten.
+    let window = (timed.elapsed() / 6).max(Duration::from_millis(1500));
     let shortest_epoch = learned_seconds(&runs.join("reference"))
         .into_iter()
         .fold(f64::INFINITY, f64::min);
