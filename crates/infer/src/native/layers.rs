@@ -211,6 +211,10 @@ const MIN_ROWS_TO_SPLIT: usize = 512;
 /// (about 30 µs of work on one AVX-512 core, the cost of a thread start).
 const MIN_MACS_TO_SPLIT: usize = 1 << 22;
 
+/// Depth `k` over output pixels from which a convolution on an f32 kernel shares its output
+/// channels, not its rows, among threads.
+const CHANNEL_SPLIT_DEPTH: usize = 16;
+
 /// `x` into `buf` with a border of `p` pixels at `zero`, each row's pixels through `fill`
 /// (a copy, or the int8 quantisation); every value written once: the border rows, then each
 /// row's two border strips and its pixels. Returns the padded width.
@@ -485,6 +489,41 @@ impl Conv {
             scratch.a32.resize(m * kp, 0.0);
         }
         let image = panels.map(|_| self.padded_input(x, &mut scratch.padded));
+        // Where the weights far outweigh the output (stage 4 at 240x240: 8x8 pixels, k of
+        // 2304 or 4608), the threads share out the output channels instead of the rows, each
+        // reading only its half of the weights: stage 4's 9.4 MB, cold as in a frame, ran
+        // 1.59-1.65x faster on two threads by rows and 1.91-1.94x by channels (AVX2,
+        // `simd::tests::split_probe`). Stages 2-3 gained in that probe too (1.62-1.94x →
+        // 1.73-1.98x) but not in the network, where each layer's input then comes half from
+        // the other core: `rgb` on two threads was slower with them split by channels.
+        if let (Some(p), Some(img), true) = (
+            panels,
+            image,
+            fused && threads > 1 && kdim >= CHANNEL_SPLIT_DEPTH * m,
+        ) {
+            let win = simd::Window {
+                kernel: self.kernel,
+                stride: self.stride,
+                wo,
+            };
+            let epilogue = simd::Epilogue {
+                bias: &self.bias,
+                residual: residual.map(|r| &r.data[..]),
+                relu,
+            };
+            let failed = std::sync::atomic::AtomicBool::new(false);
+            on_threads(simd::split_columns(&mut out.data, p, threads), &|part| {
+                if !simd::conv_columns(img, win, (0, ho), p, Some(epilogue), part) {
+                    failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            });
+            if failed.into_inner() {
+                // Not reachable: the kernel's CPU features were checked when the model was
+                // built.
+                out.data.fill(f32::NAN);
+            }
+            return;
+        }
         if via_c {
             scratch.c.resize(mp * np, 0.0);
         }
@@ -1301,6 +1340,75 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    /// A convolution whose weights far outweigh its output (8x8 pixels, 128 → 128
+    /// channels), as stage 4's do: on two threads its output channels are shared out, a run
+    /// of whole panels each; every value must equal the one-thread result bit for bit (each
+    /// is the same sum in the same order) and the portable loops' within rounding.
+    #[test]
+    fn output_channels_split_over_threads_match_one_thread() {
+        let (cin, cout, size) = (128, 128, 8);
+        let weight: Vec<f32> = (0..cout * cin * 9)
+            .map(|i| ((i * 37 % 101) as f32) / 500.0 - 0.1)
+            .collect();
+        let ones = vec![1.0f32; cout];
+        let bias: Vec<f32> = (0..cout).map(|o| o as f32 / 100.0 - 0.5).collect();
+        let act = |c: usize, f: &dyn Fn(usize) -> f32| Act {
+            h: size,
+            w: size,
+            c,
+            data: (0..size * size * c).map(f).collect(),
+            data16: Vec::new(),
+        };
+        let x = act(cin, &|i| ((i * 53 % 97) as f32) / 48.0 - 1.0);
+        let residual = act(cout, &|i| (i % 7) as f32 - 3.0);
+        let build = |k| {
+            Conv::folded(
+                &weight,
+                [cout, cin, 3],
+                1,
+                1,
+                &ones,
+                &bias,
+                &bias,
+                &ones,
+                0.0,
+                k,
+            )
+        };
+        let run = |kernel: Kernel, threads: usize| {
+            let (mut out, mut scratch) = (Act::default(), Scratch::default());
+            build(kernel).forward(
+                &x,
+                Some(&residual),
+                true,
+                kernel,
+                threads,
+                &mut scratch,
+                &mut out,
+            );
+            out
+        };
+        let reference = run(Kernel::F32, 1);
+        let conv = build(Kernel::F32);
+        let (m, kdim) = (size * size, 9 * cin);
+        assert!(
+            kdim >= CHANNEL_SPLIT_DEPTH * m && conv.splits(m, kdim, false),
+            "not a channel split"
+        );
+        for kernel in [Kernel::Avx512F32, Kernel::Avx2F32] {
+            if !kernel.is_available() {
+                eprintln!("{kernel} not on this CPU (tests/native.rs checks its refusal)");
+                continue;
+            }
+            let (one, two) = (run(kernel, 1), run(kernel, 2));
+            assert_eq!((two.h, two.w, two.c), (size, size, cout));
+            assert_eq!(one.data, two.data, "{kernel}: two threads differ from one");
+            for (i, (g, w)) in two.data.iter().zip(&reference.data).enumerate() {
+                assert!((g - w).abs() < 1e-3, "{kernel} [{i}] {g} vs {w}");
             }
         }
     }

@@ -641,8 +641,8 @@ impl NativeModel {
     }
 
     /// Threads per frame (default 2, this machine's cores): `late` and `parallel` run their
-    /// two streams side by side, single streams split each convolution's rows. 1 runs
-    /// everything on the calling thread.
+    /// two streams side by side, single streams split each convolution's rows (stage 4's output
+    /// channels). 1 runs everything on the calling thread.
     pub fn with_threads(mut self, threads: usize) -> Self {
         self.threads = threads.clamp(1, 2);
         self

@@ -101,6 +101,11 @@ pub(crate) struct Packed {
 }
 
 impl Packed {
+    /// Panels of `nr` columns.
+    pub(crate) fn panels(&self) -> usize {
+        self.np / self.nr
+    }
+
     pub(crate) fn new(isa: Isa, b: &[f32], k: usize, n: usize) -> Packed {
         let np = n.div_ceil(isa.lanes()) * isa.lanes();
         let nr = isa.panel(np);
@@ -205,6 +210,40 @@ pub(crate) fn blocks(
     })
 }
 
+/// Output rows of `np` values (row-major, as [`conv`] writes them) of which one call writes
+/// only the columns of its panels: the parts [`split_columns`] cuts one output into, which
+/// threads fill side by side (each its own share of the weights, instead of all of them for
+/// its share of the rows). Holds the rows' pointer; the parts of one split never write the
+/// same value.
+#[derive(Debug)]
+pub(crate) struct Columns<'a> {
+    ptr: *mut f32,
+    len: usize,
+    panels: (usize, usize),
+    _rows: std::marker::PhantomData<&'a mut [f32]>,
+}
+
+// SAFETY: the parts of one split write disjoint columns of the rows they borrow mutably
+// together (and `conv_columns` writes nothing else), so moving one to another thread cannot
+// race with its siblings.
+unsafe impl Send for Columns<'_> {}
+
+/// `c` (rows of `b.np` values) cut into `parts` runs of whole panels of `b`, as even as the
+/// panel count allows (fewer parts when there are fewer panels).
+pub(crate) fn split_columns<'a>(c: &'a mut [f32], b: &Packed, parts: usize) -> Vec<Columns<'a>> {
+    let panels = b.panels();
+    let parts = parts.clamp(1, panels.max(1));
+    let (ptr, len) = (c.as_mut_ptr(), c.len());
+    (0..parts)
+        .map(|i| Columns {
+            ptr,
+            len,
+            panels: (i * panels / parts, (i + 1) * panels / parts),
+            _rows: std::marker::PhantomData,
+        })
+        .collect()
+}
+
 /// `c = conv(x, b)` for output rows `oy0..oy1` (`wo` pixels each): the GEMM of the
 /// convolution's patches with the packed weights, the patches read in place from `x` (an
 /// implicit im2col). `c` is `(oy1 − oy0)·wo × b.np`, row-major; the columns past the weights'
@@ -213,10 +252,28 @@ pub(crate) fn blocks(
 pub(crate) fn conv(
     x: Image<'_>,
     win: Window,
-    (oy0, oy1): (usize, usize),
+    rows: (usize, usize),
     b: &Packed,
     epilogue: Option<Epilogue<'_>>,
     c: &mut [f32],
+) -> bool {
+    let whole = Columns {
+        ptr: c.as_mut_ptr(),
+        len: c.len(),
+        panels: (0, b.panels()),
+        _rows: std::marker::PhantomData,
+    };
+    conv_columns(x, win, rows, b, epilogue, whole)
+}
+
+/// [`conv`] for the columns of `c`'s panels only (all of them for a [`Columns`] of one part).
+pub(crate) fn conv_columns(
+    x: Image<'_>,
+    win: Window,
+    (oy0, oy1): (usize, usize),
+    b: &Packed,
+    epilogue: Option<Epilogue<'_>>,
+    c: Columns<'_>,
 ) -> bool {
     let rows = oy1.saturating_sub(oy0) * win.wo;
     let epilogue_fits = epilogue
@@ -234,7 +291,9 @@ pub(crate) fn conv(
                         + (win.wo - 1) * win.stride
                         + win.kernel)
                         * x.c))
-        && c.len() >= rows * b.np
+        && c.len >= rows * b.np
+        && c.panels.0 <= c.panels.1
+        && c.panels.1 <= b.panels()
         && b.data.len() >= b.k * b.np
         && epilogue_fits;
     if !fits || !b.isa.available() {
@@ -262,8 +321,10 @@ pub(crate) fn conv(
             oy0,
             oy1,
             b,
+            panels: c.panels,
             tail,
         };
+        let c = c.ptr;
         // Register tiles of 6 output pixels, or of 5 or 4 where that divides the output
         // width (15 and 8 at 240x240): tiles stay within an output row.
         let six = match win.wo {
@@ -274,7 +335,8 @@ pub(crate) fn conv(
         };
         // SAFETY: the ISA is available (checked above) and the lengths cover every access
         // (checked above: `x` up to the last pixel a tile reads, `b` k × np, `c` and the
-        // residual rows × np, the bias np).
+        // residual rows × np, the bias np); the kernels write `c` only in the columns of
+        // `job.panels`, which no other part of its split writes.
         unsafe {
             match (b.isa, b.nr, six) {
                 (Isa::Avx512, 64, 5) => avx512::conv::<4, 5>(job, c),
@@ -360,6 +422,8 @@ struct Job<'a> {
     oy0: usize,
     oy1: usize,
     b: &'a Packed,
+    /// The panels of `b` (and columns of `c`) this call computes.
+    panels: (usize, usize),
     tail: Tail,
 }
 
@@ -444,12 +508,13 @@ macro_rules! kernels {
             }
 
             /// # Safety
-            /// As [`super::conv`] checks: the CPU runs `$features`, `job.x` holds every
-            /// pixel the window reads, `c` `rows × b.np` values, `b.nr == NV · lanes`.
+            /// As [`super::conv_columns`] checks: the CPU runs `$features`, `job.x` holds
+            /// every pixel the window reads, `c` addresses `rows × b.np` values of which no
+            /// other thread writes the columns of `job.panels`, `b.nr == NV · lanes`.
             #[target_feature(enable = $features)]
             pub(super) unsafe fn conv<const NV: usize, const MR: usize>(
                 job: super::Job<'_>,
-                c: &mut [f32],
+                cd: *mut f32,
             ) {
                 let super::Job {
                     x,
@@ -457,11 +522,12 @@ macro_rules! kernels {
                     oy0,
                     oy1,
                     b,
+                    panels: (p0, p1),
                     tail: epi,
                 } = job;
                 let (k, ldc, nr) = (b.k, b.np, NV * $lanes);
                 let (s, kw, wo) = (win.stride, win.kernel, win.wo);
-                let (xd, cd, bd) = (x.data.as_ptr(), c.as_mut_ptr(), b.data.as_ptr());
+                let (xd, bd) = (x.data.as_ptr(), b.data.as_ptr());
                 // k blocks: per row `ky` of the window, its `kernel · c` values are one
                 // contiguous run of the NHWC input (pixels side by side), cut into blocks.
                 let run = kw * x.c;
@@ -475,14 +541,14 @@ macro_rules! kernels {
                         last,
                         ..
                     } = blk;
-                    for panel in 0..ldc / nr {
+                    for panel in p0..p1 {
                         // The next panel block (of this k block, else of the next one) on its
                         // way to L2 while this one runs: the weights come from memory once
                         // per frame.
-                        let next = if panel + 1 < ldc / nr {
+                        let next = if panel + 1 < p1 {
                             ((panel + 1) * k + kb) * nr
                         } else {
-                            (kb + kc) * nr
+                            (p0 * k + kb + kc) * nr
                         };
                         if next + kc * nr <= b.data.len() {
                             prefetch(bd.wrapping_add(next), kc * nr);
@@ -738,6 +804,92 @@ mod tests {
                 t.elapsed().as_secs_f64()
             })
             .fold(f64::MAX, f64::min)
+    }
+
+    /// `cargo test --release -p infer --lib -- --ignored split_probe --nocapture`: the 3x3
+    /// convolutions of stages 3 and 4 at 240x240 with their weights cold, as in a frame
+    /// (each call on the next of enough weight copies to overflow the caches), on one thread,
+    /// their output rows halved over two, and their output channels halved over two (each
+    /// thread its own half of the weights, a panel-aligned half of `n`). No assertion.
+    #[test]
+    #[ignore]
+    fn split_probe() {
+        for (size, c) in [(30, 128), (15, 256), (8, 512)] {
+            let isa = if Isa::Avx512.available() {
+                Isa::Avx512
+            } else {
+                Isa::Avx2
+            };
+            if !isa.available() {
+                return;
+            }
+            let wp = size + 2;
+            let x = vec![0.5f32; wp * wp * c];
+            let image = Image { data: &x, w: wp, c };
+            let win = Window {
+                kernel: 3,
+                stride: 1,
+                wo: size,
+            };
+            let k = 9 * c;
+            // 64 MB of weights in all: no copy is in a cache when its turn comes.
+            let copies = (64 << 20) / (4 * k * c);
+            let full: Vec<Packed> = (0..copies)
+                .map(|i| Packed::new(isa, &vec![0.25 + i as f32 * 1e-3; k * c], k, c))
+                .collect();
+            let halves: Vec<[Packed; 2]> = (0..copies)
+                .map(|i| {
+                    let b = vec![0.25 + i as f32 * 1e-3; k * c / 2];
+                    [
+                        Packed::new(isa, &b, k, c / 2),
+                        Packed::new(isa, &b, k, c / 2),
+                    ]
+                })
+                .collect();
+            let mut out = vec![0.0f32; size * size * c];
+            let mut halves_out = vec![0.0f32; size * size * c];
+            let rounds = 8 * copies;
+            let timed = |f: &mut dyn FnMut(usize)| {
+                let t = std::time::Instant::now();
+                for r in 0..rounds {
+                    f(r % copies);
+                }
+                t.elapsed().as_secs_f64() / rounds as f64
+            };
+            let one = timed(&mut |i| {
+                conv(image, win, (0, size), &full[i], None, &mut out);
+            });
+            let half = size.div_ceil(2);
+            let rows = timed(&mut |i| {
+                let (top, bottom) = out.split_at_mut(half * size * c);
+                rayon::join(
+                    || conv(image, win, (0, half), &full[i], None, top),
+                    || conv(image, win, (half, size), &full[i], None, bottom),
+                );
+            });
+            let cols = timed(&mut |i| {
+                let (left, right) = halves_out.split_at_mut(size * size * c / 2);
+                let [a, b] = &halves[i];
+                rayon::join(
+                    || conv(image, win, (0, size), a, None, left),
+                    || conv(image, win, (0, size), b, None, right),
+                );
+            });
+            let flop = 2.0 * (size * size * k * c) as f64;
+            let g = |s: f64| flop / s / 1e9;
+            eprintln!(
+                "{isa:?} 3x3 conv {size}x{size}x{c}, weights cold ({copies} copies of {:.1} MB): \
+                 1 thread {:.1} GFLOP/s ({:.3} ms); rows halved {:.1} ({:.2}x); output \
+                 channels halved {:.1} ({:.2}x)",
+                (4 * k * c) as f64 / 1e6,
+                g(one),
+                one * 1e3,
+                g(rows),
+                one / rows,
+                g(cols),
+                one / cols
+            );
+        }
     }
 
     /// `cargo test --release -p infer --lib -- --ignored gflops --nocapture`: one core's
