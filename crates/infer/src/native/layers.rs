@@ -1261,77 +1261,82 @@ mod tests {
         }
     }
 
+    /// A 3x3 convolution (`pad` 1) of `cin` → `cout` channels with fixed weights about 0,
+    /// `scale` wide, and fixed biases; batch norm the identity.
+    fn test_conv(cin: usize, cout: usize, stride: usize, scale: f32, kernel: Kernel) -> Conv {
+        let weight: Vec<f32> = (0..cout * cin * 9)
+            .map(|i| scale * (((i * 37 % 101) as f32) / 50.0 - 1.0))
+            .collect();
+        let ones = vec![1.0f32; cout];
+        let bias: Vec<f32> = (0..cout).map(|o| scale * (o as f32 / 10.0 - 1.0)).collect();
+        Conv::folded(
+            &weight,
+            [cout, cin, 3],
+            stride,
+            1,
+            &ones,
+            &bias,
+            &bias,
+            &ones,
+            0.0,
+            kernel,
+        )
+    }
+
+    /// A `size × size × c` activation of fixed values: `input` in [-1, 1), else small
+    /// integers (a residual).
+    fn test_act(size: usize, c: usize, input: bool) -> Act {
+        Act {
+            h: size,
+            w: size,
+            c,
+            data: (0..size * size * c)
+                .map(|i| {
+                    if input {
+                        ((i * 53 % 97) as f32) / 48.0 - 1.0
+                    } else {
+                        (i % 7) as f32 - 3.0
+                    }
+                })
+                .collect(),
+            data16: Vec::new(),
+        }
+    }
+
+    /// `conv` on `kernel` and `threads`, with `residual` and ReLU.
+    fn run_conv(conv: &Conv, x: &Act, residual: &Act, kernel: Kernel, threads: usize) -> Act {
+        let (mut out, mut scratch) = (Act::default(), Scratch::default());
+        conv.forward(
+            x,
+            Some(residual),
+            true,
+            kernel,
+            threads,
+            &mut scratch,
+            &mut out,
+        );
+        out
+    }
+
     /// Channel counts that are no multiple of the SIMD lanes (the output then goes through
     /// the scratch C, its epilogue applied after), strides 1 and 2, with a residual: every
     /// SIMD kernel this CPU runs against the portable loops.
     #[test]
     fn simd_kernels_match_the_portable_loops_on_odd_shapes() {
         let (cin, cout, size) = (5, 20, 13);
-        let weight: Vec<f32> = (0..cout * cin * 9)
-            .map(|i| ((i * 37 % 101) as f32) / 50.0 - 1.0)
-            .collect();
-        let ones = vec![1.0f32; cout];
-        let bias: Vec<f32> = (0..cout).map(|o| o as f32 / 10.0 - 1.0).collect();
-        let x = Act {
-            h: size,
-            w: size,
-            c: cin,
-            data: (0..size * size * cin)
-                .map(|i| ((i * 53 % 97) as f32) / 48.0 - 1.0)
-                .collect(),
-            data16: Vec::new(),
-        };
+        let x = test_act(size, cin, true);
         for stride in [1, 2] {
-            let build = |k| {
-                Conv::folded(
-                    &weight,
-                    [cout, cin, 3],
-                    stride,
-                    1,
-                    &ones,
-                    &bias,
-                    &bias,
-                    &ones,
-                    0.0,
-                    k,
-                )
-            };
-            let reference = build(Kernel::F32);
-            let ho = reference.out_size(size);
-            let residual = Act {
-                h: ho,
-                w: ho,
-                c: cout,
-                data: (0..ho * ho * cout).map(|i| (i % 7) as f32 - 3.0).collect(),
-                data16: Vec::new(),
-            };
-            let mut want = Act::default();
-            let mut scratch = Scratch::default();
-            reference.forward(
-                &x,
-                Some(&residual),
-                true,
-                Kernel::F32,
-                1,
-                &mut scratch,
-                &mut want,
-            );
+            let reference = test_conv(cin, cout, stride, 1.0, Kernel::F32);
+            let residual = test_act(reference.out_size(size), cout, false);
+            let want = run_conv(&reference, &x, &residual, Kernel::F32, 1);
             for kernel in [Kernel::Avx512F32, Kernel::Avx2F32] {
                 if !kernel.is_available() {
                     eprintln!("{kernel} not on this CPU (tests/native.rs checks its refusal)");
                     continue;
                 }
+                let conv = test_conv(cin, cout, stride, 1.0, kernel);
                 for threads in [1, 2] {
-                    let mut got = Act::default();
-                    build(kernel).forward(
-                        &x,
-                        Some(&residual),
-                        true,
-                        kernel,
-                        threads,
-                        &mut scratch,
-                        &mut got,
-                    );
+                    let got = run_conv(&conv, &x, &residual, kernel, threads);
                     assert_eq!((got.h, got.w, got.c), (want.h, want.w, want.c));
                     for (i, (g, w)) in got.data.iter().zip(&want.data).enumerate() {
                         assert!(
@@ -1351,52 +1356,12 @@ mod tests {
     #[test]
     fn output_channels_split_over_threads_match_one_thread() {
         let (cin, cout, size) = (128, 128, 8);
-        let weight: Vec<f32> = (0..cout * cin * 9)
-            .map(|i| ((i * 37 % 101) as f32) / 500.0 - 0.1)
-            .collect();
-        let ones = vec![1.0f32; cout];
-        let bias: Vec<f32> = (0..cout).map(|o| o as f32 / 100.0 - 0.5).collect();
-        let act = |c: usize, f: &dyn Fn(usize) -> f32| Act {
-            h: size,
-            w: size,
-            c,
-            data: (0..size * size * c).map(f).collect(),
-            data16: Vec::new(),
-        };
-        let x = act(cin, &|i| ((i * 53 % 97) as f32) / 48.0 - 1.0);
-        let residual = act(cout, &|i| (i % 7) as f32 - 3.0);
-        let build = |k| {
-            Conv::folded(
-                &weight,
-                [cout, cin, 3],
-                1,
-                1,
-                &ones,
-                &bias,
-                &bias,
-                &ones,
-                0.0,
-                k,
-            )
-        };
-        let run = |kernel: Kernel, threads: usize| {
-            let (mut out, mut scratch) = (Act::default(), Scratch::default());
-            build(kernel).forward(
-                &x,
-                Some(&residual),
-                true,
-                kernel,
-                threads,
-                &mut scratch,
-                &mut out,
-            );
-            out
-        };
-        let reference = run(Kernel::F32, 1);
-        let conv = build(Kernel::F32);
+        let (x, residual) = (test_act(size, cin, true), test_act(size, cout, false));
+        let reference = test_conv(cin, cout, 1, 0.1, Kernel::F32);
+        let want = run_conv(&reference, &x, &residual, Kernel::F32, 1);
         let (m, kdim) = (size * size, 9 * cin);
         assert!(
-            kdim >= CHANNEL_SPLIT_DEPTH * m && conv.splits(m, kdim, false),
+            kdim >= CHANNEL_SPLIT_DEPTH * m && reference.splits(m, kdim, false),
             "not a channel split"
         );
         for kernel in [Kernel::Avx512F32, Kernel::Avx2F32] {
@@ -1404,10 +1369,12 @@ mod tests {
                 eprintln!("{kernel} not on this CPU (tests/native.rs checks its refusal)");
                 continue;
             }
-            let (one, two) = (run(kernel, 1), run(kernel, 2));
+            let conv = test_conv(cin, cout, 1, 0.1, kernel);
+            let one = run_conv(&conv, &x, &residual, kernel, 1);
+            let two = run_conv(&conv, &x, &residual, kernel, 2);
             assert_eq!((two.h, two.w, two.c), (size, size, cout));
             assert_eq!(one.data, two.data, "{kernel}: two threads differ from one");
-            for (i, (g, w)) in two.data.iter().zip(&reference.data).enumerate() {
+            for (i, (g, w)) in two.data.iter().zip(&want.data).enumerate() {
                 assert!((g - w).abs() < 1e-3, "{kernel} [{i}] {g} vs {w}");
             }
         }
