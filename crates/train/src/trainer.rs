@@ -562,7 +562,10 @@ pub fn train(
     let mut plateau = Plateau::new(c.train.plateau, c.train.lr);
     let mut history: Vec<EpochMetrics> = Vec::new();
     let mut start_epoch = 0;
-    let mut ema = (c.train.ema_decay > 0.0).then(|| Ema::new(&model, c.train.ema_decay));
+    // The weight average: the checkpoint's on resume, else started below from the weights
+    // training starts with (fresh or `init`).
+    let keeps_average = c.train.ema_decay > 0.0;
+    let mut ema: Option<Ema> = None;
 
     let eval_device = device.clone().without_autodiff();
     let state_path = run.checkpoint_dir().join(STATE_FILE);
@@ -597,7 +600,7 @@ pub fn train(
                 dir: run.root().to_path_buf(),
                 reason: format!("{}: {e}", optim_path.display()),
             })?;
-        if ema.is_some() {
+        if keeps_average {
             let path = stem.with_extension("ema.bpk");
             let (Some(steps), Ok(bytes)) = (state.ema_steps, std::fs::read(&path)) else {
                 return Err(TrainError::Run {
@@ -629,9 +632,6 @@ pub fn train(
     let mut initial_val_loss = None;
     if let (Some(source), false) = (&c.init, resume) {
         model = initial_weights(source, c, &loaded.path, &device)?;
-        if ema.is_some() {
-            ema = Some(Ema::new(&model, c.train.ema_decay));
-        }
         let (val_loss, _) = validate(
             &model,
             &val_loader,
@@ -647,6 +647,9 @@ pub fn train(
             );
         }
         initial_val_loss = Some(val_loss);
+    }
+    if keeps_average && ema.is_none() {
+        ema = Some(Ema::new(&model, c.train.ema_decay));
     }
     if options.verbose && !resume {
         log::info!(
