@@ -213,17 +213,40 @@ fn every_kernel_matches_burn_at_full_width_and_240() {
                 Kernel::AmxBf16 => 5e-2,
                 _ => 1e-4,
             };
-            let out = NativeModel::new(&m, kernel).unwrap().forward(&x).unwrap();
-            let d = max_abs_diff(&out.angle, &angle).max(max_abs_diff(&out.radius, &radius));
-            eprintln!(
-                "{} {variant:?} full width 240: max |Δ| {d:.2e}, outputs up to {s:.1}",
-                kernel.name()
-            );
-            assert!(
-                d <= tolerance * s,
-                "{variant:?} on {}: {d} > {tolerance} x {s}",
-                kernel.name()
-            );
+            // The SIMD f32 kernels run their 3x3, stride-1 convolutions by Winograd's
+            // F(2x2, 3x3) unless told not to: both forms are checked.
+            let simd = matches!(kernel, Kernel::Avx512F32 | Kernel::Avx2F32);
+            for winograd in if simd {
+                &[true, false][..]
+            } else {
+                &[false][..]
+            } {
+                let mut native = NativeModel::new(&m, kernel).unwrap();
+                if simd {
+                    native = native.with_winograd(*winograd);
+                    // Per backbone: the 3x3, stride-1 convolutions, all but each stage's
+                    // first of stages 2-4 (stride 2): 4 + 3 · 3.
+                    let backbones = if matches!(variant, Variant::Late | Variant::Parallel) {
+                        2
+                    } else {
+                        1
+                    };
+                    let expected = if *winograd { 13 * backbones } else { 0 };
+                    assert_eq!(native.winograd_convs(), expected, "{variant:?}");
+                }
+                let out = native.forward(&x).unwrap();
+                let d = max_abs_diff(&out.angle, &angle).max(max_abs_diff(&out.radius, &radius));
+                let form = if *winograd { " (Winograd)" } else { "" };
+                eprintln!(
+                    "{}{form} {variant:?} full width 240: max |Δ| {d:.2e}, outputs up to {s:.1}",
+                    kernel.name()
+                );
+                assert!(
+                    d <= tolerance * s,
+                    "{variant:?} on {}{form}: {d} > {tolerance} x {s}",
+                    kernel.name()
+                );
+            }
         }
     }
 }
@@ -439,7 +462,8 @@ fn int8_needs_a_calibration_of_its_own_model() {
 /// Timing probe, run by hand (`cargo test --release --workspace --features
 /// model/wgpu,model/ndarray --test native -- --ignored threads_probe --nocapture
 /// --test-threads=1`): `rgb` at full width and 240x240, network only, on 1 and 2 threads for
-/// the AVX2 f32 and int8 kernels and int8 with its stem in f32; the six are timed in turn,
+/// the AVX2 f32 kernel with and without Winograd and the int8 kernel with its stem in int8
+/// and in f32; the eight are timed in turn,
 /// 40 rounds, so that a noisy
 /// machine's drift reaches each alike; medians. `PIH_PROBE_VARIANT=late` (or another
 /// variant) times that network instead of `rgb`.
@@ -461,31 +485,33 @@ fn threads_probe() {
     let mut cases: Vec<(String, NativeModel, Vec<f64>)> = Vec::new();
     // `PIH_PROBE_KERNEL=avx2-int8` times one kernel alone (e.g. under `perf record`).
     let only = std::env::var("PIH_PROBE_KERNEL").ok();
-    // int8 with its stem left in f32 (a calibration without absolute ranges) beside it:
-    // what quantising the stem buys, in the same rounds.
-    for (kernel, f32_stem) in [
-        (Kernel::Avx2F32, false),
-        (Kernel::Avx2Int8, false),
-        (Kernel::Avx2Int8, true),
+    // The f32 kernel with its 3x3 convolutions all direct (no Winograd), and int8 with its
+    // stem left in f32 (a calibration without absolute ranges), beside the defaults: what
+    // Winograd and quantising the stem buy, in the same rounds.
+    for (kernel, form) in [
+        (Kernel::Avx2F32, ""),
+        (Kernel::Avx2F32, " (direct)"),
+        (Kernel::Avx2Int8, ""),
+        (Kernel::Avx2Int8, " (f32 stem)"),
     ] {
         if only.as_deref().is_some_and(|name| name != kernel.name()) {
             continue;
         }
         assert!(kernel.is_available(), "the probe needs {}", kernel.name());
         for threads in [1, 2] {
-            let native = match kernel {
-                Kernel::Avx2Int8 if f32_stem => {
+            let native = match (kernel, form) {
+                (Kernel::Avx2Int8, "") => int8_model(&m, 240),
+                (Kernel::Avx2Int8, _) => {
                     let inputs: Vec<Vec<f32>> = (100..104).map(|s| input_at(240, s)).collect();
                     let mut c =
                         NativeModel::calibrate(&m, inputs.iter().map(Vec::as_slice)).unwrap();
                     c.input_abs_max.clear();
                     NativeModel::quantized(&m, &c).unwrap()
                 }
-                Kernel::Avx2Int8 => int8_model(&m, 240),
-                _ => NativeModel::new(&m, kernel).unwrap(),
+                (_, "") => NativeModel::new(&m, kernel).unwrap(),
+                _ => NativeModel::new(&m, kernel).unwrap().with_winograd(false),
             };
-            let stem = if f32_stem { " (f32 stem)" } else { "" };
-            let name = format!("{}{stem} on {threads} thread(s)", kernel.name());
+            let name = format!("{}{form} on {threads} thread(s)", kernel.name());
             cases.push((name, native.with_threads(threads), Vec::new()));
         }
     }
@@ -512,13 +538,27 @@ fn threads_probe() {
         let kernel = names[0].0.split(" on ").next().unwrap_or_default();
         println!("{kernel}: 2 threads over 1: {:.2}x", pair[0] / pair[1]);
     }
-    if let [_, _, int8 @ ..] = p50.as_slice()
-        && int8.len() == 4
-    {
-        println!(
-            "int8 stem over f32 stem: {:.2}x on 1 thread, {:.2}x on 2",
-            int8[2] / int8[0],
-            int8[3] / int8[1]
-        );
+    let by_name = |name: &str| cases.iter().position(|(n, _, _)| n == name).map(|i| p50[i]);
+    for threads in [1, 2] {
+        let at = |form: &str, kernel: Kernel| {
+            by_name(&format!("{}{form} on {threads} thread(s)", kernel.name()))
+        };
+        if let (Some(fast), Some(direct)) =
+            (at("", Kernel::Avx2F32), at(" (direct)", Kernel::Avx2F32))
+        {
+            println!(
+                "f32 direct over Winograd on {threads} thread(s): {:.2}x",
+                direct / fast
+            );
+        }
+        if let (Some(int8), Some(stem)) = (
+            at("", Kernel::Avx2Int8),
+            at(" (f32 stem)", Kernel::Avx2Int8),
+        ) {
+            println!(
+                "int8 stem over f32 stem on {threads} thread(s): {:.2}x",
+                int8 / stem
+            );
+        }
     }
 }

@@ -5,6 +5,7 @@
 use super::amx;
 use super::int8::{self, PackedI8};
 use super::simd::{self, Isa, Packed};
+use super::winograd::{Tiles, Winograd};
 
 /// The GEMM kernel a convolution runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
@@ -157,6 +158,8 @@ pub(crate) struct Scratch {
     cols8: Vec<u8>,
     /// The max pool's reduced input row.
     pool: Vec<f32>,
+    /// Each thread's blocks of transformed tiles for the Winograd convolutions.
+    tiles: Vec<Vec<f32>>,
     /// While calibrating: the largest input value and the largest absolute input value of
     /// each convolution so far, in call order, and the next convolution's position (reset
     /// per frame by the caller).
@@ -181,6 +184,8 @@ pub(crate) struct Conv {
     packed: Vec<u16>,
     /// The weights in panels for the AVX-512 or AVX2 kernel.
     panels: Option<Packed>,
+    /// The Winograd form of a 3x3, stride-1 convolution on the AVX-512 or AVX2 kernel.
+    winograd: Option<Winograd>,
     /// The int8 form, once [`Conv::quantize`]d.
     int8: Option<Quantized>,
 }
@@ -225,8 +230,21 @@ fn pad_into<T: Copy>(
     buf: &mut Vec<T>,
     fill: impl Fn(&[f32], &mut [T]),
 ) -> usize {
-    let (hp, wp, c) = (x.h + 2 * p, x.w + 2 * p, x.c);
-    let (row, border) = (wp * c, p * c);
+    pad_into_sized(x, p, (x.h + 2 * p, x.w + 2 * p), zero, buf, fill)
+}
+
+/// [`pad_into`] with `p` pixels above and left and the rest of an `hp × wp` image (at least
+/// `p` more) below and right.
+fn pad_into_sized<T: Copy>(
+    x: &Act,
+    p: usize,
+    (hp, wp): (usize, usize),
+    zero: T,
+    buf: &mut Vec<T>,
+    fill: impl Fn(&[f32], &mut [T]),
+) -> usize {
+    let c = x.c;
+    let (row, left, right) = (wp * c, p * c, (p + x.w) * c);
     buf.resize(hp * row, zero);
     buf[..p * row].fill(zero);
     buf[(p + x.h) * row..].fill(zero);
@@ -234,12 +252,12 @@ fn pad_into<T: Copy>(
         .chunks_exact_mut(row)
         .enumerate()
     {
-        dst[..border].fill(zero);
+        dst[..left].fill(zero);
         fill(
             &x.data[y * x.w * c..(y + 1) * x.w * c],
-            &mut dst[border..row - border],
+            &mut dst[left..right],
         );
-        dst[row - border..].fill(zero);
+        dst[right..].fill(zero);
     }
     wp
 }
@@ -316,6 +334,10 @@ impl Conv {
             Vec::new()
         };
         let panels = gemm.isa().map(|isa| Packed::new(isa, &weights, kdim, cout));
+        let winograd = gemm
+            .isa()
+            .filter(|_| kernel == 3 && stride == 1 && pad == 1)
+            .map(|isa| Winograd::new(isa, &weights, cin, cout));
         Conv {
             name: String::new(),
             cin,
@@ -327,6 +349,7 @@ impl Conv {
             bias,
             packed,
             panels,
+            winograd,
             int8: None,
         }
     }
@@ -454,6 +477,10 @@ impl Conv {
         let panels = self.panels.as_ref().filter(|_| kernel.isa().is_some());
         let (ho, wo) = (self.out_size(x.h), self.out_size(x.w));
         let (m, kdim, n) = (ho * wo, self.kernel * self.kernel * self.cin, self.cout);
+        if let Some(w) = self.winograd_at(ho, wo).filter(|_| panels.is_some()) {
+            self.forward_winograd(w, x, residual, relu, threads, scratch, out);
+            return;
+        }
         let (kp, np) = match (amx, panels) {
             (true, _) => (round_up(kdim, 32), round_up(n, 32)),
             (false, Some(p)) => (kdim, p.np),
@@ -595,6 +622,134 @@ impl Conv {
             }
         };
         on_threads(jobs, &run);
+    }
+
+    /// [`Conv::forward`] by Winograd's F(2x2, 3x3) ([`Winograd`]): the input padded to whole
+    /// tiles, the tile rows split over `threads` threads, each transforming, multiplying and
+    /// transforming back its own blocks of tiles, the epilogue fused into the last step.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_winograd(
+        &self,
+        wg: &Winograd,
+        x: &Act,
+        residual: Option<&Act>,
+        relu: bool,
+        threads: usize,
+        scratch: &mut Scratch,
+        out: &mut Act,
+    ) {
+        let (h, w, n) = (x.h, x.w, self.cout);
+        out.reshape(h, w, n, false);
+        let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
+        let wp = pad_into_sized(
+            x,
+            1,
+            (2 * th + 2, 2 * tw + 2),
+            0.0,
+            &mut scratch.padded,
+            |src, dst| dst.copy_from_slice(src),
+        );
+        let image = simd::Image {
+            data: &scratch.padded,
+            w: wp,
+            c: x.c,
+        };
+        let threads = if self.splits(h * w, 9 * self.cin, false) {
+            threads.clamp(1, th.max(1))
+        } else {
+            1
+        };
+        if scratch.tiles.len() < threads {
+            scratch.tiles.resize_with(threads, Vec::new);
+        }
+        // Where the weights far outweigh the output (stage 4 at 240x240: 16 tiles, 16.8 MB of
+        // transformed filters), the threads share out the output channels, as the direct
+        // convolution does there, each reading half of the filters (every tile's inputs are
+        // transformed by both).
+        let heavy = 9 * self.cin >= CHANNEL_SPLIT_DEPTH * h * w;
+        if threads > 1 && heavy {
+            let tiles = Tiles::rows_of(h, w, (0, th));
+            let epilogue = simd::Epilogue {
+                bias: &self.bias,
+                residual: residual.map(|r| &r.data[..]),
+                relu,
+            };
+            if let Some(split) = wg.split_channels(&mut out.data, threads) {
+                let failed = std::sync::atomic::AtomicBool::new(false);
+                let bufs = scratch.tiles.iter_mut();
+                on_threads(split.into_iter().zip(bufs), &|(part, buf)| {
+                    if !wg.run_channels(image, tiles, part, (epilogue, 0), buf) {
+                        failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                    }
+                });
+                if failed.into_inner() {
+                    // Not reachable: the kernel's CPU features were checked when the model
+                    // was built.
+                    out.data.fill(f32::NAN);
+                }
+                return;
+            }
+        }
+        // Each thread's tile rows, and its rows of the output and the residual.
+        let mut parts = Vec::with_capacity(threads);
+        let mut rest = out.data.as_mut_slice();
+        for i in 0..threads {
+            let (ty0, ty1) = (i * th / threads, (i + 1) * th / threads);
+            let (y0, y1) = ((2 * ty0).min(h), (2 * ty1).min(h));
+            let (part, tail) = rest.split_at_mut((y1 - y0) * w * n);
+            rest = tail;
+            let epilogue = simd::Epilogue {
+                bias: &self.bias,
+                residual: residual.map(|r| &r.data[y0 * w * n..y1 * w * n]),
+                relu,
+            };
+            parts.push((Tiles::rows_of(h, w, (ty0, ty1)), epilogue, y0, part));
+        }
+        let failed = std::sync::atomic::AtomicBool::new(false);
+        // Each thread runs its own tiles' blocks, reading all of the transformed filters.
+        // (Tried for stage 3, whose 4.2 MB of them outweigh a thread's 32 tiles: the threads
+        // transforming their own tiles, then sharing out the 16 products by position so that
+        // each reads half of the filters, then transforming back — three joins instead of
+        // one. `winograd_probe` gave 1.08x and 1.10x over direct on two threads, against
+        // 1.22x and 1.60x this way, in turn in the same runs.)
+        let bufs = scratch.tiles.iter_mut();
+        on_threads(parts.into_iter().zip(bufs), &|(
+            (tiles, e, y0, out),
+            buf,
+        )| {
+            if !wg.run(image, tiles, (e, y0), buf, out) {
+                failed.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        });
+        if failed.into_inner() {
+            // Not reachable: the kernel's CPU features were checked when the model was built.
+            out.data.fill(f32::NAN);
+        }
+    }
+
+    /// The Winograd form, when the layer has one and its `ho × wo` output takes fewer
+    /// multiplies by it (16 a 2x2 tile, partial tiles included) than direct (9 a pixel):
+    /// everything but 1x1 outputs.
+    fn winograd_at(&self, ho: usize, wo: usize) -> Option<&Winograd> {
+        self.winograd
+            .as_ref()
+            .filter(|_| 16 * ho.div_ceil(2) * wo.div_ceil(2) < 9 * ho * wo)
+    }
+
+    /// Whether the layer has a Winograd form (3x3, stride 1, on an f32 SIMD kernel).
+    pub fn has_winograd(&self) -> bool {
+        self.winograd.is_some()
+    }
+
+    /// Drops the Winograd form (`false`: every layer then runs the direct convolution, as a
+    /// reference or to time one against the other) or builds it again where it applies.
+    pub fn set_winograd(&mut self, on: bool) {
+        self.winograd = match (&self.panels, on) {
+            (Some(p), true) if self.kernel == 3 && self.stride == 1 && self.pad == 1 => {
+                Some(Winograd::new(p.isa, &self.weights, self.cin, self.cout))
+            }
+            _ => None,
+        };
     }
 
     /// [`Conv::forward`] on the int8 kernel: the input quantised into its padded copy, the
@@ -1349,10 +1504,153 @@ mod tests {
         }
     }
 
+    /// Winograd's F(2x2, 3x3) against the direct convolution of the same kernel and the
+    /// portable loops, with a residual and ReLU, on one and two threads: odd and even sizes
+    /// (partial tiles at the bottom and right), channel counts on and off the SIMD lanes,
+    /// 1x1 and 2x2 outputs (one tile).
+    #[test]
+    fn winograd_matches_the_direct_convolution() {
+        for (cin, cout, size, scale) in [
+            (5, 20, 13, 1.0),
+            (3, 8, 2, 1.0),
+            (8, 16, 1, 1.0),
+            (12, 40, 7, 1.0),
+            (16, 24, 15, 0.5),
+            (64, 64, 16, 0.1),
+            (32, 72, 30, 0.1),
+            // Weights that outweigh the output, split over two threads by output channels:
+            // 13 panels of 8 on AVX2, odd size; and channels off the lanes (by tile rows).
+            (128, 104, 7, 0.05),
+            (400, 20, 8, 0.02),
+        ] {
+            let (x, residual) = (test_act(size, cin, true), test_act(size, cout, false));
+            let reference = test_conv(cin, cout, 1, scale, Kernel::F32);
+            let want = run_conv(&reference, &x, &residual, Kernel::F32, 1);
+            let magnitude = want.data.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+            for kernel in [Kernel::Avx512F32, Kernel::Avx2F32] {
+                if !kernel.is_available() {
+                    eprintln!("{kernel} not on this CPU (tests/native.rs checks its refusal)");
+                    continue;
+                }
+                let conv = test_conv(cin, cout, 1, scale, kernel);
+                let mut direct = conv.clone();
+                direct.set_winograd(false);
+                assert!(conv.has_winograd() && !direct.has_winograd());
+                // Taken wherever it saves multiplies: all but 1x1 outputs.
+                assert_eq!(conv.winograd_at(size, size).is_some(), size > 1);
+                for threads in [1, 2] {
+                    for (name, c) in [("winograd", &conv), ("direct", &direct)] {
+                        let got = run_conv(c, &x, &residual, kernel, threads);
+                        assert_eq!((got.h, got.w, got.c), (size, size, cout));
+                        for (i, (g, w)) in got.data.iter().zip(&want.data).enumerate() {
+                            assert!(
+                                (g - w).abs() <= 2e-6 * magnitude * (9 * cin) as f32,
+                                "{name} {kernel} {cin}->{cout} at {size} t{threads} [{i}]: \
+                                 {g} vs {w}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// `cargo test --release -p infer --lib -- --ignored winograd_probe --nocapture`: each
+    /// of ResNet-18's 3x3, stride-1 shapes at 240x240 by Winograd and direct, on one and two
+    /// threads, timed in turn over 30 rounds (medians), each call on the next of 8 copies of
+    /// the layer so that its weights come from memory as in a frame; then the 16 products
+    /// alone, on all the layer's tiles at once (weights warm). No assertion: a measurement.
+    #[test]
+    #[ignore = "a timing probe, run by hand"]
+    fn winograd_probe() {
+        let kernel = Kernel::best();
+        eprintln!("{kernel} on {}", crate::native::CpuInfo::detect());
+        for (c, size) in [(64, 60), (128, 30), (256, 15), (512, 8)] {
+            let (x, residual) = (test_act(size, c, true), test_act(size, c, false));
+            let winograd: Vec<Conv> = (0..8)
+                .map(|i| test_conv(c, c, 1, 0.05 + 0.001 * i as f32, kernel))
+                .collect();
+            let direct: Vec<Conv> = winograd
+                .iter()
+                .map(|w| {
+                    let mut d = w.clone();
+                    d.set_winograd(false);
+                    d
+                })
+                .collect();
+            let cases = [(&winograd, 1), (&direct, 1), (&winograd, 2), (&direct, 2)];
+            let mut ms = vec![Vec::new(); cases.len()];
+            let (mut out, mut scratch) = (Act::default(), Scratch::default());
+            for round in 0..31 {
+                for (i, (convs, threads)) in cases.iter().enumerate() {
+                    let conv = &convs[(round * cases.len() + i) % convs.len()];
+                    let t = std::time::Instant::now();
+                    conv.forward(
+                        &x,
+                        Some(&residual),
+                        true,
+                        kernel,
+                        *threads,
+                        &mut scratch,
+                        &mut out,
+                    );
+                    if round > 0 {
+                        ms[i].push(t.elapsed().as_secs_f64() * 1e3);
+                    }
+                }
+            }
+            let p50: Vec<f64> = ms
+                .iter_mut()
+                .map(|m| {
+                    m.sort_by(f64::total_cmp);
+                    m[m.len() / 2]
+                })
+                .collect();
+            let gflop = 2.0 * (size * size * 9 * c * c) as f64 / 1e9;
+            let tiles = size.div_ceil(2) * size.div_ceil(2);
+            let isa = kernel.isa().unwrap_or(Isa::Avx2);
+            let a = vec![0.5f32; tiles * c];
+            let u = Packed::new(isa, &vec![0.01f32; c * c], c, c);
+            let mut prod = vec![0.0f32; tiles * u.np];
+            let mut products = f64::INFINITY;
+            for _ in 0..20 {
+                let t = std::time::Instant::now();
+                for _ in 0..16 {
+                    let img = simd::Image {
+                        data: &a,
+                        w: tiles,
+                        c,
+                    };
+                    let win = simd::Window {
+                        kernel: 1,
+                        stride: 1,
+                        wo: tiles,
+                    };
+                    assert!(simd::conv(img, win, (0, 1), &u, None, &mut prod));
+                }
+                products = products.min(t.elapsed().as_secs_f64() * 1e3);
+            }
+            eprintln!(
+                "{size}x{size}x{c} (Winograd taken: {}): 1 thread winograd {:.3} ms, direct \
+                 {:.3} ms ({:.0} GFLOP/s), {:.2}x; 2 threads winograd {:.3}, direct {:.3}, \
+                 {:.2}x; the 16 products alone {products:.3} ms",
+                winograd[0].winograd_at(size, size).is_some(),
+                p50[0],
+                p50[1],
+                gflop / p50[1] * 1e3,
+                p50[1] / p50[0],
+                p50[2],
+                p50[3],
+                p50[3] / p50[2],
+            );
+        }
+    }
+
     /// A convolution whose weights far outweigh its output (8x8 pixels, 128 → 128
     /// channels), as stage 4's do: on two threads its output channels are shared out, a run
-    /// of whole panels each; every value must equal the one-thread result bit for bit (each
-    /// is the same sum in the same order) and the portable loops' within rounding.
+    /// of whole panels each, by Winograd and direct alike; every value must equal the
+    /// one-thread result bit for bit (each is the same sum in the same order) and the
+    /// portable loops' within rounding.
     #[test]
     fn output_channels_split_over_threads_match_one_thread() {
         let (cin, cout, size) = (128, 128, 8);
@@ -1369,13 +1667,21 @@ mod tests {
                 eprintln!("{kernel} not on this CPU (tests/native.rs checks its refusal)");
                 continue;
             }
-            let conv = test_conv(cin, cout, 1, 0.1, kernel);
-            let one = run_conv(&conv, &x, &residual, kernel, 1);
-            let two = run_conv(&conv, &x, &residual, kernel, 2);
-            assert_eq!((two.h, two.w, two.c), (size, size, cout));
-            assert_eq!(one.data, two.data, "{kernel}: two threads differ from one");
-            for (i, (g, w)) in two.data.iter().zip(&want.data).enumerate() {
-                assert!((g - w).abs() < 1e-3, "{kernel} [{i}] {g} vs {w}");
+            let winograd = test_conv(cin, cout, 1, 0.1, kernel);
+            let mut direct = winograd.clone();
+            direct.set_winograd(false);
+            assert!(winograd.winograd_at(size, size).is_some());
+            for (name, conv) in [("winograd", &winograd), ("direct", &direct)] {
+                let one = run_conv(conv, &x, &residual, kernel, 1);
+                let two = run_conv(conv, &x, &residual, kernel, 2);
+                assert_eq!((two.h, two.w, two.c), (size, size, cout));
+                assert_eq!(
+                    one.data, two.data,
+                    "{name} {kernel}: two threads differ from one"
+                );
+                for (i, (g, w)) in two.data.iter().zip(&want.data).enumerate() {
+                    assert!((g - w).abs() < 1e-3, "{name} {kernel} [{i}] {g} vs {w}");
+                }
             }
         }
     }

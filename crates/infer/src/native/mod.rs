@@ -21,6 +21,7 @@ mod amx;
 mod int8;
 mod layers;
 mod simd;
+mod winograd;
 
 use std::collections::BTreeMap;
 
@@ -646,6 +647,28 @@ impl NativeModel {
     pub fn with_threads(mut self, threads: usize) -> Self {
         self.threads = threads.clamp(1, 2);
         self
+    }
+
+    /// Whether the 3x3, stride-1 convolutions may run by Winograd's F(2x2, 3x3) (the default
+    /// on the AVX-512 and AVX2 f32 kernels; stage 4 at 240x240 stays direct either way):
+    /// `false` runs every layer as a direct convolution, the reference to compare or time it
+    /// against.
+    pub fn with_winograd(mut self, on: bool) -> Self {
+        for b in self.backbones_mut() {
+            for conv in b.convs_mut() {
+                conv.set_winograd(on);
+            }
+        }
+        self
+    }
+
+    /// Convolutions that have a Winograd form (they take it where their output is large
+    /// enough next to their weights).
+    pub fn winograd_convs(&mut self) -> usize {
+        self.backbones_mut()
+            .into_iter()
+            .map(|b| b.convs_mut().filter(|c| c.has_winograd()).count())
+            .sum()
     }
 
     /// Runs one planar RGB-D input `[4][input_size][input_size]` (what

@@ -244,6 +244,17 @@ pub(crate) fn split_columns<'a>(c: &'a mut [f32], b: &Packed, parts: usize) -> V
         .collect()
 }
 
+/// The columns of panels `panels` of `c` (rows of `np` values), for one call of
+/// [`conv_columns`] (which checks them against its weights).
+pub(crate) fn columns(c: &mut [f32], panels: (usize, usize)) -> Columns<'_> {
+    Columns {
+        ptr: c.as_mut_ptr(),
+        len: c.len(),
+        panels,
+        _rows: std::marker::PhantomData,
+    }
+}
+
 /// `c = conv(x, b)` for output rows `oy0..oy1` (`wo` pixels each): the GEMM of the
 /// convolution's patches with the packed weights, the patches read in place from `x` (an
 /// implicit im2col). `c` is `(oy1 − oy0)·wo × b.np`, row-major; the columns past the weights'
