@@ -10,6 +10,9 @@
 //!   else in f32 on AVX-512 ([`Kernel::Avx512F32`]) or AVX2 + FMA ([`Kernel::Avx2F32`])
 //!   micro-kernels, else portable f32 loops ([`Kernel::F32`]), chosen by the CPU's features
 //!   ([`Kernel::best`]);
+//! - on the AVX-512 and AVX2 f32 kernels, the 3x3 stride-1 convolutions by Winograd's
+//!   F(2x2, 3x3), 2.25x fewer multiply-adds (exact up to f32 rounding;
+//!   [`NativeModel::with_winograd`] turns it off);
 //! - the two streams of `late` and `parallel` on two threads, a single stream's GEMMs split
 //!   over both cores;
 //! - opt-in, int8 on AVX2 ([`Kernel::Avx2Int8`]): every convolution on 7-bit activations
