@@ -11,13 +11,13 @@
 //! filters' transforms `U_p` are computed and packed once, when the model is built
 //! ([`Winograd::new`]); per frame, a block of tiles has its inputs transformed (`V`, adds
 //! only), multiplied, and transformed back (`Aᵀ M A`, adds only) with the bias, residual and
-//! ReLU applied as the outputs are stored. The blocks are small enough that `V` and `M` stay
-//! in L2 between the three steps.
+//! ReLU applied as the outputs are stored.
 //!
 //! Numerics: the transforms' coefficients are 0, ±1 and ±½, so the values differ from the
 //! direct sum only in rounding (a few ulps of the inputs' magnitude; the tests compare both).
-//! The filters grow from 9 to 16 values, so the layers whose weights far outweigh their
-//! output (stage 4 at 240x240) stay direct — the caller decides.
+//! The filters grow from 9 to 16 values; where they outweigh the output (stage 4 at 240x240,
+//! 16 tiles), threads share out the output channels ([`Winograd::split_channels`]), each
+//! reading only its part of them.
 #![allow(unsafe_code)]
 
 use super::simd::{self, Epilogue, Image, Isa, Packed, Window};
@@ -25,8 +25,9 @@ use super::simd::{self, Epilogue, Image, Isa, Packed, Window};
 /// One cache line of floats.
 const SKEW: usize = 16;
 
-/// Floats of one block's `V` and `M` together: 384 KiB, three quarters of the 512 KiB L2 of
-/// a Zen 3 core (1–2 MiB on recent Xeons).
+/// Floats of one block's `V` and `M` together: 1.5 MiB. More than a Zen 3 core's 512 KiB of
+/// L2, but faster than 0.375 and 0.75 MiB in `winograd_probe` (every block reads all of the
+/// transformed filters once, and each of the 16 products is longer); 3 MiB was slower.
 const BLOCK_FLOATS: usize = 384 * 1024;
 
 /// A 3x3 convolution's filters in the Winograd domain: for each of the 16 positions, the
@@ -132,11 +133,13 @@ impl Winograd {
             return false;
         }
         let (channels, ptr) = ((0, self.cout), out.as_mut_ptr());
-        self.blocks(x, tiles, (0, self.u[0].panels()), buf, &mut |block, m| {
+        let mut outputs = |block, m: &[f32]| {
             // SAFETY: `writes` holds for `out` (checked above), which this call borrows
             // mutably.
             unsafe { self.outputs_unchecked(block, m, (epilogue, y0), channels, ptr) };
-        })
+        };
+        // SAFETY: `reads` holds (checked above).
+        unsafe { self.blocks(x, tiles, (0, self.u[0].panels()), buf, &mut outputs) }
     }
 
     /// `M_p = V_p · U_p` for the 16 positions of `nt` tiles, in the columns of `panels`
@@ -192,10 +195,12 @@ impl Winograd {
             && e.residual.is_none_or(|r| r.len() >= pixels * self.cout)
     }
 
-    fn inputs_unchecked(&self, x: Image<'_>, tiles: Tiles, v: &mut [f32]) {
+    /// # Safety
+    /// [`Winograd::reads`] holds for `x` and `tiles`, and `v` holds `v_len(tiles.count)`
+    /// values.
+    unsafe fn inputs_unchecked(&self, x: Image<'_>, tiles: Tiles, v: &mut [f32]) {
         let vs = Self::skewed(tiles.count, self.cin);
-        // SAFETY: the callers checked the instruction set and the extents (`reads`), and
-        // `v` holds `v_len(count)` values.
+        // SAFETY: the caller's guarantees.
         unsafe { input_transform(x, (tiles.count, vs), &|i| tiles.at(i), v) };
     }
 
@@ -282,16 +287,21 @@ impl Winograd {
         {
             return false;
         }
-        self.blocks(x, tiles, part.panels, buf, &mut |block, m| {
+        let mut outputs = |block, m: &[f32]| {
             // SAFETY: `writes` holds for the part's rows (checked above), and the parts of
             // one split write disjoint channels of them.
             unsafe { self.outputs_unchecked(block, m, (epilogue, y0), part.channels, part.ptr) };
-        })
+        };
+        // SAFETY: `reads` holds (checked above).
+        unsafe { self.blocks(x, tiles, part.panels, buf, &mut outputs) }
     }
 
     /// Each block of `tiles`: its inputs transformed, multiplied (the products of `panels`
-    /// only), and handed with its `M` to `outputs`. `reads(x, tiles)` must hold.
-    fn blocks(
+    /// only), and handed with its `M` to `outputs`.
+    ///
+    /// # Safety
+    /// [`Winograd::reads`] holds for `x` and `tiles`.
+    unsafe fn blocks(
         &self,
         x: Image<'_>,
         tiles: Tiles,
@@ -309,7 +319,9 @@ impl Winograd {
                 count: block.min(tiles.count - first),
                 ..tiles
             };
-            self.inputs_unchecked(x, part, v);
+            // SAFETY: `reads` holds for all of `tiles` (the caller's guarantee), so for each
+            // block of them; `v` holds `v_len(block)` values.
+            unsafe { self.inputs_unchecked(x, part, v) };
             if !self.products(part.count, panels, v, m) {
                 return false;
             }
