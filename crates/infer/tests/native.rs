@@ -375,8 +375,9 @@ fn avx2_int8_kernel_matches_burn_within_quantisation_tolerance() {
             Variant::Late | Variant::Parallel => 2,
             _ => 1,
         };
-        // 20 convolutions a backbone, the stem included.
+        // 20 convolutions a backbone, the stem included; none keeps its f32 Winograd form.
         assert_eq!(native.quantized_convs(), 20 * backbones, "{variant:?}");
+        assert_eq!(native.winograd_convs(), 0, "{variant:?}");
         for seed in 0..2 {
             let x = input_at(shape.1, seed);
             let (angle, radius) = burn_outputs(&m, &x);

@@ -380,8 +380,8 @@ impl Conv {
             bias: self.bias.clone(),
             im2col: false,
         });
-        // The f32 panels are not read again.
-        self.panels = None;
+        // The f32 panels and Winograd filters are not read again.
+        (self.panels, self.winograd) = (None, None);
         true
     }
 
@@ -420,7 +420,7 @@ impl Conv {
             bias,
             im2col: true,
         });
-        self.panels = None;
+        (self.panels, self.winograd) = (None, None);
         true
     }
 
