@@ -5,7 +5,7 @@
 use super::amx;
 use super::int8::{self, PackedI8};
 use super::simd::{self, Isa, Packed};
-use super::winograd::{Tiles, Winograd};
+use super::winograd::{Form, Tiles, Winograd};
 
 /// The GEMM kernel a convolution runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
@@ -292,6 +292,19 @@ fn copy_run(src: &[u8], dst: &mut [u8]) {
     }
 }
 
+/// The Winograd tile size for a 3x3 convolution of `cin → cout` channels: F(4x4, 3x3),
+/// except for filters larger than 256 × 256 channels (stage 4), whose transforms F4 would
+/// make 4x the direct weights (37.7 MB a layer), against F2's 16/9, to stream every frame.
+/// `winograd_probe` (AVX2, one thread, two runs): F4 1.50x, 1.25–1.28x and 1.25–1.31x
+/// faster than F2 on stages 1–3 at 240x240, 0.77–0.81x on stage 4.
+fn winograd_form(cin: usize, cout: usize) -> Form {
+    if cin * cout > 256 * 256 {
+        Form::F2
+    } else {
+        Form::F4
+    }
+}
+
 fn round_up(x: usize, to: usize) -> usize {
     x.div_ceil(to) * to
 }
@@ -337,7 +350,7 @@ impl Conv {
         let winograd = gemm
             .isa()
             .filter(|_| kernel == 3 && stride == 1 && pad == 1)
-            .map(|isa| Winograd::new(isa, &weights, cin, cout));
+            .map(|isa| Winograd::new(isa, &weights, cin, cout, winograd_form(cin, cout)));
         Conv {
             name: String::new(),
             cin,
@@ -638,13 +651,13 @@ impl Conv {
         scratch: &mut Scratch,
         out: &mut Act,
     ) {
-        let (h, w, n) = (x.h, x.w, self.cout);
+        let (h, w, n, m) = (x.h, x.w, self.cout, wg.form().tile());
         out.reshape(h, w, n, false);
-        let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
+        let (th, tw) = (h.div_ceil(m), w.div_ceil(m));
         let wp = pad_into_sized(
             x,
             1,
-            (2 * th + 2, 2 * tw + 2),
+            (m * th + 2, m * tw + 2),
             0.0,
             &mut scratch.padded,
             |src, dst| dst.copy_from_slice(src),
@@ -668,7 +681,7 @@ impl Conv {
         // transformed by both).
         let heavy = 9 * self.cin >= CHANNEL_SPLIT_DEPTH * h * w;
         if threads > 1 && heavy {
-            let tiles = Tiles::rows_of(h, w, (0, th));
+            let tiles = Tiles::rows_of(h, w, m, (0, th));
             let epilogue = simd::Epilogue {
                 bias: &self.bias,
                 residual: residual.map(|r| &r.data[..]),
@@ -695,7 +708,7 @@ impl Conv {
         let mut rest = out.data.as_mut_slice();
         for i in 0..threads {
             let (ty0, ty1) = (i * th / threads, (i + 1) * th / threads);
-            let (y0, y1) = ((2 * ty0).min(h), (2 * ty1).min(h));
+            let (y0, y1) = ((m * ty0).min(h), (m * ty1).min(h));
             let (part, tail) = rest.split_at_mut((y1 - y0) * w * n);
             rest = tail;
             let epilogue = simd::Epilogue {
@@ -703,7 +716,7 @@ impl Conv {
                 residual: residual.map(|r| &r.data[y0 * w * n..y1 * w * n]),
                 relu,
             };
-            parts.push((Tiles::rows_of(h, w, (ty0, ty1)), epilogue, y0, part));
+            parts.push((Tiles::rows_of(h, w, m, (ty0, ty1)), epilogue, y0, part));
         }
         let failed = std::sync::atomic::AtomicBool::new(false);
         // Each thread runs its own tiles' blocks, reading all of the transformed filters.
@@ -728,12 +741,13 @@ impl Conv {
     }
 
     /// The Winograd form, when the layer has one and its `ho × wo` output takes fewer
-    /// multiplies by it (16 a 2x2 tile, partial tiles included) than direct (9 a pixel):
-    /// everything but 1x1 outputs.
+    /// multiplies by it (16 a 2x2 tile or 36 a 4x4 one, partial tiles included) than direct
+    /// (9 a pixel): by F(2x2, 3x3) everything but 1x1 outputs.
     fn winograd_at(&self, ho: usize, wo: usize) -> Option<&Winograd> {
-        self.winograd
-            .as_ref()
-            .filter(|_| 16 * ho.div_ceil(2) * wo.div_ceil(2) < 9 * ho * wo)
+        self.winograd.as_ref().filter(|w| {
+            let m = w.form().tile();
+            w.form().positions() * ho.div_ceil(m) * wo.div_ceil(m) < 9 * ho * wo
+        })
     }
 
     /// Whether the layer has a Winograd form (3x3, stride 1, on an f32 SIMD kernel).
@@ -744,10 +758,16 @@ impl Conv {
     /// Drops the Winograd form (`false`: every layer then runs the direct convolution, as a
     /// reference or to time one against the other) or builds it again where it applies.
     pub fn set_winograd(&mut self, on: bool) {
-        self.winograd = match (&self.panels, on) {
-            (Some(p), true) if self.kernel == 3 && self.stride == 1 && self.pad == 1 => {
-                Some(Winograd::new(p.isa, &self.weights, self.cin, self.cout))
-            }
+        let form = winograd_form(self.cin, self.cout);
+        self.set_winograd_form(on.then_some(form));
+    }
+
+    /// [`Conv::set_winograd`] with the tile size given (`None`: direct).
+    pub(crate) fn set_winograd_form(&mut self, form: Option<Form>) {
+        self.winograd = match (&self.panels, form) {
+            (Some(p), Some(form)) if self.kernel == 3 && self.stride == 1 && self.pad == 1 => Some(
+                Winograd::new(p.isa, &self.weights, self.cin, self.cout, form),
+            ),
             _ => None,
         };
     }
@@ -1532,65 +1552,84 @@ mod tests {
                     eprintln!("{kernel} not on this CPU (tests/native.rs checks its refusal)");
                     continue;
                 }
-                let conv = test_conv(cin, cout, 1, scale, kernel);
-                let mut direct = conv.clone();
-                direct.set_winograd(false);
-                assert!(conv.has_winograd() && !direct.has_winograd());
-                // Taken wherever it saves multiplies: all but 1x1 outputs.
-                assert_eq!(conv.winograd_at(size, size).is_some(), size > 1);
-                for threads in [1, 2] {
-                    for (name, c) in [("winograd", &conv), ("direct", &direct)] {
-                        let got = run_conv(c, &x, &residual, kernel, threads);
+                let forms = [Some(Form::F2), Some(Form::F4), None];
+                let mut errors = [0.0f32; 3];
+                for (form, error) in forms.into_iter().zip(&mut errors) {
+                    let mut conv = test_conv(cin, cout, 1, scale, kernel);
+                    conv.set_winograd_form(form);
+                    assert_eq!(conv.has_winograd(), form.is_some());
+                    // Taken wherever it saves multiplies: by F2 all but 1x1 outputs, by F4
+                    // all from 3x3 on.
+                    let min = match form {
+                        Some(Form::F2) => 2,
+                        _ => 3,
+                    };
+                    let taken = conv.winograd_at(size, size).is_some();
+                    assert_eq!(taken, form.is_some() && size >= min, "{form:?} at {size}");
+                    for threads in [1, 2] {
+                        let got = run_conv(&conv, &x, &residual, kernel, threads);
                         assert_eq!((got.h, got.w, got.c), (size, size, cout));
                         for (i, (g, w)) in got.data.iter().zip(&want.data).enumerate() {
+                            *error = error.max((g - w).abs() / magnitude);
                             assert!(
                                 (g - w).abs() <= 2e-6 * magnitude * (9 * cin) as f32,
-                                "{name} {kernel} {cin}->{cout} at {size} t{threads} [{i}]: \
+                                "{form:?} {kernel} {cin}->{cout} at {size} t{threads} [{i}]: \
                                  {g} vs {w}"
                             );
                         }
                     }
                 }
+                eprintln!(
+                    "{kernel} {cin}->{cout} at {size}: largest error over the outputs' size \
+                     F2 {:.1e}, F4 {:.1e}, direct {:.1e}",
+                    errors[0], errors[1], errors[2]
+                );
             }
         }
     }
 
     /// `cargo test --release -p infer --lib -- --ignored winograd_probe --nocapture`: each
-    /// of ResNet-18's 3x3, stride-1 shapes at 240x240 by Winograd and direct, on one and two
-    /// threads, timed in turn over 30 rounds (medians), each call on the next of 8 copies of
-    /// the layer so that its weights come from memory as in a frame; then the 16 products
-    /// alone, on all the layer's tiles at once (weights warm). No assertion: a measurement.
+    /// of ResNet-18's 3x3, stride-1 shapes at 240x240 by F(2x2, 3x3), F(4x4, 3x3) and
+    /// direct, on one and two threads, timed in turn over 30 rounds (medians), each call on
+    /// the next of 8 copies of the layer so that its weights come from memory as in a frame;
+    /// then F2's 16 products alone, on all the layer's tiles at once (weights warm). No
+    /// assertion: a measurement.
     #[test]
     #[ignore = "a timing probe, run by hand"]
     fn winograd_probe() {
         let kernel = Kernel::best();
         eprintln!("{kernel} on {}", crate::native::CpuInfo::detect());
+        let forms = [Some(Form::F2), Some(Form::F4), None];
         for (c, size) in [(64, 60), (128, 30), (256, 15), (512, 8)] {
             let (x, residual) = (test_act(size, c, true), test_act(size, c, false));
-            let winograd: Vec<Conv> = (0..8)
-                .map(|i| test_conv(c, c, 1, 0.05 + 0.001 * i as f32, kernel))
-                .collect();
-            let direct: Vec<Conv> = winograd
+            let layers: Vec<Vec<Conv>> = forms
                 .iter()
-                .map(|w| {
-                    let mut d = w.clone();
-                    d.set_winograd(false);
-                    d
+                .map(|&form| {
+                    (0..8)
+                        .map(|i| {
+                            let mut conv = test_conv(c, c, 1, 0.05 + 0.001 * i as f32, kernel);
+                            conv.set_winograd_form(form);
+                            conv
+                        })
+                        .collect()
                 })
                 .collect();
-            let cases = [(&winograd, 1), (&direct, 1), (&winograd, 2), (&direct, 2)];
+            let cases: Vec<(usize, usize)> = [1, 2]
+                .into_iter()
+                .flat_map(|t| (0..forms.len()).map(move |f| (f, t)))
+                .collect();
             let mut ms = vec![Vec::new(); cases.len()];
             let (mut out, mut scratch) = (Act::default(), Scratch::default());
             for round in 0..31 {
-                for (i, (convs, threads)) in cases.iter().enumerate() {
-                    let conv = &convs[(round * cases.len() + i) % convs.len()];
+                for (i, &(form, threads)) in cases.iter().enumerate() {
+                    let conv = &layers[form][(round * cases.len() + i) % 8];
                     let t = std::time::Instant::now();
                     conv.forward(
                         &x,
                         Some(&residual),
                         true,
                         kernel,
-                        *threads,
+                        threads,
                         &mut scratch,
                         &mut out,
                     );
@@ -1630,18 +1669,20 @@ mod tests {
                 }
                 products = products.min(t.elapsed().as_secs_f64() * 1e3);
             }
+            let taken = |f: usize| layers[f][0].winograd_at(size, size).is_some();
             eprintln!(
-                "{size}x{size}x{c} (Winograd taken: {}): 1 thread winograd {:.3} ms, direct \
-                 {:.3} ms ({:.0} GFLOP/s), {:.2}x; 2 threads winograd {:.3}, direct {:.3}, \
-                 {:.2}x; the 16 products alone {products:.3} ms",
-                winograd[0].winograd_at(size, size).is_some(),
+                "{size}x{size}x{c} (taken: F2 {}, F4 {}): 1 thread F2 {:.3} ms, F4 {:.3}, \
+                 direct {:.3} ({:.0} GFLOP/s); 2 threads F2 {:.3}, F4 {:.3}, direct {:.3}; \
+                 F2's 16 products alone {products:.3} ms",
+                taken(0),
+                taken(1),
                 p50[0],
                 p50[1],
-                gflop / p50[1] * 1e3,
-                p50[1] / p50[0],
                 p50[2],
+                gflop / p50[2] * 1e3,
                 p50[3],
-                p50[3] / p50[2],
+                p50[4],
+                p50[5],
             );
         }
     }

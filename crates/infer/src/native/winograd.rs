@@ -1,23 +1,24 @@
-//! 3x3, stride-1 convolutions by Winograd's minimal filtering F(2x2, 3x3) (Lavin & Gray,
+//! 3x3, stride-1 convolutions by Winograd's minimal filtering F(m x m, 3x3) (Lavin & Gray,
 //! "Fast Algorithms for Convolutional Neural Networks", 2016), on the f32 GEMM of
-//! [`simd`](super::simd).
+//! [`simd`](super::simd), for tiles of `m` = 2 or 4 ([`Form`]).
 //!
-//! Each 2x2 block of output pixels (a *tile*) is `Aᵀ [ (G g Gᵀ) ⊙ (Bᵀ d B) ] A`, with `d` the
-//! 4x4 input patch under it and `g` the 3x3 filter: 16 multiplies per tile, input channel and
-//! output channel where the direct convolution does 36, so 2.25x fewer multiply-adds. Summed
-//! over the input channels, the products become 16 independent matrix products, one per
-//! position `p` of the 4x4 transformed tile: `M_p[tiles × cout] = V_p[tiles × cin] ·
-//! U_p[cin × cout]`, run on the same packed micro-kernels as the direct convolution. The
-//! filters' transforms `U_p` are computed and packed once, when the model is built
-//! ([`Winograd::new`]); per frame, a block of tiles has its inputs transformed (`V`, adds
-//! only), multiplied, and transformed back (`Aᵀ M A`, adds only) with the bias, residual and
-//! ReLU applied as the outputs are stored.
+//! Each `m x m` block of output pixels (a *tile*) is `Aᵀ [ (G g Gᵀ) ⊙ (Bᵀ d B) ] A`, with `d`
+//! the `(m + 2)²` input patch under it and `g` the 3x3 filter: `(m + 2)²` multiplies per tile,
+//! input channel and output channel where the direct convolution does `9 m²` — 2.25x fewer
+//! for F(2x2, 3x3), 4x fewer for F(4x4, 3x3). Summed over the input channels, the products
+//! become `(m + 2)²` independent matrix products, one per position `p` of the transformed
+//! tile: `M_p[tiles × cout] = V_p[tiles × cin] · U_p[cin × cout]`, run on the same packed
+//! micro-kernels as the direct convolution. The filters' transforms `U_p` are computed (in
+//! f64) and packed once, when the model is built ([`Winograd::new`]); per frame, a block of
+//! tiles has its inputs transformed (`V`), multiplied, and transformed back (`Aᵀ M A`) with
+//! the bias, residual and ReLU applied as the outputs are stored.
 //!
-//! Numerics: the transforms' coefficients are 0, ±1 and ±½, so the values differ from the
-//! direct sum only in rounding (a few ulps of the inputs' magnitude; the tests compare both).
-//! The filters grow from 9 to 16 values; where they outweigh the output (stage 4 at 240x240,
-//! 16 tiles), threads share out the output channels ([`Winograd::split_channels`]), each
-//! reading only its part of them.
+//! Numerics: F2's transforms have coefficients 0, ±1 and ±½, F4's up to 8 and 1/24, so the
+//! values differ from the direct sum only in rounding, F4's a few times more (about 1e-6 of
+//! the outputs' size against 2e-7 in the tests, which compare all three). The filters grow
+//! from 9 to 16 or 36 values; where they outweigh the output (stage 4 at 240x240, 16 tiles),
+//! the layer takes F2, and threads share out the output channels
+//! ([`Winograd::split_channels`]), each reading only its part of them.
 #![allow(unsafe_code)]
 
 use super::simd::{self, Epilogue, Image, Isa, Packed, Window};
@@ -34,48 +35,133 @@ const BLOCK_FLOATS: usize = 384 * 1024;
 /// `cin × cout` matrix `U_p` packed for the GEMM.
 #[derive(Debug, Clone)]
 pub(crate) struct Winograd {
+    form: Form,
     u: Vec<Packed>,
     cin: usize,
     cout: usize,
 }
 
-/// `G x Gᵀ` on the rows of a 3-value column: the 4 values of `G x` for `G = [1 0 0; ½ ½ ½;
-/// ½ −½ ½; 0 0 1]`.
-fn g3(x: [f32; 3]) -> [f32; 4] {
-    [
-        x[0],
-        0.5 * (x[0] + x[1] + x[2]),
-        0.5 * (x[0] - x[1] + x[2]),
-        x[2],
-    ]
+/// The tile size: F(m x m, 3x3) computes `m x m` output pixels from a `(m + 2)²` patch with
+/// `(m + 2)²` products per input and output channel pair, where the direct convolution does
+/// `9 m²`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Form {
+    /// F(2x2, 3x3): 16 products a tile, 2.25x fewer than direct; transforms of 0, ±1, ±½.
+    F2,
+    /// F(4x4, 3x3): 36 products a tile, 4x fewer; transforms up to 8 and 1/24 (points 0,
+    /// ±1, ±2), so its rounding is a few times F2's.
+    F4,
+}
+
+impl Form {
+    /// Output pixels a tile is wide.
+    pub(crate) const fn tile(self) -> usize {
+        match self {
+            Form::F2 => 2,
+            Form::F4 => 4,
+        }
+    }
+
+    /// Input pixels a patch is wide.
+    const fn alpha(self) -> usize {
+        self.tile() + 2
+    }
+
+    /// Products a tile (per channel pair): the positions of the transformed tile.
+    pub(crate) const fn positions(self) -> usize {
+        self.alpha() * self.alpha()
+    }
+
+    /// `G` (`alpha × 3`), which transforms a filter: `U = G g Gᵀ`.
+    fn g(self) -> &'static [[f64; 3]] {
+        match self {
+            Form::F2 => &[
+                [1.0, 0.0, 0.0],
+                [0.5, 0.5, 0.5],
+                [0.5, -0.5, 0.5],
+                [0.0, 0.0, 1.0],
+            ],
+            Form::F4 => &[
+                [1.0 / 4.0, 0.0, 0.0],
+                [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+                [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+                [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+                [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+                [0.0, 0.0, 1.0],
+            ],
+        }
+    }
+
+    /// `Bᵀ` (`alpha × alpha`), which transforms an input patch: `V = Bᵀ d B`.
+    fn bt(self) -> &'static [[f32; 6]] {
+        match self {
+            Form::F2 => &[
+                [1.0, 0.0, -1.0, 0.0, 0.0, 0.0],
+                [0.0, 1.0, 1.0, 0.0, 0.0, 0.0],
+                [0.0, -1.0, 1.0, 0.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0, -1.0, 0.0, 0.0],
+            ],
+            Form::F4 => &[
+                [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
+                [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
+                [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
+                [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
+                [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
+                [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
+            ],
+        }
+    }
+
+    /// `Aᵀ` (`tile × alpha`), which transforms the products back: `Y = Aᵀ M A`.
+    fn at(self) -> &'static [[f32; 6]] {
+        match self {
+            Form::F2 => &[
+                [1.0, 1.0, 1.0, 0.0, 0.0, 0.0],
+                [0.0, 1.0, -1.0, -1.0, 0.0, 0.0],
+            ],
+            Form::F4 => &[
+                [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+                [0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
+                [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
+                [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
+            ],
+        }
+    }
 }
 
 impl Winograd {
-    /// Positions of a transformed tile.
-    const POSITIONS: usize = 16;
-
     /// From the folded weights `[(ky·3 + kx)·cin + c][cout]` (the direct kernels' row order).
-    pub(crate) fn new(isa: Isa, weights: &[f32], cin: usize, cout: usize) -> Winograd {
-        let mut u = vec![vec![0.0f32; cin * cout]; Self::POSITIONS];
+    pub(crate) fn new(isa: Isa, weights: &[f32], cin: usize, cout: usize, form: Form) -> Winograd {
+        let (g, a) = (form.g(), form.alpha());
+        let mut u = vec![vec![0.0f32; cin * cout]; form.positions()];
         for c in 0..cin {
             for o in 0..cout {
-                let g = |ky: usize, kx: usize| weights[((ky * 3 + kx) * cin + c) * cout + o];
-                // G g: each of g's 3 columns through G, then each of the 4 rows through G.
-                let cols: [[f32; 4]; 3] =
-                    std::array::from_fn(|kx| g3([g(0, kx), g(1, kx), g(2, kx)]));
-                for i in 0..4 {
-                    let row = g3([cols[0][i], cols[1][i], cols[2][i]]);
-                    for (j, &v) in row.iter().enumerate() {
-                        u[i * 4 + j][c * cout + o] = v;
+                let w =
+                    |ky: usize, kx: usize| f64::from(weights[((ky * 3 + kx) * cin + c) * cout + o]);
+                // G g (alpha × 3), then (G g) Gᵀ (alpha × alpha), in f64.
+                let gg: Vec<[f64; 3]> = g
+                    .iter()
+                    .map(|gr| std::array::from_fn(|kx| (0..3).map(|ky| gr[ky] * w(ky, kx)).sum()))
+                    .collect();
+                for i in 0..a {
+                    for j in 0..a {
+                        let v: f64 = (0..3).map(|kx| gg[i][kx] * g[j][kx]).sum();
+                        u[i * a + j][c * cout + o] = v as f32;
                     }
                 }
             }
         }
         Winograd {
+            form,
             u: u.iter().map(|m| Packed::new(isa, m, cin, cout)).collect(),
             cin,
             cout,
         }
+    }
+
+    /// Its tile size.
+    pub(crate) fn form(&self) -> Form {
+        self.form
     }
 
     /// The GEMMs' instruction set.
@@ -87,7 +173,7 @@ impl Winograd {
     /// least one register tile's worth.
     fn block_tiles(&self) -> usize {
         let np = self.u[0].np;
-        (BLOCK_FLOATS / (Self::POSITIONS * (self.cin + np))).max(6)
+        (BLOCK_FLOATS / (self.form.positions() * (self.cin + np))).max(6)
     }
 
     /// Floats from one position's `V` (or `M`) to the next, for blocks of `nt` tiles of
@@ -107,12 +193,12 @@ impl Winograd {
 
     /// Floats of the transformed inputs `V` of `nt` tiles.
     fn v_len(&self, nt: usize) -> usize {
-        Self::POSITIONS * Self::skewed(nt, self.cin)
+        self.form.positions() * Self::skewed(nt, self.cin)
     }
 
     /// Floats of the products `M` of `nt` tiles.
     fn m_len(&self, nt: usize) -> usize {
-        Self::POSITIONS * Self::skewed(nt, self.u[0].np)
+        self.form.positions() * Self::skewed(nt, self.u[0].np)
     }
 
     /// The whole convolution for `tiles` (whole tile rows of the output), into `out`
@@ -148,7 +234,7 @@ impl Winograd {
     fn products(&self, nt: usize, panels: (usize, usize), v: &[f32], m: &mut [f32]) -> bool {
         let (cin, np) = (self.cin, self.u[0].np);
         let (vs, ms) = (Self::skewed(nt, cin), Self::skewed(nt, np));
-        if v.len() < Self::POSITIONS * vs || m.len() < Self::POSITIONS * ms {
+        if v.len() < self.form.positions() * vs || m.len() < self.form.positions() * ms {
             return false;
         }
         for (p, u) in self.u.iter().enumerate() {
@@ -172,24 +258,26 @@ impl Winograd {
 
     /// Whether the CPU runs the kernels and every tile's 4x4 patch lies inside `x`.
     fn reads(&self, x: Image<'_>, tiles: Tiles) -> bool {
-        let tw = tiles.w.div_ceil(2);
+        let m = self.form.tile();
+        let tw = tiles.w.div_ceil(m);
         let last_row = tiles.rows().1;
         // The transforms run on AVX2 whatever the products' instruction set (every AVX-512
         // CPU has it; checked all the same).
         self.isa().available()
             && Isa::Avx2.available()
             && x.c == self.cin
-            && x.w == 2 * tw + 2
-            && tiles.first + tiles.count <= tiles.h.div_ceil(2) * tw
-            && x.data.len() >= (2 * last_row + 2) * x.w * x.c
+            && tiles.m == m
+            && x.w == m * tw + 2
+            && tiles.first + tiles.count <= tiles.h.div_ceil(m) * tw
+            && x.data.len() >= (m * last_row + 2) * x.w * x.c
     }
 
     /// Whether the pixels of `tiles` inside the output lie in `out` (`len` values of rows from
     /// `y0`), as the residual's, and the bias covers the channels.
     fn writes(&self, tiles: Tiles, e: Epilogue<'_>, y0: usize, len: usize) -> bool {
-        let (ty0, ty1) = tiles.rows();
-        let pixels = ((2 * ty1).min(tiles.h).saturating_sub(y0)) * tiles.w;
-        2 * ty0 >= y0
+        let (m, (ty0, ty1)) = (tiles.m, tiles.rows());
+        let pixels = ((m * ty1).min(tiles.h).saturating_sub(y0)) * tiles.w;
+        m * ty0 >= y0
             && len >= pixels * self.cout
             && e.bias.len() >= self.cout
             && e.residual.is_none_or(|r| r.len() >= pixels * self.cout)
@@ -201,7 +289,7 @@ impl Winograd {
     unsafe fn inputs_unchecked(&self, x: Image<'_>, tiles: Tiles, v: &mut [f32]) {
         let vs = Self::skewed(tiles.count, self.cin);
         // SAFETY: the caller's guarantees.
-        unsafe { input_transform(x, (tiles.count, vs), &|i| tiles.at(i), v) };
+        unsafe { input_transform(self.form, x, (tiles.count, vs), &|i| tiles.at(i), v) };
     }
 
     /// # Safety
@@ -228,6 +316,7 @@ impl Winograd {
         // SAFETY: the caller's guarantees; the instruction set was checked with `reads`.
         unsafe {
             output_transform(
+                self.form,
                 m,
                 (tiles.count, ms),
                 &|i| tiles.at(i),
@@ -348,23 +437,25 @@ pub(crate) struct Channels<'a> {
 // race with its siblings.
 unsafe impl Send for Channels<'_> {}
 
-/// A run of the tiles of an `h × w` output, in row-major order over its `⌈h/2⌉ × ⌈w/2⌉`
-/// grid of 2x2 tiles: `first .. first + count`.
+/// A run of the tiles of an `h × w` output, in row-major order over its `⌈h/m⌉ × ⌈w/m⌉`
+/// grid of `m x m` tiles: `first .. first + count`.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Tiles {
     pub h: usize,
     pub w: usize,
+    pub m: usize,
     pub first: usize,
     pub count: usize,
 }
 
 impl Tiles {
-    /// The tiles of tile rows `ty0..ty1`.
-    pub(crate) fn rows_of(h: usize, w: usize, (ty0, ty1): (usize, usize)) -> Tiles {
-        let tw = w.div_ceil(2);
+    /// The tiles of tile rows `ty0..ty1` of `m x m` tiles.
+    pub(crate) fn rows_of(h: usize, w: usize, m: usize, (ty0, ty1): (usize, usize)) -> Tiles {
+        let tw = w.div_ceil(m);
         Tiles {
             h,
             w,
+            m,
             first: ty0 * tw,
             count: ty1.saturating_sub(ty0) * tw,
         }
@@ -372,13 +463,13 @@ impl Tiles {
 
     /// Row and column of the `i`-th tile.
     fn at(&self, i: usize) -> (usize, usize) {
-        let tw = self.w.div_ceil(2).max(1);
+        let tw = self.w.div_ceil(self.m).max(1);
         ((self.first + i) / tw, (self.first + i) % tw)
     }
 
     /// The first tile row and one past the last that the run touches.
     fn rows(&self) -> (usize, usize) {
-        let tw = self.w.div_ceil(2).max(1);
+        let tw = self.w.div_ceil(self.m).max(1);
         if self.count == 0 {
             return (self.first / tw, self.first / tw);
         }
@@ -397,74 +488,70 @@ struct Output {
 }
 
 /// `V_p[t] = (Bᵀ d B)_p` for the block's `nt` tiles (`at(t)` the tile's row and column), `d`
-/// the 4x4 input patch at pixel `(2·ty, 2·tx)` of the padded `x`; `v` is `16 × nt × cin`.
-/// Eight channels at a time on AVX2 (the transforms are adds only and bound by memory, so
-/// AVX-512 CPUs run the same code), the rest one by one.
+/// the `alpha²` input patch at pixel `(m·ty, m·tx)` of the padded `x`; `v` is `positions ×
+/// nt × cin`, positions `stride` apart. Eight channels at a time on AVX2 (the transforms are
+/// adds and a few multiplies by constants, bound by memory, so AVX-512 CPUs run the same
+/// code), the rest one by one.
 ///
 /// # Safety
-/// The CPU runs AVX2 (AVX-512F CPUs do); every tile's 4x4 patch lies inside `x`, and
-/// `v` holds `16 · nt · x.c` values.
+/// The CPU runs AVX2 (AVX-512F CPUs do); every tile's patch lies inside `x`, and `v` holds
+/// `positions` rows `stride` apart of `nt · x.c` values.
 unsafe fn input_transform(
+    form: Form,
     x: Image<'_>,
     (nt, stride): (usize, usize),
     at: &dyn Fn(usize) -> (usize, usize),
     v: &mut [f32],
 ) {
-    let (c, row) = (x.c, x.w * x.c);
+    let (c, row, m, a) = (x.c, x.w * x.c, form.tile(), form.alpha());
     let vector = if cfg!(target_arch = "x86_64") {
         c / 8 * 8
     } else {
         0
     };
+    let bt = form.bt();
     for t in 0..nt {
         let (ty, tx) = at(t);
-        let base = 2 * ty * row + 2 * tx * c;
+        let base = m * ty * row + m * tx * c;
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the caller guarantees the ISA and the extents.
         unsafe {
-            avx2::input_tile(
-                x.data.as_ptr().add(base),
-                row,
-                c,
-                vector,
-                v.as_mut_ptr().add(t * c),
-                stride,
-            );
+            let (d, dst) = (x.data.as_ptr().add(base), v.as_mut_ptr().add(t * c));
+            match form {
+                Form::F2 => avx2::input_tile4(d, row, c, vector, dst, stride),
+                Form::F4 => avx2::input_tile6(d, row, c, vector, dst, stride),
+            }
         }
         for ch in vector..c {
             let d = |i: usize, j: usize| x.data[base + i * row + j * c + ch];
-            let mut s = [[0.0f32; 4]; 4];
-            #[allow(
-                clippy::needless_range_loop,
-                reason = "column j of the 4x4 tile, as the formula reads"
-            )]
-            for j in 0..4 {
-                let col = [d(0, j), d(1, j), d(2, j), d(3, j)];
-                s[0][j] = col[0] - col[2];
-                s[1][j] = col[1] + col[2];
-                s[2][j] = col[2] - col[1];
-                s[3][j] = col[1] - col[3];
+            // Bᵀ d, then (Bᵀ d) B.
+            let mut s = [[0.0f32; 6]; 6];
+            for (i, b) in bt.iter().enumerate() {
+                for (j, value) in s[i].iter_mut().enumerate().take(a) {
+                    *value = (0..a).map(|k| b[k] * d(k, j)).sum();
+                }
             }
-            for (i, r) in s.iter().enumerate() {
-                let out = [r[0] - r[2], r[1] + r[2], r[2] - r[1], r[1] - r[3]];
-                for (j, value) in out.into_iter().enumerate() {
-                    v[(i * 4 + j) * stride + t * c + ch] = value;
+            for (i, r) in s.iter().enumerate().take(a) {
+                for (j, b) in bt.iter().enumerate() {
+                    v[(i * a + j) * stride + t * c + ch] = (0..a).map(|k| r[k] * b[k]).sum();
                 }
             }
         }
     }
 }
 
-/// `Y = Aᵀ M A` for the block's tiles (`m` is `16 × nt × np`), each of its 4 pixels inside
-/// the output stored as `relu?(Y + bias + residual?)`, for channels `c0..c1`; eight
-/// channels at a time as above.
+/// `Y = Aᵀ M A` for the block's tiles (`m` is `positions × nt × np`, positions `stride`
+/// apart), each of its pixels inside the output stored as `relu?(Y + bias + residual?)`, for
+/// channels `c0..c1`; eight channels at a time as above.
 ///
 /// # Safety
-/// The CPU runs AVX2; `m` holds `16 · nt · np` values, `out` (and the residual) every
-/// pixel of the tiles inside the output, `cout` values each, and the bias `cout` values;
-/// `c0 ≤ c1 ≤ cout`, and no other thread accesses channels `c0..c1` of `out` meanwhile.
+/// The CPU runs AVX2; `m` holds `positions` rows `stride` apart of `nt · np` values, `out`
+/// (and the residual) every pixel of the tiles inside the output, `cout` values each, and
+/// the bias `cout` values; `c0 ≤ c1 ≤ cout`, and no other thread accesses channels `c0..c1`
+/// of `out` meanwhile.
 #[allow(clippy::too_many_arguments)]
 unsafe fn output_transform(
+    form: Form,
     m: &[f32],
     (nt, stride): (usize, usize),
     at: &dyn Fn(usize) -> (usize, usize),
@@ -473,53 +560,50 @@ unsafe fn output_transform(
     (c0, c1): (usize, usize),
     out: *mut f32,
 ) {
-    let (n, np) = (g.cout, g.np);
+    let (n, np, tile, a) = (g.cout, g.np, form.tile(), form.alpha());
     let vector = if cfg!(target_arch = "x86_64") {
         (c1 - c0) / 8 * 8
     } else {
         0
     };
+    let at_t = form.at();
     for t in 0..nt {
         let (ty, tx) = at(t);
-        // The tile's pixels inside the output, as offsets into `out` (rows from `y0`); a
-        // pixel past the edge has none.
-        let inside = |q: usize| 2 * ty + q / 2 < g.h && 2 * tx + q % 2 < g.w;
-        let offset = |q: usize| ((2 * ty + q / 2 - g.y0) * g.w + 2 * tx + q % 2) * n;
-        let pixels: [Option<usize>; 4] = std::array::from_fn(|q| inside(q).then(|| offset(q)));
+        // The tile's pixels inside the output, row-major, as offsets into `out` (rows from
+        // `y0`); a pixel past the edge has none.
+        let mut pixels = [None; 16];
+        for (q, px) in pixels.iter_mut().enumerate().take(tile * tile) {
+            let (y, x) = (tile * ty + q / tile, tile * tx + q % tile);
+            *px = (y < g.h && x < g.w).then(|| ((y - g.y0) * g.w + x) * n);
+        }
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the caller guarantees the ISA and the extents.
         unsafe {
-            avx2::output_tile(
-                m.as_ptr().add(t * np + c0),
-                stride,
-                vector,
-                pixels,
+            let src = m.as_ptr().add(t * np + c0);
+            let tail = (
                 out.add(c0),
                 e.bias.as_ptr().add(c0),
                 e.residual.map_or(std::ptr::null(), |r| r.as_ptr().add(c0)),
                 e.relu,
             );
+            match form {
+                Form::F2 => avx2::output_tile4(src, stride, vector, &pixels, tail),
+                Form::F4 => avx2::output_tile6(src, stride, vector, &pixels, tail),
+            }
         }
         for o in c0 + vector..c1 {
             let mm = |p: usize| m[p * stride + t * np + o];
-            let mut s = [[0.0f32; 4]; 2];
-            #[allow(
-                clippy::needless_range_loop,
-                reason = "column j of the 4x4 tile, as the formula reads"
-            )]
-            for j in 0..4 {
-                let col = [mm(j), mm(4 + j), mm(8 + j), mm(12 + j)];
-                s[0][j] = col[0] + col[1] + col[2];
-                s[1][j] = col[1] - col[2] - col[3];
+            // Aᵀ M, then (Aᵀ M) A.
+            let mut s = [[0.0f32; 6]; 4];
+            for (i, r) in at_t.iter().enumerate() {
+                for (j, value) in s[i].iter_mut().enumerate().take(a) {
+                    *value = (0..a).map(|k| r[k] * mm(k * a + j)).sum();
+                }
             }
-            for (q, px) in pixels.iter().enumerate() {
+            for (q, px) in pixels.iter().enumerate().take(tile * tile) {
                 if let Some(at) = *px {
-                    let r = s[q / 2];
-                    let y = if q % 2 == 0 {
-                        r[0] + r[1] + r[2]
-                    } else {
-                        r[1] - r[2] - r[3]
-                    };
+                    let (r, col) = (&s[q / tile], &at_t[q % tile]);
+                    let y: f32 = (0..a).map(|k| r[k] * col[k]).sum();
                     let mut value = y + e.bias[o];
                     if let Some(res) = e.residual {
                         value += res[at + o];
@@ -535,120 +619,166 @@ unsafe fn output_transform(
     }
 }
 
-/// The transforms' eight-channel steps.
+/// The transforms' eight-channel steps, one pair per [`Form`]: `input_tile{4,6}` and
+/// `output_tile{4,6}` for patches of 4x4 and 6x6.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
 
-    /// One tile's input transform for channels `0..vector` (a multiple of 8): `d` the
-    /// patch's top-left value, rows `row` apart and pixels `c` apart; `v` the tile's first
-    /// value of position 0, positions `stride` apart.
-    ///
-    /// # Safety
-    /// The CPU runs AVX2; `d` addresses the 4x4 patch's `vector` channels, `v` 16 positions.
+    /// Where an output tile's values go: the output (channel `c0` of pixel 0), the bias and
+    /// the residual (null: none) from the same channel, and whether ReLU applies.
+    pub(super) type Tail = (*mut f32, *const f32, *const f32, bool);
+
+    /// `Bᵀ x` for F(2x2, 3x3).
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn input_tile(
-        d: *const f32,
-        row: usize,
-        c: usize,
-        vector: usize,
-        v: *mut f32,
-        stride: usize,
-    ) {
-        // SAFETY (every access): inside the ranges the caller guarantees.
-        unsafe {
-            for ch in (0..vector).step_by(8) {
-                let mut s = [[_mm256_setzero_ps(); 4]; 4];
-                #[allow(
-                    clippy::needless_range_loop,
-                    reason = "column j of the 4x4 tile, as the formula reads"
-                )]
-                for j in 0..4 {
-                    let at = |i: usize| d.add(i * row + j * c + ch);
-                    let (d0, d1, d2, d3) = (
-                        _mm256_loadu_ps(at(0)),
-                        _mm256_loadu_ps(at(1)),
-                        _mm256_loadu_ps(at(2)),
-                        _mm256_loadu_ps(at(3)),
-                    );
-                    s[0][j] = _mm256_sub_ps(d0, d2);
-                    s[1][j] = _mm256_add_ps(d1, d2);
-                    s[2][j] = _mm256_sub_ps(d2, d1);
-                    s[3][j] = _mm256_sub_ps(d1, d3);
-                }
-                for (i, r) in s.iter().enumerate() {
-                    let out = [
-                        _mm256_sub_ps(r[0], r[2]),
-                        _mm256_add_ps(r[1], r[2]),
-                        _mm256_sub_ps(r[2], r[1]),
-                        _mm256_sub_ps(r[1], r[3]),
-                    ];
-                    for (j, value) in out.into_iter().enumerate() {
-                        _mm256_storeu_ps(v.add((i * 4 + j) * stride + ch), value);
-                    }
-                }
-            }
-        }
+    fn bt4(d: [__m256; 4]) -> [__m256; 4] {
+        [
+            _mm256_sub_ps(d[0], d[2]),
+            _mm256_add_ps(d[1], d[2]),
+            _mm256_sub_ps(d[2], d[1]),
+            _mm256_sub_ps(d[1], d[3]),
+        ]
     }
 
-    /// One tile's output transform and epilogue for channels `0..vector` (a multiple of
-    /// 8): `m` the tile's first product of position 0, positions `stride` apart; `pixels`
-    /// the offsets of its 4 output pixels in `out` (and the residual), `None` past the edge.
-    ///
-    /// # Safety
-    /// The CPU runs AVX2; `m` addresses 16 positions of `vector` values, `out`, the
-    /// residual (unless null) and the bias `vector` values at each offset.
+    /// `Bᵀ x` for F(4x4, 3x3) (see [`super::Form::bt`]).
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn output_tile(
-        m: *const f32,
-        stride: usize,
-        vector: usize,
-        pixels: [Option<usize>; 4],
-        out: *mut f32,
-        bias: *const f32,
-        residual: *const f32,
-        relu: bool,
-    ) {
-        // SAFETY (every access): inside the ranges the caller guarantees.
-        unsafe {
-            let zero = _mm256_setzero_ps();
-            for o in (0..vector).step_by(8) {
-                let mut s = [[zero; 4]; 2];
-                #[allow(
-                    clippy::needless_range_loop,
-                    reason = "column j of the 4x4 tile, as the formula reads"
-                )]
-                for j in 0..4 {
-                    let at = |i: usize| m.add((i * 4 + j) * stride + o);
-                    let (m0, m1, m2, m3) = (
-                        _mm256_loadu_ps(at(0)),
-                        _mm256_loadu_ps(at(1)),
-                        _mm256_loadu_ps(at(2)),
-                        _mm256_loadu_ps(at(3)),
-                    );
-                    s[0][j] = _mm256_add_ps(_mm256_add_ps(m0, m1), m2);
-                    s[1][j] = _mm256_sub_ps(_mm256_sub_ps(m1, m2), m3);
-                }
-                let b = _mm256_loadu_ps(bias.add(o));
-                for (q, px) in pixels.iter().enumerate() {
-                    let Some(at) = *px else { continue };
-                    let r = s[q / 2];
-                    let mut y = if q % 2 == 0 {
-                        _mm256_add_ps(_mm256_add_ps(r[0], r[1]), r[2])
-                    } else {
-                        _mm256_sub_ps(_mm256_sub_ps(r[1], r[2]), r[3])
-                    };
-                    y = _mm256_add_ps(y, b);
-                    if !residual.is_null() {
-                        y = _mm256_add_ps(y, _mm256_loadu_ps(residual.add(at + o)));
+    fn bt6(d: [__m256; 6]) -> [__m256; 6] {
+        let (four, five, two) = (
+            _mm256_set1_ps(4.0),
+            _mm256_set1_ps(-5.0),
+            _mm256_set1_ps(2.0),
+        );
+        let (d12, d34) = (_mm256_add_ps(d[1], d[2]), _mm256_add_ps(d[3], d[4]));
+        let (d1m2, d4m3) = (_mm256_sub_ps(d[1], d[2]), _mm256_sub_ps(d[4], d[3]));
+        let (d3m1, d4m2) = (_mm256_sub_ps(d[3], d[1]), _mm256_sub_ps(d[4], d[2]));
+        [
+            _mm256_fmadd_ps(four, d[0], _mm256_fmadd_ps(five, d[2], d[4])),
+            _mm256_fnmadd_ps(four, d12, d34),
+            _mm256_fmadd_ps(four, d1m2, d4m3),
+            _mm256_fmadd_ps(two, d3m1, d4m2),
+            _mm256_fnmadd_ps(two, d3m1, d4m2),
+            _mm256_fmadd_ps(four, d[1], _mm256_fmadd_ps(five, d[3], d[5])),
+        ]
+    }
+
+    /// `Aᵀ x` for F(2x2, 3x3).
+    #[target_feature(enable = "avx2,fma")]
+    fn at4(m: [__m256; 4]) -> [__m256; 2] {
+        [
+            _mm256_add_ps(_mm256_add_ps(m[0], m[1]), m[2]),
+            _mm256_sub_ps(_mm256_sub_ps(m[1], m[2]), m[3]),
+        ]
+    }
+
+    /// `Aᵀ x` for F(4x4, 3x3) (see [`super::Form::at`]).
+    #[target_feature(enable = "avx2,fma")]
+    fn at6(m: [__m256; 6]) -> [__m256; 4] {
+        let (two, four, eight) = (
+            _mm256_set1_ps(2.0),
+            _mm256_set1_ps(4.0),
+            _mm256_set1_ps(8.0),
+        );
+        let (p12, m12) = (_mm256_add_ps(m[1], m[2]), _mm256_sub_ps(m[1], m[2]));
+        let (p34, m34) = (_mm256_add_ps(m[3], m[4]), _mm256_sub_ps(m[3], m[4]));
+        [
+            _mm256_add_ps(_mm256_add_ps(m[0], p12), p34),
+            _mm256_fmadd_ps(two, m34, m12),
+            _mm256_fmadd_ps(four, p34, p12),
+            _mm256_add_ps(_mm256_fmadd_ps(eight, m34, m12), m[5]),
+        ]
+    }
+
+    /// One tile's input and output transforms for a patch `$a` wide (`$m` outputs), on
+    /// channels `0..vector` (a multiple of 8).
+    macro_rules! tiles {
+        ($input:ident, $output:ident, $a:literal, $m:literal, $bt:ident, $at:ident) => {
+            /// One tile's input transform: `d` the patch's top-left value, rows `row`
+            /// apart and pixels `c` apart; `v` the tile's first value of position 0,
+            /// positions `stride` apart.
+            ///
+            /// # Safety
+            /// The CPU runs AVX2; `d` addresses the patch's `vector` channels, `v` its
+            /// positions.
+            #[target_feature(enable = "avx2,fma")]
+            pub(super) unsafe fn $input(
+                d: *const f32,
+                row: usize,
+                c: usize,
+                vector: usize,
+                v: *mut f32,
+                stride: usize,
+            ) {
+                // SAFETY (every access): inside the ranges the caller guarantees.
+                unsafe {
+                    for ch in (0..vector).step_by(8) {
+                        let mut s = [[_mm256_setzero_ps(); $a]; $a];
+                        for j in 0..$a {
+                            let col: [__m256; $a] = std::array::from_fn(|i| {
+                                _mm256_loadu_ps(d.add(i * row + j * c + ch))
+                            });
+                            for (i, value) in $bt(col).into_iter().enumerate() {
+                                s[i][j] = value;
+                            }
+                        }
+                        for (i, r) in s.into_iter().enumerate() {
+                            for (j, value) in $bt(r).into_iter().enumerate() {
+                                _mm256_storeu_ps(v.add((i * $a + j) * stride + ch), value);
+                            }
+                        }
                     }
-                    if relu {
-                        y = _mm256_max_ps(y, zero);
-                    }
-                    _mm256_storeu_ps(out.add(at + o), y);
                 }
             }
-        }
+
+            /// One tile's output transform and epilogue: `m` the tile's first product of
+            /// position 0, positions `stride` apart; `pixels` the offsets of its output
+            /// pixels (row-major) from `tail`'s pointers, `None` past the edge.
+            ///
+            /// # Safety
+            /// The CPU runs AVX2; `m` addresses its positions' `vector` values, the output,
+            /// the residual (unless null) and the bias `vector` values at each offset.
+            #[target_feature(enable = "avx2,fma")]
+            pub(super) unsafe fn $output(
+                m: *const f32,
+                stride: usize,
+                vector: usize,
+                pixels: &[Option<usize>; 16],
+                (out, bias, residual, relu): Tail,
+            ) {
+                // SAFETY (every access): inside the ranges the caller guarantees.
+                unsafe {
+                    let zero = _mm256_setzero_ps();
+                    for o in (0..vector).step_by(8) {
+                        let mut s = [[zero; $a]; $m];
+                        for j in 0..$a {
+                            let col: [__m256; $a] = std::array::from_fn(|i| {
+                                _mm256_loadu_ps(m.add((i * $a + j) * stride + o))
+                            });
+                            for (i, value) in $at(col).into_iter().enumerate() {
+                                s[i][j] = value;
+                            }
+                        }
+                        let b = _mm256_loadu_ps(bias.add(o));
+                        for (i, r) in s.into_iter().enumerate() {
+                            for (j, mut y) in $at(r).into_iter().enumerate() {
+                                let Some(at) = pixels[i * $m + j] else {
+                                    continue;
+                                };
+                                y = _mm256_add_ps(y, b);
+                                if !residual.is_null() {
+                                    y = _mm256_add_ps(y, _mm256_loadu_ps(residual.add(at + o)));
+                                }
+                                if relu {
+                                    y = _mm256_max_ps(y, zero);
+                                }
+                                _mm256_storeu_ps(out.add(at + o), y);
+                            }
+                        }
+                    }
+                }
+            }
+        };
     }
+
+    tiles!(input_tile4, output_tile4, 4, 2, bt4, at4);
+    tiles!(input_tile6, output_tile6, 6, 4, bt6, at6);
 }
