@@ -637,7 +637,7 @@ impl Conv {
         on_threads(jobs, &run);
     }
 
-    /// [`Conv::forward`] by Winograd's F(2x2, 3x3) ([`Winograd`]): the input padded to whole
+    /// [`Conv::forward`] by Winograd's F(m x m, 3x3) ([`Winograd`]): the input padded to whole
     /// tiles, the tile rows split over `threads` threads, each transforming, multiplying and
     /// transforming back its own blocks of tiles, the epilogue fused into the last step.
     #[allow(clippy::too_many_arguments)]
@@ -1524,10 +1524,10 @@ mod tests {
         }
     }
 
-    /// Winograd's F(2x2, 3x3) against the direct convolution of the same kernel and the
-    /// portable loops, with a residual and ReLU, on one and two threads: odd and even sizes
-    /// (partial tiles at the bottom and right), channel counts on and off the SIMD lanes,
-    /// 1x1 and 2x2 outputs (one tile).
+    /// Winograd's F(2x2, 3x3) and F(4x4, 3x3) against the direct convolution of the same
+    /// kernel and the portable loops, with a residual and ReLU, on one and two threads: odd and
+    /// even sizes (partial tiles at the bottom and right), channel counts on and off the SIMD
+    /// lanes, 1x1 and 2x2 outputs (one tile).
     #[test]
     fn winograd_matches_the_direct_convolution() {
         for (cin, cout, size, scale) in [

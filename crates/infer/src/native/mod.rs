@@ -11,7 +11,7 @@
 //!   micro-kernels, else portable f32 loops ([`Kernel::F32`]), chosen by the CPU's features
 //!   ([`Kernel::best`]);
 //! - on the AVX-512 and AVX2 f32 kernels, the 3x3 stride-1 convolutions by Winograd's
-//!   F(2x2, 3x3), 2.25x fewer multiply-adds (exact up to f32 rounding;
+//!   F(4x4, 3x3) or F(2x2, 3x3), 4x or 2.25x fewer multiply-adds (exact up to f32 rounding;
 //!   [`NativeModel::with_winograd`] turns it off);
 //! - the two streams of `late` and `parallel` on two threads, a single stream's GEMMs split
 //!   over both cores;
@@ -652,10 +652,10 @@ impl NativeModel {
         self
     }
 
-    /// Whether the 3x3, stride-1 convolutions may run by Winograd's F(2x2, 3x3) (the default
-    /// on the AVX-512 and AVX2 f32 kernels; stage 4 at 240x240 stays direct either way):
-    /// `false` runs every layer as a direct convolution, the reference to compare or time it
-    /// against.
+    /// Whether the 3x3, stride-1 convolutions may run by Winograd's F(4x4, 3x3) or
+    /// F(2x2, 3x3) (the default on the AVX-512 and AVX2 f32 kernels, where it saves
+    /// multiplies): `false` runs every layer as a direct convolution, the reference to compare
+    /// or time it against.
     pub fn with_winograd(mut self, on: bool) -> Self {
         for b in self.backbones_mut() {
             for conv in b.convs_mut() {
