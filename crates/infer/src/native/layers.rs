@@ -483,7 +483,12 @@ impl Conv {
             *next += 1;
         }
         if let (Kernel::Avx2Int8, Some(q)) = (kernel, &self.int8) {
-            self.forward_int8(q, x, residual, relu, threads, scratch, out);
+            let after = After {
+                residual,
+                relu,
+                threads,
+            };
+            self.forward_int8(q, x, after, scratch, out);
             return;
         }
         let amx = kernel == Kernel::AmxBf16 && !self.packed.is_empty();
@@ -491,7 +496,12 @@ impl Conv {
         let (ho, wo) = (self.out_size(x.h), self.out_size(x.w));
         let (m, kdim, n) = (ho * wo, self.kernel * self.kernel * self.cin, self.cout);
         if let Some(w) = self.winograd_at(ho, wo).filter(|_| panels.is_some()) {
-            self.forward_winograd(w, x, residual, relu, threads, scratch, out);
+            let after = After {
+                residual,
+                relu,
+                threads,
+            };
+            self.forward_winograd(w, x, after, scratch, out);
             return;
         }
         let (kp, np) = match (amx, panels) {
@@ -640,14 +650,15 @@ impl Conv {
     /// [`Conv::forward`] by Winograd's F(m x m, 3x3) ([`Winograd`]): the input padded to whole
     /// tiles, the tile rows split over `threads` threads, each transforming, multiplying and
     /// transforming back its own blocks of tiles, the epilogue fused into the last step.
-    #[allow(clippy::too_many_arguments)]
     fn forward_winograd(
         &self,
         wg: &Winograd,
         x: &Act,
-        residual: Option<&Act>,
-        relu: bool,
-        threads: usize,
+        After {
+            residual,
+            relu,
+            threads,
+        }: After<'_>,
         scratch: &mut Scratch,
         out: &mut Act,
     ) {
@@ -775,14 +786,15 @@ impl Conv {
     /// [`Conv::forward`] on the int8 kernel: the input quantised into its padded copy, the
     /// output rows split over `threads` threads, the epilogue fused; the patches read in
     /// place, or copied first ([`Quantized::im2col`]).
-    #[allow(clippy::too_many_arguments)]
     fn forward_int8(
         &self,
         q: &Quantized,
         x: &Act,
-        residual: Option<&Act>,
-        relu: bool,
-        threads: usize,
+        After {
+            residual,
+            relu,
+            threads,
+        }: After<'_>,
         scratch: &mut Scratch,
         out: &mut Act,
     ) {
@@ -981,6 +993,15 @@ impl Conv {
             row[k * k * cin..].fill(zero);
         }
     }
+}
+
+/// What [`Conv::forward`] applies after the convolution, and on how many threads: its
+/// arguments as the int8 and Winograd paths take them.
+#[derive(Clone, Copy)]
+struct After<'a> {
+    residual: Option<&'a Act>,
+    relu: bool,
+    threads: usize,
 }
 
 /// The first `n` of every `np` values of `c` (a padded scratch output) into `o`'s rows of `n`.
@@ -1263,13 +1284,7 @@ mod tests {
             );
             ms[2].push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let p50: Vec<f64> = ms
-            .iter_mut()
-            .map(|v| {
-                v.sort_by(f64::total_cmp);
-                v[v.len() / 2]
-            })
-            .collect();
+        let p50 = medians(&mut ms);
         eprintln!(
             "max pool 120x120x64: by definition {:.3} ms; separable {:.3} ms, its rows halved \
              over 2 threads {:.3} ms",
@@ -1434,6 +1449,17 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The median of each probe case's timings (sorted in place).
+    fn medians(samples: &mut [Vec<f64>]) -> Vec<f64> {
+        samples
+            .iter_mut()
+            .map(|v| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            })
+            .collect()
     }
 
     /// A 3x3 convolution (`pad` 1) of `cin` → `cout` channels with fixed weights about 0,
@@ -1638,13 +1664,7 @@ mod tests {
                     }
                 }
             }
-            let p50: Vec<f64> = ms
-                .iter_mut()
-                .map(|m| {
-                    m.sort_by(f64::total_cmp);
-                    m[m.len() / 2]
-                })
-                .collect();
+            let p50 = medians(&mut ms);
             let gflop = 2.0 * (size * size * 9 * c * c) as f64 / 1e9;
             let tiles = size.div_ceil(2) * size.div_ceil(2);
             let isa = kernel.isa().unwrap_or(Isa::Avx2);
