@@ -1,6 +1,7 @@
 //! The layers of the native engine on NHWC f32 activations: convolution with batch norm
-//! folded in (im2col + one GEMM + a fused bias/residual/ReLU epilogue), 3x3/2 max-pool,
-//! global average pool and the linear heads.
+//! folded in (im2col + one GEMM + a fused bias/residual/ReLU epilogue, or on the SIMD f32
+//! kernels the 3x3 stride-1 ones by Winograd, [`super::winograd`]), 3x3/2 max-pool, global
+//! average pool and the linear heads.
 
 use super::amx;
 use super::int8::{self, PackedI8};
