@@ -279,6 +279,21 @@ fn on_threads<J: Send>(jobs: impl IntoIterator<Item = J>, run: &(impl Fn(J) + Sy
     });
 }
 
+/// [`on_threads`] for jobs that report whether they ran (`false`: a kernel refused its
+/// operands): whether every one did.
+fn on_threads_all<J: Send>(
+    jobs: impl IntoIterator<Item = J>,
+    run: &(impl Fn(J) -> bool + Sync),
+) -> bool {
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    on_threads(jobs, &|job| {
+        if !run(job) {
+            failed.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    });
+    !failed.into_inner()
+}
+
 /// `dst = src` (equal lengths): the stem's window rows (7 pixels of 1, 3 or 4 channels) as
 /// copies of a constant size, a few moves each instead of a `memcpy` call.
 fn copy_run(src: &[u8], dst: &mut [u8]) {
@@ -348,11 +363,7 @@ impl Conv {
             Vec::new()
         };
         let panels = gemm.isa().map(|isa| Packed::new(isa, &weights, kdim, cout));
-        let winograd = gemm
-            .isa()
-            .filter(|_| kernel == 3 && stride == 1 && pad == 1)
-            .map(|isa| Winograd::new(isa, &weights, cin, cout, winograd_form(cin, cout)));
-        Conv {
+        let mut conv = Conv {
             name: String::new(),
             cin,
             cout,
@@ -363,9 +374,11 @@ impl Conv {
             bias,
             packed,
             panels,
-            winograd,
+            winograd: None,
             int8: None,
-        }
+        };
+        conv.set_winograd(true);
+        conv
     }
 
     /// Runs the layer on the int8 kernel from now on, its input quantised with scale
@@ -459,6 +472,13 @@ impl Conv {
         }
     }
 
+    /// Whether the weights far outweigh an output of `m` pixels (stage 4 at 240x240: 8x8
+    /// pixels, `k` of 2304 or 4608), so that threads share out the output channels instead
+    /// of the rows, each reading only its share of the weights.
+    fn shares_channels(&self, m: usize) -> bool {
+        self.kernel * self.kernel * self.cin >= CHANNEL_SPLIT_DEPTH * m
+    }
+
     /// `out = relu?(conv(x) + residual?)`, the output rows split over `threads` threads,
     /// each running im2col, the GEMM and the epilogue on its own rows.
     #[allow(clippy::too_many_arguments)]
@@ -483,12 +503,12 @@ impl Conv {
             }
             *next += 1;
         }
+        let after = After {
+            residual,
+            relu,
+            threads,
+        };
         if let (Kernel::Avx2Int8, Some(q)) = (kernel, &self.int8) {
-            let after = After {
-                residual,
-                relu,
-                threads,
-            };
             self.forward_int8(q, x, after, scratch, out);
             return;
         }
@@ -497,11 +517,6 @@ impl Conv {
         let (ho, wo) = (self.out_size(x.h), self.out_size(x.w));
         let (m, kdim, n) = (ho * wo, self.kernel * self.kernel * self.cin, self.cout);
         if let Some(w) = self.winograd_at(ho, wo).filter(|_| panels.is_some()) {
-            let after = After {
-                residual,
-                relu,
-                threads,
-            };
             self.forward_winograd(w, x, after, scratch, out);
             return;
         }
@@ -540,9 +555,8 @@ impl Conv {
             scratch.a32.resize(m * kp, 0.0);
         }
         let image = panels.map(|_| self.padded_input(x, &mut scratch.padded));
-        // Where the weights far outweigh the output (stage 4 at 240x240: 8x8 pixels, k of
-        // 2304 or 4608), the threads share out the output channels instead of the rows, each
-        // reading only its half of the weights: stage 4's 9.4 MB, cold as in a frame, ran
+        // Where the weights far outweigh the output ([`Conv::shares_channels`]), the threads
+        // share out the output channels instead of the rows: stage 4's 9.4 MB, cold as in a frame, ran
         // 1.59-1.65x faster on two threads by rows and 1.91-1.94x by channels (AVX2,
         // `simd::tests::split_probe`). Stages 2-3 gained in that probe too (1.62-1.94x →
         // 1.73-1.98x) but not in the network, where each layer's input then comes half from
@@ -550,7 +564,7 @@ impl Conv {
         if let (Some(p), Some(img), true) = (
             panels,
             image,
-            fused && threads > 1 && kdim >= CHANNEL_SPLIT_DEPTH * m,
+            fused && threads > 1 && self.shares_channels(m),
         ) {
             let win = simd::Window {
                 kernel: self.kernel,
@@ -562,13 +576,10 @@ impl Conv {
                 residual: residual.map(|r| &r.data[..]),
                 relu,
             };
-            let failed = std::sync::atomic::AtomicBool::new(false);
-            on_threads(simd::split_columns(&mut out.data, p, threads), &|part| {
-                if !simd::conv_columns(img, win, (0, ho), p, Some(epilogue), part) {
-                    failed.store(true, std::sync::atomic::Ordering::Relaxed);
-                }
-            });
-            if failed.into_inner() {
+            let parts = simd::split_columns(&mut out.data, p, threads);
+            if !on_threads_all(parts, &|part| {
+                simd::conv_columns(img, win, (0, ho), p, Some(epilogue), part)
+            }) {
                 // Not reachable: the kernel's CPU features were checked when the model was
                 // built.
                 out.data.fill(f32::NAN);
@@ -689,64 +700,47 @@ impl Conv {
         }
         // Where the weights far outweigh the output (stage 4 at 240x240: 16 tiles, 16.8 MB of
         // transformed filters), the threads share out the output channels, as the direct
-        // convolution does there, each reading half of the filters (every tile's inputs are
-        // transformed by both).
-        let heavy = 9 * self.cin >= CHANNEL_SPLIT_DEPTH * h * w;
-        if threads > 1 && heavy {
-            let tiles = Tiles::rows_of(h, w, m, (0, th));
-            let epilogue = simd::Epilogue {
-                bias: &self.bias,
-                residual: residual.map(|r| &r.data[..]),
-                relu,
-            };
-            if let Some(split) = wg.split_channels(&mut out.data, threads) {
-                let failed = std::sync::atomic::AtomicBool::new(false);
-                let bufs = scratch.tiles.iter_mut();
-                on_threads(split.into_iter().zip(bufs), &|(part, buf)| {
-                    if !wg.run_channels(image, tiles, part, (epilogue, 0), buf) {
-                        failed.store(true, std::sync::atomic::Ordering::Relaxed);
-                    }
-                });
-                if failed.into_inner() {
-                    // Not reachable: the kernel's CPU features were checked when the model
-                    // was built.
-                    out.data.fill(f32::NAN);
+        // convolution does there, each reading its share of the filters; elsewhere each takes
+        // its tile rows (and its rows of the output and the residual), reading all of them.
+        // (Tried for stage 3, whose 4.2 MB of F2 filters outweigh a thread's 32 tiles: the
+        // threads transforming their own tiles, then sharing out the 16 products by position
+        // so that each reads half of the filters, then transforming back — three joins
+        // instead of one. `winograd_probe` gave 1.08x and 1.10x over direct on two threads,
+        // against 1.22x and 1.60x by tile rows, in turn in the same runs; that code is not in
+        // the tree.)
+        let ran =
+            if threads > 1 && self.shares_channels(h * w) {
+                let tiles = Tiles::rows_of(h, w, m, (0, th));
+                let epilogue = simd::Epilogue {
+                    bias: &self.bias,
+                    residual: residual.map(|r| &r.data[..]),
+                    relu,
+                };
+                let parts = wg.split_channels(&mut out.data, threads);
+                on_threads_all(parts.into_iter().zip(&mut scratch.tiles), &|(part, buf)| {
+                    wg.run(image, tiles, (epilogue, 0), buf, part)
+                })
+            } else {
+                let mut parts = Vec::with_capacity(threads);
+                let mut rest = out.data.as_mut_slice();
+                for i in 0..threads {
+                    let (ty0, ty1) = (i * th / threads, (i + 1) * th / threads);
+                    let (y0, y1) = ((m * ty0).min(h), (m * ty1).min(h));
+                    let (part, tail) = rest.split_at_mut((y1 - y0) * w * n);
+                    rest = tail;
+                    let epilogue = simd::Epilogue {
+                        bias: &self.bias,
+                        residual: residual.map(|r| &r.data[y0 * w * n..y1 * w * n]),
+                        relu,
+                    };
+                    parts.push((Tiles::rows_of(h, w, m, (ty0, ty1)), epilogue, y0, part));
                 }
-                return;
-            }
-        }
-        // Each thread's tile rows, and its rows of the output and the residual.
-        let mut parts = Vec::with_capacity(threads);
-        let mut rest = out.data.as_mut_slice();
-        for i in 0..threads {
-            let (ty0, ty1) = (i * th / threads, (i + 1) * th / threads);
-            let (y0, y1) = ((m * ty0).min(h), (m * ty1).min(h));
-            let (part, tail) = rest.split_at_mut((y1 - y0) * w * n);
-            rest = tail;
-            let epilogue = simd::Epilogue {
-                bias: &self.bias,
-                residual: residual.map(|r| &r.data[y0 * w * n..y1 * w * n]),
-                relu,
+                on_threads_all(
+                    parts.into_iter().zip(&mut scratch.tiles),
+                    &|((tiles, e, y0, out), buf)| wg.run(image, tiles, (e, y0), buf, wg.whole(out)),
+                )
             };
-            parts.push((Tiles::rows_of(h, w, m, (ty0, ty1)), epilogue, y0, part));
-        }
-        let failed = std::sync::atomic::AtomicBool::new(false);
-        // Each thread runs its own tiles' blocks, reading all of the transformed filters.
-        // (Tried for stage 3, whose 4.2 MB of them outweigh a thread's 32 tiles: the threads
-        // transforming their own tiles, then sharing out the 16 products by position so that
-        // each reads half of the filters, then transforming back — three joins instead of
-        // one. `winograd_probe` gave 1.08x and 1.10x over direct on two threads, against
-        // 1.22x and 1.60x this way, in turn in the same runs.)
-        let bufs = scratch.tiles.iter_mut();
-        on_threads(parts.into_iter().zip(bufs), &|(
-            (tiles, e, y0, out),
-            buf,
-        )| {
-            if !wg.run(image, tiles, (e, y0), buf, out) {
-                failed.store(true, std::sync::atomic::Ordering::Relaxed);
-            }
-        });
-        if failed.into_inner() {
+        if !ran {
             // Not reachable: the kernel's CPU features were checked when the model was built.
             out.data.fill(f32::NAN);
         }
@@ -1566,7 +1560,8 @@ mod tests {
             (64, 64, 16, 0.1),
             (32, 72, 30, 0.1),
             // Weights that outweigh the output, split over two threads by output channels:
-            // 13 panels of 8 on AVX2, odd size; and channels off the lanes (by tile rows).
+            // 13 panels of 8 on AVX2, odd size; and channels off the lanes (20 of 24 padded
+            // columns: the last part stops at the 20th).
             (128, 104, 7, 0.05),
             (400, 20, 8, 0.02),
         ] {

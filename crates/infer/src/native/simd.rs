@@ -210,8 +210,8 @@ pub(crate) fn blocks(
     })
 }
 
-/// Output rows of `np` values (row-major, as [`conv`] writes them) of which one call writes
-/// only the columns of its panels: the parts [`split_columns`] cuts one output into, which
+/// Output rows (of `np` values as [`conv`] writes them, of `cout` as the Winograd output
+/// transform does) of which one call writes only the columns of its panels: the parts [`split_columns`] cuts one output into, which
 /// threads fill side by side (each its own share of the weights, instead of all of them for
 /// its share of the rows). Holds the rows' pointer; the parts of one split never write the
 /// same value.
@@ -224,9 +224,22 @@ pub(crate) struct Columns<'a> {
 }
 
 // SAFETY: the parts of one split write disjoint columns of the rows they borrow mutably
-// together (and `conv_columns` writes nothing else), so moving one to another thread cannot
-// race with its siblings.
+// together (and `conv_columns` and the Winograd output transform write nothing else), so
+// moving one to another thread cannot race with its siblings.
 unsafe impl Send for Columns<'_> {}
+
+impl Columns<'_> {
+    /// The panels (of the weights it was cut for) whose columns this part writes.
+    pub(crate) fn panels(&self) -> (usize, usize) {
+        self.panels
+    }
+
+    /// The rows' first value, and how many values they hold: what a writer outside this
+    /// module (the Winograd output transform) addresses, in this part's columns only.
+    pub(crate) fn rows(&self) -> (*mut f32, usize) {
+        (self.ptr, self.len)
+    }
+}
 
 /// `c` (rows of `b.np` values) cut into `parts` runs of whole panels of `b`, as even as the
 /// panel count allows (fewer parts when there are fewer panels).
@@ -268,13 +281,7 @@ pub(crate) fn conv(
     epilogue: Option<Epilogue<'_>>,
     c: &mut [f32],
 ) -> bool {
-    let whole = Columns {
-        ptr: c.as_mut_ptr(),
-        len: c.len(),
-        panels: (0, b.panels()),
-        _rows: std::marker::PhantomData,
-    };
-    conv_columns(x, win, rows, b, epilogue, whole)
+    conv_columns(x, win, rows, b, epilogue, columns(c, (0, b.panels())))
 }
 
 /// [`conv`] for the columns of `c`'s panels only (all of them for a [`Columns`] of one part).

@@ -201,31 +201,55 @@ impl Winograd {
         self.form.positions() * Self::skewed(nt, self.u[0].np)
     }
 
-    /// The whole convolution for `tiles` (whole tile rows of the output), into `out`
-    /// (output rows from `y0`, `cout` values a pixel), through `epilogue` (its residual laid
-    /// out as `out`), in blocks of [`BLOCK_FLOATS`] of `V` and `M` in `buf`. `x` is the input
-    /// with a zero border of one pixel above and left and of one or two (odd sizes) below and
-    /// right, `2·⌈w/2⌉ + 2` pixels wide. Returns `false`, writing nothing, when the CPU lacks
-    /// the instruction set or a slice is shorter than the shapes say.
+    /// The convolution for `tiles` (whole tile rows of the output) into `out`'s channels:
+    /// the output rows from `y0` (`cout` values a pixel), of which this call computes and
+    /// writes the channels of `out`'s panels only (all of them from [`Winograd::whole`], a
+    /// share of them from [`Winograd::split_channels`], where each thread then reads only its
+    /// share of the transformed filters; every tile's inputs are transformed either way).
+    /// Through `epilogue` (its residual laid out as the rows), in blocks of [`BLOCK_FLOATS`]
+    /// of `V` and `M` in `buf`. `x` is the input with a zero border of one pixel above and
+    /// left and of one to three (partial tiles) below and right, `m·⌈w/m⌉ + 2` pixels wide.
+    /// Returns `false`, writing nothing, when the CPU lacks the instruction set or a slice is
+    /// shorter than the shapes say.
     pub(crate) fn run(
         &self,
         x: Image<'_>,
         tiles: Tiles,
         (epilogue, y0): (Epilogue<'_>, usize),
         buf: &mut Vec<f32>,
-        out: &mut [f32],
+        out: simd::Columns<'_>,
     ) -> bool {
-        if !self.reads(x, tiles) || !self.writes(tiles, epilogue, y0, out.len()) {
+        let (ptr, len) = out.rows();
+        let (p0, p1) = out.panels();
+        let panels = self.u[0].panels();
+        if !self.reads(x, tiles) || !self.writes(tiles, epilogue, y0, len) || p1 > panels {
             return false;
         }
-        let (channels, ptr) = ((0, self.cout), out.as_mut_ptr());
+        // The panels' channels, the last panel's past `cout` (padding) left out.
+        let width = self.u[0].np / panels.max(1);
+        let channels = ((p0 * width).min(self.cout), (p1 * width).min(self.cout));
         let mut outputs = |block, m: &[f32]| {
-            // SAFETY: `writes` holds for `out` (checked above), which this call borrows
-            // mutably.
+            // SAFETY: `writes` holds for the rows (checked above), and the parts of one split
+            // write disjoint channels of them.
             unsafe { self.outputs_unchecked(block, m, (epilogue, y0), channels, ptr) };
         };
         // SAFETY: `reads` holds (checked above).
-        unsafe { self.blocks(x, tiles, (0, self.u[0].panels()), buf, &mut outputs) }
+        unsafe { self.blocks(x, tiles, (p0, p1), buf, &mut outputs) }
+    }
+
+    /// All of `out`'s channels, for one [`Winograd::run`].
+    pub(crate) fn whole<'a>(&self, out: &'a mut [f32]) -> simd::Columns<'a> {
+        simd::columns(out, (0, self.u[0].panels()))
+    }
+
+    /// `out` (the layer's output) cut into `parts` runs of whole panels of the output
+    /// channels, one [`Winograd::run`] each.
+    pub(crate) fn split_channels<'a>(
+        &self,
+        out: &'a mut [f32],
+        parts: usize,
+    ) -> Vec<simd::Columns<'a>> {
+        simd::split_columns(out, &self.u[0], parts)
     }
 
     /// `M_p = V_p · U_p` for the 16 positions of `nt` tiles, in the columns of `panels`
@@ -328,63 +352,6 @@ impl Winograd {
         };
     }
 
-    /// `out` (the layer's output, rows of `cout` values) cut into `parts` runs of whole
-    /// panels of its output channels, for threads that each run [`Winograd::run_channels`]
-    /// on one: each then reads only its share of the transformed filters. `None` where the
-    /// panels are wider than the channels (`cout` not a multiple of the lanes).
-    pub(crate) fn split_channels<'a>(
-        &self,
-        out: &'a mut [f32],
-        parts: usize,
-    ) -> Option<Vec<Channels<'a>>> {
-        let (u, n) = (&self.u[0], self.cout);
-        if u.np != n {
-            return None;
-        }
-        let (ptr, len) = (out.as_mut_ptr(), out.len());
-        let (panels, width) = (u.panels(), n / u.panels().max(1));
-        let parts = parts.clamp(1, panels.max(1));
-        Some(
-            (0..parts)
-                .map(|i| {
-                    let (p0, p1) = (i * panels / parts, (i + 1) * panels / parts);
-                    Channels {
-                        ptr,
-                        len,
-                        panels: (p0, p1),
-                        channels: (p0 * width, p1 * width),
-                        _rows: std::marker::PhantomData,
-                    }
-                })
-                .collect(),
-        )
-    }
-
-    /// [`Winograd::run`] for one part of [`Winograd::split_channels`]: every tile's inputs
-    /// (the same on every part), the products and outputs of the part's channels only.
-    pub(crate) fn run_channels(
-        &self,
-        x: Image<'_>,
-        tiles: Tiles,
-        part: Channels<'_>,
-        (epilogue, y0): (Epilogue<'_>, usize),
-        buf: &mut Vec<f32>,
-    ) -> bool {
-        if !self.reads(x, tiles)
-            || !self.writes(tiles, epilogue, y0, part.len)
-            || part.panels.1 > self.u[0].panels()
-        {
-            return false;
-        }
-        let mut outputs = |block, m: &[f32]| {
-            // SAFETY: `writes` holds for the part's rows (checked above), and the parts of
-            // one split write disjoint channels of them.
-            unsafe { self.outputs_unchecked(block, m, (epilogue, y0), part.channels, part.ptr) };
-        };
-        // SAFETY: `reads` holds (checked above).
-        unsafe { self.blocks(x, tiles, part.panels, buf, &mut outputs) }
-    }
-
     /// Each block of `tiles`: its inputs transformed, multiplied (the products of `panels`
     /// only), and handed with its `M` to `outputs`.
     ///
@@ -420,22 +387,6 @@ impl Winograd {
         true
     }
 }
-
-/// One thread's share of a layer's output channels ([`Winograd::split_channels`]): the
-/// output rows' pointer, the panels of the filters and the channels it computes.
-#[derive(Debug)]
-pub(crate) struct Channels<'a> {
-    ptr: *mut f32,
-    len: usize,
-    panels: (usize, usize),
-    channels: (usize, usize),
-    _rows: std::marker::PhantomData<&'a mut [f32]>,
-}
-
-// SAFETY: the parts of one split write disjoint channels of the rows they borrow mutably
-// together (and `run_channels` writes nothing else), so moving one to another thread cannot
-// race with its siblings.
-unsafe impl Send for Channels<'_> {}
 
 /// A run of the tiles of an `h × w` output, in row-major order over its `⌈h/m⌉ × ⌈w/m⌉`
 /// grid of `m x m` tiles: `first .. first + count`.
