@@ -311,8 +311,8 @@ fn copy_run(src: &[u8], dst: &mut [u8]) {
 /// The Winograd tile size for a 3x3 convolution of `cin → cout` channels: F(4x4, 3x3),
 /// except for filters larger than 256 × 256 channels (stage 4), whose transforms F4 would
 /// make 4x the direct weights (37.7 MB a layer), against F2's 16/9, to stream every frame.
-/// `winograd_probe` (AVX2, one thread, two runs): F4 1.50x, 1.25–1.28x and 1.25–1.31x
-/// faster than F2 on stages 1–3 at 240x240, 0.77–0.81x on stage 4.
+/// `winograd_probe` (AVX2, one thread, two runs): F4 1.49–1.50x, 1.26–1.28x and
+/// 1.19–1.31x faster than F2 on stages 1–3 at 240x240, 0.77–0.81x on stage 4.
 fn winograd_form(cin: usize, cout: usize) -> Form {
     if cin * cout > 256 * 256 {
         Form::F2

@@ -14,8 +14,8 @@
 //! the bias, residual and ReLU applied as the outputs are stored.
 //!
 //! Numerics: F2's transforms have coefficients 0, ±1 and ±½, F4's up to 8 and 1/24, so the
-//! values differ from the direct sum only in rounding, F4's a few times more (about 1e-6 of
-//! the outputs' size against 2e-7 in the tests, which compare all three). The filters grow
+//! values differ from the direct sum only in rounding, F4's a few times more (up to 2.4e-6
+//! of the outputs' size against 4.1e-7 in the tests, which compare all three). The filters grow
 //! from 9 to 16 or 36 values; where they outweigh the output (stage 4 at 240x240, 16 tiles),
 //! the layer takes F2, and threads share out the output channels
 //! ([`Winograd::split_channels`]), each reading only its part of them.
