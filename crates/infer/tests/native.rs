@@ -214,7 +214,7 @@ fn every_kernel_matches_burn_at_full_width_and_240() {
                 _ => 1e-4,
             };
             // The SIMD f32 kernels run their 3x3, stride-1 convolutions by Winograd's
-            // F(2x2, 3x3) unless told not to: both forms are checked.
+            // F(4x4, 3x3) or F(2x2, 3x3) unless told not to: both ways are checked.
             let simd = matches!(kernel, Kernel::Avx512F32 | Kernel::Avx2F32);
             for winograd in if simd {
                 &[true, false][..]
@@ -233,8 +233,28 @@ fn every_kernel_matches_burn_at_full_width_and_240() {
                     };
                     let expected = if *winograd { 13 * backbones } else { 0 };
                     assert_eq!(native.winograd_convs(), expected, "{variant:?}");
+                    native = native.with_profile(true);
                 }
                 let out = native.forward(&x).unwrap();
+                if simd {
+                    // Stages 3 and 4 (16 tiles each) stream their filters, 3 layers each; the
+                    // stages before them read theirs transformed.
+                    let what: Vec<String> = native.profile().into_iter().map(|l| l.what).collect();
+                    let count = |s: &str| what.iter().filter(|w| w.ends_with(s)).count();
+                    let backbones = what.iter().filter(|w| w.ends_with("NHWC")).count();
+                    let expected = |n: usize| if *winograd { n * backbones } else { 0 };
+                    let direct = 20 * backbones - expected(13);
+                    assert_eq!(
+                        (
+                            count("F(4x4,3x3)"),
+                            count("F(4x4,3x3), filters streamed"),
+                            count("F(2x2,3x3), filters streamed"),
+                            count("direct"),
+                        ),
+                        (expected(7), expected(3), expected(3), direct),
+                        "{variant:?}: {what:#?}"
+                    );
+                }
                 let d = max_abs_diff(&out.angle, &angle).max(max_abs_diff(&out.radius, &radius));
                 let form = if *winograd { " (Winograd)" } else { "" };
                 eprintln!(
@@ -562,4 +582,123 @@ fn threads_probe() {
             );
         }
     }
+}
+
+#[test]
+fn profile_times_every_step_of_each_backbone() {
+    let late = model(Variant::Late, HeadLayout::Shared, Objective::Classification);
+    let x = input(3);
+    let mut plain = NativeModel::new(&late, Kernel::F32).unwrap();
+    plain.forward(&x).unwrap();
+    assert!(plain.profile().is_empty(), "off unless asked for");
+    for kernel in [Kernel::F32, Kernel::best()] {
+        let mut native = NativeModel::new(&late, kernel)
+            .unwrap()
+            .with_threads(1)
+            .with_profile(true);
+        let start = std::time::Instant::now();
+        let out = native.forward(&x).unwrap();
+        let elapsed = start.elapsed();
+        // Profiling changes nothing in the outputs.
+        let reference = NativeModel::new(&late, kernel)
+            .unwrap()
+            .forward(&x)
+            .unwrap();
+        assert_eq!(out, reference, "{kernel}");
+        let profile = native.profile();
+        // Per backbone: the input copy, the stem, the pool, 16 block convolutions and 3
+        // downsamples, the global pool.
+        assert_eq!(profile.len(), 2 * 23, "{kernel}: {profile:#?}");
+        for (half, stream) in profile.chunks(23).zip(["rgb", "depth"]) {
+            let names: Vec<&str> = half.iter().map(|l| l.name.as_str()).collect();
+            let prefix = format!("net.{stream}.");
+            assert!(names.iter().all(|n| n.starts_with(&prefix)), "{names:?}");
+            let tail = |i: usize| &names[i][prefix.len()..];
+            assert_eq!(
+                (tail(0), tail(1), tail(2), tail(3), tail(22)),
+                ("input", "conv1", "maxpool", "layer1.0.conv1", "avgpool")
+            );
+            assert!(names.contains(&format!("{prefix}layer4.0.downsample").as_str()));
+        }
+        let what = |name: &str| &profile.iter().find(|l| l.name == name).unwrap().what;
+        assert_eq!(
+            what("net.rgb.conv1"),
+            &format!(
+                "7x7/2 3->16 at 16x16, {}",
+                match kernel {
+                    Kernel::F32 => "portable",
+                    Kernel::AmxBf16 => "amx bf16",
+                    _ => "direct",
+                }
+            )
+        );
+        let stage1 = what("net.rgb.layer1.0.conv1");
+        assert!(stage1.starts_with("3x3/1 16->16 at 8x8, "), "{stage1}");
+        let expected = match kernel {
+            Kernel::F32 => "portable",
+            Kernel::AmxBf16 => "amx bf16",
+            // 16 output channels for 2 x 2 tiles: the filters stream.
+            _ => "winograd F(4x4,3x3), filters streamed",
+        };
+        assert!(stage1.ends_with(expected), "{kernel}: {stage1}");
+        // On one thread the steps follow each other: their times add up to no more than
+        // the frame's.
+        let total: std::time::Duration = profile.iter().map(|l| l.time).sum();
+        assert!(total <= elapsed, "{total:?} > {elapsed:?}");
+        assert!(profile.iter().any(|l| !l.time.is_zero()));
+    }
+}
+
+/// Per-step timing probe, run by hand (`cargo test --release --workspace --features
+/// model/wgpu,model/ndarray --test native -- --ignored layers_probe --nocapture
+/// --test-threads=1`): the full-width network at 240x240 with the best f32 kernel on two
+/// threads (`PIH_PROBE_VARIANT`, `PIH_PROBE_KERNEL`, `PIH_PROBE_THREADS` choose others), 30
+/// frames after a warm-up; each step's p50, and the frame's.
+#[test]
+#[ignore = "a timing probe, run by hand"]
+fn layers_probe() {
+    let env = |name: &str| std::env::var(name).ok();
+    let variant = env("PIH_PROBE_VARIANT").map_or(Variant::Rgb, |name| {
+        *Variant::ALL.iter().find(|v| v.name() == name).unwrap()
+    });
+    let kernel: Kernel = env("PIH_PROBE_KERNEL").map_or(Kernel::best(), |k| k.parse().unwrap());
+    let threads: usize = env("PIH_PROBE_THREADS").map_or(2, |t| t.parse().unwrap());
+    let m = model_at(FULL, variant, HeadLayout::Shared, Objective::Classification);
+    let mut native = match kernel {
+        Kernel::Avx2Int8 => int8_model(&m, 240),
+        _ => NativeModel::new(&m, kernel).unwrap(),
+    }
+    .with_threads(threads)
+    .with_profile(true);
+    let x = input_at(240, 1);
+    let (mut frames, mut steps) = (Vec::new(), Vec::<Vec<f64>>::new());
+    for round in 0..31 {
+        let start = std::time::Instant::now();
+        native.forward(&x).unwrap();
+        let ms = start.elapsed().as_secs_f64() * 1e3;
+        let profile = native.profile();
+        if round == 0 {
+            steps = vec![Vec::new(); profile.len()];
+            continue;
+        }
+        frames.push(ms);
+        for (s, l) in steps.iter_mut().zip(&profile) {
+            s.push(l.time.as_secs_f64() * 1e3);
+        }
+    }
+    let p50 = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    println!(
+        "{variant:?}, {kernel}, {threads} thread(s): frame p50 {:.2} ms",
+        p50(&mut frames)
+    );
+    let mut sum = 0.0;
+    for (l, s) in native.profile().iter().zip(&mut steps) {
+        let t = p50(s);
+        sum += t;
+        println!("{:>8.3} ms  {:<28} {}", t, l.name, l.what);
+    }
+    println!("sum of the steps' p50: {sum:.2} ms");
 }

@@ -321,13 +321,26 @@ fn winograd_form(cin: usize, cout: usize) -> Form {
     }
 }
 
+/// Whether a Winograd layer of `cout` output channels and `tiles` tiles transforms its
+/// filters as the products stream them ([`Winograd::streams`]) instead of reading them
+/// transformed: where the transformed filters outweigh the transformed tiles 4x or more
+/// (`cout ≥ 4 · tiles`; at 240x240 stages 3 and 4, 16 tiles for 256 and 512 channels; not
+/// stage 2, 64 tiles for 128 channels). `winograd_probe` (AVX2, one thread, two runs):
+/// streamed 1.39-1.41 ms against 1.53-1.64 at 15x15x256 (F4), 2.43-2.55 against 2.76-2.82 at
+/// 8x8x512 (F2), and 1.20-1.23 against 1.17-1.19 at 30x30x128, 1.06-1.07 against 1.04-1.06
+/// at 60x60x64.
+fn streams_filters(cout: usize, tiles: usize) -> bool {
+    cout >= 4 * tiles
+}
+
 fn round_up(x: usize, to: usize) -> usize {
     x.div_ceil(to) * to
 }
 
 impl Conv {
     /// Builds the layer from PyTorch/Burn-layout weights `[cout][cin][k][k]` and the batch
-    /// norm's `(γ, β, μ, σ², ε)`, its weights packed for the `gemm` kernel.
+    /// norm's `(γ, β, μ, σ², ε)`, its weights packed for the `gemm` kernel; direct until
+    /// [`Conv::set_winograd`] gives it a Winograd form for its output size.
     #[allow(clippy::too_many_arguments)]
     pub fn folded(
         weight: &[f32],
@@ -363,7 +376,7 @@ impl Conv {
             Vec::new()
         };
         let panels = gemm.isa().map(|isa| Packed::new(isa, &weights, kdim, cout));
-        let mut conv = Conv {
+        Conv {
             name: String::new(),
             cin,
             cout,
@@ -376,9 +389,7 @@ impl Conv {
             panels,
             winograd: None,
             int8: None,
-        };
-        conv.set_winograd(true);
-        conv
+        }
     }
 
     /// Runs the layer on the int8 kernel from now on, its input quantised with scale
@@ -576,7 +587,7 @@ impl Conv {
                 residual: residual.map(|r| &r.data[..]),
                 relu,
             };
-            let parts = simd::split_columns(&mut out.data, p, threads);
+            let parts = simd::split_columns(&mut out.data, p.panels(), threads);
             if !on_threads_all(parts, &|part| {
                 simd::conv_columns(img, win, (0, ho), p, Some(epilogue), part)
             }) {
@@ -690,6 +701,11 @@ impl Conv {
             w: wp,
             c: x.c,
         };
+        let Some(g) = &self.panels else {
+            // Not reachable: a Winograd form is built from the direct panels.
+            out.data.fill(f32::NAN);
+            return;
+        };
         let threads = if self.splits(h * w, 9 * self.cin, false) {
             threads.clamp(1, th.max(1))
         } else {
@@ -698,48 +714,50 @@ impl Conv {
         if scratch.tiles.len() < threads {
             scratch.tiles.resize_with(threads, Vec::new);
         }
-        // Where the weights far outweigh the output (stage 4 at 240x240: 16 tiles, 16.8 MB of
-        // transformed filters), the threads share out the output channels, as the direct
-        // convolution does there, each reading its share of the filters; elsewhere each takes
-        // its tile rows (and its rows of the output and the residual), reading all of them.
+        // Where the filters stream (stages 3 and 4 at 240x240: 16 tiles) or the weights far
+        // outweigh the output, the threads share out the output channels, as the direct
+        // convolution does on stage 4, each reading (and transforming) its share of the
+        // filters; elsewhere each takes its tile rows (and its rows of the output and the
+        // residual), reading all of them.
         // (Tried for stage 3, whose 4.2 MB of F2 filters outweigh a thread's 32 tiles: the
         // threads transforming their own tiles, then sharing out the 16 products by position
         // so that each reads half of the filters, then transforming back — three joins
         // instead of one. `winograd_probe` gave 1.08x and 1.10x over direct on two threads,
         // against 1.22x and 1.60x by tile rows, in turn in the same runs; that code is not in
         // the tree.)
-        let ran =
-            if threads > 1 && self.shares_channels(h * w) {
-                let tiles = Tiles::rows_of(h, w, m, (0, th));
+        let ran = if threads > 1 && (wg.streams() || self.shares_channels(h * w)) {
+            let tiles = Tiles::rows_of(h, w, m, (0, th));
+            let epilogue = simd::Epilogue {
+                bias: &self.bias,
+                residual: residual.map(|r| &r.data[..]),
+                relu,
+            };
+            let parts = wg.split_channels(&mut out.data, threads);
+            on_threads_all(parts.into_iter().zip(&mut scratch.tiles), &|(part, buf)| {
+                wg.run(g, image, tiles, (epilogue, 0), buf, part)
+            })
+        } else {
+            let mut parts = Vec::with_capacity(threads);
+            let mut rest = out.data.as_mut_slice();
+            for i in 0..threads {
+                let (ty0, ty1) = (i * th / threads, (i + 1) * th / threads);
+                let (y0, y1) = ((m * ty0).min(h), (m * ty1).min(h));
+                let (part, tail) = rest.split_at_mut((y1 - y0) * w * n);
+                rest = tail;
                 let epilogue = simd::Epilogue {
                     bias: &self.bias,
-                    residual: residual.map(|r| &r.data[..]),
+                    residual: residual.map(|r| &r.data[y0 * w * n..y1 * w * n]),
                     relu,
                 };
-                let parts = wg.split_channels(&mut out.data, threads);
-                on_threads_all(parts.into_iter().zip(&mut scratch.tiles), &|(part, buf)| {
-                    wg.run(image, tiles, (epilogue, 0), buf, part)
-                })
-            } else {
-                let mut parts = Vec::with_capacity(threads);
-                let mut rest = out.data.as_mut_slice();
-                for i in 0..threads {
-                    let (ty0, ty1) = (i * th / threads, (i + 1) * th / threads);
-                    let (y0, y1) = ((m * ty0).min(h), (m * ty1).min(h));
-                    let (part, tail) = rest.split_at_mut((y1 - y0) * w * n);
-                    rest = tail;
-                    let epilogue = simd::Epilogue {
-                        bias: &self.bias,
-                        residual: residual.map(|r| &r.data[y0 * w * n..y1 * w * n]),
-                        relu,
-                    };
-                    parts.push((Tiles::rows_of(h, w, m, (ty0, ty1)), epilogue, y0, part));
-                }
-                on_threads_all(
-                    parts.into_iter().zip(&mut scratch.tiles),
-                    &|((tiles, e, y0, out), buf)| wg.run(image, tiles, (e, y0), buf, wg.whole(out)),
-                )
-            };
+                parts.push((Tiles::rows_of(h, w, m, (ty0, ty1)), epilogue, y0, part));
+            }
+            on_threads_all(parts.into_iter().zip(&mut scratch.tiles), &|(
+                (tiles, e, y0, out),
+                buf,
+            )| {
+                wg.run(g, image, tiles, (e, y0), buf, wg.whole(out))
+            })
+        };
         if !ran {
             // Not reachable: the kernel's CPU features were checked when the model was built.
             out.data.fill(f32::NAN);
@@ -756,24 +774,55 @@ impl Conv {
         })
     }
 
+    /// What [`Conv::forward`] runs on an `h × w` input with `kernel`, e.g.
+    /// `3x3/1 64->64 at 60x60, winograd F(4x4,3x3)`: a profile's label.
+    pub(crate) fn describe(&self, kernel: Kernel, h: usize, w: usize) -> String {
+        let (ho, wo) = (self.out_size(h), self.out_size(w));
+        let panels = self.panels.is_some() && kernel.isa().is_some();
+        let how = if kernel == Kernel::Avx2Int8 && self.int8.is_some() {
+            "int8"
+        } else if kernel == Kernel::AmxBf16 && !self.packed.is_empty() {
+            "amx bf16"
+        } else if let Some(w) = self.winograd_at(ho, wo).filter(|_| panels) {
+            match (w.form(), w.streams()) {
+                (Form::F2, false) => "winograd F(2x2,3x3)",
+                (Form::F4, false) => "winograd F(4x4,3x3)",
+                (Form::F2, true) => "winograd F(2x2,3x3), filters streamed",
+                (Form::F4, true) => "winograd F(4x4,3x3), filters streamed",
+            }
+        } else if panels {
+            "direct"
+        } else {
+            "portable"
+        };
+        let (k, s, cin, cout) = (self.kernel, self.stride, self.cin, self.cout);
+        format!("{k}x{k}/{s} {cin}->{cout} at {ho}x{wo}, {how}")
+    }
+
     /// Whether the layer has a Winograd form (3x3, stride 1, on an f32 SIMD kernel).
     pub fn has_winograd(&self) -> bool {
         self.winograd.is_some()
     }
 
-    /// Drops the Winograd form (`false`: every layer then runs the direct convolution, as a
-    /// reference or to time one against the other) or builds it again where it applies.
-    pub fn set_winograd(&mut self, on: bool) {
+    /// Drops the Winograd form (`false`: the layer then runs the direct convolution, as a
+    /// reference or to time one against the other) or builds the one for an output of
+    /// `ho × wo` pixels where it applies (3x3, stride 1, an f32 SIMD kernel): its tile size
+    /// by [`winograd_form`], its filters streamed where the layer has few tiles for its
+    /// output channels ([`streams_filters`]).
+    pub fn set_winograd(&mut self, on: bool, (ho, wo): (usize, usize)) {
         let form = winograd_form(self.cin, self.cout);
-        self.set_winograd_form(on.then_some(form));
+        let m = form.tile();
+        let streams = streams_filters(self.cout, ho.div_ceil(m) * wo.div_ceil(m));
+        self.set_winograd_form(on.then_some(form), streams);
     }
 
-    /// [`Conv::set_winograd`] with the tile size given (`None`: direct).
-    pub(crate) fn set_winograd_form(&mut self, form: Option<Form>) {
+    /// [`Conv::set_winograd`] with the tile size given (`None`: direct), and whether the
+    /// filters are transformed as they stream ([`Winograd::streams`]).
+    pub(crate) fn set_winograd_form(&mut self, form: Option<Form>, streams: bool) {
         self.winograd = match (&self.panels, form) {
-            (Some(p), Some(form)) if self.kernel == 3 && self.stride == 1 && self.pad == 1 => Some(
-                Winograd::new(p.isa, &self.weights, self.cin, self.cout, form),
-            ),
+            (Some(p), Some(form)) if self.kernel == 3 && self.stride == 1 && self.pad == 1 => {
+                Winograd::new(p, self.cin, self.cout, form, streams)
+            }
             _ => None,
         };
     }
@@ -1577,27 +1626,41 @@ mod tests {
                 let forms = [Some(Form::F2), Some(Form::F4), None];
                 let mut errors = [0.0f32; 3];
                 for (form, error) in forms.into_iter().zip(&mut errors) {
-                    let mut conv = test_conv(cin, cout, 1, scale, kernel);
-                    conv.set_winograd_form(form);
-                    assert_eq!(conv.has_winograd(), form.is_some());
-                    // Taken wherever it saves multiplies: by F2 all but 1x1 outputs, by F4
-                    // all from 3x3 on.
-                    let min = match form {
-                        Some(Form::F2) => 2,
-                        _ => 3,
-                    };
-                    let taken = conv.winograd_at(size, size).is_some();
-                    assert_eq!(taken, form.is_some() && size >= min, "{form:?} at {size}");
-                    for threads in [1, 2] {
-                        let got = run_conv(&conv, &x, &residual, kernel, threads);
-                        assert_eq!((got.h, got.w, got.c), (size, size, cout));
-                        for (i, (g, w)) in got.data.iter().zip(&want.data).enumerate() {
-                            *error = error.max((g - w).abs() / magnitude);
-                            assert!(
-                                (g - w).abs() <= 2e-6 * magnitude * (9 * cin) as f32,
-                                "{form:?} {kernel} {cin}->{cout} at {size} t{threads} [{i}]: \
-                                 {g} vs {w}"
-                            );
+                    // The filters read transformed, then transformed as they stream: the
+                    // same operations, so the same bits.
+                    let mut transformed: Vec<Vec<f32>> = Vec::new();
+                    for streams in [false, true] {
+                        let mut conv = test_conv(cin, cout, 1, scale, kernel);
+                        conv.set_winograd_form(form, streams);
+                        assert_eq!(conv.has_winograd(), form.is_some());
+                        // Taken wherever it saves multiplies: by F2 all but 1x1 outputs, by
+                        // F4 all from 3x3 on.
+                        let min = match form {
+                            Some(Form::F2) => 2,
+                            _ => 3,
+                        };
+                        let taken = conv.winograd_at(size, size).is_some();
+                        assert_eq!(taken, form.is_some() && size >= min, "{form:?} at {size}");
+                        for threads in [1, 2] {
+                            let got = run_conv(&conv, &x, &residual, kernel, threads);
+                            assert_eq!((got.h, got.w, got.c), (size, size, cout));
+                            for (i, (g, w)) in got.data.iter().zip(&want.data).enumerate() {
+                                *error = error.max((g - w).abs() / magnitude);
+                                assert!(
+                                    (g - w).abs() <= 2e-6 * magnitude * (9 * cin) as f32,
+                                    "{form:?} streams {streams} {kernel} {cin}->{cout} at \
+                                     {size} t{threads} [{i}]: {g} vs {w}"
+                                );
+                            }
+                            if streams {
+                                assert!(
+                                    got.data == transformed[threads - 1],
+                                    "{form:?} {kernel} {cin}->{cout} at {size} t{threads}: \
+                                     streamed filters differ from transformed ones"
+                                );
+                            } else {
+                                transformed.push(got.data);
+                            }
                         }
                     }
                 }
@@ -1621,16 +1684,29 @@ mod tests {
     fn winograd_probe() {
         let kernel = Kernel::best();
         eprintln!("{kernel} on {}", crate::native::CpuInfo::detect());
-        let forms = [Some(Form::F2), Some(Form::F4), None];
+        let forms = [
+            (Some(Form::F2), false),
+            (Some(Form::F4), false),
+            (Some(Form::F2), true),
+            (Some(Form::F4), true),
+            (None, false),
+        ];
+        let names = ["F2", "F4", "F2 streamed", "F4 streamed", "direct"];
+        // `PIH_PROBE_WARM=1`: the same copy every call, its weights warm in the caches.
+        let copies = if std::env::var_os("PIH_PROBE_WARM").is_some() {
+            1
+        } else {
+            8
+        };
         for (c, size) in [(64, 60), (128, 30), (256, 15), (512, 8)] {
             let (x, residual) = (test_act(size, c, true), test_act(size, c, false));
             let layers: Vec<Vec<Conv>> = forms
                 .iter()
-                .map(|&form| {
+                .map(|&(form, streams)| {
                     (0..8)
                         .map(|i| {
                             let mut conv = test_conv(c, c, 1, 0.05 + 0.001 * i as f32, kernel);
-                            conv.set_winograd_form(form);
+                            conv.set_winograd_form(form, streams);
                             conv
                         })
                         .collect()
@@ -1644,7 +1720,7 @@ mod tests {
             let (mut out, mut scratch) = (Act::default(), Scratch::default());
             for round in 0..31 {
                 for (i, &(form, threads)) in cases.iter().enumerate() {
-                    let conv = &layers[form][(round * cases.len() + i) % 8];
+                    let conv = &layers[form][(round * cases.len() + i) % copies];
                     let t = std::time::Instant::now();
                     conv.forward(
                         &x,
@@ -1662,43 +1738,20 @@ mod tests {
             }
             let p50 = medians(&mut ms);
             let gflop = 2.0 * (size * size * 9 * c * c) as f64 / 1e9;
-            let tiles = size.div_ceil(2) * size.div_ceil(2);
-            let isa = kernel.isa().unwrap_or(Isa::Avx2);
-            let a = vec![0.5f32; tiles * c];
-            let u = Packed::new(isa, &vec![0.01f32; c * c], c, c);
-            let mut prod = vec![0.0f32; tiles * u.np];
-            let mut products = f64::INFINITY;
-            for _ in 0..20 {
-                let t = std::time::Instant::now();
-                for _ in 0..16 {
-                    let img = simd::Image {
-                        data: &a,
-                        w: tiles,
-                        c,
-                    };
-                    let win = simd::Window {
-                        kernel: 1,
-                        stride: 1,
-                        wo: tiles,
-                    };
-                    assert!(simd::conv(img, win, (0, 1), &u, None, &mut prod));
-                }
-                products = products.min(t.elapsed().as_secs_f64() * 1e3);
-            }
-            let taken = |f: usize| layers[f][0].winograd_at(size, size).is_some();
+            let direct = forms.len() - 1;
+            let row = |threads: usize| {
+                names
+                    .iter()
+                    .enumerate()
+                    .map(|(f, name)| format!("{name} {:.3}", p50[(threads - 1) * forms.len() + f]))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
             eprintln!(
-                "{size}x{size}x{c} (taken: F2 {}, F4 {}): 1 thread F2 {:.3} ms, F4 {:.3}, \
-                 direct {:.3} ({:.0} GFLOP/s); 2 threads F2 {:.3}, F4 {:.3}, direct {:.3}; \
-                 F2's 16 products alone {products:.3} ms",
-                taken(0),
-                taken(1),
-                p50[0],
-                p50[1],
-                p50[2],
-                gflop / p50[2] * 1e3,
-                p50[3],
-                p50[4],
-                p50[5],
+                "{size}x{size}x{c}: 1 thread {} ms (direct {:.0} GFLOP/s); 2 threads {}",
+                row(1),
+                gflop / p50[direct] * 1e3,
+                row(2),
             );
         }
     }
@@ -1724,11 +1777,17 @@ mod tests {
                 eprintln!("{kernel} not on this CPU (tests/native.rs checks its refusal)");
                 continue;
             }
-            let winograd = test_conv(cin, cout, 1, 0.1, kernel);
-            let mut direct = winograd.clone();
-            direct.set_winograd(false);
+            let mut winograd = test_conv(cin, cout, 1, 0.1, kernel);
+            winograd.set_winograd_form(Some(Form::F2), false);
+            let direct = test_conv(cin, cout, 1, 0.1, kernel);
+            let mut streamed = winograd.clone();
+            streamed.set_winograd_form(Some(Form::F2), true);
             assert!(winograd.winograd_at(size, size).is_some());
-            for (name, conv) in [("winograd", &winograd), ("direct", &direct)] {
+            for (name, conv) in [
+                ("winograd", &winograd),
+                ("winograd, filters streamed", &streamed),
+                ("direct", &direct),
+            ] {
                 let one = run_conv(conv, &x, &residual, kernel, 1);
                 let two = run_conv(conv, &x, &residual, kernel, 2);
                 assert_eq!((two.h, two.w, two.c), (size, size, cout));

@@ -180,6 +180,37 @@ struct Backbone {
     scratch: Scratch,
     /// Activations reused from layer to layer: input, hidden, identity, output.
     acts: [Act; 4],
+    /// While profiling ([`NativeModel::with_profile`]): each step's time in the last frame.
+    profile: Option<Vec<LayerTime>>,
+}
+
+/// One step of a backbone and its wall time in the last frame run with profiling on
+/// ([`NativeModel::with_profile`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LayerTime {
+    /// Its place in the model, e.g. `net.rgb.layer4.1.conv2` or `net.rgb.maxpool`.
+    pub name: String,
+    /// What ran, e.g. `3x3/1 256->256 at 15x15, winograd F(4x4,3x3)`.
+    pub what: String,
+    /// Wall time, on the thread that ran the step (with its helpers, where it splits).
+    pub time: std::time::Duration,
+}
+
+/// Times the steps of a frame into a profile, when there is one.
+struct Laps<'a>(Option<(&'a mut Vec<LayerTime>, std::time::Instant)>);
+
+impl Laps<'_> {
+    fn lap(&mut self, name: impl FnOnce() -> String, what: impl FnOnce() -> String) {
+        if let Some((profile, since)) = &mut self.0 {
+            let now = std::time::Instant::now();
+            profile.push(LayerTime {
+                name: name(),
+                what: what(),
+                time: now - *since,
+            });
+            *since = now;
+        }
+    }
 }
 
 impl Backbone {
@@ -215,6 +246,7 @@ impl Backbone {
             blocks,
             scratch: Scratch::default(),
             acts: Default::default(),
+            profile: None,
         })
     }
 
@@ -239,6 +271,18 @@ impl Backbone {
         total
     }
 
+    /// Gives every 3x3 stride-1 convolution the Winograd form for its output on a `size ×
+    /// size` input ([`Conv::set_winograd`]), or drops them all (`on = false`).
+    fn set_winograd(&mut self, on: bool, size: usize) {
+        let mut h = (self.stem.out_size(size) + 2 - 3) / 2 + 1;
+        for b in &mut self.blocks {
+            let mid = b.conv1.out_size(h);
+            b.conv1.set_winograd(on, (mid, mid));
+            h = b.conv2.out_size(mid);
+            b.conv2.set_winograd(on, (h, h));
+        }
+    }
+
     /// Every convolution, in the order `forward` runs them (stem; per block the
     /// downsample, conv1, conv2): the order of [`Scratch::observed`].
     fn convs_mut(&mut self) -> impl Iterator<Item = &mut Conv> {
@@ -250,15 +294,27 @@ impl Backbone {
     }
 
     fn forward(&mut self, input: &[f32], size: usize, kernel: Kernel, threads: usize) -> Vec<f32> {
-        if let Some((_, next)) = &mut self.scratch.observed {
+        let Backbone {
+            first_plane,
+            stem,
+            blocks,
+            scratch: s,
+            acts: [x, h, id, y],
+            profile,
+        } = self;
+        let mut laps = Laps(profile.as_mut().map(|p| {
+            p.clear();
+            (p, std::time::Instant::now())
+        }));
+        if let Some((_, next)) = &mut s.observed {
             *next = 0;
         }
-        let (plane, planes) = (size * size, self.stem.cin);
+        let (plane, planes) = (size * size, stem.cin);
         let amx = kernel == Kernel::AmxBf16;
-        let [x, h, id, y] = &mut self.acts;
+        let prefix = stem.name.strip_suffix("conv1").unwrap_or(&stem.name);
         h.reshape(size, size, planes, false);
         for p in 0..planes {
-            let src = &input[(self.first_plane + p) * plane..(self.first_plane + p + 1) * plane];
+            let src = &input[(*first_plane + p) * plane..(*first_plane + p + 1) * plane];
             for (i, &v) in src.iter().enumerate() {
                 h.data[i * planes + p] = v;
             }
@@ -266,26 +322,44 @@ impl Backbone {
         if amx {
             h.fill16();
         }
-        let s = &mut self.scratch;
-        self.stem.forward(h, None, true, kernel, threads, s, y);
+        laps.lap(
+            || format!("{prefix}input"),
+            || format!("{planes} planes to NHWC"),
+        );
+        let what = |c: &Conv, x: &Act| c.describe(kernel, x.h, x.w);
+        let d = what(stem, h);
+        stem.forward(h, None, true, kernel, threads, s, y);
+        laps.lap(|| stem.name.clone(), || d);
         max_pool_3x3_s2(y, x, s);
         if amx {
             x.fill16();
         }
-        for b in &self.blocks {
+        laps.lap(
+            || format!("{prefix}maxpool"),
+            || format!("3x3/2 at {}x{}", x.h, x.w),
+        );
+        for b in blocks.iter() {
             let identity = match &b.down {
                 Some(d) => {
                     d.forward(x, None, false, kernel, threads, s, id);
+                    laps.lap(|| d.name.clone(), || what(d, x));
                     &*id
                 }
                 None => &*x,
             };
             b.conv1.forward(x, None, true, kernel, threads, s, h);
+            laps.lap(|| b.conv1.name.clone(), || what(&b.conv1, x));
             b.conv2
                 .forward(h, Some(identity), true, kernel, threads, s, y);
+            laps.lap(|| b.conv2.name.clone(), || what(&b.conv2, h));
             std::mem::swap(x, y);
         }
-        global_avg_pool(x)
+        let features = global_avg_pool(x);
+        laps.lap(
+            || format!("{prefix}avgpool"),
+            || format!("global at {}x{}", x.h, x.w),
+        );
+        features
     }
 }
 
@@ -597,7 +671,7 @@ impl NativeModel {
         if !kernel.is_available() {
             return Err(NativeError::KernelUnavailable(kernel.name()));
         }
-        Ok(Self {
+        let native = Self {
             net: Net::new(&model.net, "net", kernel)?,
             radius_net: match &model.radius_net {
                 Some(n) => Some(Net::new(n, "radius_net", kernel)?),
@@ -607,7 +681,8 @@ impl NativeModel {
             input_size: model.config().input_size,
             kernel,
             threads: DEFAULT_THREADS,
-        })
+        };
+        Ok(native.with_winograd(true))
     }
 
     /// Every backbone, of the network and of the radius network.
@@ -657,12 +732,31 @@ impl NativeModel {
     /// multiplies): `false` runs every layer as a direct convolution, the reference to compare
     /// or time it against.
     pub fn with_winograd(mut self, on: bool) -> Self {
+        let size = self.input_size;
         for b in self.backbones_mut() {
-            for conv in b.convs_mut() {
-                conv.set_winograd(on);
-            }
+            b.set_winograd(on, size);
         }
         self
+    }
+
+    /// Times every step of each frame (`true`) or none (`false`, the default): see
+    /// [`NativeModel::profile`].
+    pub fn with_profile(mut self, on: bool) -> Self {
+        for b in self.backbones_mut() {
+            b.profile = on.then(Vec::new);
+        }
+        self
+    }
+
+    /// Each backbone step's wall time in the last frame, in the order they ran (backbone by
+    /// backbone: `late`'s and `parallel`'s two run side by side, so their times overlap);
+    /// empty unless [`NativeModel::with_profile`] turned it on. A step's time is the wall
+    /// time from the end of the step before, so they add up to the backbone's.
+    pub fn profile(&mut self) -> Vec<LayerTime> {
+        self.backbones_mut()
+            .into_iter()
+            .flat_map(|b| b.profile.iter().flatten().cloned())
+            .collect()
     }
 
     /// Convolutions that have a Winograd form (they take it where their output is large

@@ -106,6 +106,38 @@ impl Packed {
         self.np / self.nr
     }
 
+    /// Columns of one panel.
+    pub(crate) fn nr(&self) -> usize {
+        self.nr
+    }
+
+    /// Panel `j`'s `k × nr` values (empty past the last panel).
+    pub(crate) fn panel(&self, j: usize) -> &[f32] {
+        let size = self.k * self.nr;
+        self.data.get(j * size..(j + 1) * size).unwrap_or(&[])
+    }
+
+    /// Panels laid out as [`Packed::new`] lays them out, `np` columns in panels of `nr` (as
+    /// another `Packed` of the same instruction set and `np` has them); `None` unless `data`
+    /// holds exactly `k × np` values.
+    pub(crate) fn from_panels(
+        isa: Isa,
+        k: usize,
+        np: usize,
+        nr: usize,
+        data: Vec<f32>,
+    ) -> Option<Packed> {
+        (nr > 0 && np.is_multiple_of(nr) && data.len() == k * np && isa.panel(np) == nr).then_some(
+            Packed {
+                isa,
+                k,
+                np,
+                nr,
+                data,
+            },
+        )
+    }
+
     pub(crate) fn new(isa: Isa, b: &[f32], k: usize, n: usize) -> Packed {
         let np = n.div_ceil(isa.lanes()) * isa.lanes();
         let nr = isa.panel(np);
@@ -241,10 +273,9 @@ impl Columns<'_> {
     }
 }
 
-/// `c` (rows of `b.np` values) cut into `parts` runs of whole panels of `b`, as even as the
-/// panel count allows (fewer parts when there are fewer panels).
-pub(crate) fn split_columns<'a>(c: &'a mut [f32], b: &Packed, parts: usize) -> Vec<Columns<'a>> {
-    let panels = b.panels();
+/// `c` (rows of `panels` panels of weights) cut into `parts` runs of whole panels, as even as
+/// the panel count allows (fewer parts when there are fewer panels).
+pub(crate) fn split_columns<'a>(c: &'a mut [f32], panels: usize, parts: usize) -> Vec<Columns<'a>> {
     let parts = parts.clamp(1, panels.max(1));
     let (ptr, len) = (c.as_mut_ptr(), c.len());
     (0..parts)
@@ -373,6 +404,59 @@ pub(crate) fn conv_columns(
     #[cfg(not(target_arch = "x86_64"))]
     {
         let _ = c;
+        false
+    }
+}
+
+/// `c[rows × nr] (+)= a[rows × kc] · b[kc × nr]` for one panel `nr` wide (a width the
+/// instruction set's [`Packed`] panels take): `a`'s rows `lda` apart, `c`'s `ldc` apart;
+/// `accumulate` adds to `c` instead of overwriting it. The Winograd products whose filters
+/// are transformed block by block as they are read ([`super::winograd`]). Returns `false`,
+/// writing nothing, when the CPU lacks the ISA, `nr` is not a panel width of it or a slice is
+/// shorter than the shapes say.
+pub(crate) fn panel_product(
+    isa: Isa,
+    (a, lda): (&[f32], usize),
+    (rows, kc, nr): (usize, usize, usize),
+    b: &[f32],
+    (c, ldc): (&mut [f32], usize),
+    accumulate: bool,
+) -> bool {
+    let widths: &[usize] = match isa {
+        Isa::Avx512 => &[64, 32, 16],
+        Isa::Avx2 => &[16, 8],
+    };
+    if rows == 0 {
+        return true;
+    }
+    let fits = widths.contains(&nr)
+        && kc >= 1
+        && lda >= kc
+        && ldc >= nr
+        && a.len() >= (rows - 1) * lda + kc
+        && b.len() >= kc * nr
+        && c.len() >= (rows - 1) * ldc + nr;
+    if !fits || !isa.available() {
+        return false;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        let (a, b, c) = ((a.as_ptr(), lda), b.as_ptr(), (c.as_mut_ptr(), ldc));
+        // SAFETY: the ISA is available and the slices hold every row (checked above).
+        unsafe {
+            match (isa, nr) {
+                (Isa::Avx512, 64) => avx512::panel::<4, 6>(rows, kc, a, b, c, accumulate),
+                (Isa::Avx512, 32) => avx512::panel::<2, 12>(rows, kc, a, b, c, accumulate),
+                (Isa::Avx512, _) => avx512::panel::<1, 14>(rows, kc, a, b, c, accumulate),
+                (Isa::Avx2, 16) => avx2::panel::<2, 6>(rows, kc, a, b, c, accumulate),
+                (Isa::Avx2, _) => avx2::panel::<1, 12>(rows, kc, a, b, c, accumulate),
+            }
+        }
+        true
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (a, b, c, accumulate);
         false
     }
 }
@@ -610,6 +694,54 @@ macro_rules! kernels {
                                 remainder::<NV>(blk.x1 - ox, rest);
                             }
                         }
+                    }
+                }
+            }
+
+            /// `c[rows × NV·lanes] (+)= a[rows × kc] · b[kc × NV·lanes]` in register tiles
+            /// of `MR` rows (then the remainder): [`super::panel_product`].
+            ///
+            /// # Safety
+            /// As [`tile`] for `rows` rows (`rows - MR·⌊rows/MR⌋ < 14`).
+            #[target_feature(enable = $features)]
+            pub(super) unsafe fn panel<const NV: usize, const MR: usize>(
+                rows: usize,
+                kc: usize,
+                (a, lda): (*const f32, usize),
+                b: *const f32,
+                (c, ldc): (*mut f32, usize),
+                accumulate: bool,
+            ) {
+                let tail = super::Tail {
+                    bias: std::ptr::null(),
+                    residual: std::ptr::null(),
+                    relu: false,
+                    apply: false,
+                };
+                let mut r = 0;
+                // SAFETY: rows `r..r + MR` (then `r..rows`) lie inside the caller's ranges.
+                unsafe {
+                    while r + MR <= rows {
+                        tile::<NV, MR>(
+                            kc,
+                            (a.add(r * lda), lda),
+                            b,
+                            (c.add(r * ldc), ldc),
+                            accumulate,
+                            tail,
+                        );
+                        r += MR;
+                    }
+                    if r < rows {
+                        let rest = (
+                            kc,
+                            (a.add(r * lda), lda),
+                            b,
+                            (c.add(r * ldc), ldc),
+                            accumulate,
+                            tail,
+                        );
+                        remainder::<NV>(rows - r, rest);
                     }
                 }
             }

@@ -36,10 +36,27 @@ const BLOCK_FLOATS: usize = 384 * 1024;
 #[derive(Debug, Clone)]
 pub(crate) struct Winograd {
     form: Form,
+    /// The transformed filters, one packed `cin × cout` matrix per position; empty when
+    /// they are transformed as the products read them ([`Winograd::streams`]).
     u: Vec<Packed>,
+    /// Whether the filters are transformed as the products read them, from the direct
+    /// weights ([`Winograd::streams`]).
+    streams: bool,
+    isa: Isa,
     cin: usize,
     cout: usize,
+    /// The output's row stride (`cout` rounded up to the lanes) and the panels' width, as
+    /// the direct weights have them.
+    np: usize,
+    nr: usize,
 }
+
+/// Floats of the block of transformed filters that [`Winograd::streams`]'s products read:
+/// `positions × kc × nr`, 512 KiB, all of a 512-channel input by F(2x2, 3x3) on AVX2. In
+/// `winograd_probe` (AVX2, one thread, two runs each) 512 KiB was as fast as 256 KiB or faster
+/// on both shapes it streams (15x15x256: 1.55 ms against 1.56-1.61; 8x8x512: 2.36-2.50
+/// against 2.55-2.58), 128 and 64 KiB slower (8x8x512: 2.68 and 2.92 ms).
+const STREAM_FLOATS: usize = 128 * 1024;
 
 /// The tile size: F(m x m, 3x3) computes `m x m` output pixels from a `(m + 2)²` patch with
 /// `(m + 2)²` products per input and output channel pair, where the direct convolution does
@@ -72,7 +89,9 @@ impl Form {
         self.alpha() * self.alpha()
     }
 
-    /// `G` (`alpha × 3`), which transforms a filter: `U = G g Gᵀ`.
+    /// `G` (`alpha × 3`), which transforms a filter: `U = G g Gᵀ` (in f64, what the tests
+    /// check the f32 transforms against).
+    #[cfg(test)]
     fn g(self) -> &'static [[f64; 3]] {
         match self {
             Form::F2 => &[
@@ -130,33 +149,68 @@ impl Form {
 }
 
 impl Winograd {
-    /// From the folded weights `[(ky·3 + kx)·cin + c][cout]` (the direct kernels' row order).
-    pub(crate) fn new(isa: Isa, weights: &[f32], cin: usize, cout: usize, form: Form) -> Winograd {
-        let (g, a) = (form.g(), form.alpha());
-        let mut u = vec![vec![0.0f32; cin * cout]; form.positions()];
-        for c in 0..cin {
-            for o in 0..cout {
-                let w =
-                    |ky: usize, kx: usize| f64::from(weights[((ky * 3 + kx) * cin + c) * cout + o]);
-                // G g (alpha × 3), then (G g) Gᵀ (alpha × alpha), in f64.
-                let gg: Vec<[f64; 3]> = g
-                    .iter()
-                    .map(|gr| std::array::from_fn(|kx| (0..3).map(|ky| gr[ky] * w(ky, kx)).sum()))
-                    .collect();
-                for i in 0..a {
-                    for j in 0..a {
-                        let v: f64 = (0..3).map(|kx| gg[i][kx] * g[j][kx]).sum();
-                        u[i * a + j][c * cout + o] = v as f32;
-                    }
+    /// From the direct convolution's packed weights `g` (rows `(ky·3 + kx)·cin + c`, as
+    /// [`Packed::new`] lays them out): the transformed filters packed for the products, or,
+    /// with `streams`, none — each product then transforms its block of them from `g` as it
+    /// reads it (see [`Winograd::streams`]). `None` unless the CPU runs AVX2 (the transforms'
+    /// instruction set, which every AVX-512 CPU has) and `g` is `9·cin` rows deep.
+    pub(crate) fn new(
+        g: &Packed,
+        cin: usize,
+        cout: usize,
+        form: Form,
+        streams: bool,
+    ) -> Option<Winograd> {
+        let (np, nr) = (g.np, g.nr());
+        if !Isa::Avx2.available() || g.k != 9 * cin || cout > np || nr == 0 || !nr.is_multiple_of(8)
+        {
+            return None;
+        }
+        let positions = form.positions();
+        let mut u = Vec::new();
+        if !streams {
+            let mut data = vec![vec![0.0f32; cin * np]; positions];
+            let mut block = vec![0.0f32; positions * cin * nr];
+            for panel in 0..np / nr {
+                if !filter_transform(
+                    form,
+                    g.panel(panel),
+                    (cin * nr, nr),
+                    nr,
+                    (0, cin),
+                    (&mut block, cin * nr),
+                ) {
+                    return None;
+                }
+                for (p, d) in data.iter_mut().enumerate() {
+                    d[panel * cin * nr..(panel + 1) * cin * nr]
+                        .copy_from_slice(&block[p * cin * nr..(p + 1) * cin * nr]);
                 }
             }
+            for d in data {
+                u.push(Packed::from_panels(g.isa, cin, np, nr, d)?);
+            }
         }
-        Winograd {
+        Some(Winograd {
             form,
-            u: u.iter().map(|m| Packed::new(isa, m, cin, cout)).collect(),
+            u,
+            streams,
+            isa: g.isa,
             cin,
             cout,
-        }
+            np,
+            nr,
+        })
+    }
+
+    /// Whether the filters are transformed as the products read them, a block of input
+    /// channels of one panel at a time, from the direct weights: 9 values a channel pair come
+    /// from memory instead of 16 (F2) or 36 (F4), and none are kept transformed, for the cost
+    /// of transforming them again for every block of tiles — worth it where a layer has few
+    /// tiles for its channels, all in one block (stages 3 and 4 at 240x240, 16 tiles each).
+    /// The threads then share out the output channels, each transforming its own.
+    pub(crate) fn streams(&self) -> bool {
+        self.streams
     }
 
     /// Its tile size.
@@ -164,16 +218,17 @@ impl Winograd {
         self.form
     }
 
-    /// The GEMMs' instruction set.
-    fn isa(&self) -> Isa {
-        self.u[0].isa
-    }
-
     /// Tiles of one block: as many as keep its `V` and `M` within [`BLOCK_FLOATS`], at
     /// least one register tile's worth.
     fn block_tiles(&self) -> usize {
-        let np = self.u[0].np;
-        (BLOCK_FLOATS / (self.form.positions() * (self.cin + np))).max(6)
+        (BLOCK_FLOATS / (self.form.positions() * (self.cin + self.np))).max(6)
+    }
+
+    /// Input channels of one block of streamed filters: equal blocks, none past
+    /// [`STREAM_FLOATS`].
+    fn stream_depth(&self) -> usize {
+        let most = (STREAM_FLOATS / (self.form.positions() * self.nr)).max(1);
+        self.cin.div_ceil(self.cin.div_ceil(most).max(1))
     }
 
     /// Floats from one position's `V` (or `M`) to the next, for blocks of `nt` tiles of
@@ -188,7 +243,23 @@ impl Winograd {
     /// Floats of `buf` one call of [`Winograd::run`] uses.
     fn buffer_len(&self) -> usize {
         let block = self.block_tiles();
-        self.v_len(block) + self.m_len(block)
+        self.v_len(block) + self.m_len(block) + self.u_len()
+    }
+
+    /// Floats of one block of streamed filters (none when they are read transformed).
+    fn u_len(&self) -> usize {
+        if self.streams() {
+            self.form.positions() * self.stream_stride()
+        } else {
+            0
+        }
+    }
+
+    /// Floats from one position's block of streamed filters to the next: one cache line more
+    /// than they hold, for the reason of [`Winograd::skewed`] (the 16 or 36 stores of one
+    /// filter's transform otherwise fall in one set of L1).
+    fn stream_stride(&self) -> usize {
+        self.stream_depth() * self.nr + SKEW
     }
 
     /// Floats of the transformed inputs `V` of `nt` tiles.
@@ -198,7 +269,7 @@ impl Winograd {
 
     /// Floats of the products `M` of `nt` tiles.
     fn m_len(&self, nt: usize) -> usize {
-        self.form.positions() * Self::skewed(nt, self.u[0].np)
+        self.form.positions() * Self::skewed(nt, self.np)
     }
 
     /// The convolution for `tiles` (whole tile rows of the output) into `out`'s channels:
@@ -209,10 +280,13 @@ impl Winograd {
     /// Through `epilogue` (its residual laid out as the rows), in blocks of [`BLOCK_FLOATS`]
     /// of `V` and `M` in `buf`. `x` is the input with a zero border of one pixel above and
     /// left and of one to three (partial tiles) below and right, `m·⌈w/m⌉ + 2` pixels wide.
-    /// Returns `false`, writing nothing, when the CPU lacks the instruction set or a slice is
-    /// shorter than the shapes say.
+    /// `g` is the direct weights the layer was built from, which streamed filters are
+    /// transformed from. Returns `false`, writing nothing, when the CPU lacks the instruction
+    /// set, `g` is not the weights' shape or a slice is shorter than the shapes say.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn run(
         &self,
+        g: &Packed,
         x: Image<'_>,
         tiles: Tiles,
         (epilogue, y0): (Epilogue<'_>, usize),
@@ -221,12 +295,13 @@ impl Winograd {
     ) -> bool {
         let (ptr, len) = out.rows();
         let (p0, p1) = out.panels();
-        let panels = self.u[0].panels();
-        if !self.reads(x, tiles) || !self.writes(tiles, epilogue, y0, len) || p1 > panels {
+        let panels = self.np / self.nr;
+        let same = g.k == 9 * self.cin && g.np == self.np && g.nr() == self.nr;
+        if !self.reads(x, tiles) || !self.writes(tiles, epilogue, y0, len) || p1 > panels || !same {
             return false;
         }
         // The panels' channels, the last panel's past `cout` (padding) left out.
-        let width = self.u[0].np / panels.max(1);
+        let width = self.nr;
         let channels = ((p0 * width).min(self.cout), (p1 * width).min(self.cout));
         let mut outputs = |block, m: &[f32]| {
             // SAFETY: `writes` holds for the rows (checked above), and the parts of one split
@@ -234,12 +309,12 @@ impl Winograd {
             unsafe { self.outputs_unchecked(block, m, (epilogue, y0), channels, ptr) };
         };
         // SAFETY: `reads` holds (checked above).
-        unsafe { self.blocks(x, tiles, (p0, p1), buf, &mut outputs) }
+        unsafe { self.blocks(g, x, tiles, (p0, p1), buf, &mut outputs) }
     }
 
     /// All of `out`'s channels, for one [`Winograd::run`].
     pub(crate) fn whole<'a>(&self, out: &'a mut [f32]) -> simd::Columns<'a> {
-        simd::columns(out, (0, self.u[0].panels()))
+        simd::columns(out, (0, self.np / self.nr))
     }
 
     /// `out` (the layer's output) cut into `parts` runs of whole panels of the output
@@ -249,17 +324,45 @@ impl Winograd {
         out: &'a mut [f32],
         parts: usize,
     ) -> Vec<simd::Columns<'a>> {
-        simd::split_columns(out, &self.u[0], parts)
+        simd::split_columns(out, self.np / self.nr, parts)
     }
 
     /// `M_p = V_p · U_p` for the 16 positions of `nt` tiles, in the columns of `panels`
     /// only: `v` their `V`, `m` their `M` (laid out as in [`Winograd::v_len`] and
-    /// [`Winograd::m_len`]).
-    fn products(&self, nt: usize, panels: (usize, usize), v: &[f32], m: &mut [f32]) -> bool {
-        let (cin, np) = (self.cin, self.u[0].np);
+    /// [`Winograd::m_len`]); `u` the block of streamed filters ([`Winograd::u_len`]), which
+    /// are transformed from `g`.
+    fn products(
+        &self,
+        g: &Packed,
+        nt: usize,
+        panels: (usize, usize),
+        (v, m, u): (&[f32], &mut [f32], &mut [f32]),
+    ) -> bool {
+        let (cin, np, nr) = (self.cin, self.np, self.nr);
         let (vs, ms) = (Self::skewed(nt, cin), Self::skewed(nt, np));
         if v.len() < self.form.positions() * vs || m.len() < self.form.positions() * ms {
             return false;
+        }
+        if self.streams() {
+            let depth = self.stream_depth();
+            for c0 in (0..cin).step_by(depth) {
+                let kc = depth.min(cin - c0);
+                for panel in panels.0..panels.1 {
+                    let (g, us) = (g.panel(panel), self.stream_stride());
+                    if !filter_transform(self.form, g, (cin * nr, nr), nr, (c0, kc), (u, us)) {
+                        return false;
+                    }
+                    for p in 0..self.form.positions() {
+                        let a = (&v[p * vs + c0..p * vs + nt * cin], cin);
+                        let c = (&mut m[p * ms + panel * nr..p * ms + nt * np], np);
+                        let b = &u[p * us..p * us + kc * nr];
+                        if !simd::panel_product(self.isa, a, (nt, kc, nr), b, c, c0 > 0) {
+                            return false;
+                        }
+                    }
+                }
+            }
+            return true;
         }
         for (p, u) in self.u.iter().enumerate() {
             let a = Image {
@@ -287,7 +390,7 @@ impl Winograd {
         let last_row = tiles.rows().1;
         // The transforms run on AVX2 whatever the products' instruction set (every AVX-512
         // CPU has it; checked all the same).
-        self.isa().available()
+        self.isa.available()
             && Isa::Avx2.available()
             && x.c == self.cin
             && tiles.m == m
@@ -328,7 +431,7 @@ impl Winograd {
         channels: (usize, usize),
         out: *mut f32,
     ) {
-        let np = self.u[0].np;
+        let np = self.np;
         let ms = Self::skewed(tiles.count, np);
         let geometry = Output {
             h: tiles.h,
@@ -359,6 +462,7 @@ impl Winograd {
     /// [`Winograd::reads`] holds for `x` and `tiles`.
     unsafe fn blocks(
         &self,
+        g: &Packed,
         x: Image<'_>,
         tiles: Tiles,
         panels: (usize, usize),
@@ -367,7 +471,8 @@ impl Winograd {
     ) -> bool {
         let block = self.block_tiles();
         buf.resize(self.buffer_len(), 0.0);
-        let (v, m) = buf.split_at_mut(self.v_len(block));
+        let (v, rest) = buf.split_at_mut(self.v_len(block));
+        let (m, u) = rest.split_at_mut(self.m_len(block));
         let mut first = 0;
         while first < tiles.count {
             let part = Tiles {
@@ -378,7 +483,7 @@ impl Winograd {
             // SAFETY: `reads` holds for all of `tiles` (the caller's guarantee), so for each
             // block of them; `v` holds `v_len(block)` values.
             unsafe { self.inputs_unchecked(x, part, v) };
-            if !self.products(part.count, panels, v, m) {
+            if !self.products(g, part.count, panels, (v, m, u)) {
                 return false;
             }
             outputs(part, m);
@@ -488,6 +593,54 @@ unsafe fn input_transform(
                 }
             }
         }
+    }
+}
+
+/// `U_p = (G g Gᵀ)_p` for input channels `c0..c0 + kc` of one panel of filters `nr` wide,
+/// into `u`: for each position a panel of `kc` rows of `nr`, positions `stride` apart. Tap `t = ky·3 +
+/// kx` of channel `c` is `g[t·tap + c·channel ..][..nr]` (the direct weights' panel: `tap =
+/// cin·nr`, `channel = nr`). In f32, eight output channels at a time on AVX2, the same
+/// operations whether the filters are transformed once when the model is built or as the
+/// products stream them, so both give the same bits. `false`, writing nothing, when the CPU
+/// lacks AVX2 or a slice is shorter than the shapes say.
+fn filter_transform(
+    form: Form,
+    g: &[f32],
+    (tap, channel): (usize, usize),
+    nr: usize,
+    (c0, kc): (usize, usize),
+    (u, stride): (&mut [f32], usize),
+) -> bool {
+    let fits = nr.is_multiple_of(8)
+        && kc >= 1
+        && stride >= kc * nr
+        && (8 * tap + (c0 + kc - 1) * channel + nr) <= g.len()
+        && u.len() >= (form.positions() - 1) * stride + kc * nr;
+    if !fits || !Isa::Avx2.available() {
+        return false;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        for c in c0..c0 + kc {
+            for lane in (0..nr).step_by(8) {
+                // SAFETY: AVX2 is available; the nine taps `t·tap + c·channel + lane + 0..8`
+                // lie in `g` and the positions `p·stride + (c − c0)·nr + lane + 0..8` in `u`
+                // (checked above, `lane + 8 ≤ nr`).
+                unsafe {
+                    let src = g.as_ptr().add(c * channel + lane);
+                    let dst = u.as_mut_ptr().add((c - c0) * nr + lane);
+                    match form {
+                        Form::F2 => avx2::filter_tile4(src, tap, dst, stride),
+                        Form::F4 => avx2::filter_tile6(src, tap, dst, stride),
+                    }
+                }
+            }
+        }
+        true
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -639,6 +792,81 @@ mod avx2 {
         ]
     }
 
+    /// `G x` for F(2x2, 3x3): `x0, (x0 + x1 + x2)/2, (x0 − x1 + x2)/2, x2`.
+    #[target_feature(enable = "avx2,fma")]
+    fn g4(x: [__m256; 3]) -> [__m256; 4] {
+        let half = _mm256_set1_ps(0.5);
+        let s = _mm256_add_ps(x[0], x[2]);
+        [
+            x[0],
+            _mm256_mul_ps(half, _mm256_add_ps(s, x[1])),
+            _mm256_mul_ps(half, _mm256_sub_ps(s, x[1])),
+            x[2],
+        ]
+    }
+
+    /// `G x` for F(4x4, 3x3) (see [`super::Form::g`]).
+    #[target_feature(enable = "avx2,fma")]
+    fn g6(x: [__m256; 3]) -> [__m256; 6] {
+        let (quarter, sixth) = (_mm256_set1_ps(0.25), _mm256_set1_ps(-1.0 / 6.0));
+        let (twelfth, twentyfourth) = (_mm256_set1_ps(1.0 / 12.0), _mm256_set1_ps(1.0 / 24.0));
+        let s = _mm256_add_ps(x[0], x[2]);
+        // x0/24 + x2/6, and x1/12.
+        let t = _mm256_fmadd_ps(
+            twentyfourth,
+            x[0],
+            _mm256_mul_ps(_mm256_set1_ps(1.0 / 6.0), x[2]),
+        );
+        let o = _mm256_mul_ps(twelfth, x[1]);
+        [
+            _mm256_mul_ps(quarter, x[0]),
+            _mm256_mul_ps(sixth, _mm256_add_ps(s, x[1])),
+            _mm256_mul_ps(sixth, _mm256_sub_ps(s, x[1])),
+            _mm256_add_ps(t, o),
+            _mm256_sub_ps(t, o),
+            x[2],
+        ]
+    }
+
+    /// One filter's transform `G g Gᵀ` on eight output channels, for a patch `$a` wide.
+    macro_rules! filters {
+        ($name:ident, $a:literal, $g:ident) => {
+            /// `g` the first of eight channels of tap `(0, 0)`, taps `tap` apart (row-major
+            /// over the 3x3 window); `u` the same channels of position 0, positions
+            /// `stride` apart.
+            ///
+            /// # Safety
+            /// The CPU runs AVX2; `g` addresses eight values at each tap, `u` at each
+            /// position.
+            #[target_feature(enable = "avx2,fma")]
+            pub(super) unsafe fn $name(g: *const f32, tap: usize, u: *mut f32, stride: usize) {
+                // SAFETY (every access): inside the ranges the caller guarantees.
+                unsafe {
+                    let w: [[__m256; 3]; 3] = std::array::from_fn(|ky| {
+                        std::array::from_fn(|kx| _mm256_loadu_ps(g.add((ky * 3 + kx) * tap)))
+                    });
+                    // G g: column kx of the window, transformed over ky.
+                    let mut gg = [[_mm256_setzero_ps(); 3]; $a];
+                    for kx in 0..3 {
+                        let col = $g([w[0][kx], w[1][kx], w[2][kx]]);
+                        for (i, value) in col.into_iter().enumerate() {
+                            gg[i][kx] = value;
+                        }
+                    }
+                    // (G g) Gᵀ: each row transformed over kx.
+                    for (i, row) in gg.into_iter().enumerate() {
+                        for (j, value) in $g(row).into_iter().enumerate() {
+                            _mm256_storeu_ps(u.add((i * $a + j) * stride), value);
+                        }
+                    }
+                }
+            }
+        };
+    }
+
+    filters!(filter_tile4, 4, g4);
+    filters!(filter_tile6, 6, g6);
+
     /// One tile's input and output transforms for a patch `$a` wide (`$m` outputs), on
     /// channels `0..vector` (a multiple of 8).
     macro_rules! tiles {
@@ -732,4 +960,80 @@ mod avx2 {
 
     tiles!(input_tile4, output_tile4, 4, 2, bt4, at4);
     tiles!(input_tile6, output_tile6, 6, 4, bt6, at6);
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    /// The f32 filter transform against `G g Gᵀ` in f64, for both forms, on two panels'
+    /// channels (the second block of input channels starting mid-way).
+    #[test]
+    fn filter_transform_matches_g_g_gt_in_f64() {
+        if !Isa::Avx2.available() {
+            eprintln!("no AVX2 on this CPU: the transforms run only where it is");
+            return;
+        }
+        let (cin, cout) = (5, 16);
+        let weights: Vec<f32> = (0..9 * cin * cout)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 25.0)
+            .collect();
+        let g = Packed::new(Isa::Avx2, &weights, 9 * cin, cout);
+        for form in [Form::F2, Form::F4] {
+            let (a, nr, (c0, kc)) = (form.alpha(), g.nr(), (2, 3));
+            let mut u = vec![f32::NAN; form.positions() * kc * nr];
+            for panel in 0..g.panels() {
+                let strides = (cin * nr, nr);
+                assert!(filter_transform(
+                    form,
+                    g.panel(panel),
+                    strides,
+                    nr,
+                    (c0, kc),
+                    (&mut u, kc * nr)
+                ));
+                for c in c0..c0 + kc {
+                    for lane in 0..nr {
+                        let o = panel * nr + lane;
+                        let w = |ky: usize, kx: usize| {
+                            f64::from(weights[((ky * 3 + kx) * cin + c) * cout + o])
+                        };
+                        let gm = form.g();
+                        for i in 0..a {
+                            for j in 0..a {
+                                let want: f64 = (0..3)
+                                    .flat_map(|ky| (0..3).map(move |kx| (ky, kx)))
+                                    .map(|(ky, kx)| gm[i][ky] * w(ky, kx) * gm[j][kx])
+                                    .sum();
+                                let got = u[((i * a + j) * kc + c - c0) * nr + lane];
+                                assert!(
+                                    (f64::from(got) - want).abs() <= 1e-6 * want.abs().max(1.0),
+                                    "{form:?} c{c} o{o} ({i},{j}): {got} vs {want}"
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+            // A block past the channels, or a short buffer, is refused.
+            let strides = (cin * nr, nr);
+            assert!(!filter_transform(
+                form,
+                g.panel(0),
+                strides,
+                nr,
+                (3, 3),
+                (&mut u, kc * nr)
+            ));
+            assert!(!filter_transform(
+                form,
+                g.panel(0),
+                strides,
+                nr,
+                (0, kc + 1),
+                (&mut u, kc * nr)
+            ));
+        }
+    }
 }
