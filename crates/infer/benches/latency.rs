@@ -13,6 +13,9 @@
 //! CPUs without AMX too; `PIH_NO_AMX=1` leaves AMX out (the engines `Engine::auto()` would
 //! pick on such a CPU).
 //!
+//! Last, each step of the native engine's frame on the fastest kernel (`rgb`, and `late`'s
+//! two streams), p50: where the time goes on this CPU.
+//!
 //! Environment: `PIH_BENCH_FRAMES` (default 40), `PIH_BENCH_SLOW=1` to include the slow
 //! engines (ndarray and wgpu when compiled in; the native portable f32 kernel),
 //! `PIH_BENCH_ORT=1` to run the ONNX Runtime anchor (`scripts/ort_baseline.py`, needs
@@ -109,6 +112,83 @@ fn main() -> Result<()> {
         ort_anchor(frames)?;
     }
     steps(&scenes, frames)?;
+    profile(&scenes, frames)?;
+    Ok(())
+}
+
+/// Where a frame's time goes: each step of the native engine on the CPU's fastest kernel
+/// ([`NativeModel::with_profile`]), p50 over the frames, for `rgb` (its convolutions split
+/// over both threads) and for `late`'s two streams (side by side, one thread each).
+fn profile(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
+    use infer::native::NativeModel;
+    let Some(kernel) = [Kernel::AmxBf16, Kernel::Avx512F32, Kernel::Avx2F32]
+        .into_iter()
+        .find(|k| k.is_available())
+    else {
+        return Ok(());
+    };
+    let spec = PreprocessSpec::default();
+    let mut input = vec![0.0f32; spec.tensor_len()];
+    let patch = data::Patch::nominal(&spec, scenes[0].width, scenes[0].height);
+    data::preprocess_into_split(&spec, &scenes[0], &patch, &mut input, 1)?;
+    let device = Backend::Flex.device()?;
+    // Per variant, per step (name without the stream's prefix): what ran and its times.
+    let mut columns: Vec<Vec<(String, String, Vec<f64>)>> = Vec::new();
+    for variant in [Variant::Rgb, Variant::Late] {
+        let model = model::PihModel::new(&ModelConfig::new(variant).with_input_size(240), &device)?;
+        let mut native = NativeModel::new(&model, kernel)?.with_profile(true);
+        native.forward(&input)?;
+        let mut steps: Vec<(String, String, Vec<f64>)> = native
+            .profile()
+            .into_iter()
+            .map(|l| (l.name, l.what, Vec::with_capacity(frames)))
+            .collect();
+        for _ in 0..frames {
+            native.forward(&input)?;
+            for (step, l) in steps.iter_mut().zip(native.profile()) {
+                step.2.push(l.time.as_secs_f64() * 1e3);
+            }
+        }
+        columns.push(steps);
+    }
+    let p50 = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        percentile(&v, 0.5)
+    };
+    println!();
+    println!(
+        "per step, native {} (p50 ms; `late`'s streams run side by side) | rgb, 2 threads | late, \
+         rgb stream | late, depth stream",
+        kernel.name()
+    );
+    println!("---|---|---|---");
+    let late = &columns[1];
+    let in_late = |stream: &str, step: &str| {
+        late.iter()
+            .find(|(n, _, _)| n.strip_prefix(stream) == Some(step))
+            .map_or(f64::NAN, |(_, _, v)| p50(v))
+    };
+    let mut sums = [0.0f64; 3];
+    for (name, what, v) in &columns[0] {
+        let step = name.strip_prefix("net.").unwrap_or(name);
+        let row = [
+            p50(v),
+            in_late("net.rgb.", step),
+            in_late("net.depth.", step),
+        ];
+        for (s, r) in sums.iter_mut().zip(row) {
+            *s += r;
+        }
+        println!(
+            "{step} ({what}) | {:.2} | {:.2} | {:.2}",
+            row[0], row[1], row[2]
+        );
+    }
+    println!(
+        "sum of the steps | {:.1} | {:.1} | {:.1}",
+        sums[0], sums[1], sums[2]
+    );
     Ok(())
 }
 
