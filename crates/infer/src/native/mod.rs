@@ -12,13 +12,17 @@
 //!   ([`Kernel::best`]);
 //! - on the AVX-512 and AVX2 f32 kernels, the 3x3 stride-1 convolutions by Winograd's
 //!   F(4x4, 3x3) or F(2x2, 3x3), 4x or 2.25x fewer multiply-adds (exact up to f32 rounding;
-//!   [`NativeModel::with_winograd`] turns it off);
+//!   [`NativeModel::with_winograd`] turns it off), the filters of layers with few tiles
+//!   transformed as they stream;
 //! - the two streams of `late` and `parallel` on two threads, a single stream's GEMMs split
 //!   over both cores;
 //! - opt-in, int8 on AVX2 ([`Kernel::Avx2Int8`]): every convolution on 7-bit activations
 //!   (the stem's signed input about a zero point) and per-channel 8-bit weights, the
 //!   activation scales measured on calibration frames ([`NativeModel::calibrate`],
 //!   [`NativeModel::quantized`]).
+//!
+//! [`NativeModel::with_profile`] times every step of a frame ([`NativeModel::profile`]): where
+//! the time goes on the CPU at hand (the `latency` bench prints it).
 
 mod amx;
 mod int8;

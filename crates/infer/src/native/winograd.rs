@@ -345,6 +345,7 @@ impl Winograd {
         }
         if self.streams() {
             let depth = self.stream_depth();
+            let positions = self.form.positions();
             for c0 in (0..cin).step_by(depth) {
                 let kc = depth.min(cin - c0);
                 for panel in panels.0..panels.1 {
@@ -352,7 +353,7 @@ impl Winograd {
                     if !filter_transform(self.form, g, (cin * nr, nr), nr, (c0, kc), (u, us)) {
                         return false;
                     }
-                    for p in 0..self.form.positions() {
+                    for p in 0..positions {
                         let a = (&v[p * vs + c0..p * vs + nt * cin], cin);
                         let c = (&mut m[p * ms + panel * nr..p * ms + nt * np], np);
                         let b = &u[p * us..p * us + kc * nr];
@@ -621,19 +622,15 @@ fn filter_transform(
     }
     #[cfg(target_arch = "x86_64")]
     {
-        for c in c0..c0 + kc {
-            for lane in (0..nr).step_by(8) {
-                // SAFETY: AVX2 is available; the nine taps `t·tap + c·channel + lane + 0..8`
-                // lie in `g` and the positions `p·stride + (c − c0)·nr + lane + 0..8` in `u`
-                // (checked above, `lane + 8 ≤ nr`).
-                unsafe {
-                    let src = g.as_ptr().add(c * channel + lane);
-                    let dst = u.as_mut_ptr().add((c - c0) * nr + lane);
-                    match form {
-                        Form::F2 => avx2::filter_tile4(src, tap, dst, stride),
-                        Form::F4 => avx2::filter_tile6(src, tap, dst, stride),
-                    }
-                }
+        // SAFETY: AVX2 is available; the nine taps `t·tap + c·channel + lane + 0..8` of the
+        // channels `c0..c0 + kc` lie in `g` and the positions `p·stride + (c − c0)·nr + lane +
+        // 0..8` in `u` (checked above, `lane + 8 ≤ nr`).
+        unsafe {
+            let src = g.as_ptr().add(c0 * channel);
+            let shape = (nr, kc);
+            match form {
+                Form::F2 => avx2::filter_tile4(src, (tap, channel), shape, u.as_mut_ptr(), stride),
+                Form::F4 => avx2::filter_tile6(src, (tap, channel), shape, u.as_mut_ptr(), stride),
             }
         }
         true
@@ -828,35 +825,49 @@ mod avx2 {
         ]
     }
 
-    /// One filter's transform `G g Gᵀ` on eight output channels, for a patch `$a` wide.
+    /// Filters' transforms `G g Gᵀ`, for a patch `$a` wide, eight output channels at a time.
     macro_rules! filters {
         ($name:ident, $a:literal, $g:ident) => {
-            /// `g` the first of eight channels of tap `(0, 0)`, taps `tap` apart (row-major
-            /// over the 3x3 window); `u` the same channels of position 0, positions
-            /// `stride` apart.
+            /// `kc` input channels of a panel `nr` wide: `g` the first channel's tap `(0, 0)`,
+            /// taps `tap` apart (row-major over the 3x3 window), channels `channel` apart;
+            /// `u` the first channel's position 0, channels `nr` apart, positions `stride`
+            /// apart.
             ///
             /// # Safety
-            /// The CPU runs AVX2; `g` addresses eight values at each tap, `u` at each
-            /// position.
+            /// The CPU runs AVX2; `nr` is a multiple of 8; `g` addresses `nr` values at each
+            /// tap of each channel, `u` at each position of each channel.
             #[target_feature(enable = "avx2,fma")]
-            pub(super) unsafe fn $name(g: *const f32, tap: usize, u: *mut f32, stride: usize) {
+            pub(super) unsafe fn $name(
+                g: *const f32,
+                (tap, channel): (usize, usize),
+                (nr, kc): (usize, usize),
+                u: *mut f32,
+                stride: usize,
+            ) {
                 // SAFETY (every access): inside the ranges the caller guarantees.
                 unsafe {
-                    let w: [[__m256; 3]; 3] = std::array::from_fn(|ky| {
-                        std::array::from_fn(|kx| _mm256_loadu_ps(g.add((ky * 3 + kx) * tap)))
-                    });
-                    // G g: column kx of the window, transformed over ky.
-                    let mut gg = [[_mm256_setzero_ps(); 3]; $a];
-                    for kx in 0..3 {
-                        let col = $g([w[0][kx], w[1][kx], w[2][kx]]);
-                        for (i, value) in col.into_iter().enumerate() {
-                            gg[i][kx] = value;
-                        }
-                    }
-                    // (G g) Gᵀ: each row transformed over kx.
-                    for (i, row) in gg.into_iter().enumerate() {
-                        for (j, value) in $g(row).into_iter().enumerate() {
-                            _mm256_storeu_ps(u.add((i * $a + j) * stride), value);
+                    for c in 0..kc {
+                        for lane in (0..nr).step_by(8) {
+                            let (g, u) = (g.add(c * channel + lane), u.add(c * nr + lane));
+                            let w: [[__m256; 3]; 3] = std::array::from_fn(|ky| {
+                                std::array::from_fn(|kx| {
+                                    _mm256_loadu_ps(g.add((ky * 3 + kx) * tap))
+                                })
+                            });
+                            // G g: column kx of the window, transformed over ky.
+                            let mut gg = [[_mm256_setzero_ps(); 3]; $a];
+                            for kx in 0..3 {
+                                let col = $g([w[0][kx], w[1][kx], w[2][kx]]);
+                                for (i, value) in col.into_iter().enumerate() {
+                                    gg[i][kx] = value;
+                                }
+                            }
+                            // (G g) Gᵀ: each row transformed over kx.
+                            for (i, row) in gg.into_iter().enumerate() {
+                                for (j, value) in $g(row).into_iter().enumerate() {
+                                    _mm256_storeu_ps(u.add((i * $a + j) * stride), value);
+                                }
+                            }
                         }
                     }
                 }
