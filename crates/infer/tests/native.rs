@@ -584,6 +584,30 @@ fn threads_probe() {
     }
 }
 
+/// Two threads give the same bits as one on every variant and head layout (single streams
+/// split rows or output channels; `late`, `parallel` and separate heads run two networks side
+/// by side, each splitting its own convolutions, parts taken by either thread).
+#[test]
+fn two_threads_give_the_bits_of_one() {
+    let x = input(5);
+    for kernel in [Kernel::F32, Kernel::best()] {
+        for variant in Variant::ALL {
+            for heads in [HeadLayout::Shared, HeadLayout::Separate] {
+                let m = model(variant, heads, Objective::Classification);
+                let mut one = NativeModel::new(&m, kernel).unwrap().with_threads(1);
+                let mut two = NativeModel::new(&m, kernel).unwrap().with_threads(2);
+                for _ in 0..3 {
+                    assert_eq!(
+                        one.forward(&x).unwrap(),
+                        two.forward(&x).unwrap(),
+                        "{kernel} {variant:?} {heads:?}"
+                    );
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn profile_times_every_step_of_each_backbone() {
     let late = model(Variant::Late, HeadLayout::Shared, Objective::Classification);

@@ -309,10 +309,12 @@ fn copy_run(src: &[u8], dst: &mut [u8]) {
 }
 
 /// The Winograd tile size for a 3x3 convolution of `cin → cout` channels: F(4x4, 3x3),
-/// except for filters larger than 256 × 256 channels (stage 4), whose transforms F4 would
-/// make 4x the direct weights (37.7 MB a layer), against F2's 16/9, to stream every frame.
+/// except for filters larger than 256 × 256 channels (stage 4), where F4 has 36 values to
+/// transform (or read) a channel pair for 4 tiles at 240x240, F2 16 for 16 tiles.
 /// `winograd_probe` (AVX2, one thread, two runs): F4 1.49–1.50x, 1.26–1.28x and
-/// 1.19–1.31x faster than F2 on stages 1–3 at 240x240, 0.77–0.81x on stage 4.
+/// 1.19–1.31x faster than F2 on stages 1–3 at 240x240, 0.77–0.81x on stage 4 with the
+/// filters read transformed; with them streamed, F2 2.36–2.50 ms on stage 4 against F4's
+/// 2.76–2.78.
 fn winograd_form(cin: usize, cout: usize) -> Form {
     if cin * cout > 256 * 256 {
         Form::F2

@@ -425,24 +425,21 @@ fn single(s: &SingleStream, name: &str, kernel: Kernel) -> Result<(Backbone, Hea
     ))
 }
 
-/// Runs two closures, the second on a scoped thread when `parallel`. A panic in either
-/// (a bug) is propagated, not swallowed.
+/// Runs two closures, side by side on rayon's pool when `parallel`. Each may split its own
+/// work further (its convolutions on `threads` threads): a part neither thread has taken is
+/// run by the one that made it, and a thread whose side is done takes the other side's
+/// parts, so two streams of unequal cost (`late`'s `rgb` and depth stems) or a core slowed
+/// by other load share the work out. A panic in either (a bug) is propagated, not swallowed.
 fn both<A: Send, B: Send>(
     parallel: bool,
     a: impl FnOnce() -> A + Send,
     b: impl FnOnce() -> B + Send,
 ) -> (A, B) {
-    if !parallel {
-        return (a(), b());
+    if parallel {
+        rayon::join(a, b)
+    } else {
+        (a(), b())
     }
-    std::thread::scope(|s| {
-        let handle = s.spawn(b);
-        let a = a();
-        match handle.join() {
-            Ok(b) => (a, b),
-            Err(payload) => std::panic::resume_unwind(payload),
-        }
-    })
 }
 
 impl Net {
@@ -492,8 +489,8 @@ impl Net {
             Net::Late(rgb, depth, h) => {
                 let (fr, fd) = both(
                     parallel,
-                    || rgb.forward(input, size, kernel, 1),
-                    || depth.forward(input, size, kernel, 1),
+                    || rgb.forward(input, size, kernel, threads),
+                    || depth.forward(input, size, kernel, threads),
                 );
                 let features: Vec<f32> = fr.into_iter().chain(fd).collect();
                 h.forward(&features, classify)
@@ -501,8 +498,8 @@ impl Net {
             Net::Parallel((rb, rh), (db, dh)) => {
                 let (fr, fd) = both(
                     parallel,
-                    || rb.forward(input, size, kernel, 1),
-                    || db.forward(input, size, kernel, 1),
+                    || rb.forward(input, size, kernel, threads),
+                    || db.forward(input, size, kernel, threads),
                 );
                 let (a, b) = (rh.forward(&fr, classify), dh.forward(&fd, classify));
                 let combine = |a: Option<Vec<f32>>, b: Option<Vec<f32>>| match (a, b) {
@@ -723,9 +720,11 @@ impl NativeModel {
         self.threads
     }
 
-    /// Threads per frame (default 2, this machine's cores): `late` and `parallel` run their
-    /// two streams side by side, single streams split each convolution's rows (stage 4's output
-    /// channels). 1 runs everything on the calling thread.
+    /// Threads per frame (default 2, this machine's cores): single streams split each
+    /// convolution's rows (or output channels, where its weights outweigh its output) over
+    /// them; `late` and `parallel` run their two streams side by side, each splitting its
+    /// convolutions the same way, so that a thread done with its stream takes over parts of
+    /// the other's. 1 runs everything on the calling thread.
     pub fn with_threads(mut self, threads: usize) -> Self {
         self.threads = threads.clamp(1, 2);
         self
@@ -753,9 +752,11 @@ impl NativeModel {
     }
 
     /// Each backbone step's wall time in the last frame, in the order they ran (backbone by
-    /// backbone: `late`'s and `parallel`'s two run side by side, so their times overlap);
-    /// empty unless [`NativeModel::with_profile`] turned it on. A step's time is the wall
-    /// time from the end of the step before, so they add up to the backbone's.
+    /// backbone: `late`'s and `parallel`'s two run side by side, so their times overlap, and
+    /// a thread waiting for a part of its own step may run a part of the other stream's
+    /// meanwhile, which then counts in both); empty unless [`NativeModel::with_profile`]
+    /// turned it on. A step's time is the wall time from the end of the step before, so they
+    /// add up to the backbone's.
     pub fn profile(&mut self) -> Vec<LayerTime> {
         self.backbones_mut()
             .into_iter()
@@ -795,8 +796,8 @@ impl NativeModel {
                 let net = &mut self.net;
                 let (a, r) = both(
                     threads > 1,
-                    || net.forward(input, size, kernel, 1, classify),
-                    || radius_net.forward(input, size, kernel, 1, classify),
+                    || net.forward(input, size, kernel, threads, classify),
+                    || radius_net.forward(input, size, kernel, threads, classify),
                 );
                 (a, Some(r))
             }
