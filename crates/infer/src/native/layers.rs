@@ -313,8 +313,8 @@ fn copy_run(src: &[u8], dst: &mut [u8]) {
 /// transform (or read) a channel pair for 4 tiles at 240x240, F2 16 for 16 tiles.
 /// `winograd_probe` (AVX2, one thread, two runs): F4 1.49–1.50x, 1.26–1.28x and
 /// 1.19–1.31x faster than F2 on stages 1–3 at 240x240, 0.77–0.81x on stage 4 with the
-/// filters read transformed; with them streamed, F2 2.36–2.50 ms on stage 4 against F4's
-/// 2.76–2.78.
+/// filters read transformed; with them streamed, F2 2.43–2.55 ms on stage 4 against F4's
+/// 2.76–2.80.
 fn winograd_form(cin: usize, cout: usize) -> Form {
     if cin * cout > 256 * 256 {
         Form::F2
@@ -1596,10 +1596,11 @@ mod tests {
         }
     }
 
-    /// Winograd's F(2x2, 3x3) and F(4x4, 3x3) against the direct convolution of the same
-    /// kernel and the portable loops, with a residual and ReLU, on one and two threads: odd and
-    /// even sizes (partial tiles at the bottom and right), channel counts on and off the SIMD
-    /// lanes, 1x1 and 2x2 outputs (one tile).
+    /// Winograd's F(2x2, 3x3) and F(4x4, 3x3), their filters read transformed and streamed
+    /// (the same bits), against the direct convolution of the same kernel and the portable
+    /// loops, with a residual and ReLU, on one and two threads: odd and even sizes (partial
+    /// tiles at the bottom and right), channel counts on and off the SIMD lanes, 1x1 and 2x2
+    /// outputs (one tile).
     #[test]
     fn winograd_matches_the_direct_convolution() {
         for (cin, cout, size, scale) in [
@@ -1676,11 +1677,11 @@ mod tests {
     }
 
     /// `cargo test --release -p infer --lib -- --ignored winograd_probe --nocapture`: each
-    /// of ResNet-18's 3x3, stride-1 shapes at 240x240 by F(2x2, 3x3), F(4x4, 3x3) and
-    /// direct, on one and two threads, timed in turn over 30 rounds (medians), each call on
-    /// the next of 8 copies of the layer so that its weights come from memory as in a frame;
-    /// then F2's 16 products alone, on all the layer's tiles at once (weights warm). No
-    /// assertion: a measurement.
+    /// of ResNet-18's 3x3, stride-1 shapes at 240x240 by F(2x2, 3x3) and F(4x4, 3x3), their
+    /// filters read transformed and streamed, and direct, on one and two threads, timed in
+    /// turn over 30 rounds (medians), each call on the next of 8 copies of the layer so that
+    /// its weights come from memory as in a frame (`PIH_PROBE_WARM=1`: the same copy, warm).
+    /// No assertion: a measurement.
     #[test]
     #[ignore = "a timing probe, run by hand"]
     fn winograd_probe() {

@@ -52,10 +52,10 @@ pub(crate) struct Winograd {
 }
 
 /// Floats of the block of transformed filters that [`Winograd::streams`]'s products read:
-/// `positions × kc × nr`, 512 KiB, all of a 512-channel input by F(2x2, 3x3) on AVX2. In
-/// `winograd_probe` (AVX2, one thread, two runs each) 512 KiB was as fast as 256 KiB or faster
-/// on both shapes it streams (15x15x256: 1.55 ms against 1.56-1.61; 8x8x512: 2.36-2.50
-/// against 2.55-2.58), 128 and 64 KiB slower (8x8x512: 2.68 and 2.92 ms).
+/// `positions × kc × nr`, 512 KiB, all of a 512-channel input by F(2x2, 3x3) on AVX2, so that
+/// the products make one pass over their rows. One 8x8x512 F2 layer on one thread (AVX2, two
+/// rounds): 2.24-2.26 ms at 512 KiB, 2.25-2.29 at 256, 2.43-2.46 at 128, 2.51-2.55 at 64,
+/// 2.99-3.00 at 32.
 const STREAM_FLOATS: usize = 128 * 1024;
 
 /// The tile size: F(m x m, 3x3) computes `m x m` output pixels from a `(m + 2)²` patch with
@@ -283,7 +283,6 @@ impl Winograd {
     /// `g` is the direct weights the layer was built from, which streamed filters are
     /// transformed from. Returns `false`, writing nothing, when the CPU lacks the instruction
     /// set, `g` is not the weights' shape or a slice is shorter than the shapes say.
-    #[allow(clippy::too_many_arguments)]
     pub(crate) fn run(
         &self,
         g: &Packed,
