@@ -134,6 +134,36 @@ pub struct Estimator {
     manifest: RunManifest,
     dir: PathBuf,
     input: Vec<f32>,
+    /// While profiling ([`Estimator::with_profile`]): each step's times, ms, over the last
+    /// [`PROFILE_FRAMES`] frames.
+    profile: Option<Vec<Step>>,
+}
+
+/// Frames a profile keeps (the latest), so a long stream does not grow it without bound.
+pub const PROFILE_FRAMES: usize = 1000;
+
+/// One step's times in a profile.
+struct Step {
+    name: String,
+    what: String,
+    ms: std::collections::VecDeque<f64>,
+}
+
+/// One step of an [`Estimator`]'s frames and its time over the profiled frames
+/// ([`Estimator::profile`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepTime {
+    /// `preprocess`, `network` (the Burn engine) or a native backbone's step, e.g.
+    /// `net.rgb.layer4.1.conv2`.
+    pub name: String,
+    /// What ran, e.g. `3x3/1 512->512 at 8x8, winograd F(2x2,3x3), filters streamed`.
+    pub what: String,
+    /// Median over the frames, ms.
+    pub p50_ms: f64,
+    /// Mean over the frames, ms.
+    pub mean_ms: f64,
+    /// Frames measured (at most [`PROFILE_FRAMES`], the latest).
+    pub frames: usize,
 }
 
 impl Estimator {
@@ -169,7 +199,80 @@ impl Estimator {
             manifest,
             dir: dir.to_path_buf(),
             input: vec![0.0; len],
+            profile: None,
         })
+    }
+
+    /// Times each step of every frame from now on (`true`) or none (`false`, the default):
+    /// the preprocessing, then each step of the native engine's backbones
+    /// ([`NativeModel::with_profile`]; `late`'s and `parallel`'s two streams run side by side,
+    /// so their steps overlap) or the Burn network as one. See [`Estimator::profile`].
+    pub fn with_profile(mut self, on: bool) -> Self {
+        if let Runner::Native(net) = &mut self.runner {
+            net.set_profile(on);
+        }
+        self.profile = on.then(Vec::new);
+        self
+    }
+
+    /// Each step's median and mean time over the profiled frames (the latest
+    /// [`PROFILE_FRAMES`]), in the order a frame runs them; empty unless
+    /// [`Estimator::with_profile`] turned it on or before the first frame.
+    pub fn profile(&self) -> Vec<StepTime> {
+        let Some(steps) = &self.profile else {
+            return Vec::new();
+        };
+        steps
+            .iter()
+            .map(|s| {
+                let mut sorted: Vec<f64> = s.ms.iter().copied().collect();
+                sorted.sort_by(f64::total_cmp);
+                let frames = sorted.len();
+                StepTime {
+                    name: s.name.clone(),
+                    what: s.what.clone(),
+                    p50_ms: sorted.get(frames / 2).copied().unwrap_or(0.0),
+                    mean_ms: sorted.iter().sum::<f64>() / frames.max(1) as f64,
+                    frames,
+                }
+            })
+            .collect()
+    }
+
+    /// Adds one frame's step times to the profile, when there is one.
+    fn record(&mut self, preprocess: Duration, network: Duration) {
+        let Some(steps) = &mut self.profile else {
+            return;
+        };
+        let mut times = vec![(
+            "preprocess".to_owned(),
+            "frame to network input".to_owned(),
+            preprocess,
+        )];
+        match &mut self.runner {
+            Runner::Native(net) => {
+                times.extend(net.profile().into_iter().map(|l| (l.name, l.what, l.time)));
+            }
+            Runner::Burn { .. } => {
+                times.push(("network".to_owned(), format!("{}", self.engine), network));
+            }
+        }
+        if steps.len() != times.len() || steps.iter().zip(&times).any(|(s, t)| s.name != t.0) {
+            *steps = times
+                .iter()
+                .map(|(name, what, _)| Step {
+                    name: name.clone(),
+                    what: what.clone(),
+                    ms: Default::default(),
+                })
+                .collect();
+        }
+        for (step, (_, _, time)) in steps.iter_mut().zip(times) {
+            if step.ms.len() == PROFILE_FRAMES {
+                step.ms.pop_front();
+            }
+            step.ms.push_back(time.as_secs_f64() * 1e3);
+        }
     }
 
     /// Measures the int8 activation ranges of the run in `dir` on up to `limit` frames of
@@ -243,7 +346,11 @@ impl Estimator {
             Runner::Burn { .. } => crate::native::DEFAULT_THREADS,
         };
         prepare(&self.manifest.preprocess, frame, &mut self.input, parts)?;
+        let prepared = Instant::now();
         let d = self.run_network()?;
+        if self.profile.is_some() {
+            self.record(prepared - started, prepared.elapsed());
+        }
         if !(d.alpha_deg.is_finite() && d.r_mm.is_finite() && d.confidence.is_finite()) {
             return Err(InferError::NotFinite);
         }

@@ -13,7 +13,9 @@ pub mod native;
 pub mod publish;
 pub mod stream;
 
-pub use estimator::{CALIBRATION_FILE, Engine, Estimate, Estimator, InferError};
+pub use estimator::{
+    CALIBRATION_FILE, Engine, Estimate, Estimator, InferError, PROFILE_FRAMES, StepTime,
+};
 pub use gate::InsertGate;
 pub use publish::Publisher;
 // The frame sources live in the Burn-free `camera` crate (shared with `cell collect`).

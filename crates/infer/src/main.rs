@@ -85,6 +85,11 @@ struct Cli {
     /// Also serve the JSON lines over TCP on this address (e.g. 127.0.0.1:7878).
     #[arg(long)]
     tcp: Option<String>,
+    /// Time each step of every frame (the preprocessing, each convolution of the native
+    /// engine, the pools) and print their medians on stderr at the end: where the time goes
+    /// on this CPU.
+    #[arg(long)]
+    profile: bool,
 }
 
 fn main() -> Result<()> {
@@ -130,7 +135,8 @@ fn main() -> Result<()> {
         return Ok(());
     }
     let mut estimator = Estimator::from_run_with(&run, engine)
-        .with_context(|| format!("loading {}", run.display()))?;
+        .with_context(|| format!("loading {}", run.display()))?
+        .with_profile(cli.profile);
     let manifest = estimator.manifest().clone();
     let mut gate = InsertGate::new(manifest.eval.gate);
     let mut source = open_source(&cli, &manifest, cli.frames)?;
@@ -159,7 +165,25 @@ fn main() -> Result<()> {
         true,
     )?;
     eprintln!("infer: done, {summary}");
+    if cli.profile {
+        print_profile(&estimator.profile());
+    }
     Ok(())
+}
+
+/// The per-step table of `--profile`, on stderr.
+fn print_profile(steps: &[infer::StepTime]) {
+    let frames = steps.first().map_or(0, |s| s.frames);
+    eprintln!("infer: per step over the last {frames} frame(s), ms (p50, mean):");
+    let width = steps.iter().map(|s| s.name.len()).max().unwrap_or(0);
+    for s in steps {
+        eprintln!(
+            "  {:<width$}  {:>7.3}  {:>7.3}  {}",
+            s.name, s.p50_ms, s.mean_ms, s.what
+        );
+    }
+    let sum: f64 = steps.iter().map(|s| s.p50_ms).sum();
+    eprintln!("  (sum of the p50s {sum:.2} ms; two streams side by side overlap)");
 }
 
 /// The frames: a RealSense, the simulated cell's camera, a dataset (or one split) or the

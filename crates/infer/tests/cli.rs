@@ -1,6 +1,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 //! The `infer` binary: JSON lines with ground truth on the synthetic camera and on a replayed
-//! dataset, with each engine; a missing or corrupt run fails naming the file.
+//! dataset, with each engine; a missing or corrupt run fails naming the file; `--profile`
+//! and the estimator's profile behind it.
 
 use std::process::Command;
 
@@ -254,4 +255,85 @@ fn int8_runs_on_the_calibration_it_writes_and_a_split_replays_alone() {
     let out = int8();
     assert!(!out.status.success());
     assert!(stderr(&out).contains("after 99 epochs"), "{}", stderr(&out));
+}
+
+/// `--profile` prints each step's median time after the stream: the preprocessing, every
+/// convolution and pool of the native engine (with what ran; `late`'s two streams), the
+/// Burn network as one.
+#[test]
+fn profile_prints_each_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    for (engine, expected) in [
+        (
+            ["--kernel", "f32"],
+            &[
+                "preprocess",
+                "net.rgb.conv1",
+                "7x7/2",
+                "net.depth.maxpool",
+                "net.rgb.layer4.1.conv2",
+                "portable",
+            ][..],
+        ),
+        (
+            ["--engine", "burn"],
+            &["preprocess", "network", "burn/"][..],
+        ),
+    ] {
+        let out = infer()
+            .args(["--run", run.to_str().unwrap(), "--frames", "4", "--profile"])
+            .args(engine)
+            .output()
+            .unwrap();
+        assert_success(&out);
+        assert_eq!(json_lines(&out.stdout).len(), 4, "{engine:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let table = stderr
+            .split("per step over the last 4 frame(s)")
+            .nth(1)
+            .unwrap_or_else(|| panic!("{engine:?}: no profile in {stderr}"));
+        for word in expected {
+            assert!(table.contains(word), "{engine:?}: no {word} in {table}");
+        }
+    }
+    // Without the flag, no table.
+    let out = infer()
+        .args(["--run", run.to_str().unwrap(), "--frames", "1"])
+        .output()
+        .unwrap();
+    assert_success(&out);
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("per step"));
+}
+
+/// The estimator's profile (what `--profile` prints) keeps the latest `PROFILE_FRAMES`
+/// frames, every step's times among them; off, it is empty.
+#[test]
+fn the_estimators_profile_keeps_the_latest_frames() {
+    use infer::{Engine, Estimator, PROFILE_FRAMES, native::Kernel};
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let cell =
+        data::SyntheticCell::new(SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo))
+            .unwrap();
+    let frame = cell.scene(7).0;
+    let mut plain = Estimator::from_run_with(&run, Engine::Native(Kernel::F32)).unwrap();
+    plain.estimate(&frame).unwrap();
+    assert!(plain.profile().is_empty());
+    let mut estimator = Estimator::from_run_with(&run, Engine::Native(Kernel::F32))
+        .unwrap()
+        .with_profile(true);
+    for _ in 0..PROFILE_FRAMES + 3 {
+        estimator.estimate(&frame).unwrap();
+    }
+    let profile = estimator.profile();
+    // The preprocessing, then 23 steps of each of late's two backbones.
+    assert_eq!(profile.len(), 1 + 2 * 23);
+    assert_eq!(profile[0].name, "preprocess");
+    assert_eq!(profile[1].name, "net.rgb.input");
+    for step in &profile {
+        assert_eq!(step.frames, PROFILE_FRAMES, "{}", step.name);
+        assert!(step.p50_ms >= 0.0 && step.mean_ms >= 0.0, "{step:?}");
+    }
+    assert!(profile.iter().any(|s| s.p50_ms > 0.0));
 }

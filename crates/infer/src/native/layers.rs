@@ -330,7 +330,10 @@ fn winograd_form(cin: usize, cout: usize) -> Form {
 /// stage 2, 64 tiles for 128 channels). `winograd_probe` (AVX2, one thread, two runs):
 /// streamed 1.39-1.41 ms against 1.53-1.64 at 15x15x256 (F4), 2.43-2.55 against 2.76-2.82 at
 /// 8x8x512 (F2), and 1.20-1.23 against 1.17-1.19 at 30x30x128, 1.06-1.07 against 1.04-1.06
-/// at 60x60x64.
+/// at 60x60x64. The quick start's model (quarter width, 64x64) holds to it too (`infer
+/// --profile`, two runs each): its stage 2 (8x8x32, 4 tiles) 0.020-0.027 ms streamed against
+/// 0.022-0.028, its stage 3 (4x4x64, one tile) 0.046-0.057 against 0.051-0.069 (direct
+/// there, 0.039-0.043, changed nothing in the frame's 1.6-1.8 ms).
 fn streams_filters(cout: usize, tiles: usize) -> bool {
     cout >= 4 * tiles
 }

@@ -745,10 +745,15 @@ impl NativeModel {
     /// Times every step of each frame (`true`) or none (`false`, the default): see
     /// [`NativeModel::profile`].
     pub fn with_profile(mut self, on: bool) -> Self {
+        self.set_profile(on);
+        self
+    }
+
+    /// [`NativeModel::with_profile`] in place.
+    pub fn set_profile(&mut self, on: bool) {
         for b in self.backbones_mut() {
             b.profile = on.then(Vec::new);
         }
-        self
     }
 
     /// Each backbone step's wall time in the last frame, in the order they ran (backbone by
