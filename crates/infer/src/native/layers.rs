@@ -338,6 +338,10 @@ fn streams_filters(cout: usize, tiles: usize) -> bool {
     cout >= 4 * tiles
 }
 
+/// The longest window row (`kernel · cin` values) whose patches [`Conv::forward`] copies out
+/// as rows on the SIMD kernels instead of reading them in place.
+const PATCH_RUN: usize = 8;
+
 fn round_up(x: usize, to: usize) -> usize {
     x.div_ceil(to) * to
 }
@@ -556,6 +560,12 @@ impl Conv {
         // the epilogue as they store, unless the output goes through the scratch C.
         let implicit = panels.is_some();
         let fused = implicit && !via_c;
+        // Except for windows whose rows are a few values (the depth stem's 7x7 over one
+        // channel: 7): their patches are copied out as rows, so that `k` is one block of 49
+        // instead of seven thin ones (`layers_probe`, `late` on one thread, three runs each:
+        // the depth stem 1.55-1.57 ms against 1.71-1.74 in place; the `rgb` stem's rows of 21
+        // copied out took 4.5-4.9 ms against 3.7-3.8, so they stay in place).
+        let patches = implicit && self.kernel > 1 && self.kernel * self.cin <= PATCH_RUN;
         // Pixels per thread: whole output rows for the implicit im2col, a multiple of the
         // 32-row block on AMX, any share for the portable loops.
         let per = if implicit {
@@ -567,7 +577,7 @@ impl Conv {
         };
         if amx {
             scratch.a16.resize(mp * kp, 0);
-        } else if !implicit {
+        } else if !implicit || patches {
             scratch.a32.resize(m * kp, 0.0);
         }
         let image = panels.map(|_| self.padded_input(x, &mut scratch.padded));
@@ -618,7 +628,11 @@ impl Conv {
                 let rows = per.min(m - r0);
                 let padded = if amx { round_up(rows, 32) } else { rows };
                 let (a16_part, a16_rest) = a16.split_at_mut(if amx { padded * kp } else { 0 });
-                let a32_len = if amx || implicit { 0 } else { rows * kp };
+                let a32_len = if amx || (implicit && !patches) {
+                    0
+                } else {
+                    rows * kp
+                };
                 let (a32_part, a32_rest) = a32.split_at_mut(a32_len);
                 let (c_part, c_rest) = c.split_at_mut(if via_c { padded * np } else { 0 });
                 let (o_part, o_rest) = o.split_at_mut(rows * n);
@@ -643,7 +657,23 @@ impl Conv {
                         relu,
                     });
                     let dst = if via_c { &mut *c } else { &mut *o };
-                    if !simd::conv(img, win, (oy0, oy0 + rows / wo), p, epilogue, dst) {
+                    let ran = if patches {
+                        self.patch_rows(img, (oy0, wo), a32);
+                        let a = simd::Image {
+                            data: a32,
+                            w: rows,
+                            c: kp,
+                        };
+                        let one = simd::Window {
+                            kernel: 1,
+                            stride: 1,
+                            wo: rows,
+                        };
+                        simd::conv(a, one, (0, 1), p, epilogue, dst)
+                    } else {
+                        simd::conv(img, win, (oy0, oy0 + rows / wo), p, epilogue, dst)
+                    };
+                    if !ran {
                         // Not reachable: the kernel's CPU features were checked when the
                         // model was built.
                         dst.fill(f32::NAN);
@@ -937,6 +967,22 @@ impl Conv {
     /// The patches of output rows `oy0..oy0 + rows` (`wo` pixels each) of the padded
     /// quantised `image` into `cols`, one row of `kp` bytes a pixel: per window row its
     /// `kernel · c` contiguous bytes, then zeros up to `kp`.
+    /// The patches of output pixels from row `oy0` on (`wo` a row) as rows of `kernel² · c`
+    /// values, from the padded input `image`, into `a` (as many pixels as it holds rows).
+    fn patch_rows(&self, image: simd::Image<'_>, (oy0, wo): (usize, usize), a: &mut [f32]) {
+        let (k, s, c) = (self.kernel, self.stride, image.c);
+        let run = k * c;
+        for (i, dst) in a.chunks_exact_mut(k * run).enumerate() {
+            let (oy, ox) = (oy0 + i / wo, i % wo);
+            for (ky, d) in dst.chunks_exact_mut(run).enumerate() {
+                let at = ((oy * s + ky) * image.w + ox * s) * c;
+                for (v, &x) in d.iter_mut().zip(&image.data[at..at + run]) {
+                    *v = x;
+                }
+            }
+        }
+    }
+
     fn im2col8(
         &self,
         image: int8::Image<'_>,
