@@ -454,7 +454,7 @@ fn int8_needs_a_calibration_of_its_own_model() {
             input_abs_max: Default::default(),
             ..calibration.clone()
         };
-        let mut native = NativeModel::quantized(&rgb, &old).unwrap();
+        let native = NativeModel::quantized(&rgb, &old).unwrap();
         assert_eq!(native.quantized_convs(), 19);
         let json = serde_json::to_string(&old)
             .unwrap()
@@ -480,6 +480,19 @@ fn int8_needs_a_calibration_of_its_own_model() {
     assert_ne!(Kernel::best(), Kernel::Avx2Int8);
 }
 
+/// The variant a timing probe measures: `PIH_PROBE_VARIANT` (default `rgb`).
+fn probe_variant() -> Variant {
+    match std::env::var("PIH_PROBE_VARIANT") {
+        Ok(name) => *Variant::ALL
+            .iter()
+            .find(|v| v.name() == name)
+            .unwrap_or_else(|| {
+                panic!("PIH_PROBE_VARIANT={name}: rgb, depth, early, late or parallel")
+            }),
+        Err(_) => Variant::Rgb,
+    }
+}
+
 /// Timing probe, run by hand (`cargo test --release --workspace --features
 /// model/wgpu,model/ndarray --test native -- --ignored threads_probe --nocapture
 /// --test-threads=1`): `rgb` at full width and 240x240, network only, on 1 and 2 threads for
@@ -491,15 +504,7 @@ fn int8_needs_a_calibration_of_its_own_model() {
 #[test]
 #[ignore = "a timing probe, run by hand"]
 fn threads_probe() {
-    let variant = match std::env::var("PIH_PROBE_VARIANT") {
-        Ok(name) => *Variant::ALL
-            .iter()
-            .find(|v| v.name() == name)
-            .unwrap_or_else(|| {
-                panic!("PIH_PROBE_VARIANT={name}: rgb, depth, early, late or parallel")
-            }),
-        Err(_) => Variant::Rgb,
-    };
+    let variant = probe_variant();
     println!("{variant:?}");
     let m = model_at(FULL, variant, HeadLayout::Shared, Objective::Classification);
     let x = input_at(240, 1);
@@ -675,16 +680,14 @@ fn profile_times_every_step_of_each_backbone() {
 
 /// Per-step timing probe, run by hand (`cargo test --release --workspace --features
 /// model/wgpu,model/ndarray --test native -- --ignored layers_probe --nocapture
-/// --test-threads=1`): the full-width network at 240x240 with the best f32 kernel on two
+/// --test-threads=1`): the full-width network at 240x240 with the best kernel on two
 /// threads (`PIH_PROBE_VARIANT`, `PIH_PROBE_KERNEL`, `PIH_PROBE_THREADS` choose others), 30
 /// frames after a warm-up; each step's p50, and the frame's.
 #[test]
 #[ignore = "a timing probe, run by hand"]
 fn layers_probe() {
     let env = |name: &str| std::env::var(name).ok();
-    let variant = env("PIH_PROBE_VARIANT").map_or(Variant::Rgb, |name| {
-        *Variant::ALL.iter().find(|v| v.name() == name).unwrap()
-    });
+    let variant = probe_variant();
     let kernel: Kernel = env("PIH_PROBE_KERNEL").map_or(Kernel::best(), |k| k.parse().unwrap());
     let threads: usize = env("PIH_PROBE_THREADS").map_or(2, |t| t.parse().unwrap());
     let m = model_at(FULL, variant, HeadLayout::Shared, Objective::Classification);

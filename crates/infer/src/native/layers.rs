@@ -296,14 +296,14 @@ fn on_threads_all<J: Send>(
 
 /// `dst = src` (equal lengths): the stem's window rows (7 pixels of 1, 3 or 4 channels) as
 /// copies of a constant size, a few moves each instead of a `memcpy` call.
-fn copy_run(src: &[u8], dst: &mut [u8]) {
-    fn fixed<const N: usize>(src: &[u8], dst: &mut [u8]) {
+fn copy_run<T: Copy>(src: &[T], dst: &mut [T]) {
+    fn fixed<const N: usize, T: Copy>(src: &[T], dst: &mut [T]) {
         dst[..N].copy_from_slice(&src[..N]);
     }
     match src.len() {
-        7 => fixed::<7>(src, dst),
-        21 => fixed::<21>(src, dst),
-        28 => fixed::<28>(src, dst),
+        7 => fixed::<7, T>(src, dst),
+        21 => fixed::<21, T>(src, dst),
+        28 => fixed::<28, T>(src, dst),
         _ => dst.copy_from_slice(src),
     }
 }
@@ -331,9 +331,12 @@ fn winograd_form(cin: usize, cout: usize) -> Form {
 /// streamed 1.39-1.41 ms against 1.53-1.64 at 15x15x256 (F4), 2.43-2.55 against 2.76-2.82 at
 /// 8x8x512 (F2), and 1.20-1.23 against 1.17-1.19 at 30x30x128, 1.06-1.07 against 1.04-1.06
 /// at 60x60x64. The quick start's model (quarter width, 64x64) holds to it too (`infer
-/// --profile`, two runs each): its stage 2 (8x8x32, 4 tiles) 0.020-0.027 ms streamed against
-/// 0.022-0.028, its stage 3 (4x4x64, one tile) 0.046-0.057 against 0.051-0.069 (direct
-/// there, 0.039-0.043, changed nothing in the frame's 1.6-1.8 ms).
+/// --profile`, two runs each, with a switch not in the tree for the other way): its stage 2
+/// (8x8x32, 4 tiles) 0.020-0.027 ms streamed against 0.022-0.028, its stage 3 (4x4x64, one
+/// tile) 0.046-0.057 against 0.051-0.069 (direct there, by another such switch, 0.039-0.043,
+/// changed nothing in the frame's 1.6-1.8 ms). [`Conv::set_winograd`] streams only where the
+/// tiles also fit one block ([`Winograd::one_block`]), as they do at 240x240 (16 tiles,
+/// blocks of 21 and 24), so that the filters are transformed once a frame.
 fn streams_filters(cout: usize, tiles: usize) -> bool {
     cout >= 4 * tiles
 }
@@ -528,18 +531,19 @@ impl Conv {
             relu,
             threads,
         };
-        if let (Kernel::Avx2Int8, Some(q)) = (kernel, &self.int8) {
-            self.forward_int8(q, x, after, scratch, out);
-            return;
-        }
-        let amx = kernel == Kernel::AmxBf16 && !self.packed.is_empty();
-        let panels = self.panels.as_ref().filter(|_| kernel.isa().is_some());
         let (ho, wo) = (self.out_size(x.h), self.out_size(x.w));
-        let (m, kdim, n) = (ho * wo, self.kernel * self.kernel * self.cin, self.cout);
-        if let Some(w) = self.winograd_at(ho, wo).filter(|_| panels.is_some()) {
-            self.forward_winograd(w, x, after, scratch, out);
-            return;
+        let path = self.path(kernel, ho, wo);
+        match path {
+            Path::Int8(q) => return self.forward_int8(q, x, after, scratch, out),
+            Path::Winograd(w) => return self.forward_winograd(w, x, after, scratch, out),
+            Path::Amx | Path::Simd(_) | Path::Portable => {}
         }
+        let amx = matches!(path, Path::Amx);
+        let panels = match path {
+            Path::Simd(p) => Some(p),
+            _ => None,
+        };
+        let (m, kdim, n) = (ho * wo, self.kernel * self.kernel * self.cin, self.cout);
         let (kp, np) = match (amx, panels) {
             (true, _) => (round_up(kdim, 32), round_up(n, 32)),
             (false, Some(p)) => (kdim, p.np),
@@ -658,18 +662,9 @@ impl Conv {
                     });
                     let dst = if via_c { &mut *c } else { &mut *o };
                     let ran = if patches {
-                        self.patch_rows(img, (oy0, wo), a32);
-                        let a = simd::Image {
-                            data: a32,
-                            w: rows,
-                            c: kp,
-                        };
-                        let one = simd::Window {
-                            kernel: 1,
-                            stride: 1,
-                            wo: rows,
-                        };
-                        simd::conv(a, one, (0, 1), p, epilogue, dst)
+                        self.patch_rows((img.data, img.w, img.c), (oy0, rows / wo, wo), kp, a32);
+                        let dst = simd::columns(dst, (0, p.panels()));
+                        simd::rows_columns(a32, (rows, kp), p, epilogue, dst)
                     } else {
                         simd::conv(img, win, (oy0, oy0 + rows / wo), p, epilogue, dst)
                     };
@@ -799,6 +794,22 @@ impl Conv {
         }
     }
 
+    /// How [`Conv::forward`] runs the layer on `kernel` for an `ho × wo` output (and what
+    /// [`Conv::describe`] names).
+    fn path(&self, kernel: Kernel, ho: usize, wo: usize) -> Path<'_> {
+        if let (Kernel::Avx2Int8, Some(q)) = (kernel, &self.int8) {
+            return Path::Int8(q);
+        }
+        let panels = self.panels.as_ref().filter(|_| kernel.isa().is_some());
+        if let Some(w) = self.winograd_at(ho, wo).filter(|_| panels.is_some()) {
+            return Path::Winograd(w);
+        }
+        if kernel == Kernel::AmxBf16 && !self.packed.is_empty() {
+            return Path::Amx;
+        }
+        panels.map_or(Path::Portable, Path::Simd)
+    }
+
     /// The Winograd form, when the layer has one and its `ho × wo` output takes fewer
     /// multiplies by it (16 a 2x2 tile or 36 a 4x4 one, partial tiles included) than direct
     /// (9 a pixel): by F(2x2, 3x3) everything but 1x1 outputs.
@@ -813,22 +824,17 @@ impl Conv {
     /// `3x3/1 64->64 at 60x60, winograd F(4x4,3x3)`: a profile's label.
     pub(crate) fn describe(&self, kernel: Kernel, h: usize, w: usize) -> String {
         let (ho, wo) = (self.out_size(h), self.out_size(w));
-        let panels = self.panels.is_some() && kernel.isa().is_some();
-        let how = if kernel == Kernel::Avx2Int8 && self.int8.is_some() {
-            "int8"
-        } else if kernel == Kernel::AmxBf16 && !self.packed.is_empty() {
-            "amx bf16"
-        } else if let Some(w) = self.winograd_at(ho, wo).filter(|_| panels) {
-            match (w.form(), w.streams()) {
+        let how = match self.path(kernel, ho, wo) {
+            Path::Int8(_) => "int8",
+            Path::Amx => "amx bf16",
+            Path::Winograd(w) => match (w.form(), w.streams()) {
                 (Form::F2, false) => "winograd F(2x2,3x3)",
                 (Form::F4, false) => "winograd F(4x4,3x3)",
                 (Form::F2, true) => "winograd F(2x2,3x3), filters streamed",
                 (Form::F4, true) => "winograd F(4x4,3x3), filters streamed",
-            }
-        } else if panels {
-            "direct"
-        } else {
-            "portable"
+            },
+            Path::Simd(_) => "direct",
+            Path::Portable => "portable",
         };
         let (k, s, cin, cout) = (self.kernel, self.stride, self.cin, self.cout);
         format!("{k}x{k}/{s} {cin}->{cout} at {ho}x{wo}, {how}")
@@ -843,11 +849,14 @@ impl Conv {
     /// reference or to time one against the other) or builds the one for an output of
     /// `ho × wo` pixels where it applies (3x3, stride 1, an f32 SIMD kernel): its tile size
     /// by [`winograd_form`], its filters streamed where the layer has few tiles for its
-    /// output channels ([`streams_filters`]).
+    /// output channels ([`streams_filters`]) and they fit one block.
     pub fn set_winograd(&mut self, on: bool, (ho, wo): (usize, usize)) {
         let form = winograd_form(self.cin, self.cout);
         let m = form.tile();
-        let streams = streams_filters(self.cout, ho.div_ceil(m) * wo.div_ceil(m));
+        let tiles = ho.div_ceil(m) * wo.div_ceil(m);
+        let np = self.panels.as_ref().map_or(self.cout, |p| p.np);
+        let streams =
+            streams_filters(self.cout, tiles) && Winograd::one_block(form, (self.cin, np), tiles);
         self.set_winograd_form(on.then_some(form), streams);
     }
 
@@ -899,7 +908,7 @@ impl Conv {
                 .enumerate();
             let run = |(i, (o, cols)): (usize, (&mut [f32], &mut [u8]))| {
                 let (oy0, rows) = (i * rows_per, o.len() / (wo * n));
-                self.im2col8(image, (oy0, rows, wo), kdim, cols);
+                self.patch_rows((image.data, image.w, image.c), (oy0, rows, wo), kdim, cols);
                 let epi = int8::Epilogue {
                     mult: &q.mult,
                     bias: &q.bias,
@@ -964,41 +973,26 @@ impl Conv {
         }
     }
 
-    /// The patches of output rows `oy0..oy0 + rows` (`wo` pixels each) of the padded
-    /// quantised `image` into `cols`, one row of `kp` bytes a pixel: per window row its
-    /// `kernel · c` contiguous bytes, then zeros up to `kp`.
-    /// The patches of output pixels from row `oy0` on (`wo` a row) as rows of `kernel² · c`
-    /// values, from the padded input `image`, into `a` (as many pixels as it holds rows).
-    fn patch_rows(&self, image: simd::Image<'_>, (oy0, wo): (usize, usize), a: &mut [f32]) {
-        let (k, s, c) = (self.kernel, self.stride, image.c);
-        let run = k * c;
-        for (i, dst) in a.chunks_exact_mut(k * run).enumerate() {
-            let (oy, ox) = (oy0 + i / wo, i % wo);
-            for (ky, d) in dst.chunks_exact_mut(run).enumerate() {
-                let at = ((oy * s + ky) * image.w + ox * s) * c;
-                for (v, &x) in d.iter_mut().zip(&image.data[at..at + run]) {
-                    *v = x;
-                }
-            }
-        }
-    }
-
-    fn im2col8(
+    /// The patches of output rows `oy0..oy0 + rows` (`wo` pixels each) of a padded input
+    /// (`data`, `w` pixels of `c` values a row: the quantised bytes of the int8 stem, the f32
+    /// values of the depth stem) into `cols`, one row of `kp` values a pixel: per window row
+    /// its `kernel · c` contiguous values, then zeros up to `kp`.
+    fn patch_rows<T: Copy + Default>(
         &self,
-        image: int8::Image<'_>,
+        (data, w, c): (&[T], usize, usize),
         (oy0, rows, wo): (usize, usize, usize),
         kp: usize,
-        cols: &mut [u8],
+        cols: &mut [T],
     ) {
-        let (k, s, c) = (self.kernel, self.stride, image.c);
+        let (k, s) = (self.kernel, self.stride);
         let run = k * c;
         for (i, dst) in cols.chunks_exact_mut(kp).take(rows * wo).enumerate() {
             let (oy, ox) = (oy0 + i / wo, i % wo);
             for (ky, d) in dst[..k * run].chunks_exact_mut(run).enumerate() {
-                let at = ((oy * s + ky) * image.w + ox * s) * c;
-                copy_run(&image.data[at..at + run], d);
+                let at = ((oy * s + ky) * w + ox * s) * c;
+                copy_run(&data[at..at + run], d);
             }
-            dst[k * run..].fill(0);
+            dst[k * run..].fill(T::default());
         }
     }
 
@@ -1088,6 +1082,16 @@ impl Conv {
             row[k * k * cin..].fill(zero);
         }
     }
+}
+
+/// How a layer runs ([`Conv::path`]): the int8 kernel, Winograd, AMX bf16 tiles, the SIMD f32
+/// kernels on their packed panels, or the portable loops.
+enum Path<'a> {
+    Int8(&'a Quantized),
+    Winograd(&'a Winograd),
+    Amx,
+    Simd(&'a Packed),
+    Portable,
 }
 
 /// What [`Conv::forward`] applies after the convolution, and on how many threads: its

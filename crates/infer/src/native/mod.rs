@@ -254,37 +254,54 @@ impl Backbone {
         })
     }
 
-    /// Pooled features of the planar RGB-D input `[4][size][size]`.
+    /// The input side of every convolution on a `size × size` input, in the order of
+    /// [`Backbone::convs_mut`]: the one walk of the network's shapes that the FLOP count and
+    /// the Winograd plan share.
+    fn conv_inputs(&self, size: usize) -> Vec<usize> {
+        let mut sizes = vec![size];
+        let mut h = (self.stem.out_size(size) + 2 - 3) / 2 + 1;
+        for b in &self.blocks {
+            if b.down.is_some() {
+                sizes.push(h);
+            }
+            sizes.push(h);
+            let mid = b.conv1.out_size(h);
+            sizes.push(mid);
+            h = b.conv2.out_size(mid);
+        }
+        sizes
+    }
+
     /// Floating-point operations of the convolutions on a `size × size` input: 2 per
     /// multiply-add, the count a fp32 floor divides by the CPU's peak.
     fn flops(&self, size: usize) -> u64 {
-        let mut total = 0u64;
-        let mut conv = |c: &Conv, h: usize| {
-            let ho = c.out_size(h);
-            total += 2 * (ho * ho * c.kernel * c.kernel * c.cin * c.cout) as u64;
-            ho
-        };
-        let mut h = (conv(&self.stem, size) + 2 - 3) / 2 + 1;
-        for b in &self.blocks {
-            if let Some(d) = &b.down {
-                conv(d, h);
-            }
-            let mid = conv(&b.conv1, h);
-            h = conv(&b.conv2, mid);
-        }
-        total
+        let inputs = self.conv_inputs(size);
+        self.convs()
+            .zip(inputs)
+            .map(|(c, h)| {
+                let ho = c.out_size(h);
+                2 * (ho * ho * c.kernel * c.kernel * c.cin * c.cout) as u64
+            })
+            .sum()
     }
 
     /// Gives every 3x3 stride-1 convolution the Winograd form for its output on a `size ×
     /// size` input ([`Conv::set_winograd`]), or drops them all (`on = false`).
     fn set_winograd(&mut self, on: bool, size: usize) {
-        let mut h = (self.stem.out_size(size) + 2 - 3) / 2 + 1;
-        for b in &mut self.blocks {
-            let mid = b.conv1.out_size(h);
-            b.conv1.set_winograd(on, (mid, mid));
-            h = b.conv2.out_size(mid);
-            b.conv2.set_winograd(on, (h, h));
+        let inputs = self.conv_inputs(size);
+        for (c, h) in self.convs_mut().zip(inputs) {
+            let ho = c.out_size(h);
+            c.set_winograd(on, (ho, ho));
         }
+    }
+
+    /// Every convolution, in the order `forward` runs them (as [`Backbone::convs_mut`]).
+    fn convs(&self) -> impl Iterator<Item = &Conv> {
+        std::iter::once(&self.stem).chain(
+            self.blocks
+                .iter()
+                .flat_map(|b| b.down.iter().chain([&b.conv1, &b.conv2])),
+        )
     }
 
     /// Every convolution, in the order `forward` runs them (stem; per block the
@@ -297,6 +314,7 @@ impl Backbone {
         )
     }
 
+    /// Pooled features of the planar RGB-D input `[4][size][size]`.
     fn forward(&mut self, input: &[f32], size: usize, kernel: Kernel, threads: usize) -> Vec<f32> {
         let Backbone {
             first_plane,
@@ -331,9 +349,8 @@ impl Backbone {
             || format!("{planes} planes to NHWC"),
         );
         let what = |c: &Conv, x: &Act| c.describe(kernel, x.h, x.w);
-        let d = what(stem, h);
         stem.forward(h, None, true, kernel, threads, s, y);
-        laps.lap(|| stem.name.clone(), || d);
+        laps.lap(|| stem.name.clone(), || what(stem, h));
         max_pool_3x3_s2(y, x, s);
         if amx {
             x.fill16();
@@ -444,6 +461,13 @@ fn both<A: Send, B: Send>(
 
 impl Net {
     fn backbones_mut(&mut self) -> Vec<&mut Backbone> {
+        match self {
+            Net::Single(b, _) => vec![b],
+            Net::Late(a, b, _) | Net::Parallel((a, _), (b, _)) => vec![a, b],
+        }
+    }
+
+    fn backbones(&self) -> Vec<&Backbone> {
         match self {
             Net::Single(b, _) => vec![b],
             Net::Late(a, b, _) | Net::Parallel((a, _), (b, _)) => vec![a, b],
@@ -695,11 +719,20 @@ impl NativeModel {
         all
     }
 
+    /// [`NativeModel::backbones_mut`], to read.
+    fn backbones(&self) -> Vec<&Backbone> {
+        let mut all = self.net.backbones();
+        if let Some(r) = &self.radius_net {
+            all.extend(r.backbones());
+        }
+        all
+    }
+
     /// Convolutions that run on the int8 kernel.
-    pub fn quantized_convs(&mut self) -> usize {
-        self.backbones_mut()
+    pub fn quantized_convs(&self) -> usize {
+        self.backbones()
             .into_iter()
-            .map(|b| b.convs_mut().filter(|c| c.is_quantized()).count())
+            .map(|b| b.convs().filter(|c| c.is_quantized()).count())
             .sum()
     }
 
@@ -762,8 +795,8 @@ impl NativeModel {
     /// meanwhile, which then counts in both); empty unless [`NativeModel::with_profile`]
     /// turned it on. A step's time is the wall time from the end of the step before, so they
     /// add up to the backbone's.
-    pub fn profile(&mut self) -> Vec<LayerTime> {
-        self.backbones_mut()
+    pub fn profile(&self) -> Vec<LayerTime> {
+        self.backbones()
             .into_iter()
             .flat_map(|b| b.profile.iter().flatten().cloned())
             .collect()
@@ -771,10 +804,10 @@ impl NativeModel {
 
     /// Convolutions that have a Winograd form (they take it where their output is large
     /// enough next to their weights).
-    pub fn winograd_convs(&mut self) -> usize {
-        self.backbones_mut()
+    pub fn winograd_convs(&self) -> usize {
+        self.backbones()
             .into_iter()
-            .map(|b| b.convs_mut().filter(|c| c.has_winograd()).count())
+            .map(|b| b.convs().filter(|c| c.has_winograd()).count())
             .sum()
     }
 

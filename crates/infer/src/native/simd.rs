@@ -357,12 +357,7 @@ pub(crate) fn conv_columns(
                 relu: e.relu,
                 apply: true,
             },
-            None => Tail {
-                bias: std::ptr::null(),
-                residual: std::ptr::null(),
-                relu: false,
-                apply: false,
-            },
+            None => Tail::NONE,
         };
         let job = Job {
             x,
@@ -422,14 +417,10 @@ pub(crate) fn panel_product(
     (c, ldc): (&mut [f32], usize),
     accumulate: bool,
 ) -> bool {
-    let widths: &[usize] = match isa {
-        Isa::Avx512 => &[64, 32, 16],
-        Isa::Avx2 => &[16, 8],
-    };
     if rows == 0 {
         return true;
     }
-    let fits = widths.contains(&nr)
+    let fits = isa.panel(nr) == nr
         && kc >= 1
         && lda >= kc
         && ldc >= nr
@@ -461,22 +452,34 @@ pub(crate) fn panel_product(
     }
 }
 
-/// `c = a · b` for `m` rows: `a` is `m × b.k` row-major (im2col rows), `c` is `m × b.np`.
-/// [`conv`] over `a` as one row of `m` pixels of `k` channels: the tests' and the probe's
-/// plain matrix product.
-#[cfg(test)]
-fn gemm(m: usize, a: &[f32], b: &Packed, c: &mut [f32]) -> bool {
+/// `c = epilogue?(a · b)` for `rows` rows of `k` values (patch rows, or one Winograd
+/// position's tiles), in the columns of `c`'s panels: [`conv_columns`] over `a` as one row of
+/// `rows` pixels of `k` channels, the 1x1 window.
+pub(crate) fn rows_columns(
+    a: &[f32],
+    (rows, k): (usize, usize),
+    b: &Packed,
+    epilogue: Option<Epilogue<'_>>,
+    c: Columns<'_>,
+) -> bool {
     let x = Image {
         data: a,
-        w: m,
-        c: b.k,
+        w: rows,
+        c: k,
     };
     let win = Window {
         kernel: 1,
         stride: 1,
-        wo: m,
+        wo: rows,
     };
-    m == 0 || conv(x, win, (0, 1), b, None, c)
+    rows == 0 || conv_columns(x, win, (0, 1), b, epilogue, c)
+}
+
+/// `c = a · b` for `m` rows: `a` is `m × b.k` row-major (im2col rows), `c` is `m × b.np`:
+/// the tests' and the probe's plain matrix product.
+#[cfg(test)]
+fn gemm(m: usize, a: &[f32], b: &Packed, c: &mut [f32]) -> bool {
+    rows_columns(a, (m, b.k), b, None, columns(c, (0, b.panels())))
 }
 
 /// What the last block of `k` adds to the accumulators before it stores them:
@@ -502,6 +505,14 @@ struct Tail {
 }
 
 impl Tail {
+    /// No epilogue: the sums stored as they are.
+    const NONE: Tail = Tail {
+        bias: std::ptr::null(),
+        residual: std::ptr::null(),
+        relu: false,
+        apply: false,
+    };
+
     /// The residual `offset` values further on (no access happens here).
     fn at(self, offset: usize) -> Tail {
         Tail {
@@ -712,12 +723,7 @@ macro_rules! kernels {
                 (c, ldc): (*mut f32, usize),
                 accumulate: bool,
             ) {
-                let tail = super::Tail {
-                    bias: std::ptr::null(),
-                    residual: std::ptr::null(),
-                    relu: false,
-                    apply: false,
-                };
+                let tail = super::Tail::NONE;
                 let mut r = 0;
                 // SAFETY: rows `r..r + MR` (then `r..rows`) lie inside the caller's ranges.
                 unsafe {

@@ -8,20 +8,21 @@
 //! for F(2x2, 3x3), 4x fewer for F(4x4, 3x3). Summed over the input channels, the products
 //! become `(m + 2)²` independent matrix products, one per position `p` of the transformed
 //! tile: `M_p[tiles × cout] = V_p[tiles × cin] · U_p[cin × cout]`, run on the same packed
-//! micro-kernels as the direct convolution. The filters' transforms `U_p` are computed (in
-//! f64) and packed once, when the model is built ([`Winograd::new`]); per frame, a block of
-//! tiles has its inputs transformed (`V`), multiplied, and transformed back (`Aᵀ M A`) with
-//! the bias, residual and ReLU applied as the outputs are stored.
+//! micro-kernels as the direct convolution. The filters' transforms `U_p` are computed and
+//! packed once, when the model is built ([`Winograd::new`]), or, where a layer has few tiles
+//! for its channels, again as the products read them, from the direct weights
+//! ([`Winograd::streams`]); per frame, a block of tiles has its inputs transformed (`V`),
+//! multiplied, and transformed back (`Aᵀ M A`) with the bias, residual and ReLU applied as
+//! the outputs are stored.
 //!
 //! Numerics: F2's transforms have coefficients 0, ±1 and ±½, F4's up to 8 and 1/24, so the
 //! values differ from the direct sum only in rounding, F4's a few times more (up to 2.4e-6
 //! of the outputs' size against 4.1e-7 in the tests, which compare all three). The filters grow
-//! from 9 to 16 or 36 values; where they outweigh the output (stage 4 at 240x240, 16 tiles),
-//! the layer takes F2, and threads share out the output channels
-//! ([`Winograd::split_channels`]), each reading only its part of them.
+//! from 9 to 16 or 36 values; where they stream, threads share out the output channels
+//! ([`Winograd::split_channels`]), each transforming only its part of them.
 #![allow(unsafe_code)]
 
-use super::simd::{self, Epilogue, Image, Isa, Packed, Window};
+use super::simd::{self, Epilogue, Image, Isa, Packed};
 
 /// One cache line of floats.
 const SKEW: usize = 16;
@@ -31,17 +32,14 @@ const SKEW: usize = 16;
 /// transformed filters once, and each of the 16 products is longer); 3 MiB was slower.
 const BLOCK_FLOATS: usize = 384 * 1024;
 
-/// A 3x3 convolution's filters in the Winograd domain: for each of the 16 positions, the
-/// `cin × cout` matrix `U_p` packed for the GEMM.
+/// A 3x3 convolution's filters in the Winograd domain: for each of the 16 or 36 positions,
+/// the `cin × cout` matrix `U_p` packed for the GEMM (or none, [`Winograd::streams`]).
 #[derive(Debug, Clone)]
 pub(crate) struct Winograd {
     form: Form,
     /// The transformed filters, one packed `cin × cout` matrix per position; empty when
     /// they are transformed as the products read them ([`Winograd::streams`]).
     u: Vec<Packed>,
-    /// Whether the filters are transformed as the products read them, from the direct
-    /// weights ([`Winograd::streams`]).
-    streams: bool,
     isa: Isa,
     cin: usize,
     cout: usize,
@@ -194,7 +192,6 @@ impl Winograd {
         Some(Winograd {
             form,
             u,
-            streams,
             isa: g.isa,
             cin,
             cout,
@@ -210,7 +207,7 @@ impl Winograd {
     /// tiles for its channels, all in one block (stages 3 and 4 at 240x240, 16 tiles each).
     /// The threads then share out the output channels, each transforming its own.
     pub(crate) fn streams(&self) -> bool {
-        self.streams
+        self.u.is_empty()
     }
 
     /// Its tile size.
@@ -221,7 +218,19 @@ impl Winograd {
     /// Tiles of one block: as many as keep its `V` and `M` within [`BLOCK_FLOATS`], at
     /// least one register tile's worth.
     fn block_tiles(&self) -> usize {
-        (BLOCK_FLOATS / (self.form.positions() * (self.cin + self.np))).max(6)
+        Self::block_tiles_of(self.form, self.cin, self.np)
+    }
+
+    /// [`Winograd::block_tiles`] for a layer of `cin` inputs and `np` (padded) outputs.
+    fn block_tiles_of(form: Form, cin: usize, np: usize) -> usize {
+        (BLOCK_FLOATS / (form.positions() * (cin + np))).max(6)
+    }
+
+    /// Whether a call over `tiles` tiles of a layer of `cin` inputs and `np` (padded)
+    /// outputs runs them as one block, so that streamed filters are transformed once a
+    /// frame: a condition for streaming them.
+    pub(crate) fn one_block(form: Form, (cin, np): (usize, usize), tiles: usize) -> bool {
+        tiles <= Self::block_tiles_of(form, cin, np)
     }
 
     /// Input channels of one block of streamed filters: equal blocks, none past
@@ -326,7 +335,7 @@ impl Winograd {
         simd::split_columns(out, self.np / self.nr, parts)
     }
 
-    /// `M_p = V_p · U_p` for the 16 positions of `nt` tiles, in the columns of `panels`
+    /// `M_p = V_p · U_p` for the positions of `nt` tiles, in the columns of `panels`
     /// only: `v` their `V`, `m` their `M` (laid out as in [`Winograd::v_len`] and
     /// [`Winograd::m_len`]); `u` the block of streamed filters ([`Winograd::u_len`]), which
     /// are transformed from `g`.
@@ -343,16 +352,15 @@ impl Winograd {
             return false;
         }
         if self.streams() {
-            let depth = self.stream_depth();
-            let positions = self.form.positions();
+            let (depth, us) = (self.stream_depth(), self.stream_stride());
             for c0 in (0..cin).step_by(depth) {
                 let kc = depth.min(cin - c0);
                 for panel in panels.0..panels.1 {
-                    let (g, us) = (g.panel(panel), self.stream_stride());
+                    let g = g.panel(panel);
                     if !filter_transform(self.form, g, (cin * nr, nr), nr, (c0, kc), (u, us)) {
                         return false;
                     }
-                    for p in 0..positions {
+                    for p in 0..self.form.positions() {
                         let a = (&v[p * vs + c0..p * vs + nt * cin], cin);
                         let c = (&mut m[p * ms + panel * nr..p * ms + nt * np], np);
                         let b = &u[p * us..p * us + kc * nr];
@@ -364,26 +372,14 @@ impl Winograd {
             }
             return true;
         }
-        for (p, u) in self.u.iter().enumerate() {
-            let a = Image {
-                data: &v[p * vs..p * vs + nt * cin],
-                w: nt,
-                c: cin,
-            };
-            let win = Window {
-                kernel: 1,
-                stride: 1,
-                wo: nt,
-            };
+        self.u.iter().enumerate().all(|(p, u)| {
+            let a = &v[p * vs..p * vs + nt * cin];
             let dst = simd::columns(&mut m[p * ms..p * ms + nt * np], panels);
-            if !simd::conv_columns(a, win, (0, 1), u, None, dst) {
-                return false;
-            }
-        }
-        true
+            simd::rows_columns(a, (nt, cin), u, None, dst)
+        })
     }
 
-    /// Whether the CPU runs the kernels and every tile's 4x4 patch lies inside `x`.
+    /// Whether the CPU runs the kernels and every tile's `alpha²` patch lies inside `x`.
     fn reads(&self, x: Image<'_>, tiles: Tiles) -> bool {
         let m = self.form.tile();
         let tw = tiles.w.div_ceil(m);
