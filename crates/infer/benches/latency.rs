@@ -117,16 +117,15 @@ fn main() -> Result<()> {
 }
 
 /// Where a frame's time goes: each step of the native engine on the CPU's fastest kernel
-/// ([`NativeModel::with_profile`]), p50 over the frames, for `rgb` (its convolutions split
-/// over both threads) and for `late`'s two streams (side by side, one thread each).
+/// ([`Kernel::best`], [`NativeModel::with_profile`]), p50 over the frames, for `rgb` and for
+/// `late`'s two streams (side by side, each splitting its convolutions over both threads).
 fn profile(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
     use infer::native::NativeModel;
-    let Some(kernel) = [Kernel::AmxBf16, Kernel::Avx512F32, Kernel::Avx2F32]
-        .into_iter()
-        .find(|k| k.is_available())
-    else {
+    let kernel = Kernel::best();
+    if kernel == Kernel::F32 {
+        // No SIMD kernel: the engine `auto` picks here is Burn's, which has no steps.
         return Ok(());
-    };
+    }
     let spec = PreprocessSpec::default();
     let mut input = vec![0.0f32; spec.tensor_len()];
     let patch = data::Patch::nominal(&spec, scenes[0].width, scenes[0].height);
