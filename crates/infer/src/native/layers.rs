@@ -566,9 +566,10 @@ impl Conv {
         let fused = implicit && !via_c;
         // Except for windows whose rows are a few values (the depth stem's 7x7 over one
         // channel: 7): their patches are copied out as rows, so that `k` is one block of 49
-        // instead of seven thin ones (`layers_probe`, `late` on one thread, three runs each:
-        // the depth stem 1.55-1.57 ms against 1.71-1.74 in place; the `rgb` stem's rows of 21
-        // copied out took 4.5-4.9 ms against 3.7-3.8, so they stay in place).
+        // instead of seven thin ones (`layers_probe`, `late` on one thread, three runs each,
+        // the other way by a switch not in the tree: the depth stem 1.55-1.57 ms against
+        // 1.71-1.74 in place; the `rgb` stem's rows of 21 copied out took 4.5-4.9 ms against
+        // 3.7-3.8, so they stay in place).
         let patches = implicit && self.kernel > 1 && self.kernel * self.cin <= PATCH_RUN;
         // Pixels per thread: whole output rows for the implicit im2col, a multiple of the
         // 32-row block on AMX, any share for the portable loops.
@@ -1808,6 +1809,48 @@ mod tests {
                 row(1),
                 gflop / p50[direct] * 1e3,
                 row(2),
+            );
+        }
+    }
+
+    /// `cargo test --release -p infer --lib -- --ignored streamed_layer_probe --nocapture`:
+    /// stage 4's 3x3 layer (8x8x512, F(2x2, 3x3)) on one thread, its filters streamed and read
+    /// transformed in turn, 400 calls each on the same layer (weights warm, as far as 9.4 or
+    /// 16.8 MB stay in the caches); p10 and p50. A single layer, so that `perf record` sees
+    /// it alone. No assertion: a measurement.
+    #[test]
+    #[ignore = "a timing probe, run by hand"]
+    fn streamed_layer_probe() {
+        let kernel = Kernel::best();
+        eprintln!("{kernel} on {}", crate::native::CpuInfo::detect());
+        let (c, size) = (512, 8);
+        let (x, residual) = (test_act(size, c, true), test_act(size, c, false));
+        let mut layers = [true, false].map(|streams| {
+            let mut conv = test_conv(c, c, 1, 0.05, kernel);
+            conv.set_winograd_form(Some(Form::F2), streams);
+            (streams, conv, Vec::new())
+        });
+        let (mut out, mut scratch) = (Act::default(), Scratch::default());
+        for round in 0..401 {
+            for (_, conv, ms) in &mut layers {
+                let t = std::time::Instant::now();
+                conv.forward(&x, Some(&residual), true, kernel, 1, &mut scratch, &mut out);
+                if round > 0 {
+                    ms.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+        }
+        for (streams, _, ms) in &mut layers {
+            ms.sort_by(f64::total_cmp);
+            let name = if *streams {
+                "streamed"
+            } else {
+                "read transformed"
+            };
+            eprintln!(
+                "8x8x512 F2, filters {name}: p10 {:.3} ms, p50 {:.3} ms",
+                ms[ms.len() / 10],
+                ms[ms.len() / 2]
             );
         }
     }

@@ -52,8 +52,9 @@ pub(crate) struct Winograd {
 /// Floats of the block of transformed filters that [`Winograd::streams`]'s products read:
 /// `positions × kc × nr`, 512 KiB, all of a 512-channel input by F(2x2, 3x3) on AVX2, so that
 /// the products make one pass over their rows. One 8x8x512 F2 layer on one thread (AVX2, two
-/// rounds): 2.24-2.26 ms at 512 KiB, 2.25-2.29 at 256, 2.43-2.46 at 128, 2.51-2.55 at 64,
-/// 2.99-3.00 at 32.
+/// rounds; the block size set by a switch not in the tree, the layer timed as
+/// `streamed_layer_probe` times it): 2.24-2.26 ms at 512 KiB, 2.25-2.29 at 256, 2.43-2.46 at
+/// 128, 2.51-2.55 at 64, 2.99-3.00 at 32.
 const STREAM_FLOATS: usize = 128 * 1024;
 
 /// The tile size: F(m x m, 3x3) computes `m x m` output pixels from a `(m + 2)²` patch with
