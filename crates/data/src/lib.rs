@@ -36,7 +36,7 @@ pub use synth::noise::{
     LIDAR_RANGE_MM, STEREO_BASELINE_MM, STEREO_DISPARITY_STEP_PX, STEREO_RANGE_MM,
     STEREO_SIGMA_DISPARITY_PX,
 };
-pub use synth::writer::write_synthetic;
+pub use synth::writer::{SceneSource, write_scenes, write_synthetic};
 pub use synth::{
     Colours, Label, PegState, SynthConfig, SyntheticCell, TrialCamera, intrinsics_for,
 };

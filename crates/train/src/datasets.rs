@@ -20,17 +20,57 @@ pub fn synthetic_dataset(
     synthesise(&section.to_synth_config(), runs_dir, progress)
 }
 
+/// Which renderer draws a synthetic set.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Renderer {
+    /// pih's own generator ([`data::SyntheticCell`]), the one runs train on.
+    #[default]
+    Pih,
+    /// The second renderer of the same cell, written apart from it ([`altcell::AltCell`]).
+    Altcell,
+}
+
+impl Renderer {
+    /// Its name in tables and cache folders.
+    pub fn name(self) -> &'static str {
+        match self {
+            Renderer::Pih => "pih's generator",
+            Renderer::Altcell => "altcell (written apart)",
+        }
+    }
+}
+
 /// Synthesises (or reuses from `<runs_dir>/datasets/`, keyed by the whole config) the
-/// dataset of `cfg`.
+/// dataset of `cfg` with pih's generator.
 pub fn synthesise(
     cfg: &SynthConfig,
     runs_dir: &Path,
     progress: bool,
 ) -> Result<PathBuf, TrainError> {
-    let key = serde_json::to_vec(cfg).unwrap_or_default();
+    synthesise_with(cfg, Renderer::Pih, runs_dir, progress)
+}
+
+/// [`synthesise`] with either renderer; the cache keys of pih's sets are those of
+/// [`synthesise`], the second renderer's are its own (prefixed `altcell-`, and keyed by
+/// [`altcell::VERSION`] too).
+pub fn synthesise_with(
+    cfg: &SynthConfig,
+    renderer: Renderer,
+    runs_dir: &Path,
+    progress: bool,
+) -> Result<PathBuf, TrainError> {
+    let mut key = serde_json::to_vec(cfg).unwrap_or_default();
+    let prefix = match renderer {
+        Renderer::Pih => "",
+        Renderer::Altcell => {
+            key.extend_from_slice(format!("altcell v{}", altcell::VERSION).as_bytes());
+            "altcell-"
+        }
+    };
     let hash = sha256_hex(&key);
     let name = format!(
-        "{:?}-{:?}-{:?}-n{}-{}",
+        "{prefix}{:?}-{:?}-{:?}-n{}-{}",
         cfg.task,
         cfg.camera,
         cfg.background,
@@ -49,18 +89,28 @@ pub fn synthesise(
     let partial = cache.join(format!(".{name}.partial-{}", std::process::id()));
     let bar = progress_bar(progress, cfg.n as u64, "synth");
     let started = Instant::now();
-    data::write_synthetic(cfg, &partial, &|done, _| bar.set_position(done as u64))?;
+    let report = |done: usize, _| bar.set_position(done as u64);
+    match renderer {
+        Renderer::Pih => data::write_synthetic(cfg, &partial, &report)?,
+        Renderer::Altcell => data::write_scenes(
+            &altcell::AltCell::new(cfg.clone())?,
+            cfg.n,
+            &partial,
+            &report,
+        )?,
+    };
     bar.finish_and_clear();
     if dir.exists() {
         std::fs::remove_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
     }
     std::fs::rename(&partial, &dir).map_err(|e| TrainError::io(&dir, e))?;
     log::info!(
-        "synthesised {} scenes ({:?}, {:?}, {:?}) into {} in {:.1} s",
+        "synthesised {} scenes ({:?}, {:?}, {:?}, {}) into {} in {:.1} s",
         cfg.n,
         cfg.task,
         cfg.camera,
         cfg.background,
+        renderer.name(),
         dir.display(),
         started.elapsed().as_secs_f64()
     );

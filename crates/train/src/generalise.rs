@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::TrainError;
 use crate::config::LoadedConfig;
+use crate::datasets::Renderer;
 use crate::eval::{Metrics, metrics, predict};
 use crate::reproduce::Provenance;
 use rundir::RunDir;
@@ -50,6 +51,8 @@ pub struct Shift {
     pub held_out: bool,
     /// The generator config of the evaluation set.
     pub config: SynthConfig,
+    /// Who renders it: pih's generator, or for the row "renderer" the second renderer.
+    pub renderer: Renderer,
 }
 
 /// Whether at least half of the uniform range `eval` lies outside `trained` (a point range
@@ -96,6 +99,7 @@ pub fn shifts(base: &SynthConfig, scenes: usize, seed: u64) -> Vec<Shift> {
         evaluated: "new scenes".into(),
         held_out: false,
         config: own.clone(),
+        renderer: Renderer::Pih,
     }];
     let mut push = |factor: &'static str,
                     trained: String,
@@ -110,6 +114,7 @@ pub fn shifts(base: &SynthConfig, scenes: usize, seed: u64) -> Vec<Shift> {
             evaluated,
             held_out,
             config,
+            renderer: Renderer::Pih,
         });
     };
     let other = base.camera.other();
@@ -262,6 +267,15 @@ pub fn shifts(base: &SynthConfig, scenes: usize, seed: u64) -> Vec<Shift> {
         deg > base.hand_eye_error_deg.max(base.pose_jitter_deg),
         &move |c| c.hand_eye_error_deg = deg,
     );
+    // Last, so the rows above keep their order (and their intervals' seeds).
+    out.push(Shift {
+        factor: "renderer",
+        trained: Renderer::Pih.name().into(),
+        evaluated: Renderer::Altcell.name().into(),
+        held_out: true,
+        config: own,
+        renderer: Renderer::Altcell,
+    });
     out
 }
 
@@ -544,7 +558,12 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
     let all = shifts(&base, options.scenes, seed);
     let mut base_errors: Option<Vec<(usize, f32)>> = None;
     for (i, shift) in all.iter().enumerate() {
-        let dir = crate::datasets::synthesise(&shift.config, &options.runs_dir, options.progress)?;
+        let dir = crate::datasets::synthesise_with(
+            &shift.config,
+            shift.renderer,
+            &options.runs_dir,
+            options.progress,
+        )?;
         let ds = Arc::new(Dataset::open(&dir)?);
         let indices = (0..ds.len()).collect();
         let records = predict(
@@ -641,7 +660,14 @@ mod tests {
             },
             base
         );
-        for s in &all[1..] {
+        // The last row changes the renderer alone.
+        let last = &all[all.len() - 1];
+        assert_eq!(
+            (last.factor, last.renderer, &last.config, last.held_out),
+            ("renderer", Renderer::Altcell, own, true)
+        );
+        for s in &all[1..all.len() - 1] {
+            assert_eq!(s.renderer, Renderer::Pih);
             assert_ne!(&s.config, own, "{} changes nothing", s.factor);
             assert_eq!((s.config.n, s.config.seed), (own.n, own.seed));
             assert!(

@@ -66,6 +66,25 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     ] {
         assert!(rows.iter().any(|r| r["factor"] == f), "{f} missing");
     }
+    // The last row: the same settings drawn by the second renderer, from its own cache.
+    let last = &rows[rows.len() - 1];
+    assert_eq!(
+        (&last["factor"], &last["evaluated"], &last["held_out"]),
+        (
+            &serde_json::json!("renderer"),
+            &serde_json::json!("altcell (written apart)"),
+            &serde_json::json!(true)
+        )
+    );
+    let alt = data::Dataset::open(std::path::Path::new(last["data"].as_str().unwrap())).unwrap();
+    assert!(
+        alt.meta()
+            .description
+            .as_deref()
+            .is_some_and(|d| d.starts_with("altcell")),
+        "{:?}",
+        alt.meta()
+    );
     // The stereo set really is a stereo dataset, of 8 scenes.
     let datasets: Vec<String> = std::fs::read_dir(runs.join("datasets"))
         .unwrap()
