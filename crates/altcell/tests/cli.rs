@@ -1,3 +1,4 @@
+#![allow(clippy::expect_used)] // test helpers outside #[test] fns
 //! The `altcell` command: writes a dataset the data crate reads, and says what is wrong with
 //! bad input.
 

@@ -30,6 +30,11 @@
 //! * **Erasing** (`erase_prob`, `erase_frac`; off by default) covers one random rectangle of
 //!   the patch with a random colour and invalid depth, as something in front of the scene
 //!   would hide part of it (a bent tube's end over the hole): it hides, it moves nothing.
+//! * **Cast shadows** (`shadow_prob`, `shadow_strength`; off by default) darken the colour
+//!   image on one side of a soft-edged line or inside a soft band across the patch, as the
+//!   peg, the gripper or the arm would shade the scene from a lamp; depth is untouched.
+//! * **Hue rotation** (`hue_deg`; off by default) turns every colour about the grey axis by
+//!   one angle per sample: the same scene in other paints and plastics.
 //!
 //! So no augmentation relabels a sample: [`crate::Batch`] labels are the recorded ones.
 
@@ -77,6 +82,16 @@ pub struct AugmentSpec {
     /// from `[erase_frac / 4, erase_frac]` (needs `erase_prob > 0`; not written when 0).
     #[serde(skip_serializing_if = "is_zero")]
     pub erase_frac: f32,
+    /// Probability that a sample has a cast shadow (0 = off, the default; not written when 0).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub shadow_prob: f32,
+    /// Largest share of the light a shadow takes away; each shadow draws from
+    /// `[shadow_strength / 3, shadow_strength]` (needs `shadow_prob > 0`; not written when 0).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub shadow_strength: f32,
+    /// Largest hue rotation, degrees (0 = off, the default; not written when 0).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub hue_deg: f32,
 }
 
 fn is_zero(x: &f32) -> bool {
@@ -100,6 +115,9 @@ impl Default for AugmentSpec {
             depth_follows_zoom: false,
             erase_prob: 0.0,
             erase_frac: 0.0,
+            shadow_prob: 0.0,
+            shadow_strength: 0.0,
+            hue_deg: 0.0,
         }
     }
 }
@@ -122,6 +140,9 @@ impl AugmentSpec {
             depth_follows_zoom: false,
             erase_prob: 0.0,
             erase_frac: 0.0,
+            shadow_prob: 0.0,
+            shadow_strength: 0.0,
+            hue_deg: 0.0,
         }
     }
 
@@ -141,6 +162,9 @@ impl AugmentSpec {
             ("depth_dropout", self.depth_dropout, 1.0),
             ("erase_prob", self.erase_prob, 1.0),
             ("erase_frac", self.erase_frac, 1.0),
+            ("shadow_prob", self.shadow_prob, 1.0),
+            ("shadow_strength", self.shadow_strength, 0.95),
+            ("hue_deg", self.hue_deg, 180.0),
         ];
         for (key, v, max) in fields {
             if !(v.is_finite() && (0.0..=max).contains(&v)) {
@@ -150,6 +174,17 @@ impl AugmentSpec {
                     format!("must be in [0, {max}], got {v}"),
                 ));
             }
+        }
+        if self.shadow_prob > 0.0 && self.shadow_strength <= 0.0 {
+            return Err(DataError::invalid(
+                "AugmentSpec",
+                "shadow_strength",
+                format!(
+                    "must be > 0 when shadow_prob is {} (the largest share of the light a \
+                     shadow takes)",
+                    self.shadow_prob
+                ),
+            ));
         }
         if self.erase_prob > 0.0 && self.erase_frac <= 0.0 {
             return Err(DataError::invalid(
@@ -202,6 +237,33 @@ impl AugmentSpec {
         } else {
             None
         };
+        // Then shadows and hue, each drawn only when on (the same rule).
+        let shadow = if self.shadow_prob > 0.0 && rng.random::<f32>() < self.shadow_prob {
+            let a = rng.random::<f32>() * std::f32::consts::TAU;
+            let offset = 0.6 * (rng.random::<f32>() - 0.5);
+            // Half the shadows are bands (a peg's or a finger's), half a side in shade.
+            let half_width = if rng.random::<f32>() < 0.5 {
+                0.05 + 0.2 * rng.random::<f32>()
+            } else {
+                f32::INFINITY
+            };
+            Some(Shadow {
+                normal: [a.cos(), a.sin()],
+                offset,
+                half_width,
+                soft: 0.01 + 0.08 * rng.random::<f32>(),
+                strength: self.shadow_strength * (1.0 + 2.0 * rng.random::<f32>()) / 3.0,
+            })
+        } else {
+            None
+        };
+        let hue = if self.hue_deg > 0.0 {
+            Some(hue_rotation(
+                ((rng.random::<f32>() * 2.0 - 1.0) * self.hue_deg).to_radians(),
+            ))
+        } else {
+            None
+        };
         let (s, c) = grad_dir.sin_cos();
         AugmentParams {
             active: true,
@@ -219,7 +281,44 @@ impl AugmentSpec {
             depth_dropout,
             noise_seed,
             erase,
+            shadow,
+            hue,
         }
+    }
+}
+
+/// The rotation by `angle` about the grey axis `(1, 1, 1) / √3` (Rodrigues), as rows.
+fn hue_rotation(angle: f32) -> [[f32; 3]; 3] {
+    let (s, c) = angle.sin_cos();
+    let k = 1.0 / 3f32.sqrt();
+    let t = (1.0 - c) / 3.0;
+    let (d, p, m) = (c + t, t - k * s, t + k * s);
+    [[d, p, m], [m, d, p], [p, m, d]]
+}
+
+/// One cast shadow: the light lost at output position `q` is `strength` where
+/// `|normal · q − offset| < half_width` (a band; a half-plane when infinite, the side
+/// `normal · q > offset`), faded over `soft`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Shadow {
+    normal: [f32; 2],
+    offset: f32,
+    half_width: f32,
+    soft: f32,
+    strength: f32,
+}
+
+impl Shadow {
+    /// The share of the light left at `q`.
+    fn light(&self, qu: f32, qv: f32) -> f32 {
+        let d = self.normal[0] * qu + self.normal[1] * qv - self.offset;
+        let inside = if self.half_width.is_finite() {
+            self.half_width - d.abs()
+        } else {
+            d
+        };
+        let t = (0.5 + inside / self.soft).clamp(0.0, 1.0);
+        1.0 - self.strength * t * t * (3.0 - 2.0 * t)
     }
 }
 
@@ -250,6 +349,9 @@ pub struct AugmentParams {
     depth_dropout: f32,
     noise_seed: u64,
     erase: Option<Erase>,
+    shadow: Option<Shadow>,
+    /// Hue rotation matrix (rows).
+    hue: Option<[[f32; 3]; 3]>,
 }
 
 impl AugmentParams {
@@ -271,6 +373,8 @@ impl AugmentParams {
             depth_dropout: 0.0,
             noise_seed: 0,
             erase: None,
+            shadow: None,
+            hue: None,
         }
     }
 
@@ -291,7 +395,16 @@ impl AugmentParams {
     /// Applies the colour steps to RGB in [0, 1] at output position `q` (in [-½, ½]²).
     #[inline]
     pub(crate) fn apply_rgb(&self, c: &mut [f32; 3], qu: f32, qv: f32, idx: usize) {
-        let light = 1.0 + self.gradient[0] * qu + self.gradient[1] * qv;
+        if let Some(m) = &self.hue {
+            let x = *c;
+            for (k, row) in m.iter().enumerate() {
+                c[k] = (row[0] * x[0] + row[1] * x[1] + row[2] * x[2]).clamp(0.0, 1.0);
+            }
+        }
+        let mut light = 1.0 + self.gradient[0] * qu + self.gradient[1] * qv;
+        if let Some(sh) = &self.shadow {
+            light *= sh.light(qu, qv);
+        }
         let grey = 0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2];
         let (n0, n1, n2) = if self.rgb_noise_std > 0.0 {
             let h = mix64(self.noise_seed ^ (idx as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
@@ -462,6 +575,71 @@ mod tests {
         };
         assert!(
             matches!(sizeless.validate(), Err(DataError::Invalid { key, .. }) if key == "erase_frac")
+        );
+    }
+
+    #[test]
+    fn shadows_and_hue_change_the_colour_alone_and_no_other_draw() {
+        let off = AugmentSpec::default();
+        let on = AugmentSpec {
+            shadow_prob: 0.5,
+            shadow_strength: 0.6,
+            hue_deg: 180.0,
+            ..off
+        };
+        let mut shaded = 0;
+        for seed in 0..400 {
+            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (p, q) = (off.sample(&mut a), on.sample(&mut b));
+            assert_eq!(
+                AugmentParams {
+                    shadow: None,
+                    hue: None,
+                    ..q
+                },
+                p
+            );
+            // Depth is never touched.
+            assert_eq!(q.apply_depth(Some(0.1), 7), p.apply_depth(Some(0.1), 7));
+            // A hue rotation keeps grey grey and keeps the brightness of a colour's mean.
+            let m = q.hue.unwrap();
+            let rotate =
+                |c: [f32; 3]| [0, 1, 2].map(|k| m[k][0] * c[0] + m[k][1] * c[1] + m[k][2] * c[2]);
+            let g = rotate([0.4; 3]);
+            assert!(g.iter().all(|x| (x - 0.4).abs() < 1e-5), "{g:?}");
+            let c = rotate([0.6, 0.3, 0.1]);
+            assert!(((c[0] + c[1] + c[2]) - 1.0).abs() < 1e-5, "{c:?}");
+            let Some(sh) = q.shadow else { continue };
+            shaded += 1;
+            let lights: Vec<f32> = (0..21)
+                .flat_map(|i| (0..21).map(move |j| (i as f32 / 20.0 - 0.5, j as f32 / 20.0 - 0.5)))
+                .map(|(u, v)| sh.light(u, v))
+                .collect();
+            let darkest = lights.iter().copied().fold(1.0, f32::min);
+            assert!(lights.iter().all(|l| (0.0..=1.0).contains(l)));
+            assert!(darkest >= 1.0 - 0.6 - 1e-6, "{darkest}");
+            // Some of the patch stays lit.
+            assert!(lights.iter().any(|&l| l > 0.999), "all shaded: {sh:?}");
+        }
+        assert!((160..=240).contains(&shaded), "{shaded}");
+        // A hue turn of 120° maps red to green.
+        let m = hue_rotation(120f32.to_radians());
+        let g = [0, 1, 2].map(|k| m[k][0]);
+        assert!(
+            g[1] > 0.99 && g[0].abs() < 1e-5 && g[2].abs() < 1e-5,
+            "{g:?}"
+        );
+        // Off is not written (earlier configs keep their hashes); on needs a strength.
+        let json = serde_json::to_string(&off).unwrap();
+        assert!(!json.contains("shadow") && !json.contains("hue"), "{json}");
+        assert!(on.validate().is_ok());
+        let weak = AugmentSpec {
+            shadow_strength: 0.0,
+            ..on
+        };
+        assert!(
+            matches!(weak.validate(), Err(DataError::Invalid { key, .. }) if key == "shadow_strength")
         );
     }
 
