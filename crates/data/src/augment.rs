@@ -35,6 +35,9 @@
 //!   peg, the gripper or the arm would shade the scene from a lamp; depth is untouched.
 //! * **Hue rotation** (`hue_deg`; off by default) turns every colour about the grey axis by
 //!   one angle per sample: the same scene in other paints and plastics.
+//! * **A blank colour image** (`rgb_blank_prob`; off by default) replaces a sample's whole
+//!   colour image by the normalisation mean (zeros after normalising), so a fusion network
+//!   must read the task from depth alone in that share of its samples (modality dropout).
 //!
 //! So no augmentation relabels a sample: [`crate::Batch`] labels are the recorded ones.
 
@@ -92,6 +95,10 @@ pub struct AugmentSpec {
     /// Largest hue rotation, degrees (0 = off, the default; not written when 0).
     #[serde(skip_serializing_if = "is_zero")]
     pub hue_deg: f32,
+    /// Probability that a sample's colour image is blanked (0 = off, the default; not
+    /// written when 0).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub rgb_blank_prob: f32,
 }
 
 fn is_zero(x: &f32) -> bool {
@@ -118,6 +125,7 @@ impl Default for AugmentSpec {
             shadow_prob: 0.0,
             shadow_strength: 0.0,
             hue_deg: 0.0,
+            rgb_blank_prob: 0.0,
         }
     }
 }
@@ -143,6 +151,7 @@ impl AugmentSpec {
             shadow_prob: 0.0,
             shadow_strength: 0.0,
             hue_deg: 0.0,
+            rgb_blank_prob: 0.0,
         }
     }
 
@@ -165,6 +174,7 @@ impl AugmentSpec {
             ("shadow_prob", self.shadow_prob, 1.0),
             ("shadow_strength", self.shadow_strength, 0.95),
             ("hue_deg", self.hue_deg, 180.0),
+            ("rgb_blank_prob", self.rgb_blank_prob, 1.0),
         ];
         for (key, v, max) in fields {
             if !(v.is_finite() && (0.0..=max).contains(&v)) {
@@ -264,6 +274,7 @@ impl AugmentSpec {
         } else {
             None
         };
+        let blank_rgb = self.rgb_blank_prob > 0.0 && rng.random::<f32>() < self.rgb_blank_prob;
         let (s, c) = grad_dir.sin_cos();
         AugmentParams {
             active: true,
@@ -283,6 +294,7 @@ impl AugmentSpec {
             erase,
             shadow,
             hue,
+            blank_rgb,
         }
     }
 }
@@ -352,6 +364,8 @@ pub struct AugmentParams {
     shadow: Option<Shadow>,
     /// Hue rotation matrix (rows).
     hue: Option<[[f32; 3]; 3]>,
+    /// The colour image is replaced by the normalisation mean.
+    blank_rgb: bool,
 }
 
 impl AugmentParams {
@@ -375,6 +389,7 @@ impl AugmentParams {
             erase: None,
             shadow: None,
             hue: None,
+            blank_rgb: false,
         }
     }
 
@@ -385,6 +400,12 @@ impl AugmentParams {
         let e = self.erase?;
         let [u0, v0, u1, v1] = e.rect;
         (qu >= u0 && qu < u1 && qv >= v0 && qv < v1).then_some(e.colour)
+    }
+
+    /// Whether this sample's colour image is blanked (the normalisation mean everywhere).
+    #[inline]
+    pub(crate) fn blank_rgb(&self) -> bool {
+        self.blank_rgb
     }
 
     /// Whether the per-pixel (photometric and depth) steps run.
@@ -600,6 +621,7 @@ mod tests {
                 },
                 p
             );
+            assert!(!q.blank_rgb);
             // Depth is never touched.
             assert_eq!(q.apply_depth(Some(0.1), 7), p.apply_depth(Some(0.1), 7));
             // A hue rotation keeps grey grey and keeps the brightness of a colour's mean.

@@ -566,6 +566,9 @@ pub(crate) fn run(
                         c = [0.0; 3];
                     }
                 }
+                if photometric && aug.blank_rgb() {
+                    c = spec.rgb_mean;
+                }
                 r_out[at] = (c[0] - spec.rgb_mean[0]) * inv_std[0];
                 g_out[at] = (c[1] - spec.rgb_mean[1]) * inv_std[1];
                 b_out[at] = (c[2] - spec.rgb_mean[2]) * inv_std[2];
@@ -723,6 +726,46 @@ mod tests {
             depth_far_m: 0.1,
             ..PreprocessSpec::default()
         }
+    }
+
+    #[test]
+    fn a_blanked_colour_image_is_zero_and_its_depth_unchanged() -> Result<(), DataError> {
+        let n = 16usize;
+        let spec = PreprocessSpec {
+            rgb_mean: [0.4, 0.5, 0.6],
+            rgb_std: [0.2, 0.3, 0.25],
+            ..plain_spec(n as u32)
+        };
+        let f = frame(16, 16);
+        let patch = Patch::nominal(&spec, 16, 16);
+        let on = crate::AugmentSpec {
+            rgb_blank_prob: 0.5,
+            ..crate::AugmentSpec::none()
+        };
+        let plane = n * n;
+        let mut blanked = 0;
+        for seed in 0..40 {
+            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (drawn, plain) = (on.sample(&mut a), crate::AugmentSpec::none().sample(&mut b));
+            let mut with = vec![0.0; spec.tensor_len()];
+            let mut without = vec![0.0; spec.tensor_len()];
+            run(&spec, &f, &patch, &drawn, &mut with, 1)?;
+            run(&spec, &f, &patch, &plain, &mut without, 1)?;
+            assert_eq!(
+                with[3 * plane..],
+                without[3 * plane..],
+                "seed {seed}: depth changed"
+            );
+            if drawn.blank_rgb() {
+                blanked += 1;
+                assert!(with[..3 * plane].iter().all(|&x| x == 0.0), "seed {seed}");
+            } else {
+                assert_eq!(with, without, "seed {seed}");
+            }
+        }
+        assert!((10..=30).contains(&blanked), "{blanked} of 40");
+        Ok(())
     }
 
     #[test]
