@@ -44,6 +44,19 @@ fn every_shipped_training_config_parses_and_validates() {
     }
 }
 
+/// `finetune.toml` repeats the quick start's network, preprocessing and augmentation (a run
+/// whose network or preprocessing differ from `init`'s is refused): they must not drift apart.
+#[test]
+fn the_fine_tuning_config_keeps_the_quick_starts_network_and_preprocessing() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    let qs = LoadedConfig::load(&root.join("quickstart.toml"), &[]).unwrap();
+    let ft = LoadedConfig::load(&root.join("finetune.toml"), &[]).unwrap();
+    assert_eq!(ft.config.model, qs.config.model);
+    assert_eq!(ft.config.preprocess, qs.config.preprocess);
+    assert_eq!(ft.config.augment, qs.config.augment);
+    assert_eq!(ft.config.train.replicas, qs.config.train.replicas);
+}
+
 fn write(dir: &Path, text: &str) -> PathBuf {
     let path = dir.join("bad.toml");
     std::fs::write(&path, text).unwrap();
