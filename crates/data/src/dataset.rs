@@ -64,6 +64,19 @@ pub struct Dataset {
     meta: DatasetMeta,
     samples: Vec<Sample>,
     lines: Vec<u64>,
+    /// Rows mixed in from other datasets by [`Dataset::with_rehearsal`], in order: each
+    /// covers the samples from its `start` to the next part's (or the end).
+    parts: Vec<Part>,
+}
+
+/// Where a run of mixed-in samples came from: their files lie under `root`, read with that
+/// dataset's depth scale and frame size.
+#[derive(Clone, Debug)]
+struct Part {
+    start: usize,
+    root: PathBuf,
+    depth_scale_m: f32,
+    size: Option<(u32, u32)>,
 }
 
 impl Dataset {
@@ -82,7 +95,85 @@ impl Dataset {
             meta,
             samples,
             lines,
+            parts: Vec::new(),
         })
+    }
+
+    /// This dataset with the samples `indices` of `other` appended to its training split
+    /// (rehearsal: a fine-tuning run keeps seeing some of the data its source was trained on).
+    /// The appended rows keep their labels and files (read from `other`'s folder, with its
+    /// depth scale); their ids get the prefix `rehearsal/` and their split is forced to
+    /// [`Split::Train`], so the validation and test splits stay this dataset's own. Both
+    /// datasets must be of the same task and label domain (radius range and "in" threshold),
+    /// since the labels are binned by this dataset's metadata.
+    pub fn with_rehearsal(
+        mut self,
+        other: &Dataset,
+        indices: &[usize],
+    ) -> Result<Dataset, DataError> {
+        let (a, b) = (&self.meta, &other.meta);
+        let source_name = other.root.join(META_FILE).display().to_string();
+        let differs = |key: &str, mine: String, theirs: String| {
+            Err(DataError::invalid(
+                source_name.clone(),
+                key,
+                format!(
+                    "is {theirs} but the dataset it is mixed into ({}) has {mine}: rehearsal \
+                     needs the same task and label domain",
+                    self.root.display()
+                ),
+            ))
+        };
+        if a.task != b.task {
+            return differs("task", format!("{:?}", a.task), format!("{:?}", b.task));
+        }
+        for (key, mine, theirs) in [
+            ("r_min_mm", a.r_min_mm, b.r_min_mm),
+            ("r_max_mm", a.r_max_mm, b.r_max_mm),
+            ("in_threshold_mm", a.in_threshold_mm, b.in_threshold_mm),
+        ] {
+            if (mine - theirs).abs() > R_TOLERANCE_MM {
+                return differs(key, mine.to_string(), theirs.to_string());
+            }
+        }
+        if let Some(&index) = indices.iter().find(|&&i| i >= other.len()) {
+            return Err(DataError::Index {
+                index,
+                len: other.len(),
+            });
+        }
+        self.parts.push(Part {
+            start: self.samples.len(),
+            root: other.root.clone(),
+            depth_scale_m: b.depth_scale_m,
+            size: b.width.zip(b.height),
+        });
+        for &i in indices {
+            let mut sample = other.samples[i].clone();
+            sample.id = format!("rehearsal/{}", sample.id);
+            sample.split = Some(Split::Train);
+            self.samples.push(sample);
+            self.lines.push(other.lines[i]);
+        }
+        Ok(self)
+    }
+
+    /// How many samples [`Dataset::with_rehearsal`] mixed in (0 for a dataset as opened).
+    pub fn rehearsed(&self) -> usize {
+        self.parts
+            .first()
+            .map_or(0, |p| self.samples.len() - p.start)
+    }
+
+    /// The folder that sample `index`'s files (and its `samples.csv` line) belong to: this
+    /// dataset's, or that of the dataset it was mixed in from.
+    pub fn root_of(&self, index: usize) -> &Path {
+        self.part_of(index).map_or(&self.root, |p| &p.root)
+    }
+
+    fn part_of(&self, index: usize) -> Option<&Part> {
+        let n = self.parts.partition_point(|p| p.start <= index);
+        n.checked_sub(1).and_then(|k| self.parts.get(k))
     }
 
     /// The metadata from `dataset.toml`.
@@ -123,14 +214,19 @@ impl Dataset {
             len: self.samples.len(),
         })?;
         let line = self.lines.get(index).copied().unwrap_or(0);
-        let size = self.meta.width.zip(self.meta.height);
-        load_row_frame(&self.root, sample, size, self.meta.depth_scale_m).map_err(|error| {
-            DataError::InRow {
-                dataset: self.root.clone(),
-                line,
-                id: sample.id.clone(),
-                error: Box::new(error),
-            }
+        let (root, size, depth_scale_m) = match self.part_of(index) {
+            Some(p) => (&p.root, p.size, p.depth_scale_m),
+            None => (
+                &self.root,
+                self.meta.width.zip(self.meta.height),
+                self.meta.depth_scale_m,
+            ),
+        };
+        load_row_frame(root, sample, size, depth_scale_m).map_err(|error| DataError::InRow {
+            dataset: root.clone(),
+            line,
+            id: sample.id.clone(),
+            error: Box::new(error),
         })
     }
 

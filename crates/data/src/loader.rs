@@ -382,7 +382,7 @@ fn build_batch(
         run(&inner.spec, &frame, &patch, &params, slot, 1).map_err(|error| {
             let s = &inner.dataset.samples()[idx];
             DataError::InRow {
-                dataset: inner.dataset.root().to_path_buf(),
+                dataset: inner.dataset.root_of(idx).to_path_buf(),
                 line: inner.dataset.line_of(idx).unwrap_or(0),
                 id: s.id.clone(),
                 error: Box::new(error),

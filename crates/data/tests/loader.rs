@@ -4,7 +4,7 @@
 
 use data::{
     AugmentSpec, Batch, CameraKind, DataError, Dataset, Loader, LoaderConfig, PreprocessSpec,
-    SynthConfig, Task, write_synthetic,
+    Split, SynthConfig, Task, write_synthetic,
 };
 use std::collections::BTreeSet;
 use std::sync::Arc;
@@ -256,4 +256,109 @@ fn samples_of_a_batch_are_a_batch_of_those_samples() {
     }
     assert!(part.image(2).is_none());
     assert!(batch.samples(3..5).is_none(), "past the end");
+}
+
+/// Rehearsal: another dataset's scenes appended to the training split keep their labels,
+/// files and depth scale; validation and test stay the first dataset's; a dataset of another
+/// task or label domain is refused, naming the key.
+#[test]
+fn rehearsed_scenes_join_the_training_split_with_their_own_files_and_depth_scale() {
+    let (_a_dir, a) = dataset(12);
+    let mut cfg = SynthConfig::for_task(Task::ClassicPih, CameraKind::Stereo);
+    cfg.n = 10;
+    cfg.width = 160;
+    cfg.height = 120;
+    cfg.seed = 2;
+    let b_dir = tempfile::tempdir().expect("tmp");
+    write_synthetic(&cfg, b_dir.path(), &|_, _| {}).expect("write");
+    // Another depth scale, so reading a rehearsed frame with the first dataset's would show.
+    let meta_path = b_dir.path().join(data::META_FILE);
+    let text = std::fs::read_to_string(&meta_path).expect("read");
+    let mut meta: data::DatasetMeta = toml::from_str(&text).expect("parse");
+    meta.depth_scale_m *= 2.0;
+    std::fs::write(&meta_path, toml::to_string(&meta).expect("toml")).expect("write");
+    let b = Dataset::open(b_dir.path()).expect("open");
+
+    let picked = [7, 0, 3];
+    let mixed = (*a).clone().with_rehearsal(&b, &picked).expect("mix");
+    assert_eq!(mixed.len(), a.len() + picked.len());
+    assert_eq!(mixed.rehearsed(), picked.len());
+    assert_eq!(a.rehearsed(), 0);
+    let mut train = a.split_indices(Split::Train);
+    train.extend(a.len()..a.len() + picked.len());
+    assert_eq!(mixed.split_indices(Split::Train), train);
+    for split in [Split::Val, Split::Test] {
+        assert_eq!(mixed.split_indices(split), a.split_indices(split));
+    }
+    for i in 0..a.len() {
+        assert_eq!(mixed.samples()[i], a.samples()[i]);
+        assert_eq!(mixed.root_of(i), a.root());
+        assert_eq!(
+            mixed.load_frame(i).expect("frame"),
+            a.load_frame(i).expect("frame")
+        );
+    }
+    for (k, &j) in picked.iter().enumerate() {
+        let (s, o) = (&mixed.samples()[a.len() + k], &b.samples()[j]);
+        assert_eq!(s.id, format!("rehearsal/{}", o.id));
+        assert_eq!((s.alpha_deg, s.r_mm), (o.alpha_deg, o.r_mm));
+        assert_eq!(s.split, Some(Split::Train));
+        assert_eq!(mixed.root_of(a.len() + k), b.root());
+        let frame = mixed.load_frame(a.len() + k).expect("frame");
+        assert_eq!(frame, b.load_frame(j).expect("frame"));
+        assert_eq!(frame.depth_scale_m, meta.depth_scale_m);
+    }
+    // A loader over the mixed training split sees every rehearsed label.
+    let loader = Loader::new(
+        Arc::new(mixed),
+        train.clone(),
+        small_spec(),
+        None,
+        LoaderConfig::train(4, 5),
+    )
+    .expect("loader");
+    let seen: Vec<f32> = collect(&loader, 0)
+        .iter()
+        .flat_map(|b| b.alpha_deg.clone())
+        .collect();
+    for &j in &picked {
+        assert!(
+            seen.contains(&b.samples()[j].alpha_deg),
+            "rehearsed scene {j} never batched"
+        );
+    }
+
+    // Another task, another label domain, an index past the end: typed errors.
+    let mut other = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+    other.n = 3;
+    other.width = 160;
+    other.height = 120;
+    let c_dir = tempfile::tempdir().expect("tmp");
+    let c = write_synthetic(&other, c_dir.path(), &|_, _| {}).expect("write");
+    let err = (*a).clone().with_rehearsal(&c, &[0]).expect_err("task");
+    assert!(
+        matches!(&err, DataError::Invalid { key, .. } if key == "task"),
+        "{err}"
+    );
+    assert!(
+        err.to_string()
+            .contains(&c_dir.path().display().to_string()),
+        "{err}"
+    );
+    meta.r_max_mm += 1.0;
+    std::fs::write(&meta_path, toml::to_string(&meta).expect("toml")).expect("write");
+    let wider = Dataset::open(b_dir.path()).expect("open");
+    let err = (*a)
+        .clone()
+        .with_rehearsal(&wider, &[0])
+        .expect_err("domain");
+    assert!(
+        matches!(&err, DataError::Invalid { key, .. } if key == "r_max_mm"),
+        "{err}"
+    );
+    let err = (*a).clone().with_rehearsal(&b, &[10]).expect_err("index");
+    assert!(
+        matches!(err, DataError::Index { index: 10, len: 10 }),
+        "{err}"
+    );
 }

@@ -73,6 +73,27 @@ pub struct DataConfig {
     /// 0 decodes every PNG every epoch). It changes no batch, only the time.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cache_mb: Option<usize>,
+    /// Rehearsal: scenes of another dataset (by default the `init` run's own training data)
+    /// mixed into every epoch's training split, so that fine-tuning on a few hundred scenes
+    /// of a new cell does not forget the old one. Validation and test stay this data's own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rehearse: Option<RehearseSection>,
+}
+
+/// The `[data.rehearse]` table: where the rehearsed scenes come from and how many.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RehearseSection {
+    /// A dataset folder (relative to the config file) ...
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathBuf>,
+    /// ... or a synthetic one; neither: the `init` run's `[data.synth]` (synthesised, or
+    /// found in the runs folder's cache, exactly as that run trained on it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub synth: Option<SynthSection>,
+    /// How many of its training-split scenes, drawn without replacement by the run's seed;
+    /// each is cut into `train.patches_per_scene` patches like the new data's scenes.
+    pub scenes: usize,
 }
 
 fn default_workers() -> usize {
@@ -555,6 +576,43 @@ impl LoadedConfig {
                         format!("is {:?} but data.task is {:?}", s.task, task),
                     ));
                 }
+            }
+        }
+        if let Some(r) = &c.data.rehearse {
+            if r.scenes == 0 {
+                return Err(bad("data.rehearse.scenes", "must be at least 1".into()));
+            }
+            match (&r.path, &r.synth) {
+                (Some(_), Some(_)) => {
+                    return Err(bad(
+                        "data.rehearse",
+                        "has both `path` and `synth`: pick one".into(),
+                    ));
+                }
+                (None, None) if c.init.is_none() => {
+                    return Err(bad(
+                        "data.rehearse",
+                        "names no `path` or `synth`, and there is no `init` run whose \
+                         training data it could rehearse"
+                            .into(),
+                    ));
+                }
+                (_, Some(s)) => {
+                    if s.n == 0 {
+                        return Err(bad("data.rehearse.synth.n", "must be at least 1".into()));
+                    }
+                    data::SyntheticCell::new(s.to_synth_config())
+                        .map_err(|e| bad("data.rehearse.synth", e.to_string()))?;
+                    if let Some(task) = c.data.task
+                        && task != s.task
+                    {
+                        return Err(bad(
+                            "data.rehearse.synth.task",
+                            format!("is {:?} but data.task is {:?}", s.task, task),
+                        ));
+                    }
+                }
+                _ => {}
             }
         }
         if c.data.workers == 0 {

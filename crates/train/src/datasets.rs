@@ -8,8 +8,9 @@ use std::time::Instant;
 use data::{Dataset, SynthConfig};
 
 use crate::TrainError;
-use crate::config::{LoadedConfig, SynthSection};
+use crate::config::{LoadedConfig, RehearseSection, SynthSection};
 use crate::trainer::{progress_bar, sha256_hex};
+use rundir::RunDir;
 
 /// Synthesises (or reuses from the cache) the dataset of `section`.
 pub fn synthetic_dataset(
@@ -135,8 +136,12 @@ pub fn datasets(
             });
         }
     };
-    let main = Arc::new(Dataset::open(&main_dir)?);
+    let mut main = Dataset::open(&main_dir)?;
     check_dataset(loaded, &main_dir, &main)?;
+    if let Some(r) = &c.data.rehearse {
+        main = rehearse(loaded, r, main, runs_dir, progress)?;
+    }
+    let main = Arc::new(main);
     let test = match (&c.data.test_path, &c.data.test_synth) {
         (Some(p), _) => Some(loaded.resolve(p)),
         (None, Some(s)) => Some(synthetic_dataset(s, runs_dir, progress)?),
@@ -162,6 +167,81 @@ pub fn datasets(
         None => None,
     };
     Ok((main, test))
+}
+
+/// `main` with `r.scenes` training-split scenes of the rehearsal data appended to its
+/// training split (a draw without replacement, seeded by the config's seed).
+fn rehearse(
+    loaded: &LoadedConfig,
+    r: &RehearseSection,
+    main: Dataset,
+    runs_dir: &Path,
+    progress: bool,
+) -> Result<Dataset, TrainError> {
+    let c = &loaded.config;
+    let invalid = |reason: String| TrainError::InvalidConfig {
+        path: loaded.path.clone(),
+        key: "data.rehearse".into(),
+        reason,
+    };
+    let dir = match (&r.path, &r.synth, &c.init) {
+        (Some(p), _, _) => loaded.resolve(p),
+        (None, Some(s), _) => synthetic_dataset(s, runs_dir, progress)?,
+        (None, None, Some(init)) => {
+            let source = LoadedConfig::load(&RunDir::at(init).file("config.toml"), &[])?;
+            match (&source.config.data.synth, &source.config.data.path) {
+                (Some(s), _) => synthetic_dataset(s, runs_dir, progress)?,
+                (None, Some(p)) if p.is_absolute() => p.clone(),
+                (None, p) => {
+                    return Err(invalid(format!(
+                        "names no `path` or `synth`, and the `init` run {} trained on {}: \
+                         give `data.rehearse.path`",
+                        init.display(),
+                        p.as_ref().map_or_else(
+                            || "no recorded data".to_owned(),
+                            |p| format!(
+                                "`{}`, relative to a config file the run does not record",
+                                p.display()
+                            )
+                        )
+                    )));
+                }
+            }
+        }
+        (None, None, None) => {
+            return Err(invalid(
+                "names no `path` or `synth`, and there is no `init`".into(),
+            ));
+        }
+    };
+    let other = Dataset::open(&dir)?;
+    check_dataset(loaded, &dir, &other)?;
+    let pool = other.split_indices(data::Split::Train);
+    if r.scenes > pool.len() {
+        return Err(TrainError::InvalidConfig {
+            path: loaded.path.clone(),
+            key: "data.rehearse.scenes".into(),
+            reason: format!(
+                "is {} but {} has only {} training scenes",
+                r.scenes,
+                dir.display(),
+                pool.len()
+            ),
+        });
+    }
+    let picked = pick(&pool, r.scenes, c.seed);
+    main.with_rehearsal(&other, &picked)
+        .map_err(TrainError::from)
+}
+
+/// `n` of `pool`, without replacement, in the order drawn; deterministic in `seed`.
+fn pick(pool: &[usize], n: usize, seed: u64) -> Vec<usize> {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x7265_6865_6172_7365);
+    rand::seq::index::sample(&mut rng, pool.len(), n)
+        .into_iter()
+        .map(|i| pool[i])
+        .collect()
 }
 
 /// Checks that a dataset fits the config (task, radius domain).

@@ -350,6 +350,10 @@ pub struct RunSummary {
     pub seconds: f64,
     /// With `init`: the validation loss of the initial weights, before any step.
     pub initial_val_loss: Option<f64>,
+    /// Scenes of the training split, the rehearsed ones included.
+    pub train_scenes: usize,
+    /// Of those, scenes mixed in from `[data.rehearse]`.
+    pub rehearsed_scenes: usize,
 }
 
 /// Validation loss and metrics of `model` on the validation split (nominal patch).
@@ -488,6 +492,7 @@ pub fn train(
     let r_max_mm = meta.r_max_mm;
 
     let train_idx = dataset.split_indices(Split::Train);
+    let rehearsed_scenes = dataset.rehearsed();
     let val_idx = dataset.split_indices(Split::Val);
     let test_idx = match &test_dataset {
         Some(ds) => (0..ds.len()).collect(),
@@ -652,9 +657,16 @@ pub fn train(
         ema = Some(Ema::new(&model, c.train.ema_decay));
     }
     if options.verbose && !resume {
+        let rehearsed = match rehearsed_scenes {
+            0 => String::new(),
+            n => format!(
+                " ({n} of them rehearsed from {})",
+                dataset.root_of(dataset.len() - 1).display()
+            ),
+        };
         log::info!(
-            "training {} ({}, {} scenes: {} train x {} patches, {} val, {} test) on {backend} \
-             for {} epochs -> {}",
+            "training {} ({}, {} scenes: {} train{rehearsed} x {} patches, {} val, {} test) on \
+             {backend} for {} epochs -> {}",
             c.name,
             c.model.variant,
             dataset.len(),
@@ -861,6 +873,8 @@ pub fn train(
         history,
         seconds,
         initial_val_loss,
+        train_scenes: train_idx.len(),
+        rehearsed_scenes,
     })
 }
 

@@ -127,3 +127,67 @@ fn fine_tuning_from_a_run_with_a_weight_average_starts_from_the_average() {
         "step 0 of the fine-tuning {before} vs the source's average {average}"
     );
 }
+
+/// Rehearsal (`[data.rehearse]`): a fine-tuning run on new scenes mixes in scenes of the
+/// source run's own training data (found through `init`), its training split grows by
+/// exactly that many, the draw is deterministic, and impossible requests are typed errors.
+#[test]
+fn fine_tuning_rehearses_the_source_runs_training_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::tiny_config(dir.path(), "source", 1);
+    let opts = options(dir.path());
+    let source = train(&load(&config, &[]), &opts, false).unwrap();
+    let init = format!("init={:?}", source.dir.display().to_string());
+    // The new cell: other scenes (another generator seed), fewer of them.
+    let tune = |name: &str, extra: &[&str]| {
+        let mut sets: Vec<String> = vec![
+            format!("name={name:?}"),
+            init.clone(),
+            "data.synth.seed=2".into(),
+            "data.synth.n=30".into(),
+            "train.epochs=1".into(),
+        ];
+        sets.extend(extra.iter().map(|s| (*s).to_owned()));
+        train(&load(&config, &sets), &opts, false)
+    };
+    let plain = tune("plain", &[]).unwrap();
+    assert_eq!(plain.rehearsed_scenes, 0);
+    let rehearsed = tune("rehearsed", &["data.rehearse.scenes=12"]).unwrap();
+    assert_eq!(rehearsed.rehearsed_scenes, 12);
+    assert_eq!(rehearsed.train_scenes, plain.train_scenes + 12);
+    assert_ne!(
+        rehearsed.history[0].train_loss, plain.history[0].train_loss,
+        "the rehearsed scenes changed no batch"
+    );
+    // Same seed, same draw, same training; the test split is the new data's alone.
+    let again = tune("again", &["data.rehearse.scenes=12"]).unwrap();
+    assert_eq!(again.history[0].train_loss, rehearsed.history[0].train_loss);
+    assert_eq!(rehearsed.test.n, plain.test.n);
+
+    let err = tune("many", &["data.rehearse.scenes=1000"]).unwrap_err();
+    assert!(
+        matches!(&err, TrainError::InvalidConfig { key, .. } if key == "data.rehearse.scenes"),
+        "{err}"
+    );
+    assert!(err.to_string().contains("training scenes"), "{err}");
+    // Without `init` there is no source data to default to.
+    let err = LoadedConfig::load(&config, &["data.rehearse.scenes=4".into()]).unwrap_err();
+    assert!(
+        matches!(&err, TrainError::InvalidConfig { key, .. } if key == "data.rehearse"),
+        "{err}"
+    );
+    // An explicit synthetic set of another task is refused before any work, naming the key.
+    let err = LoadedConfig::load(
+        &config,
+        &[
+            init.clone(),
+            "data.rehearse.synth={ task = \"medical_pipe\", n = 20 }".into(),
+            "data.rehearse.scenes=4".into(),
+        ],
+    )
+    .unwrap_err();
+    assert!(
+        matches!(&err, TrainError::InvalidConfig { key, .. } if key == "data.rehearse.synth.task"),
+        "{err}"
+    );
+}
