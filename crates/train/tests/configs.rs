@@ -55,6 +55,10 @@ fn the_fine_tuning_config_keeps_the_quick_starts_network_and_preprocessing() {
     assert_eq!(ft.config.preprocess, qs.config.preprocess);
     assert_eq!(ft.config.augment, qs.config.augment);
     assert_eq!(ft.config.train.replicas, qs.config.train.replicas);
+    // It rehearses the init run's own training data (no set of its own named).
+    let rehearse = ft.config.data.rehearse.as_ref().unwrap();
+    assert!(rehearse.path.is_none() && rehearse.synth.is_none());
+    assert!(ft.config.init.is_some());
 }
 
 fn write(dir: &Path, text: &str) -> PathBuf {
