@@ -142,13 +142,20 @@ impl Dataset {
                 len: other.len(),
             });
         }
-        self.parts.push(Part {
-            start: self.samples.len(),
-            root: other.root.clone(),
-            depth_scale_m: b.depth_scale_m,
-            size: b.width.zip(b.height),
-        });
         for &i in indices {
+            // A row of `other` keeps the folder it came from (`other` may be mixed itself).
+            let (root, depth_scale_m, size) = other.origin_of(i);
+            let same = self.parts.last().is_some_and(|p| {
+                p.root == root && p.depth_scale_m == depth_scale_m && p.size == size
+            });
+            if !same {
+                self.parts.push(Part {
+                    start: self.samples.len(),
+                    root: root.to_path_buf(),
+                    depth_scale_m,
+                    size,
+                });
+            }
             let mut sample = other.samples[i].clone();
             sample.id = format!("rehearsal/{}", sample.id);
             sample.split = Some(Split::Train);
@@ -168,7 +175,19 @@ impl Dataset {
     /// The folder that sample `index`'s files (and its `samples.csv` line) belong to: this
     /// dataset's, or that of the dataset it was mixed in from.
     pub fn root_of(&self, index: usize) -> &Path {
-        self.part_of(index).map_or(&self.root, |p| &p.root)
+        self.origin_of(index).0
+    }
+
+    /// Sample `index`'s folder, depth scale and fixed frame size.
+    fn origin_of(&self, index: usize) -> (&Path, f32, Option<(u32, u32)>) {
+        match self.part_of(index) {
+            Some(p) => (&p.root, p.depth_scale_m, p.size),
+            None => (
+                &self.root,
+                self.meta.depth_scale_m,
+                self.meta.width.zip(self.meta.height),
+            ),
+        }
     }
 
     fn part_of(&self, index: usize) -> Option<&Part> {

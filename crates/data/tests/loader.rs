@@ -308,6 +308,20 @@ fn rehearsed_scenes_join_the_training_split_with_their_own_files_and_depth_scale
         assert_eq!(frame, b.load_frame(j).expect("frame"));
         assert_eq!(frame.depth_scale_m, meta.depth_scale_m);
     }
+    // Rows rehearsed from a mixed dataset keep the folder each came from.
+    let nested = (*a)
+        .clone()
+        .with_rehearsal(&mixed, &[a.len(), 0])
+        .expect("nested");
+    assert_eq!(
+        nested.load_frame(a.len()).expect("frame"),
+        b.load_frame(picked[0]).expect("frame")
+    );
+    assert_eq!(
+        nested.load_frame(a.len() + 1).expect("frame"),
+        a.load_frame(0).expect("frame")
+    );
+    assert_eq!(nested.rehearsed(), 2);
     // A loader over the mixed training split sees every rehearsed label.
     let loader = Loader::new(
         Arc::new(mixed),
