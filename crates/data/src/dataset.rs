@@ -233,16 +233,9 @@ impl Dataset {
             len: self.samples.len(),
         })?;
         let line = self.lines.get(index).copied().unwrap_or(0);
-        let (root, size, depth_scale_m) = match self.part_of(index) {
-            Some(p) => (&p.root, p.size, p.depth_scale_m),
-            None => (
-                &self.root,
-                self.meta.width.zip(self.meta.height),
-                self.meta.depth_scale_m,
-            ),
-        };
+        let (root, depth_scale_m, size) = self.origin_of(index);
         load_row_frame(root, sample, size, depth_scale_m).map_err(|error| DataError::InRow {
-            dataset: root.clone(),
+            dataset: root.to_path_buf(),
             line,
             id: sample.id.clone(),
             error: Box::new(error),

@@ -558,9 +558,11 @@ impl LoadedConfig {
                 "has both `test_path` and `[data.test_synth]`: pick one".into(),
             ));
         }
+        let rehearse_synth = c.data.rehearse.as_ref().and_then(|r| r.synth.as_ref());
         for (key, synth) in [
-            ("data.synth", &c.data.synth),
-            ("data.test_synth", &c.data.test_synth),
+            ("data.synth", c.data.synth.as_ref()),
+            ("data.test_synth", c.data.test_synth.as_ref()),
+            ("data.rehearse.synth", rehearse_synth),
         ] {
             if let Some(s) = synth {
                 if s.n == 0 {
@@ -596,21 +598,6 @@ impl LoadedConfig {
                          training data it could rehearse"
                             .into(),
                     ));
-                }
-                (_, Some(s)) => {
-                    if s.n == 0 {
-                        return Err(bad("data.rehearse.synth.n", "must be at least 1".into()));
-                    }
-                    data::SyntheticCell::new(s.to_synth_config())
-                        .map_err(|e| bad("data.rehearse.synth", e.to_string()))?;
-                    if let Some(task) = c.data.task
-                        && task != s.task
-                    {
-                        return Err(bad(
-                            "data.rehearse.synth.task",
-                            format!("is {:?} but data.task is {:?}", s.task, task),
-                        ));
-                    }
                 }
                 _ => {}
             }
