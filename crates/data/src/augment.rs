@@ -38,6 +38,11 @@
 //! * **A blank colour image** (`rgb_blank_prob`; off by default) replaces a sample's whole
 //!   colour image by the normalisation mean (zeros after normalising), so a fusion network
 //!   must read the task from depth alone in that share of its samples (modality dropout).
+//! * **A near-range cut** (`near_cut_prob`, `near_cut_m`; off by default) makes every depth
+//!   nearer than one distance per sample invalid, as a depth camera whose minimum range lies
+//!   farther into the scene sees it: a stereo camera (D405: 70 mm) mounted nearer loses the
+//!   peg's upper part and then its tip, which stay in the colour image. It hides depth, it
+//!   moves nothing.
 //!
 //! So no augmentation relabels a sample: [`crate::Batch`] labels are the recorded ones.
 
@@ -99,10 +104,23 @@ pub struct AugmentSpec {
     /// written when 0).
     #[serde(skip_serializing_if = "is_zero")]
     pub rgb_blank_prob: f32,
+    /// Probability that a sample's depth is cut at a near range (0 = off, the default; not
+    /// written when 0).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub near_cut_prob: f32,
+    /// The range `[lo, hi]` (m) the cut distance draws from uniformly: depths nearer than it
+    /// (after the zoom's gain) become invalid (needs `near_cut_prob > 0`; not written when
+    /// `[0, 0]`).
+    #[serde(skip_serializing_if = "is_zero2")]
+    pub near_cut_m: [f32; 2],
 }
 
 fn is_zero(x: &f32) -> bool {
     *x == 0.0
+}
+
+fn is_zero2(x: &[f32; 2]) -> bool {
+    *x == [0.0; 2]
 }
 
 impl Default for AugmentSpec {
@@ -126,6 +144,8 @@ impl Default for AugmentSpec {
             shadow_strength: 0.0,
             hue_deg: 0.0,
             rgb_blank_prob: 0.0,
+            near_cut_prob: 0.0,
+            near_cut_m: [0.0; 2],
         }
     }
 }
@@ -152,6 +172,8 @@ impl AugmentSpec {
             shadow_strength: 0.0,
             hue_deg: 0.0,
             rgb_blank_prob: 0.0,
+            near_cut_prob: 0.0,
+            near_cut_m: [0.0; 2],
         }
     }
 
@@ -175,6 +197,7 @@ impl AugmentSpec {
             ("shadow_strength", self.shadow_strength, 0.95),
             ("hue_deg", self.hue_deg, 180.0),
             ("rgb_blank_prob", self.rgb_blank_prob, 1.0),
+            ("near_cut_prob", self.near_cut_prob, 1.0),
         ];
         for (key, v, max) in fields {
             if !(v.is_finite() && (0.0..=max).contains(&v)) {
@@ -193,6 +216,25 @@ impl AugmentSpec {
                     "must be > 0 when shadow_prob is {} (the largest share of the light a \
                      shadow takes)",
                     self.shadow_prob
+                ),
+            ));
+        }
+        let [lo, hi] = self.near_cut_m;
+        if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi && hi <= 10.0) {
+            return Err(DataError::invalid(
+                "AugmentSpec",
+                "near_cut_m",
+                format!("needs 0 <= lo <= hi <= 10 (metres), got [{lo}, {hi}]"),
+            ));
+        }
+        if self.near_cut_prob > 0.0 && hi <= 0.0 {
+            return Err(DataError::invalid(
+                "AugmentSpec",
+                "near_cut_m",
+                format!(
+                    "must reach past 0 when near_cut_prob is {} (the range, in metres, the \
+                     cut distance draws from)",
+                    self.near_cut_prob
                 ),
             ));
         }
@@ -275,6 +317,12 @@ impl AugmentSpec {
             None
         };
         let blank_rgb = self.rgb_blank_prob > 0.0 && rng.random::<f32>() < self.rgb_blank_prob;
+        let near_cut_m = if self.near_cut_prob > 0.0 && rng.random::<f32>() < self.near_cut_prob {
+            let [lo, hi] = self.near_cut_m;
+            lo + (hi - lo) * rng.random::<f32>()
+        } else {
+            0.0
+        };
         let (s, c) = grad_dir.sin_cos();
         AugmentParams {
             active: true,
@@ -295,6 +343,7 @@ impl AugmentSpec {
             shadow,
             hue,
             blank_rgb,
+            near_cut_m,
         }
     }
 }
@@ -366,6 +415,8 @@ pub struct AugmentParams {
     hue: Option<[[f32; 3]; 3]>,
     /// The colour image is replaced by the normalisation mean.
     blank_rgb: bool,
+    /// Depths nearer than this (m, after the gain) are invalid; 0 = no cut.
+    near_cut_m: f32,
 }
 
 impl AugmentParams {
@@ -390,6 +441,7 @@ impl AugmentParams {
             shadow: None,
             hue: None,
             blank_rgb: false,
+            near_cut_m: 0.0,
         }
     }
 
@@ -447,6 +499,9 @@ impl AugmentParams {
     #[inline]
     pub(crate) fn apply_depth(&self, z: Option<f32>, idx: usize) -> Option<f32> {
         let z = z? * self.depth_gain;
+        if z < self.near_cut_m {
+            return None;
+        }
         if self.depth_dropout <= 0.0 && self.depth_noise_std_m <= 0.0 {
             return Some(z);
         }
@@ -553,6 +608,69 @@ mod tests {
         assert!(!json.contains("depth_follows_zoom"), "{json}");
         let json = serde_json::to_string(&follows).unwrap();
         assert!(json.contains("\"depth_follows_zoom\":true"), "{json}");
+    }
+
+    #[test]
+    fn the_near_cut_hides_only_nearer_depths_and_changes_no_other_draw() {
+        let quiet = AugmentSpec {
+            depth_noise_std_m: 0.0,
+            depth_dropout: 0.0,
+            ..AugmentSpec::default()
+        };
+        let cut = AugmentSpec {
+            near_cut_prob: 0.5,
+            near_cut_m: [0.07, 0.09],
+            ..quiet
+        };
+        let mut cuts = 0;
+        for seed in 0..40 {
+            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (off, on) = (quiet.sample(&mut a), cut.sample(&mut b));
+            // Drawn last: every other parameter is the same.
+            assert_eq!(
+                AugmentParams {
+                    near_cut_m: 0.0,
+                    ..on
+                },
+                off,
+                "seed {seed}"
+            );
+            assert!(on.near_cut_m == 0.0 || (0.07..=0.09).contains(&on.near_cut_m));
+            if on.near_cut_m > 0.0 {
+                cuts += 1;
+                assert_eq!(on.apply_depth(Some(0.069), 3), None, "seed {seed}");
+                assert_eq!(on.apply_depth(Some(0.091), 3), Some(0.091), "seed {seed}");
+            }
+            for z in [0.05, 0.08, 0.1] {
+                if z >= on.near_cut_m {
+                    assert_eq!(on.apply_depth(Some(z), 3), off.apply_depth(Some(z), 3));
+                }
+            }
+        }
+        assert!((10..=30).contains(&cuts), "{cuts} of 40");
+        // The cut applies to the depth the zoom scaled: a zoomed-in patch (camera nearer)
+        // loses what falls under the cut after scaling.
+        let scaled = AugmentParams {
+            depth_gain: 0.9,
+            near_cut_m: 0.08,
+            ..AugmentParams::identity()
+        };
+        assert_eq!(scaled.apply_depth(Some(0.085), 0), None);
+        assert_eq!(scaled.apply_depth(Some(0.1), 0), Some(0.1 * 0.9));
+        // Off is not written (earlier configs keep their hashes); bad ranges are refused.
+        let json = serde_json::to_string(&quiet).unwrap();
+        assert!(!json.contains("near_cut"), "{json}");
+        assert!(cut.validate().is_ok());
+        for bad in [[0.09, 0.07], [-0.01, 0.05], [0.0, f32::NAN], [0.0, 0.0]] {
+            let e = AugmentSpec {
+                near_cut_m: bad,
+                ..cut
+            }
+            .validate()
+            .unwrap_err();
+            assert!(e.to_string().contains("near_cut_m"), "{bad:?}: {e}");
+        }
     }
 
     #[test]
