@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use data::{Colours, Dataset, SynthConfig};
+use data::{AugmentSpec, Colours, Dataset, SynthConfig};
 use model::Backend;
 use serde::{Deserialize, Serialize};
 
@@ -299,6 +299,54 @@ pub struct Row {
     /// reports written before it existed).
     #[serde(default)]
     pub angle_ratio_ci95: Option<[f64; 2]>,
+    /// Held out from the generator, but inside what the run's training augmentation
+    /// emulates, in words ([`emulated_by`]); such a row does not show generalisation to an
+    /// unseen setting.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub emulated: Option<String>,
+}
+
+/// Whether the training augmentation `aug` (on when `enabled`) emulates a held-out `shift`
+/// of `base` with a geometric change the row's factor names — a zoom with the depths
+/// following it is a camera `s` times as far (so the jittered distances times
+/// `[1 − zoom, 1 + zoom]`), an image rotation a camera roll (the jitter plus `rotate_deg`) —
+/// and if so, what it emulates, in words. Photometric augmentations are not matched
+/// against the light, exposure and noise rows: they change the picture, not the generator's
+/// factor.
+pub fn emulated_by(
+    aug: &AugmentSpec,
+    enabled: bool,
+    base: &SynthConfig,
+    shift: &Shift,
+) -> Option<String> {
+    if !enabled || !shift.held_out {
+        return None;
+    }
+    match shift.factor {
+        "camera distance" if aug.depth_follows_zoom && aug.zoom > 0.0 => {
+            let d = shift.config.camera_distance_mm;
+            let j = 3.0 * base.pose_jitter_mm;
+            let lo = (base.camera_distance_mm - j) * (1.0 - aug.zoom);
+            let hi = (base.camera_distance_mm + j) * (1.0 + aug.zoom);
+            (lo..=hi).contains(&d).then(|| {
+                format!(
+                    "the zoom of ± {:.0} % with the depths following it emulates {lo:.0}–{hi:.0} mm",
+                    100.0 * aug.zoom
+                )
+            })
+        }
+        "camera roll" if aug.rotate_deg > 0.0 => {
+            let reach = base.pose_jitter_deg + aug.rotate_deg;
+            let roll = (shift.config.camera_roll_deg - base.camera_roll_deg).abs();
+            (roll <= reach).then(|| {
+                format!(
+                    "the image rotation of ± {}° on the jitter's ± {}° emulates ± {reach}°",
+                    aug.rotate_deg, base.pose_jitter_deg
+                )
+            })
+        }
+        _ => None,
+    }
 }
 
 /// The 95 % bootstrap interval of `mean(shifted) / mean(base)`: [`BOOTSTRAP_RESAMPLES`]
@@ -395,6 +443,8 @@ impl Report {
         // [inside the training ranges, held out] x [missed, met].
         let mut counts = [[0usize; 2]; 2];
         let mut undecided = 0usize;
+        // Held-out rows the augmentation emulates: [missed, met].
+        let mut emulated = [0usize; 2];
         for (i, r) in self.rows.iter().enumerate() {
             let m = &r.metrics;
             let met = r.meets_goal(&base);
@@ -420,10 +470,14 @@ impl Report {
                 (0, _) | (_, None) => format!("{ratio:.2}"),
                 (_, Some([lo, hi])) => format!("{ratio:.2} ({lo:.2}–{hi:.2})"),
             };
-            let held = match (i, r.held_out) {
-                (0, _) => "—",
-                (_, true) => "yes",
-                (_, false) => "no (in range)",
+            let held = match (i, r.held_out, &r.emulated) {
+                (0, _, _) => "—".to_owned(),
+                (_, true, None) => "yes".to_owned(),
+                (_, true, Some(how)) => {
+                    emulated[usize::from(met)] += 1;
+                    format!("by the generator; {how}")
+                }
+                (_, false, _) => "no (in range)".to_owned(),
             };
             s.push_str(&format!(
                 "| {} | {} | {} | {held} | {:.2}° | {ratio} | {:.3} mm | {:.1} % | {goal} |\n",
@@ -446,6 +500,13 @@ impl Report {
             held[1],
             held[0] + held[1]
         ));
+        if emulated[0] + emulated[1] > 0 {
+            s.push_str(&format!(
+                " ({} of the {} that the training augmentation emulates)",
+                emulated[1],
+                emulated[0] + emulated[1]
+            ));
+        }
         if inside[0] + inside[1] > 0 {
             s.push_str(&format!(
                 " ({} of {} shifts inside the training ranges)",
@@ -615,6 +676,7 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
             data: dir,
             metrics: m,
             angle_ratio_ci95,
+            emulated: emulated_by(&c.augment.spec, c.augment.enabled, &base, shift),
         });
     }
     Ok(Report {
@@ -743,6 +805,105 @@ mod tests {
     }
 
     #[test]
+    fn rows_the_augmentation_emulates_are_named_and_counted_apart() {
+        let mut base = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+        base.pose_jitter_mm = 2.0;
+        base.pose_jitter_deg = 4.0;
+        let all = shifts(&base, 10, 1);
+        let find = |f: &str, e: &str| {
+            all.iter()
+                .find(|s| s.factor == f && s.evaluated == e)
+                .unwrap_or_else(|| panic!("no {f} {e}"))
+        };
+        let (near, far, roll) = (
+            find("camera distance", "75 mm"),
+            find("camera distance", "101 mm"),
+            find("camera roll", "6°"),
+        );
+        // The 88 mm mount, ± 6 mm: a ± 5 % zoom reaches 78.9–98.7 mm, ± 15 % 69.7–108.1 mm.
+        let zoom = |zoom, follows| AugmentSpec {
+            zoom,
+            depth_follows_zoom: follows,
+            rotate_deg: 0.0,
+            ..AugmentSpec::default()
+        };
+        assert_eq!(emulated_by(&zoom(0.05, true), true, &base, near), None);
+        assert_eq!(emulated_by(&zoom(0.05, true), true, &base, far), None);
+        let wide = zoom(0.15, true);
+        for s in [near, far] {
+            let how = emulated_by(&wide, true, &base, s).unwrap_or_default();
+            assert!(how.contains("± 15 %") && how.contains("70–108 mm"), "{how}");
+            // A zoom that leaves the depths absolute is no camera-distance change; nor is an
+            // augmentation that is off.
+            assert_eq!(emulated_by(&zoom(0.15, false), true, &base, s), None);
+            assert_eq!(emulated_by(&wide, false, &base, s), None);
+        }
+        assert_eq!(emulated_by(&wide, true, &base, roll), None);
+        // The default ± 4° rotation on the ± 4° jitter reaches a 6° roll; ± 1° does not.
+        let rot = |rotate_deg| AugmentSpec {
+            rotate_deg,
+            ..AugmentSpec::default()
+        };
+        assert!(emulated_by(&rot(4.0), true, &base, roll).is_some());
+        assert_eq!(emulated_by(&rot(1.0), true, &base, roll), None);
+        // Only held-out rows are matched, and only geometric factors.
+        assert!(
+            all.iter()
+                .filter(|s| !matches!(s.factor, "camera distance" | "camera roll"))
+                .all(|s| emulated_by(&wide, true, &base, s).is_none())
+        );
+        // The table says so in the row and counts those rows apart.
+        let m = |a: f64| Metrics {
+            n: 300,
+            angle_mae_deg: a,
+            angle_mae_eq51_deg: a,
+            radius_mae_mm: 0.3,
+            inout: Default::default(),
+        };
+        let row = |f: &str, a, emulated: Option<&str>| Row {
+            factor: f.into(),
+            trained: "a".into(),
+            evaluated: "b".into(),
+            held_out: true,
+            data: PathBuf::new(),
+            metrics: m(a),
+            angle_ratio_ci95: None,
+            emulated: emulated.map(str::to_owned),
+        };
+        let report = Report {
+            run: PathBuf::from("runs/x"),
+            trained_on: "t".into(),
+            scenes: 300,
+            seed: 1,
+            rows: vec![
+                row("in domain", 6.0, None),
+                row("near", 6.5, Some("the zoom emulates it")),
+                row("far", 9.5, Some("the zoom emulates it too")),
+                row("bend", 7.0, None),
+            ],
+        };
+        let provenance = Provenance {
+            commit: "c".into(),
+            cpu: "cpu".into(),
+            command: "cmd".into(),
+        };
+        let md = report.markdown(&provenance);
+        assert!(
+            md.contains("| near | a | b | by the generator; the zoom emulates it | 6.50° |"),
+            "{md}"
+        );
+        assert!(
+            md.contains(
+                "2 of 3 held-out shifts meet the goal (1 of the 2 that the training \
+                 augmentation emulates)"
+            ),
+            "{md}"
+        );
+        let json = serde_json::to_string(&report.rows[3]).unwrap_or_default();
+        assert!(!json.contains("emulated"), "{json}");
+    }
+
+    #[test]
     fn goal_needs_ratio_degrees_and_radius() {
         let m = |a: f64, r: f64| Metrics {
             n: 1,
@@ -759,6 +920,7 @@ mod tests {
             data: PathBuf::new(),
             metrics: m(a, r),
             angle_ratio_ci95: None,
+            emulated: None,
         };
         let base = m(6.0, 0.3);
         assert!(row(9.0, 0.9).meets_goal(&base));
@@ -814,6 +976,7 @@ mod tests {
             data: PathBuf::new(),
             metrics: m(a),
             angle_ratio_ci95: ci,
+            emulated: None,
         };
         let report = Report {
             run: PathBuf::from("runs/x"),
