@@ -29,7 +29,7 @@ pub use loader::{
 };
 pub use meta::{DatasetMeta, FORMAT_VERSION, Intrinsics};
 pub use preprocess::{
-    DepthBand, DepthReference, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess,
+    DepthBand, DepthReference, InvalidDepth, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess,
     preprocess_into, preprocess_into_split, training_patch, training_patches,
 };
 pub use synth::noise::{

@@ -22,7 +22,10 @@
 //! 5. **Normalisation**: RGB `(c/255 - mean)/std` per channel; depth
 //!    `d = clamp((far - z)/(far - near), 0, 1)` (near = 1, far = 0), invalid depth = 0, then
 //!    `(d - depth_mean)/depth_std`. With `depth_reference = "patch_median"` the band is
-//!    centred on the patch's median valid depth instead of fixed at `[near, far]`.
+//!    centred on the patch's median valid depth instead of fixed at `[near, far]`. With
+//!    `invalid_depth = "apart"` an invalid pixel is `d = -1` instead of 0, a value of its own
+//!    rather than the far end of the band (a stereo camera's pixels nearer than its minimum
+//!    range are invalid: with the default they read as far away).
 //!
 //! Output: `4 * S * S` f32, CHW planes R, G, B, D.
 
@@ -107,6 +110,32 @@ impl DepthReference {
     }
 }
 
+/// What an invalid depth pixel (no return, out of the sensor's range, occluded) becomes in
+/// the normalised depth `d` (before `depth_mean` / `depth_std`).
+#[derive(Serialize, Deserialize, Clone, Copy, PartialEq, Eq, Debug, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum InvalidDepth {
+    /// `d = 0`: the far end of the band, like the background (the thesis).
+    #[default]
+    Far,
+    /// `d = -1`: a value no valid depth takes, one band's width beyond the far end.
+    Apart,
+}
+
+impl InvalidDepth {
+    fn is_far(&self) -> bool {
+        *self == InvalidDepth::Far
+    }
+
+    /// The normalised depth `d` of an invalid pixel.
+    pub fn value(self) -> f32 {
+        match self {
+            InvalidDepth::Far => 0.0,
+            InvalidDepth::Apart => -1.0,
+        }
+    }
+}
+
 /// Everything that defines the preprocessing; it travels inside every saved model.
 #[derive(Serialize, Deserialize, Clone, PartialEq, Debug)]
 #[serde(deny_unknown_fields, default)]
@@ -127,6 +156,10 @@ pub struct PreprocessSpec {
     /// or the patch's median depth (optional in TOML).
     #[serde(skip_serializing_if = "DepthReference::is_absolute")]
     pub depth_reference: DepthReference,
+    /// What an invalid depth becomes: the band's far end (default) or a value of its own
+    /// (optional in TOML; not written when the default, so earlier runs keep their hashes).
+    #[serde(skip_serializing_if = "InvalidDepth::is_far")]
+    pub invalid_depth: InvalidDepth,
     /// Per-channel mean of RGB in [0, 1].
     pub rgb_mean: [f32; 3],
     /// Per-channel standard deviation of RGB in [0, 1].
@@ -149,6 +182,7 @@ impl Default for PreprocessSpec {
             depth_near_m: 0.04,
             depth_far_m: 0.16,
             depth_reference: DepthReference::Absolute,
+            invalid_depth: InvalidDepth::Far,
             rgb_mean: [0.485, 0.456, 0.406],
             rgb_std: [0.229, 0.224, 0.225],
             depth_mean: 0.5,
@@ -651,7 +685,7 @@ fn normalise_depth(
 ) -> f32 {
     let dn = match z {
         Some(zm) => ((reference - zm) * inv_range).clamp(0.0, 1.0),
-        None => 0.0,
+        None => spec.invalid_depth.value(),
     };
     (dn - spec.depth_mean) * inv_dstd
 }
@@ -694,6 +728,64 @@ mod tests {
         // The spec's JSON (its hash is every saved model's) is unchanged at the default.
         let json = serde_json::to_string(&PreprocessSpec::default()).unwrap_or_default();
         assert!(!json.contains("depth_reference"), "{json}");
+    }
+
+    #[test]
+    fn invalid_depth_apart_is_a_value_of_its_own_and_changes_nothing_else() {
+        // The test frame: column 0 invalid, the others 51-57 mm; a band whose far end
+        // (54 mm) lies inside them, so some valid pixels read as far too.
+        let f = frame(8, 8);
+        let far_spec = PreprocessSpec {
+            depth_far_m: 0.054,
+            ..plain_spec(8)
+        };
+        let apart_spec = PreprocessSpec {
+            invalid_depth: InvalidDepth::Apart,
+            ..far_spec.clone()
+        };
+        let depth = |spec: &PreprocessSpec| -> Vec<f32> {
+            let out = preprocess(spec, &f, &Patch::nominal(spec, 8, 8)).unwrap_or_default();
+            out[3 * 64..].to_vec()
+        };
+        let (far, apart) = (depth(&far_spec), depth(&apart_spec));
+        assert_eq!(far.len(), 64);
+        let mut invalid = 0;
+        for (i, (&a, &b)) in far.iter().zip(&apart).enumerate() {
+            // Plain spec: mean 0, std 1, so d itself; source column 0 is output column 0.
+            if i % 8 == 0 {
+                invalid += 1;
+                assert_eq!((a, b), (0.0, -1.0), "pixel {i}");
+            } else {
+                assert_eq!(a, b, "pixel {i}");
+            }
+        }
+        assert_eq!(invalid, 8);
+        // With the default an invalid pixel equals a far one; apart, it does not.
+        assert!(far[1..8].contains(&0.0), "{far:?}");
+        assert!(
+            !apart
+                .iter()
+                .enumerate()
+                .any(|(i, &v)| i % 8 != 0 && v == -1.0)
+        );
+        // Relative to the patch median, too.
+        let median = |spec: &PreprocessSpec| PreprocessSpec {
+            depth_reference: DepthReference::PatchMedian,
+            ..spec.clone()
+        };
+        assert!(
+            depth(&median(&apart_spec))
+                .iter()
+                .step_by(8)
+                .all(|&v| v == -1.0)
+        );
+        // Not written at the default: every earlier spec keeps its hash.
+        let json = serde_json::to_string(&far_spec).unwrap_or_default();
+        assert!(!json.contains("invalid_depth"), "{json}");
+        assert_ne!(far_spec.hash(), apart_spec.hash());
+        let toml_spec: PreprocessSpec =
+            toml::from_str("invalid_depth = \"apart\"").unwrap_or_default();
+        assert_eq!(toml_spec.invalid_depth, InvalidDepth::Apart);
     }
 
     fn frame(w: u32, h: u32) -> RgbdFrame {
