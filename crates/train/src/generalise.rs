@@ -853,41 +853,15 @@ mod tests {
                 .all(|s| emulated_by(&wide, true, &base, s).is_none())
         );
         // The table says so in the row and counts those rows apart.
-        let m = |a: f64| Metrics {
-            n: 300,
-            angle_mae_deg: a,
-            angle_mae_eq51_deg: a,
-            radius_mae_mm: 0.3,
-            inout: Default::default(),
-        };
-        let row = |f: &str, a, emulated: Option<&str>| Row {
-            factor: f.into(),
-            trained: "a".into(),
-            evaluated: "b".into(),
-            held_out: true,
-            data: PathBuf::new(),
-            metrics: m(a),
-            angle_ratio_ci95: None,
-            emulated: emulated.map(str::to_owned),
-        };
-        let report = Report {
-            run: PathBuf::from("runs/x"),
-            trained_on: "t".into(),
-            scenes: 300,
-            seed: 1,
-            rows: vec![
-                row("in domain", 6.0, None),
-                row("near", 6.5, Some("the zoom emulates it")),
-                row("far", 9.5, Some("the zoom emulates it too")),
-                row("bend", 7.0, None),
-            ],
-        };
-        let provenance = Provenance {
-            commit: "c".into(),
-            cpu: "cpu".into(),
-            command: "cmd".into(),
-        };
-        let md = report.markdown(&provenance);
+        let rows = vec![
+            table_row("in domain", 6.0, None, None),
+            table_row("near", 6.5, None, Some("the zoom emulates it")),
+            table_row("far", 9.5, None, Some("the zoom emulates it too")),
+            table_row("bend", 7.0, None, None),
+        ];
+        let json = serde_json::to_string(&rows[3]).unwrap_or_default();
+        assert!(!json.contains("emulated"), "{json}");
+        let md = table_markdown(rows);
         assert!(
             md.contains("| near | a | b | by the generator; the zoom emulates it | 6.50° |"),
             "{md}"
@@ -899,8 +873,42 @@ mod tests {
             ),
             "{md}"
         );
-        let json = serde_json::to_string(&report.rows[3]).unwrap_or_default();
-        assert!(!json.contains("emulated"), "{json}");
+    }
+
+    /// A held-out row of the given angle MAE (radius 0.3 mm) for the table's tests.
+    fn table_row(factor: &str, angle: f64, ci: Option<[f64; 2]>, emulated: Option<&str>) -> Row {
+        Row {
+            factor: factor.into(),
+            trained: "a".into(),
+            evaluated: "b".into(),
+            held_out: true,
+            data: PathBuf::new(),
+            metrics: Metrics {
+                n: 300,
+                angle_mae_deg: angle,
+                angle_mae_eq51_deg: angle,
+                radius_mae_mm: 0.3,
+                inout: Default::default(),
+            },
+            angle_ratio_ci95: ci,
+            emulated: emulated.map(str::to_owned),
+        }
+    }
+
+    /// The Markdown of a report with these rows (the first is in domain).
+    fn table_markdown(rows: Vec<Row>) -> String {
+        let report = Report {
+            run: PathBuf::from("runs/x"),
+            trained_on: "t".into(),
+            scenes: 300,
+            seed: 1,
+            rows,
+        };
+        report.markdown(&Provenance {
+            commit: "c".into(),
+            cpu: "cpu".into(),
+            command: "cmd".into(),
+        })
     }
 
     #[test]
@@ -961,41 +969,12 @@ mod tests {
 
     #[test]
     fn the_table_flags_verdicts_the_draw_of_scenes_could_turn() {
-        let m = |a: f64| Metrics {
-            n: 300,
-            angle_mae_deg: a,
-            angle_mae_eq51_deg: a,
-            radius_mae_mm: 0.3,
-            inout: Default::default(),
-        };
-        let row = |f: &str, a, ci| Row {
-            factor: f.into(),
-            trained: "a".into(),
-            evaluated: "b".into(),
-            held_out: true,
-            data: PathBuf::new(),
-            metrics: m(a),
-            angle_ratio_ci95: ci,
-            emulated: None,
-        };
-        let report = Report {
-            run: PathBuf::from("runs/x"),
-            trained_on: "t".into(),
-            scenes: 300,
-            seed: 1,
-            rows: vec![
-                row("in domain", 6.0, None),
-                row("near", 8.7, Some([1.36, 1.55])),
-                row("far", 9.6, Some([1.51, 1.70])),
-                row("sure", 6.6, Some([1.02, 1.18])),
-            ],
-        };
-        let provenance = Provenance {
-            commit: "c".into(),
-            cpu: "cpu".into(),
-            command: "cmd".into(),
-        };
-        let md = report.markdown(&provenance);
+        let md = table_markdown(vec![
+            table_row("in domain", 6.0, None, None),
+            table_row("near", 8.7, Some([1.36, 1.55]), None),
+            table_row("far", 9.6, Some([1.51, 1.70]), None),
+            table_row("sure", 6.6, Some([1.02, 1.18]), None),
+        ]);
         assert!(md.contains("| 1.45 (1.36–1.55) |"), "{md}");
         assert!(md.contains("met (1.5x in the interval)"), "{md}");
         let line = |f: &str| md.lines().find(|l| l.starts_with(&format!("| {f} |")));
