@@ -9,6 +9,7 @@ mod format;
 mod frame;
 mod kinds;
 mod loader;
+mod merge;
 mod meta;
 mod preprocess;
 mod synth;
@@ -27,6 +28,7 @@ pub use kinds::{Background, CameraKind, Split, Task};
 pub use loader::{
     Batch, DEFAULT_CACHE_BYTES, EpochIter, Loader, LoaderConfig, PREFETCH_PER_WORKER,
 };
+pub use merge::{MergeReport, merge};
 pub use meta::{DatasetMeta, FORMAT_VERSION, Intrinsics};
 pub use preprocess::{
     DepthBand, DepthReference, InvalidDepth, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess,

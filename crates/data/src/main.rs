@@ -3,17 +3,21 @@
 //! ```text
 //! data synth --task medical_pipe --camera stereo --background flat --n 2500 --seed 0 --out DIR
 //! data check DIR
+//! data merge --out DIR A B [C ...]
 //! ```
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use data::{Background, CameraKind, SynthConfig, Task, check, write_synthetic};
+use data::{Background, CameraKind, SynthConfig, Task, check, merge, write_synthetic};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Parser)]
-#[command(name = "data", about = "pih RGB-D datasets: synthesise and check")]
+#[command(
+    name = "data",
+    about = "pih RGB-D datasets: synthesise, check and merge"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -71,6 +75,17 @@ enum Cmd {
     Check {
         /// The dataset folder.
         dir: PathBuf,
+    },
+    /// Join datasets of the same task, camera and format (cell sessions, renders of several
+    /// seeds) into one new folder: files copied under `p0/`, `p1/`, ..., every scene keeping
+    /// its labels and its split.
+    Merge {
+        /// The new dataset's folder (must not exist, or be empty).
+        #[arg(long)]
+        out: PathBuf,
+        /// The datasets to join, in order (at least two).
+        #[arg(required = true, num_args = 2..)]
+        sources: Vec<PathBuf>,
     },
 }
 
@@ -177,6 +192,20 @@ fn main() -> Result<()> {
                 println!("{p}");
             }
             bail!("{}: {} problem(s)", dir.display(), problems.len())
+        }
+        Cmd::Merge { out, sources } => {
+            let refs: Vec<&std::path::Path> = sources.iter().map(PathBuf::as_path).collect();
+            let report = merge(&refs, &out)?;
+            for (k, (dir, n)) in report.parts.iter().enumerate() {
+                eprintln!("p{k}: {n} scenes from {}", dir.display());
+            }
+            let [train, val, test] = report.splits;
+            eprintln!(
+                "wrote {} scenes to {} (train {train}, val {val}, test {test})",
+                train + val + test,
+                out.display()
+            );
+            Ok(())
         }
     }
 }

@@ -123,3 +123,77 @@ fn synth_reads_a_partial_config_and_names_a_typo_by_line() {
         "{stderr}"
     );
 }
+
+/// `merge` joins two datasets into one that `check` accepts; one source, or sources of
+/// another camera, are refused with a message naming what is wrong.
+#[test]
+fn merge_joins_two_datasets_that_check_accepts() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let synth = |name: &str, seed: &str, camera: &str| {
+        let out = dir.path().join(name);
+        let run = data()
+            .args(["synth", "--task", "medical_pipe", "--camera", camera])
+            .args([
+                "--n", "3", "--seed", seed, "--width", "96", "--height", "72", "--out",
+            ])
+            .arg(&out)
+            .output()
+            .expect("run synth");
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        out
+    };
+    let (a, b) = (synth("a", "1", "stereo"), synth("b", "2", "stereo"));
+    let merged = dir.path().join("ab");
+    let run = data()
+        .args(["merge", "--out"])
+        .arg(&merged)
+        .args([&a, &b])
+        .output()
+        .expect("run merge");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(String::from_utf8_lossy(&run.stderr).contains("wrote 6 scenes"));
+    let ok = data()
+        .arg("check")
+        .arg(&merged)
+        .output()
+        .expect("run check");
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stdout)
+    );
+    let csv = std::fs::read_to_string(merged.join("samples.csv")).expect("csv");
+    assert_eq!(csv.lines().count(), 7, "{csv}");
+    assert!(
+        csv.lines()
+            .skip(1)
+            .all(|l| l.starts_with("p0/") || l.starts_with("p1/"))
+    );
+
+    let one = data()
+        .args(["merge", "--out"])
+        .arg(dir.path().join("one"))
+        .arg(&a)
+        .output()
+        .expect("run merge");
+    assert!(!one.status.success());
+
+    let lidar = synth("c", "3", "lidar");
+    let mixed = data()
+        .args(["merge", "--out"])
+        .arg(dir.path().join("ac"))
+        .args([&a, &lidar])
+        .output()
+        .expect("run merge");
+    assert!(!mixed.status.success());
+    let stderr = String::from_utf8_lossy(&mixed.stderr);
+    assert!(stderr.contains("`camera`"), "{stderr}");
+}
