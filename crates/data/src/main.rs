@@ -196,7 +196,7 @@ fn main() -> Result<()> {
         Cmd::Merge { out, sources } => {
             let refs: Vec<&std::path::Path> = sources.iter().map(PathBuf::as_path).collect();
             let report = merge(&refs, &out)?;
-            for (k, (dir, n)) in report.parts.iter().enumerate() {
+            for (k, (n, dir)) in report.scenes.iter().zip(&sources).enumerate() {
                 eprintln!("p{k}: {n} scenes from {}", dir.display());
             }
             let [train, val, test] = report.splits;

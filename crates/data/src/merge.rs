@@ -12,8 +12,8 @@ use std::path::{Path, PathBuf};
 /// What [`merge`] wrote.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct MergeReport {
-    /// Per source, in order: its folder and its number of scenes.
-    pub parts: Vec<(PathBuf, usize)>,
+    /// Scenes taken from each source, in the order of the sources.
+    pub scenes: Vec<usize>,
     /// Scenes in the training, validation and test splits of the result.
     pub splits: [usize; 3],
 }
@@ -27,7 +27,7 @@ pub struct MergeReport {
 /// task, camera, depth scale, frame size, part geometry, label domain and intrinsics); the
 /// result's description lists them. `out` must not exist or be an empty folder;
 /// `samples.csv` is written last and atomically, so an interrupted merge leaves no dataset
-/// that opens.
+/// that opens, and a failed one removes the folder if it made it.
 pub fn merge(sources: &[&Path], out: &Path) -> Result<MergeReport, DataError> {
     if sources.len() < 2 {
         return Err(DataError::invalid(
@@ -42,7 +42,7 @@ pub fn merge(sources: &[&Path], out: &Path) -> Result<MergeReport, DataError> {
         .collect::<Result<Vec<_>, _>>()?;
     let first = opened[0].meta();
     for (ds, dir) in opened.iter().zip(sources).skip(1) {
-        if let Some((key, mine, theirs)) = first_difference(first, ds.meta()) {
+        if let Some((key, mine, theirs)) = first_difference(first, ds.meta())? {
             return Err(DataError::invalid(
                 dir.join(META_FILE).display().to_string(),
                 key,
@@ -54,9 +54,29 @@ pub fn merge(sources: &[&Path], out: &Path) -> Result<MergeReport, DataError> {
             ));
         }
     }
-    prepare_out(out)?;
+    let created = prepare_out(out)?;
+    let written = write_merged(&opened, sources, out);
+    if written.is_err() && created {
+        // Only a folder this call made goes: an interrupted copy leaves nothing behind.
+        let _ = fs::remove_dir_all(out);
+    }
+    let samples = written?;
+    let count = |split: Split| samples.iter().filter(|s| s.split == Some(split)).count();
+    Ok(MergeReport {
+        scenes: opened.iter().map(Dataset::len).collect(),
+        splits: [count(Split::Train), count(Split::Val), count(Split::Test)],
+    })
+}
+
+/// Copies every source's files under `out/p{k}/` and writes `dataset.toml`, then
+/// `samples.csv`; returns the rows written.
+fn write_merged(
+    opened: &[Dataset],
+    sources: &[&Path],
+    out: &Path,
+) -> Result<Vec<Sample>, DataError> {
     let mut samples = Vec::new();
-    let mut parts = Vec::new();
+    let mut listed = Vec::new();
     for (k, (ds, dir)) in opened.iter().zip(sources).enumerate() {
         let prefix = PathBuf::from(format!("p{k}"));
         for s in ds.samples() {
@@ -73,83 +93,45 @@ pub fn merge(sources: &[&Path], out: &Path) -> Result<MergeReport, DataError> {
                 split: Some(s.effective_split()),
             });
         }
-        parts.push((dir.to_path_buf(), ds.len()));
+        let what = ds.meta().description.as_deref().unwrap_or("no description");
+        listed.push(format!(
+            "p{k}: {} ({} scenes; {what})",
+            dir.display(),
+            ds.len()
+        ));
     }
-    let mut meta = first.clone();
-    let listed: Vec<String> = parts
-        .iter()
-        .zip(&opened)
-        .enumerate()
-        .map(|(k, ((dir, n), ds))| {
-            let what = ds.meta().description.as_deref().unwrap_or("no description");
-            format!("p{k}: {} ({n} scenes; {what})", dir.display())
-        })
-        .collect();
+    let mut meta = opened[0].meta().clone();
     meta.description = Some(format!("merged from {}", listed.join("; ")));
     write_atomic(&out.join(META_FILE), meta.to_toml().as_bytes())?;
     write_atomic(&out.join(SAMPLES_FILE), samples_csv(&samples).as_bytes())?;
-    let count = |split: Split| samples.iter().filter(|s| s.split == Some(split)).count();
-    Ok(MergeReport {
-        parts,
-        splits: [count(Split::Train), count(Split::Val), count(Split::Test)],
-    })
+    Ok(samples)
 }
 
 /// The first key of `dataset.toml` (but `description`) on which `b` differs from `a`, with
-/// both values.
-fn first_difference(a: &DatasetMeta, b: &DatasetMeta) -> Option<(&'static str, String, String)> {
-    let pairs = [
-        ("format", a.format.to_string(), b.format.to_string()),
-        ("task", format!("{:?}", a.task), format!("{:?}", b.task)),
-        (
-            "camera",
-            format!("{:?}", a.camera),
-            format!("{:?}", b.camera),
-        ),
-        (
-            "background",
-            format!("{:?}", a.background),
-            format!("{:?}", b.background),
-        ),
-        ("width", format!("{:?}", a.width), format!("{:?}", b.width)),
-        (
-            "height",
-            format!("{:?}", a.height),
-            format!("{:?}", b.height),
-        ),
-        (
-            "depth_scale_m",
-            a.depth_scale_m.to_string(),
-            b.depth_scale_m.to_string(),
-        ),
-        (
-            "peg_diameter_mm",
-            a.peg_diameter_mm.to_string(),
-            b.peg_diameter_mm.to_string(),
-        ),
-        (
-            "hole_diameter_mm",
-            a.hole_diameter_mm.to_string(),
-            b.hole_diameter_mm.to_string(),
-        ),
-        ("r_min_mm", a.r_min_mm.to_string(), b.r_min_mm.to_string()),
-        ("r_max_mm", a.r_max_mm.to_string(), b.r_max_mm.to_string()),
-        (
-            "in_threshold_mm",
-            a.in_threshold_mm.to_string(),
-            b.in_threshold_mm.to_string(),
-        ),
-        (
-            "intrinsics",
-            format!("{:?}", a.intrinsics),
-            format!("{:?}", b.intrinsics),
-        ),
-    ];
-    pairs.into_iter().find(|(_, x, y)| x != y)
+/// both values. Keys come from the serialised metadata, so a key added to [`DatasetMeta`] is
+/// compared without this function knowing it.
+fn first_difference(
+    a: &DatasetMeta,
+    b: &DatasetMeta,
+) -> Result<Option<(String, String, String)>, DataError> {
+    let table = |m: &DatasetMeta| {
+        toml::Table::try_from(m)
+            .map_err(|e| DataError::invalid("DatasetMeta", "dataset.toml", e.to_string()))
+    };
+    let (ta, tb) = (table(a)?, table(b)?);
+    let mut keys: Vec<&String> = ta.keys().chain(tb.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    let shown = |v: Option<&toml::Value>| v.map_or_else(|| "absent".to_string(), |v| v.to_string());
+    Ok(keys
+        .into_iter()
+        .filter(|k| k.as_str() != "description")
+        .find(|k| ta.get(*k) != tb.get(*k))
+        .map(|k| (k.clone(), shown(ta.get(k)), shown(tb.get(k)))))
 }
 
-/// Creates `out`, or accepts it when it is an empty folder.
-fn prepare_out(out: &Path) -> Result<(), DataError> {
+/// Creates `out` (true), or accepts it when it is an empty folder (false).
+fn prepare_out(out: &Path) -> Result<bool, DataError> {
     match fs::read_dir(out) {
         Ok(mut entries) => {
             if entries.next().is_some() {
@@ -159,10 +141,11 @@ fn prepare_out(out: &Path) -> Result<(), DataError> {
                     "is a folder that is not empty: merge writes a new dataset",
                 ));
             }
-            Ok(())
+            Ok(false)
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            fs::create_dir_all(out).map_err(|e| DataError::io(out, e))
+            fs::create_dir_all(out).map_err(|e| DataError::io(out, e))?;
+            Ok(true)
         }
         Err(e) => Err(DataError::io(out, e)),
     }

@@ -52,13 +52,7 @@ fn merged_scenes_keep_their_labels_images_and_splits() {
 
     let merged_dir = out.path().join("merged");
     let report = merge(&[a_dir.path(), b_dir.path()], &merged_dir).expect("merge");
-    assert_eq!(
-        report.parts,
-        vec![
-            (a_dir.path().to_path_buf(), 7),
-            (b_dir.path().to_path_buf(), 5)
-        ]
-    );
+    assert_eq!(report.scenes, vec![7, 5]);
     assert!(check(&merged_dir).is_empty(), "{:?}", check(&merged_dir));
     let m = Dataset::open(&merged_dir).expect("open merged");
     assert_eq!(m.len(), 12);
@@ -128,5 +122,15 @@ fn sources_that_disagree_or_an_occupied_folder_are_refused() {
         e.to_string().contains(&meta_path.display().to_string()),
         "{e}"
     );
+    assert!(!target.exists());
+
+    // An image missing (opening a dataset reads no image): the copy fails, and the folder the
+    // merge made goes with it.
+    let lost = Dataset::open(a_dir.path()).expect("open").samples()[2]
+        .depth
+        .clone();
+    std::fs::remove_file(a_dir.path().join(&lost)).expect("remove");
+    let e = merge(&[a_dir.path(), a_dir.path()], &target).expect_err("missing file");
+    assert!(matches!(e, DataError::Io { .. }), "{e}");
     assert!(!target.exists());
 }
