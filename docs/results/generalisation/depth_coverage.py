@@ -34,10 +34,13 @@ def main() -> None:
         f"({gone.sum()} scenes more than half), 96 px window {100 * window.mean():.1f} %"
     )
     for path in estimates:
-        err = np.zeros(len(rows))
+        err = np.full(len(rows), np.nan)
         for e in csv.DictReader(open(path)):
             a = float(e["alpha_deg"]) - float(e["alpha_true_deg"])
             err[int(e["index"])] = abs((a + 180.0) % 360.0 - 180.0)
+        if np.isnan(err).any():
+            sys.exit(f"{path}: {int(np.isnan(err).sum())} scenes of {root} have no estimate; "
+                     "run `train eval` without --split")
         print(
             f"{path}: angle MAE {err.mean():.2f} deg; centre more than half invalid "
             f"{err[gone].mean():.2f} deg ({gone.sum()}), the others {err[~gone].mean():.2f} deg"
