@@ -308,6 +308,11 @@ pub struct LoopConfig {
     /// logged beside the average's.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub ema_decay: f64,
+    /// Parts of the network whose weights stay as `init` left them (fine-tuning only; empty,
+    /// the default, trains everything): any of `stem`, `layer1` … `layer4` (that stage of
+    /// every backbone) and `heads`. Their batch norms still follow the new data's statistics.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub freeze: Vec<model::Stage>,
     /// Hard or soft bin labels.
     #[serde(default)]
     pub labels: LabelConfig,
@@ -486,6 +491,22 @@ impl LoadedConfig {
                 "train.ema_decay",
                 format!("must be in [0, 1) (0 = off), got {}", t.ema_decay),
             ));
+        }
+        if !t.freeze.is_empty() {
+            if c.init.is_none() {
+                return Err(bad(
+                    "train.freeze",
+                    "freezes weights that `init` did not set: a fresh network's frozen stages \
+                     would stay random; set `init` to a trained run or leave freeze empty"
+                        .into(),
+                ));
+            }
+            if model::Stage::ALL.iter().all(|s| t.freeze.contains(s)) {
+                return Err(bad(
+                    "train.freeze",
+                    "freezes every stage: nothing would train".into(),
+                ));
+            }
         }
         let p = &t.plateau;
         if !(p.factor > 0.0 && p.factor < 1.0) {
@@ -669,12 +690,14 @@ mod tests {
             schedule: LrSchedule::Plateau,
             replicas: 1,
             ema_decay: 0.0,
+            freeze: Vec::new(),
             labels: LabelConfig::default(),
         })
         .unwrap();
         assert!(!text.contains("schedule"), "{text}");
         assert!(!text.contains("replicas"), "{text}");
         assert!(!text.contains("ema"), "{text}");
+        assert!(!text.contains("freeze"), "{text}");
     }
 
     #[test]

@@ -653,6 +653,19 @@ pub fn train(
         }
         initial_val_loss = Some(val_loss);
     }
+    if !c.train.freeze.is_empty() {
+        // After `init` or a resumed checkpoint: a saved model does not keep the setting.
+        let total = model.num_params();
+        model = model.freeze(&c.train.freeze);
+        if options.verbose {
+            let stages: Vec<String> = c.train.freeze.iter().map(|s| s.to_string()).collect();
+            log::info!(
+                "frozen: {} ({} of {total} weights train)",
+                stages.join(", "),
+                model.num_trainable_params()
+            );
+        }
+    }
     if keeps_average && ema.is_none() {
         ema = Some(Ema::new(&model, c.train.ema_decay));
     }

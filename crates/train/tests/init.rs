@@ -191,3 +191,101 @@ fn fine_tuning_rehearses_the_source_runs_training_data() {
         "{err}"
     );
 }
+
+/// `[train] freeze`: the named stages keep the source run's weights bit for bit, the rest
+/// train, a frozen stage's batch norm still follows the new data, and a freeze without
+/// `init` or of every stage is refused.
+#[test]
+fn fine_tuning_with_frozen_stages_keeps_their_weights_and_trains_the_rest() {
+    use burn::prelude::*;
+    use model::PihModel;
+
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::tiny_config(dir.path(), "source", 1);
+    let opts = options(dir.path());
+    let source = train(&load(&config, &[]), &opts, false).unwrap();
+    let init = format!("init={:?}", source.dir.display().to_string());
+    let freeze = "train.freeze=[\"stem\", \"layer1\", \"layer2\", \"layer3\"]";
+    let tuned = train(
+        &load(
+            &config,
+            &[
+                "name=\"tuned\"".into(),
+                init.clone(),
+                freeze.into(),
+                // Other scenes, so that the batch norms see other statistics.
+                "data.synth.seed=2".into(),
+            ],
+        ),
+        &opts,
+        false,
+    )
+    .unwrap();
+
+    let device = Device::flex();
+    let model_config = load(&config, &[]).config.model;
+    let read = |run: &Path| PihModel::load(&model_config, &run.join("model.bpk"), &device).unwrap();
+    let (before, after) = (read(&source.dir), read(&tuned.dir));
+    let (model::Network::Single(a), model::Network::Single(b)) = (&before.net, &after.net) else {
+        panic!("the tiny config is a single stream");
+    };
+    let same = |x: Tensor<4>, y: Tensor<4>| x.into_data() == y.into_data();
+    let (ba, bb) = (&a.backbone, &b.backbone);
+    assert!(same(ba.conv1.weight.val(), bb.conv1.weight.val()), "stem");
+    assert_eq!(
+        ba.bn1.gamma.val().into_data(),
+        bb.bn1.gamma.val().into_data()
+    );
+    for (name, x, y) in [
+        ("layer1", &ba.layer1, &bb.layer1),
+        ("layer2", &ba.layer2, &bb.layer2),
+        ("layer3", &ba.layer3, &bb.layer3),
+    ] {
+        for (i, (p, q)) in x.iter().zip(y).enumerate() {
+            assert!(
+                same(p.conv1.weight.val(), q.conv1.weight.val()),
+                "{name}[{i}].conv1"
+            );
+            assert!(
+                same(p.conv2.weight.val(), q.conv2.weight.val()),
+                "{name}[{i}].conv2"
+            );
+        }
+    }
+    assert!(
+        !same(
+            ba.layer4[1].conv2.weight.val(),
+            bb.layer4[1].conv2.weight.val()
+        ),
+        "layer4 is not frozen and must train"
+    );
+    let head = |s: &model::SingleStream| s.heads.angle.as_ref().unwrap().weight.val().into_data();
+    assert_ne!(head(a), head(b), "the heads are not frozen and must train");
+    assert_ne!(
+        ba.bn1.running_mean.value().into_data(),
+        bb.bn1.running_mean.value().into_data(),
+        "a frozen stage's batch norm follows the new data"
+    );
+
+    for (sets, what) in [
+        (vec![freeze.to_owned()], "init"),
+        (
+            vec![
+                init,
+                "train.freeze=[\"stem\", \"layer1\", \"layer2\", \"layer3\", \"layer4\", \
+                 \"heads\"]"
+                    .to_owned(),
+            ],
+            "every stage",
+        ),
+    ] {
+        let mut sets = sets;
+        sets.push("name=\"bad\"".into());
+        let err = LoadedConfig::load(&config, &sets).unwrap_err();
+        assert!(
+            matches!(&err, TrainError::InvalidConfig { key, .. } if key == "train.freeze"),
+            "{err}"
+        );
+        assert!(err.to_string().contains(what), "{err}");
+    }
+}
