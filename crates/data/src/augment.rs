@@ -113,6 +113,27 @@ pub struct AugmentSpec {
     /// `[0, 0]`).
     #[serde(skip_serializing_if = "is_zero2")]
     pub near_cut_m: [f32; 2],
+    /// Probability that a sample is mirrored left-right, its angle label mirrored with it
+    /// about [`mirror_axis_deg`](Self::mirror_axis_deg) (0 = off, the default; not written
+    /// when 0). The cell seen in a mirror is another cell of the same kind: the part, the
+    /// peg, the lights and the mount's jitter are drawn symmetrically; a stereo camera's
+    /// occlusions fall on the other side.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub mirror_prob: f32,
+    /// The insertion-frame direction (degrees from +x, counter-clockwise) of the plane
+    /// through the tool axis and the camera, which a left-right mirror of the image leaves in
+    /// place: the label `alpha` becomes `2 * mirror_axis_deg - alpha`. 90 (the default, not
+    /// written) is pih's mount (`frames::Mount`, side 0: the camera on the tool's y axis).
+    #[serde(default = "ninety", skip_serializing_if = "is_ninety")]
+    pub mirror_axis_deg: f32,
+}
+
+fn ninety() -> f32 {
+    90.0
+}
+
+fn is_ninety(x: &f32) -> bool {
+    *x == 90.0
 }
 
 fn is_zero(x: &f32) -> bool {
@@ -146,6 +167,8 @@ impl Default for AugmentSpec {
             rgb_blank_prob: 0.0,
             near_cut_prob: 0.0,
             near_cut_m: [0.0; 2],
+            mirror_prob: 0.0,
+            mirror_axis_deg: 90.0,
         }
     }
 }
@@ -174,6 +197,8 @@ impl AugmentSpec {
             rgb_blank_prob: 0.0,
             near_cut_prob: 0.0,
             near_cut_m: [0.0; 2],
+            mirror_prob: 0.0,
+            mirror_axis_deg: 90.0,
         }
     }
 
@@ -198,6 +223,8 @@ impl AugmentSpec {
             ("hue_deg", self.hue_deg, 180.0),
             ("rgb_blank_prob", self.rgb_blank_prob, 1.0),
             ("near_cut_prob", self.near_cut_prob, 1.0),
+            ("mirror_prob", self.mirror_prob, 1.0),
+            ("mirror_axis_deg", self.mirror_axis_deg, 360.0),
         ];
         for (key, v, max) in fields {
             if !(v.is_finite() && (0.0..=max).contains(&v)) {
@@ -323,6 +350,7 @@ impl AugmentSpec {
         } else {
             0.0
         };
+        let mirror = self.mirror_prob > 0.0 && rng.random::<f32>() < self.mirror_prob;
         let (s, c) = grad_dir.sin_cos();
         AugmentParams {
             active: true,
@@ -344,6 +372,8 @@ impl AugmentSpec {
             hue,
             blank_rgb,
             near_cut_m,
+            mirror,
+            mirror_axis_deg: self.mirror_axis_deg,
         }
     }
 }
@@ -417,6 +447,10 @@ pub struct AugmentParams {
     blank_rgb: bool,
     /// Depths nearer than this (m, after the gain) are invalid; 0 = no cut.
     near_cut_m: f32,
+    /// The frame is mirrored left-right about its centre before the patch is cut.
+    pub(crate) mirror: bool,
+    /// See [`AugmentSpec::mirror_axis_deg`].
+    mirror_axis_deg: f32,
 }
 
 impl AugmentParams {
@@ -442,7 +476,33 @@ impl AugmentParams {
             hue: None,
             blank_rgb: false,
             near_cut_m: 0.0,
+            mirror: false,
+            mirror_axis_deg: 90.0,
         }
+    }
+
+    /// Only a zoom, a roll and (optionally) the mirror: the geometric steps, for tests of the
+    /// warp.
+    #[cfg(test)]
+    pub(crate) fn geometric(zoom: f32, roll_rad: f32, mirror: bool) -> AugmentParams {
+        AugmentParams {
+            zoom,
+            roll_rad,
+            mirror,
+            ..AugmentParams::identity()
+        }
+    }
+
+    /// The angle label of the augmented sample, degrees in [0, 360): `alpha_deg` itself, or
+    /// mirrored about the mount's plane (`2 * mirror_axis_deg - alpha_deg`) when the sample
+    /// is mirrored.
+    pub fn alpha_deg(&self, alpha_deg: f32) -> f32 {
+        if !self.mirror {
+            return alpha_deg;
+        }
+        let a = (2.0 * self.mirror_axis_deg - alpha_deg).rem_euclid(360.0);
+        // rem_euclid of a tiny negative value rounds to 360.0 itself.
+        if a >= 360.0 { 0.0 } else { a }
     }
 
     /// The erased rectangle's colour if output position `q` (in [-½, ½]²) lies in it: that
@@ -608,6 +668,71 @@ mod tests {
         assert!(!json.contains("depth_follows_zoom"), "{json}");
         let json = serde_json::to_string(&follows).unwrap();
         assert!(json.contains("\"depth_follows_zoom\":true"), "{json}");
+    }
+
+    #[test]
+    fn the_mirror_maps_the_label_about_its_axis_and_changes_no_other_draw() {
+        let quiet = AugmentSpec::default();
+        let spec = AugmentSpec {
+            mirror_prob: 0.5,
+            ..quiet
+        };
+        let mut mirrored = 0;
+        for seed in 0..40 {
+            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (off, on) = (quiet.sample(&mut a), spec.sample(&mut b));
+            assert_eq!(
+                AugmentParams {
+                    mirror: false,
+                    ..on
+                },
+                off,
+                "seed {seed}"
+            );
+            if on.mirror {
+                mirrored += 1;
+                assert_eq!(on.alpha_deg(30.0), 150.0);
+                assert_eq!(on.alpha_deg(200.0), 340.0);
+                assert_eq!(on.alpha_deg(180.0), 0.0);
+            } else {
+                assert_eq!(on.alpha_deg(30.0), 30.0);
+            }
+        }
+        assert!((10..=30).contains(&mirrored), "{mirrored} of 40");
+        // Another mount's plane: alpha -> 2 * axis - alpha, in [0, 360).
+        let other = AugmentParams {
+            mirror: true,
+            mirror_axis_deg: 0.0,
+            ..AugmentParams::identity()
+        };
+        assert_eq!(other.alpha_deg(30.0), 330.0);
+        assert_eq!(other.alpha_deg(0.0), 0.0);
+        assert!((0.0..360.0).contains(&other.alpha_deg(1e-7)));
+        // Off and the default axis are not written (earlier configs keep their hashes).
+        let json = serde_json::to_string(&quiet).unwrap();
+        assert!(!json.contains("mirror"), "{json}");
+        let text: AugmentSpec = toml::from_str("mirror_prob = 0.5").unwrap();
+        assert_eq!(text, spec);
+        for (bad, key) in [
+            (
+                AugmentSpec {
+                    mirror_prob: 1.5,
+                    ..spec
+                },
+                "mirror_prob",
+            ),
+            (
+                AugmentSpec {
+                    mirror_axis_deg: f32::NAN,
+                    ..spec
+                },
+                "mirror_axis_deg",
+            ),
+        ] {
+            let e = bad.validate().unwrap_err();
+            assert!(e.to_string().contains(key), "{e}");
+        }
     }
 
     #[test]

@@ -389,7 +389,7 @@ fn build_batch(
             }
         })?;
         let s = &inner.dataset.samples()[idx];
-        batch.alpha_deg.push(s.alpha_deg);
+        batch.alpha_deg.push(params.alpha_deg(s.alpha_deg));
         batch.r_mm.push(s.r_mm);
         batch.indices.push(idx);
         batch.patches.push(k);

@@ -426,20 +426,28 @@ struct Warp {
 }
 
 impl Warp {
-    fn new(spec: &PreprocessSpec, patch: &Patch, aug: &AugmentParams) -> Warp {
+    /// `frame_width`: the source's width in pixels, the axis of the mirror.
+    fn new(spec: &PreprocessSpec, patch: &Patch, aug: &AugmentParams, frame_width: f32) -> Warp {
         let (pcx, pcy) = patch.centre();
         let flip = if spec.rotate_180 { -1.0 } else { 1.0 };
         let s = aug.zoom;
         let (sin, cos) = aug.roll_rad.sin_cos();
         // A = R(roll) * zoom * diag(w, h) * flip.
         let (w, h) = (patch.width * s * flip, patch.height * s * flip);
-        Warp {
+        let mut warp = Warp {
             c: [
                 pcx + aug.shift_frac[0] * patch.width,
                 pcy + aug.shift_frac[1] * patch.height,
             ],
             a: [[cos * w, -sin * h], [sin * w, cos * h]],
+        };
+        if aug.mirror {
+            // The patch of the frame mirrored about its centre column (x -> width - x, the
+            // principal point's column for a centred camera): source x = width - (c + A q).
+            warp.c[0] = frame_width - warp.c[0];
+            warp.a[0] = [-warp.a[0][0], -warp.a[0][1]];
         }
+        warp
     }
 }
 
@@ -476,7 +484,7 @@ pub(crate) fn run(
             format!("{patch:?} is empty or not finite"),
         ));
     }
-    let warp = Warp::new(spec, patch, aug);
+    let warp = Warp::new(spec, patch, aug, frame.width as f32);
     let (fw, fh) = (frame.width as usize, frame.height as usize);
     let (wf, hf) = (frame.width as f32, frame.height as f32);
     let inv_n = 1.0 / n as f32;
@@ -971,6 +979,53 @@ mod tests {
         assert!((out[192 + i] - 0.47).abs() < 1e-5, "{}", out[192 + i]);
         // Column 0 has no depth.
         assert_eq!(out[192 + 2 * 8], 0.0);
+        Ok(())
+    }
+
+    /// A mirrored sample (`AugmentSpec::mirror_prob`) is the same patch of the frame mirrored
+    /// left-right about its centre column, under every other warp.
+    #[test]
+    fn a_mirrored_sample_is_the_patch_of_the_mirrored_frame() -> Result<(), DataError> {
+        let f = frame(12, 8);
+        let mut flipped = f.clone();
+        for y in 0..8 {
+            for x in 0..12 {
+                let (i, j) = (y * 12 + x, y * 12 + 11 - x);
+                flipped.rgb[3 * i..3 * i + 3].copy_from_slice(&f.rgb[3 * j..3 * j + 3]);
+                if let (Some(d), Some(src)) = (flipped.depth.as_mut(), f.depth.as_ref()) {
+                    d[i] = src[j];
+                }
+            }
+        }
+        for rotate_180 in [false, true] {
+            let spec = PreprocessSpec {
+                rotate_180,
+                ..plain_spec(8)
+            };
+            // An off-centre patch, zoomed and rolled.
+            let p = Patch {
+                x0: 1.5,
+                ..Patch::nominal(&spec, 12, 8)
+            };
+            let warped = AugmentParams::geometric(0.9, 0.1, false);
+            let mirrored = AugmentParams::geometric(0.9, 0.1, true);
+            let mut a = vec![0.0; 4 * 64];
+            let mut b = vec![0.0; 4 * 64];
+            let mut c = vec![0.0; 4 * 64];
+            run(&spec, &f, &p, &mirrored, &mut a, 1)?;
+            run(&spec, &flipped, &p, &warped, &mut b, 1)?;
+            run(&spec, &f, &p, &warped, &mut c, 1)?;
+            for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+                assert!(
+                    (x - y).abs() < 1e-4,
+                    "rotate_180 {rotate_180}, value {i}: {x} vs {y}"
+                );
+            }
+            assert!(
+                a.iter().zip(&c).any(|(x, y)| (x - y).abs() > 0.01),
+                "the mirror changes the patch"
+            );
+        }
         Ok(())
     }
 

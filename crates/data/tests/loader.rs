@@ -111,6 +111,44 @@ fn every_patch_of_every_scene_comes_once_with_its_label() {
     assert_eq!(collect(&dropping, 0).len(), 2);
 }
 
+/// The mirror (`mirror_prob`) is the one augmentation that changes a label: alpha mirrors
+/// about the mount's plane (180° - alpha for pih's mount), r stays.
+#[test]
+fn mirrored_samples_carry_the_mirrored_angle() {
+    let (_dir, ds) = dataset(7);
+    let indices: Vec<usize> = (0..7).collect();
+    let mut lc = LoaderConfig::train(7, 1);
+    lc.drop_last = false;
+    let batch = |spec: AugmentSpec| {
+        let loader =
+            Loader::new(ds.clone(), indices.clone(), small_spec(), Some(spec), lc).expect("loader");
+        collect(&loader, 0)
+    };
+    let plain = batch(AugmentSpec {
+        translate_frac: 0.01,
+        ..AugmentSpec::none()
+    });
+    let mirrored = batch(AugmentSpec {
+        translate_frac: 0.01,
+        mirror_prob: 1.0,
+        ..AugmentSpec::none()
+    });
+    for (p, m) in plain.iter().zip(&mirrored) {
+        assert_eq!(p.indices, m.indices);
+        for i in 0..m.batch_size {
+            let s = &ds.samples()[m.indices[i]];
+            let want = (180.0 - s.alpha_deg).rem_euclid(360.0);
+            assert!(
+                (m.alpha_deg[i] - want).abs() < 1e-4,
+                "{} vs {want}",
+                m.alpha_deg[i]
+            );
+            assert_eq!((p.alpha_deg[i], m.r_mm[i]), (s.alpha_deg, s.r_mm));
+        }
+        assert_ne!(p.images, m.images, "the mirrored patches are other images");
+    }
+}
+
 #[test]
 fn patches_are_fixed_per_scene_and_augmentation_changes_only_pixels() {
     let (_dir, ds) = dataset(3);

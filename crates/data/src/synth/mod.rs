@@ -353,6 +353,48 @@ fn project(
 mod tests {
     use super::*;
 
+    /// The mirror augmentation's label map (`AugmentSpec::mirror_axis_deg`, default 90) is
+    /// the renderer's geometry: with the nominal mount, the hole of label `alpha` projects to
+    /// the column-mirror (u -> width - u) of the hole of the mirrored label, and not of the
+    /// label mirrored about another axis.
+    #[test]
+    fn a_left_right_mirror_of_the_image_mirrors_the_label_about_the_mount_plane() {
+        use rand::SeedableRng;
+        let spec = crate::augment::AugmentSpec {
+            mirror_prob: 1.0,
+            ..crate::augment::AugmentSpec::none()
+        };
+        let params = spec.sample(&mut rand_chacha::ChaCha8Rng::seed_from_u64(0));
+        for task in Task::ALL {
+            let cfg = SynthConfig::for_task(task, CameraKind::Stereo);
+            let width = cfg.width as f32;
+            let cell = SyntheticCell::new(cfg).unwrap();
+            for alpha_deg in [0.0f32, 20.0, 75.0, 130.0, 200.0, 290.0, 345.0] {
+                let hole = |alpha_deg: f32| {
+                    cell.nominal_projection(Label {
+                        alpha_deg,
+                        r_mm: 4.0,
+                    })
+                    .1
+                };
+                let (u, v) = hole(alpha_deg);
+                let (mu, mv) = hole(params.alpha_deg(alpha_deg));
+                assert!(
+                    (u - (width - mu)).abs() < 1e-2 && (v - mv).abs() < 1e-2,
+                    "{task} alpha {alpha_deg}: hole at ({u}, {v}), mirrored label's at ({mu}, {mv})"
+                );
+                // Mirroring about the other axis (alpha -> -alpha) does not match.
+                let (wu, wv) = hole(360.0 - alpha_deg);
+                if alpha_deg % 180.0 != 0.0 {
+                    assert!(
+                        (u - (width - wu)).abs() + (v - wv).abs() > 1.0,
+                        "{task} alpha {alpha_deg}"
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn one_millimetre_moves_the_hole_at_least_two_pixels() {
         for task in Task::ALL {
