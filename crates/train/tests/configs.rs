@@ -46,6 +46,7 @@ fn every_shipped_training_config_parses_and_validates() {
 
 /// `finetune.toml` repeats the quick start's network, preprocessing and augmentation (a run
 /// whose network or preprocessing differ from `init`'s is refused): they must not drift apart.
+/// Its own additions: the mirror, and frozen stages.
 #[test]
 fn the_fine_tuning_config_keeps_the_quick_starts_network_and_preprocessing() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
@@ -53,7 +54,18 @@ fn the_fine_tuning_config_keeps_the_quick_starts_network_and_preprocessing() {
     let ft = LoadedConfig::load(&root.join("finetune.toml"), &[]).unwrap();
     assert_eq!(ft.config.model, qs.config.model);
     assert_eq!(ft.config.preprocess, qs.config.preprocess);
-    assert_eq!(ft.config.augment, qs.config.augment);
+    let (a, b) = (&ft.config.augment, &qs.config.augment);
+    assert_eq!(a.enabled, b.enabled);
+    assert_eq!(
+        data::AugmentSpec {
+            mirror_prob: b.spec.mirror_prob,
+            ..a.spec
+        },
+        b.spec,
+        "only the mirror differs"
+    );
+    assert!(a.spec.mirror_prob > 0.0);
+    assert!(!ft.config.train.freeze.is_empty());
     assert_eq!(ft.config.train.replicas, qs.config.train.replicas);
     // It rehearses the init run's own training data (no set of its own named).
     let rehearse = ft.config.data.rehearse.as_ref().unwrap();
