@@ -598,6 +598,13 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    /// Both specs' draws from the same seed.
+    fn same_seed(a: &AugmentSpec, b: &AugmentSpec, seed: u64) -> (AugmentParams, AugmentParams) {
+        let mut ra = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut rb = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (a.sample(&mut ra), b.sample(&mut rb))
+    }
+
     #[test]
     fn gauss16_has_unit_variance() {
         let n = 100_000u64;
@@ -652,9 +659,7 @@ mod tests {
             ..quiet
         };
         for seed in 0..20 {
-            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let (off, on) = (quiet.sample(&mut a), follows.sample(&mut b));
+            let (off, on) = same_seed(&quiet, &follows, seed);
             // The same draws: only the depth changes.
             assert_eq!(off.zoom, on.zoom);
             assert_eq!(off.apply_depth(Some(0.1), 5), Some(0.1));
@@ -679,9 +684,7 @@ mod tests {
         };
         let mut mirrored = 0;
         for seed in 0..40 {
-            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let (off, on) = (quiet.sample(&mut a), spec.sample(&mut b));
+            let (off, on) = same_seed(&quiet, &spec, seed);
             assert_eq!(
                 AugmentParams {
                     mirror: false,
@@ -749,9 +752,7 @@ mod tests {
         };
         let mut cuts = 0;
         for seed in 0..40 {
-            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let (off, on) = (quiet.sample(&mut a), cut.sample(&mut b));
+            let (off, on) = same_seed(&quiet, &cut, seed);
             // Drawn last: every other parameter is the same.
             assert_eq!(
                 AugmentParams {
@@ -808,9 +809,7 @@ mod tests {
         };
         let mut erased = 0;
         for seed in 0..400 {
-            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let (p, q) = (off.sample(&mut a), on.sample(&mut b));
+            let (p, q) = same_seed(&off, &on, seed);
             assert_eq!(p.erase, None);
             // Every draw but the rectangle is the same.
             assert_eq!(AugmentParams { erase: None, ..q }, p);
@@ -853,9 +852,7 @@ mod tests {
         };
         let mut shaded = 0;
         for seed in 0..400 {
-            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let (p, q) = (off.sample(&mut a), on.sample(&mut b));
+            let (p, q) = same_seed(&off, &on, seed);
             assert_eq!(
                 AugmentParams {
                     shadow: None,
