@@ -215,6 +215,9 @@ fn fine_tuning_with_frozen_stages_keeps_their_weights_and_trains_the_rest() {
                 freeze.into(),
                 // Other scenes, so that the batch norms see other statistics.
                 "data.synth.seed=2".into(),
+                // As configs/finetune.toml: the shards' replicas of the weights keep the
+                // freeze too.
+                "train.replicas=2".into(),
             ],
         ),
         &opts,
