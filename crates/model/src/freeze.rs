@@ -121,9 +121,6 @@ impl PihModel {
     /// statistics in training mode, so a frozen stage's normalisation follows the data it
     /// now sees. The setting survives [`Module::valid`] and [`Module::train`], not a save.
     pub fn freeze(mut self, stages: &[Stage]) -> Self {
-        if stages.is_empty() {
-            return self;
-        }
         self.net = self.net.freeze(stages);
         self.radius_net = self.radius_net.map(|n| n.freeze(stages));
         self

@@ -655,14 +655,14 @@ pub fn train(
     }
     if !c.train.freeze.is_empty() {
         // After `init` or a resumed checkpoint: a saved model does not keep the setting.
-        let total = model.num_params();
         model = model.freeze(&c.train.freeze);
         if options.verbose {
             let stages: Vec<String> = c.train.freeze.iter().map(|s| s.to_string()).collect();
             log::info!(
-                "frozen: {} ({} of {total} weights train)",
+                "frozen: {} ({} of {} weights train)",
                 stages.join(", "),
-                model.num_trainable_params()
+                model.num_trainable_params(),
+                model.num_params()
             );
         }
     }
