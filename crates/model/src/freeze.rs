@@ -134,3 +134,21 @@ impl PihModel {
         count.0
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The log's names are the config's: `Display` spells every stage as serde does.
+    #[test]
+    fn stage_names_are_the_config_spelling() {
+        for stage in Stage::ALL {
+            let value = toml::Value::try_from(stage).expect("a stage serialises");
+            assert_eq!(
+                value.as_str(),
+                Some(stage.to_string().as_str()),
+                "{stage:?}"
+            );
+        }
+    }
+}
