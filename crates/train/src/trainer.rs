@@ -1063,6 +1063,8 @@ mod tests {
     #[test]
     fn two_replicas_on_two_equal_halves_equal_one() {
         let device = model::Backend::Flex.training_device().unwrap();
+        // Fixed weights: the comparison is then the same computation on every run.
+        device.seed(7);
         let (one, two) = (tiny(1), tiny(2));
         let b = batch(8, true);
         let m1 = model(&one, &device);
