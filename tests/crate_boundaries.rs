@@ -125,17 +125,60 @@ fn the_camera_and_the_cell_workflow_link_no_burn() {
 
 #[test]
 fn the_main_command_builds_only_the_backends_it_runs() {
-    // `cargo run --release -p train` (and the robot's `infer`) build Burn's flex backend, not
-    // the deprecated ndarray one (the longest unit of a cold build: 427 s of one core here),
-    // nor the GPU backends: those are cargo features.
-    for package in ["train", "infer"] {
-        assert_absent(
-            package,
-            &[],
-            &["burn-ndarray", "burn-wgpu", "burn-cuda", "ndarray"],
-        );
-    }
-    // The tests' and benches' feature set has it.
+    // `cargo run --release -p train` builds flex and wgpu (its default feature: the same Burn
+    // as the test command's, so the two README commands share one build), not the deprecated
+    // ndarray backend (427 s of one core here) nor CUDA; the robot's `infer` builds flex only.
+    assert_absent("train", &[], &["burn-ndarray", "burn-cuda", "ndarray"]);
+    let deps = tree("train", &[]);
+    assert!(deps.iter().any(|d| d == "burn-wgpu"), "{deps:?}");
+    assert_absent(
+        "infer",
+        &[],
+        &["burn-ndarray", "burn-wgpu", "burn-cuda", "ndarray"],
+    );
+    // The feature `ndarray` still brings it in (CI's ndarray step).
     let deps = tree("model", &["ndarray"]);
     assert!(deps.iter().any(|d| d == "burn-ndarray"), "{deps:?}");
+}
+
+/// Every crate of `package`'s build, with its features, as `cargo tree` resolves them.
+fn build_units(args: &[&str]) -> std::collections::BTreeSet<String> {
+    let out = Command::new(env!("CARGO"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["tree", "--offline", "--prefix", "none", "-f", "{p} [{f}]"])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "cargo tree {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| l.trim_end_matches(" (*)").to_owned())
+        .collect()
+}
+
+#[test]
+fn the_test_command_reuses_the_main_commands_build() {
+    // README's two commands share one build: every crate `cargo run --release -p train` compiles
+    // must be compiled by `scripts/test` (`cargo test --workspace --features model/wgpu`, dev-
+    // dependencies included) with the very same features, or cargo builds it, and everything
+    // above it, a second time (a changed libc feature alone rebuilds all of Burn). The fix for
+    // a failure here is in crates/train/Cargo.toml's feature-unification block.
+    let main = build_units(&["-p", "train", "-e", "normal,build"]);
+    let tests = build_units(&[
+        "--workspace",
+        "--features",
+        "model/wgpu",
+        "-e",
+        "normal,build,dev",
+    ]);
+    assert!(main.iter().any(|u| u.starts_with("burn-flex ")), "{main:?}");
+    let rebuilt: Vec<_> = main.difference(&tests).collect();
+    assert!(
+        rebuilt.is_empty(),
+        "built by the main command with other features than by scripts/test: {rebuilt:?}"
+    );
 }
