@@ -52,6 +52,10 @@ pub struct TickOutput {
     pub deviation: [f64; 6],
     /// The tick had a fresh (not stale) vision estimate, trusted in angle or not.
     pub fresh_estimate: bool,
+    /// The sample came more than 1.5 periods after the one before (robot clock): the guard
+    /// picked up from the measured pose ([`SafetyGuard::resync`]) instead of stepping as if
+    /// one period had passed.
+    pub sample_gap: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -85,6 +89,8 @@ pub struct InsertionController {
     started: bool,
     last_estimate_stamp_s: f64,
     last_compliant: Isometry3<f64>,
+    /// The previous tick's sample time (robot clock), for gaps.
+    last_stamp_s: Option<f64>,
 }
 
 impl InsertionController {
@@ -107,6 +113,7 @@ impl InsertionController {
             started: false,
             last_estimate_stamp_s: f64::NEG_INFINITY,
             last_compliant: Isometry3::identity(),
+            last_stamp_s: None,
         })
     }
 
@@ -190,6 +197,7 @@ impl InsertionController {
         self.admittance.reset();
         self.filter.reset();
         self.start_stamp_s = stamp_s;
+        self.last_stamp_s = None;
         self.last_estimate_stamp_s = f64::NEG_INFINITY;
         self.last_compliant = *world_from_tip_actual;
         self.machine.start(0.0);
@@ -328,6 +336,15 @@ impl InsertionController {
             return self.output(command, transition, LateralSource::Zero, Wrench::ZERO);
         }
 
+        // A gap in the samples: pick up from where the arm is.
+        let sample_gap = self
+            .last_stamp_s
+            .is_some_and(|t| input.stamp_s - t > 1.5 * self.config.timing.period_s);
+        self.last_stamp_s = Some(input.stamp_s);
+        if sample_gap {
+            self.guard.resync(&input.world_from_tip);
+        }
+
         // Wrench: compensate, filter, move to the tip (Eq 12).
         let sensor_rotation = self.world_from_sensor(&input.world_from_tip).rotation;
         let compensated = self
@@ -421,6 +438,7 @@ impl InsertionController {
         let command = self.guard.command(&compliant, kind);
         TickOutput {
             fresh_estimate: matches!(estimate, EstimateStatus::Fresh { .. }),
+            sample_gap,
             ..self.output(command, transition, lateral_source, tip)
         }
     }
@@ -457,6 +475,7 @@ impl InsertionController {
             tip_wrench,
             deviation: self.admittance.deviation(),
             fresh_estimate: false,
+            sample_gap: false,
         }
     }
 }

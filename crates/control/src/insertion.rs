@@ -52,6 +52,9 @@ pub struct InsertionRun {
     pub in_threshold_mm: Option<f64>,
     /// Wall-clock period between consecutive samples (s), one per cycle.
     pub periods_s: Vec<f64>,
+    /// Cycles whose sample came more than 1.5 periods after the previous one (robot clock):
+    /// the guard picked up from the measured pose.
+    pub sample_gaps: u64,
 }
 
 /// Runs one insertion: zeroes the sensor bias over [`BIAS_SAMPLES`] samples holding still,
@@ -119,6 +122,7 @@ fn insert<R: Robot + ?Sized>(
                 .saturating_add(1)
                 .min(1 << 20),
         ),
+        sample_gaps: 0,
     };
     robot.hold().map_err(InsertionError::Robot)?;
     let mut last = Instant::now();
@@ -135,6 +139,7 @@ fn insert<R: Robot + ?Sized>(
             estimate: vision.latest(t),
         });
         run.ticks += 1;
+        run.sample_gaps += u64::from(out.sample_gap);
         if matches!(out.lateral_source, LateralSource::VisualFriction { .. }) {
             run.visual_ticks += 1;
         }

@@ -306,6 +306,22 @@ impl SafetyGuard {
         Ok(())
     }
 
+    /// Picks up from the actual pose after a gap in the samples (a stalled loop, a lost
+    /// package): the last command becomes the measured pose and the velocities and force
+    /// history are cleared, so the next command is one rate-limited step from where the arm
+    /// is, never the steps of the missed periods at once. The workspace box and a latched
+    /// stop stay as they are.
+    pub fn resync(&mut self, world_from_tip_actual: &Isometry3<f64>) {
+        if !is_finite_pose(world_from_tip_actual) {
+            return;
+        }
+        self.last = *world_from_tip_actual;
+        self.previous_target = *world_from_tip_actual;
+        self.linear_velocity_m_per_s = Vector3::zeros();
+        self.angular_velocity_rad_per_s = Vector3::zeros();
+        self.previous_force_n = None;
+    }
+
     /// Errors when `world_from_goal` lies outside the workspace box.
     pub fn check_inside_workspace(
         &self,

@@ -382,3 +382,32 @@ fn speed_limit_shapes_the_approach() {
     }
     assert!(limited);
 }
+
+#[test]
+fn a_gap_in_the_samples_picks_up_from_the_measured_pose() {
+    // A stalled loop (40 ms, 20 periods) whose arm was pushed 1 mm off its last command in the
+    // meantime: the next command is one rate-limited step from where the arm is, not from the
+    // old command, and the tick says it saw a gap. Before, the guard stepped from its last
+    // command as if one period had passed.
+    let config = ControlConfig::default();
+    let mut rig = Rig::new(&config);
+    for _ in 0..100 {
+        let out = rig.tick(&Wrench::ZERO, None);
+        assert!(!out.sample_gap);
+    }
+    let pushed = Translation3::new(0.001, 0.0, 0.0) * rig.pose;
+    rig.pose = pushed;
+    rig.t += 20.0 * DT;
+    let out = rig.tick(&Wrench::ZERO, None);
+    assert!(out.sample_gap);
+    let step = (out.command.world_from_tip().translation.vector - pushed.translation.vector).norm();
+    let most = config.safety.max_speed_m_per_s * DT;
+    assert!(
+        step <= most + 1e-12,
+        "{:.4} mm from the measured pose, at most {:.4} mm a period",
+        step * 1e3,
+        most * 1e3
+    );
+    // Back to one period a sample: no gap.
+    assert!(!rig.tick(&Wrench::ZERO, None).sample_gap);
+}
