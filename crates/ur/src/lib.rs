@@ -10,6 +10,10 @@ mod script;
 
 pub use dashboard::{DashboardClient, GREETING};
 pub use error::PortError;
-pub use registers::{DRIVER_INPUTS, DRIVER_OUTPUTS, PIH_SERVO_SCRIPT, ServoMode};
-pub use robot::{RobotAddress, RobotError, RobotSample, UrRobot};
+pub use registers::{
+    DEFAULT_REGISTER_OFFSET, RegisterOffsetError, Registers, ServoMode, ServoProgram,
+};
+pub use robot::{
+    KEEPALIVE, LIVENESS, RobotAddress, RobotError, RobotSample, StopHandle, UrOptions, UrRobot,
+};
 pub use script::upload_script;

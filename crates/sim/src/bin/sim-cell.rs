@@ -46,6 +46,22 @@ struct Cli {
     /// tool calibration error and the camera's scene.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The idealised controller of before: no RTDE watchdog. By default the cell behaves as
+    /// UR documents its controller (the uploaded program's `rtde_set_watchdog` enforced in
+    /// wall time).
+    #[arg(long, conflicts_with = "realistic")]
+    idealised: bool,
+    /// The controller as UR documents it (the default; accepted for scripts that say so).
+    #[arg(long)]
+    realistic: bool,
+    /// A fieldbus adapter or URCap holds the input registers 0–23 (`IN_USE` to RTDE
+    /// clients), as on a cell with a PLC.
+    #[arg(long)]
+    fieldbus: bool,
+    /// The wrist camera answers its first frame on each connection this late (ms), as a
+    /// RealSense takes seconds to open.
+    #[arg(long, default_value_t = 0)]
+    camera_open_ms: u64,
     /// The simulated wrist camera.
     #[command(flatten)]
     camera: CameraArgs,
@@ -63,6 +79,9 @@ fn main() -> Result<()> {
         camera: cli.camera.settings(),
         tcp_noise_m: cli.tcp_noise_mm * 1e-3,
         seed: cli.seed,
+        realistic: !cli.idealised,
+        fieldbus: cli.fieldbus,
+        camera_open_ms: cli.camera_open_ms,
         mode: if cli.lockstep {
             StreamMode::LockStep
         } else {
@@ -73,8 +92,22 @@ fn main() -> Result<()> {
     let cell = CellServer::start(options)?;
     let a = cell.addresses();
     eprintln!(
-        "sim-cell: RTDE {}, dashboard {}, script {} / {}, camera {}; Ctrl-C to stop",
-        a.rtde, a.dashboard, a.script, a.realtime, a.camera
+        "sim-cell: RTDE {}, dashboard {}, script {} / {}, camera {}; {} controller{}; Ctrl-C to stop",
+        a.rtde,
+        a.dashboard,
+        a.script,
+        a.realtime,
+        a.camera,
+        if cli.idealised {
+            "idealised (no watchdog)"
+        } else {
+            "realistic"
+        },
+        if cli.fieldbus {
+            ", registers 0-23 held by a fieldbus"
+        } else {
+            ""
+        }
     );
     loop {
         std::thread::park();

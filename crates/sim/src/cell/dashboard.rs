@@ -94,12 +94,16 @@ fn answer(command: &str, status: &CellStatus) -> (String, bool) {
             "Brake releasing".to_owned()
         }
         "stop" => {
+            if s.program_running {
+                s.program_stopped_by = Some("stopped from the dashboard".into());
+            }
             s.program_running = false;
             "Stopped".to_owned()
         }
         "play" => {
-            if s.program.is_some() && s.mode == RobotMode::Running && !s.protective_stop {
+            if s.servo.is_some() && s.mode == RobotMode::Running && !s.protective_stop {
                 s.program_running = true;
+                s.program_stopped_by = None;
                 "Starting program".to_owned()
             } else {
                 "Failed to execute: play".to_owned()

@@ -19,7 +19,7 @@ pub use sim_cell::{SERVO_LAG_S, SimCell, SimReading, TrialCase};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::{Arc, Mutex};
 
-use ur::PortError;
+use ur::{PortError, ServoProgram};
 
 /// Listens on `addr` and hands every connection to `handle` on a thread of its own
 /// (named `name`); returns the bound address.
@@ -73,8 +73,14 @@ pub struct CellState {
     pub protective_stop: bool,
     /// The last program uploaded to a script port.
     pub program: Option<String>,
+    /// The last program read as pih's servo program (its register table and session), which
+    /// the simulator emulates; `None` for any other program (the arm then holds).
+    pub servo: Option<ServoProgram>,
     /// Whether the program runs.
     pub program_running: bool,
+    /// Why the program last stopped without exiting itself (the RTDE watchdog, a protective
+    /// stop, the dashboard), as a controller's log would say.
+    pub program_stopped_by: Option<String>,
     /// A trial the simulator is asked to set up: `(seed, vision)` (sim-only dashboard
     /// command `pih trial SEED VISION`).
     pub trial_request: Option<(u64, bool)>,
@@ -107,7 +113,9 @@ impl Default for CellState {
             mode: RobotMode::Running,
             protective_stop: false,
             program: None,
+            servo: None,
             program_running: false,
+            program_stopped_by: None,
             trial_request: None,
             trial: None,
         }

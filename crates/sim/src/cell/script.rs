@@ -1,12 +1,14 @@
 //! The script ports (30002 secondary, 30003 real-time): a client sends URScript text; the
 //! controller compiles and runs it. The simulated cell stores the program and marks it
-//! running; its servo behaviour is the simulator's (see [`ur::PIH_SERVO_SCRIPT`]).
+//! running; when it is pih's servo program ([`ur::ServoProgram::parse`]: the text
+//! [`ur::Registers::script`] makes) the simulator emulates it on its register table.
 
 use std::io::Read;
 use std::net::{SocketAddr, TcpStream};
 use std::time::Duration;
 
 use super::{CellStatus, PortError};
+use ur::ServoProgram;
 
 /// Longest program accepted (a real controller's limit is of this order).
 const MAX_PROGRAM_BYTES: usize = 1 << 20;
@@ -53,8 +55,14 @@ fn receive(mut stream: TcpStream, status: &CellStatus) {
         return;
     }
     if let Ok(mut s) = status.lock() {
+        // pih's servo program runs until it exits or is stopped. Any other program (pih sends
+        // only a `stopl` on the real-time port) is run as far as the simulator can: the arm
+        // holds and the program ends at once.
+        s.servo = ServoProgram::parse(&program);
         s.program = Some(program);
-        s.program_running = s.mode == super::RobotMode::Running && !s.protective_stop;
+        s.program_running =
+            s.servo.is_some() && s.mode == super::RobotMode::Running && !s.protective_stop;
+        s.program_stopped_by = None;
     }
 }
 
@@ -89,15 +97,16 @@ mod tests {
     use super::*;
     use crate::cell::CellState;
     use std::sync::{Arc, Mutex};
-    use ur::{PIH_SERVO_SCRIPT, upload_script};
+    use ur::{Registers, upload_script};
 
     #[test]
     fn the_servo_program_is_whole_and_balanced() {
-        assert!(program_complete(PIH_SERVO_SCRIPT.as_bytes()));
+        let script = Registers::default().script(9);
+        assert!(program_complete(script.as_bytes()));
         assert!(!program_complete(
             b"def f():\n  while True:\n    sync()\n  end\n"
         ));
-        assert!(PIH_SERVO_SCRIPT.contains("rtde_set_watchdog"));
+        assert!(script.contains("rtde_set_watchdog"));
     }
 
     #[test]
@@ -105,9 +114,10 @@ mod tests {
         let status = Arc::new(Mutex::new(CellState::default()));
         let server =
             ScriptServer::bind("127.0.0.1:0", status.clone()).unwrap_or_else(|e| panic!("{e}"));
+        let script = Registers::default().script(9);
         upload_script(
             &server.local_addr().to_string(),
-            PIH_SERVO_SCRIPT,
+            &script,
             Duration::from_secs(2),
         )
         .unwrap_or_else(|e| panic!("{e}"));
@@ -119,9 +129,8 @@ mod tests {
         }
         let s = status.lock().unwrap_or_else(|e| panic!("{e}"));
         assert!(s.program_running);
-        assert_eq!(
-            s.program.as_deref().map(str::trim),
-            Some(PIH_SERVO_SCRIPT.trim())
-        );
+        assert_eq!(s.program.as_deref().map(str::trim), Some(script.trim()));
+        let servo = s.servo.as_ref().expect("read as pih's servo program");
+        assert_eq!((servo.registers.offset(), servo.session), (24, 9));
     }
 }

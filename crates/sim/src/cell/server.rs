@@ -31,9 +31,10 @@ use super::{
 };
 use control::ControlConfig;
 use control::ur::{pose_from_vector, pose_to_vector};
-use ur::RobotAddress;
-use ur::registers::{MODE_INPUT, RUNNING_OUTPUT, ServoMode, TARGET_INPUTS, TRIAL_OUTPUT};
-use ur::rtde::{FieldRegistry, RtdeServer, ServerOptions, SharedState, StreamMode, Value};
+use ur::rtde::{
+    FieldRegistry, RtdeServer, ServerOptions, SharedState, StreamMode, Value, fieldbus_inputs,
+};
+use ur::{Registers, RobotAddress, ServoMode};
 
 /// Settings of a simulated cell.
 #[derive(Debug, Clone)]
@@ -64,6 +65,17 @@ pub struct CellOptions {
     /// The trial the cell starts with (its seed draws the hole's error, the tool's
     /// calibration error and the camera's scene; `pih trial` changes it).
     pub seed: u64,
+    /// The controller as UR documents it (the default): the uploaded program's
+    /// `rtde_set_watchdog` is enforced in wall time — no input package for 50 ms and the
+    /// program stops, its status bits and `runtime_state` say so, its running register keeps
+    /// its last value. `false`: the idealised cell of before, with no watchdog.
+    pub realistic: bool,
+    /// A fieldbus adapter or URCap holds the input registers 0–23: an RTDE client asking for
+    /// them is answered `IN_USE`, as on a cell with a PLC.
+    pub fieldbus: bool,
+    /// The wrist camera answers its first frame request on each connection this late (ms), as
+    /// a RealSense takes seconds to open its streams.
+    pub camera_open_ms: u64,
 }
 
 /// The simulated wrist camera: the case's task and sizes seen through these settings, which a
@@ -210,6 +222,9 @@ impl CellOptions {
             camera: CameraSettings::default(),
             tcp_noise_m: 0.0,
             seed: 0,
+            realistic: true,
+            fieldbus: false,
+            camera_open_ms: 0,
         }
     }
 
@@ -292,6 +307,11 @@ impl CellServer {
             FieldRegistry::ur_e_series(),
             ServerOptions {
                 mode: options.mode,
+                reserved_inputs: if options.fieldbus {
+                    fieldbus_inputs()
+                } else {
+                    Vec::new()
+                },
                 ..ServerOptions::default()
             },
         )
@@ -314,8 +334,9 @@ impl CellServer {
         })?;
         let camera_view = view.clone();
         let scene_of = options.camera.scene_of;
+        let open = Duration::from_millis(options.camera_open_ms);
         let camera_addr = super::spawn_server(&at(options.camera_port), "cell-camera", move |s| {
-            serve_camera(s, &camera_view, &cell_camera, scene_of)
+            serve_camera(s, &camera_view, &cell_camera, scene_of, open)
         })?;
         let addresses = CellAddresses {
             rtde: rtde.local_addr(),
@@ -393,14 +414,20 @@ fn serve_camera(
     view: &Mutex<CameraView>,
     camera: &SyntheticCell,
     scene_of: Option<u64>,
+    open: Duration,
 ) {
     let Ok(mut writer) = stream.try_clone() else {
         return;
     };
     let mut trial: Option<(u64, TrialCamera)> = None;
     let intrinsics = camera.meta().intrinsics;
+    let mut opened = open.is_zero();
     for line in BufReader::new(stream).lines() {
         let Ok(line) = line else { return };
+        if !opened {
+            std::thread::sleep(open);
+            opened = true;
+        }
         if line.trim() != "frame" {
             let _ = writeln!(writer, "{{\"error\":\"unknown request\"}}");
             continue;
@@ -479,6 +506,8 @@ fn simulate(
     let radial_error = |c: &SimCell| c.errors().peg_from_hole_m.norm();
     let mut noise = TcpNoise::new(options.tcp_noise_m);
     let mut stopped_trial = false;
+    // (input packages seen, when the count last changed, the program was running then).
+    let mut watchdog = (last_seq, Instant::now(), false);
     while !stop.load(Ordering::SeqCst) {
         // A new trial?
         let request = status.lock().ok().and_then(|mut s| s.trial_request.take());
@@ -487,19 +516,51 @@ fn simulate(
             cell = SimCell::new(&case.task(vision), config, seed);
             stopped_trial = false;
         }
+        // The program's register table (the default one while no servo program is loaded).
+        let (servo, running_now) = status
+            .lock()
+            .map(|s| (s.servo.clone(), s.program_running))
+            .unwrap_or((None, false));
+        let registers = servo
+            .as_ref()
+            .map_or_else(Registers::default, |p| p.registers.clone());
         // Wait for the step trigger.
-        let (mode, target, seq) = {
+        let (mode, target, heartbeat, seq) = {
             let t = match table.lock() {
                 Ok(t) => t,
                 Err(_) => return,
             };
-            let target = TARGET_INPUTS.map(|name| t.get_f64(name).unwrap_or(0.0));
+            let target = registers
+                .target_inputs()
+                .each_ref()
+                .map(|name| t.get_f64(name).unwrap_or(0.0));
             (
-                ServoMode::from_register(t.get_i32(MODE_INPUT).unwrap_or(0)),
+                ServoMode::from_register(t.get_i32(registers.mode_input()).unwrap_or(0)),
                 target,
+                t.get_i32(registers.heartbeat_input()).unwrap_or(0),
                 t.inputs_received(),
             )
         };
+        // The RTDE watchdog of the running program, in wall time as on a controller.
+        if seq != watchdog.0 || (running_now && !watchdog.2) {
+            watchdog.0 = seq;
+            watchdog.1 = Instant::now();
+        }
+        watchdog.2 = running_now;
+        if options.realistic
+            && running_now
+            && let Some(program) = &servo
+            && watchdog.1.elapsed().as_secs_f64() > program.watchdog_period_s()
+            && let Ok(mut s) = status.lock()
+        {
+            s.program_running = false;
+            s.program_stopped_by = Some(format!(
+                "RTDE input watchdog: no input package for {:.0} ms (the program allows {:.0} ms)",
+                watchdog.1.elapsed().as_secs_f64() * 1e3,
+                program.watchdog_period_s() * 1e3
+            ));
+            watchdog.2 = false;
+        }
         let step = match options.mode {
             StreamMode::FreeRunning => {
                 let now = Instant::now();
@@ -515,7 +576,7 @@ fn simulate(
                     true
                 } else {
                     if last_publish.elapsed() > Duration::from_millis(50) {
-                        publish(&table, &cell, status, seed, &mut noise);
+                        publish(&table, &cell, status, seed, &registers, &mut noise);
                         rtde.publish();
                         last_publish = Instant::now();
                     }
@@ -528,13 +589,26 @@ fn simulate(
             continue;
         }
         let running = status.lock().map(|s| s.program_running).unwrap_or(false);
-        if running
-            && mode == ServoMode::Stop
-            && let Ok(mut s) = status.lock()
-        {
-            s.program_running = false;
+        if running && let Some(program) = &servo {
+            // pih's program, one cycle: its session while it runs and the heartbeat echoed;
+            // a stop exits cleanly (the session register back to 0).
+            let exits = mode == ServoMode::Stop;
+            if exits && let Ok(mut s) = status.lock() {
+                s.program_running = false;
+            }
+            set(
+                &table,
+                &[
+                    (
+                        registers.running_output(),
+                        Value::Int32(if exits { 0 } else { program.session }),
+                    ),
+                    (registers.heartbeat_output(), Value::Int32(heartbeat)),
+                ],
+            );
         }
-        let target = (running && mode == ServoMode::Servo).then(|| pose_from_vector(&target));
+        let target = (running && servo.is_some() && mode == ServoMode::Servo)
+            .then(|| pose_from_vector(&target));
         cell.step(target.as_ref());
         if let Ok(mut v) = view.lock() {
             frame += 1;
@@ -559,10 +633,13 @@ fn simulate(
                 // Latched once per trial, as a robot's stop is until it is unlocked.
                 s.protective_stop = true;
                 s.program_running = false;
+                s.program_stopped_by = Some(format!(
+                    "protective stop: contact force over {PROTECTIVE_STOP_FORCE_N} N"
+                ));
                 stopped_trial = true;
             }
         }
-        publish(&table, &cell, status, seed, &mut noise);
+        publish(&table, &cell, status, seed, &registers, &mut noise);
         if options.mode == StreamMode::LockStep {
             rtde.publish();
         }
@@ -607,6 +684,7 @@ fn publish(
     cell: &SimCell,
     status: &CellStatus,
     seed: u64,
+    registers: &Registers,
     noise: &mut TcpNoise,
 ) {
     let (running, protective) = status
@@ -619,11 +697,19 @@ fn publish(
         set(
             table,
             &[
-                (TRIAL_OUTPUT, Value::Int32(seed as i32)),
+                (registers.trial_output(), Value::Int32(seed as i32)),
                 ("safety_status_bits", Value::Uint32(safety)),
                 (
                     "robot_status_bits",
                     Value::Uint32(1 | (u32::from(running) << 1)),
+                ),
+                (
+                    "runtime_state",
+                    Value::Uint32(if running {
+                        RUNTIME_PLAYING
+                    } else {
+                        RUNTIME_STOPPED
+                    }),
                 ),
             ],
         );
@@ -672,8 +758,7 @@ fn publish(
                 }),
             ),
             ("speed_scaling", Value::Double(1.0)),
-            (RUNNING_OUTPUT, Value::Int32(i32::from(running))),
-            (TRIAL_OUTPUT, Value::Int32(seed as i32)),
+            (registers.trial_output(), Value::Int32(seed as i32)),
         ],
     );
 }

@@ -417,6 +417,41 @@ impl RtdeClient {
         }
     }
 
+    /// The next output data package, or `None` when none has arrived by `deadline`: for a
+    /// loop that has other work due at a fixed time (the driver's I/O thread keeps the
+    /// program's watchdog fed while it waits). Text messages are kept as by
+    /// [`receive`](Self::receive).
+    pub fn receive_until(&mut self, deadline: Instant) -> Result<Option<RobotState>, RtdeError> {
+        loop {
+            match self.read_package(deadline) {
+                Ok(Package::Data(data)) => {
+                    let values = self.output_recipe.unpack_package(&data)?;
+                    return Ok(Some(RobotState::new(
+                        Arc::clone(&self.output_recipe),
+                        values,
+                    )));
+                }
+                Ok(Package::TextMessage(m)) => self.keep_message(m),
+                Ok(_) => {}
+                Err(RtdeError::Timeout { .. }) if Instant::now() >= deadline => return Ok(None),
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// A writer of input data packages that another thread can own: it shares this session's
+    /// connection and input recipe. One package is written whole per call; callers that write
+    /// from several threads share one sender behind a lock so packages never interleave.
+    pub fn sender(&self) -> Result<RtdeSender, RtdeError> {
+        let recipe = self.input_recipe.clone().ok_or(RtdeError::NoInputRecipe)?;
+        let stream = self.stream.try_clone()?;
+        Ok(RtdeSender {
+            stream,
+            recipe,
+            timeout: self.options.timeout,
+        })
+    }
+
     /// Writes one input data package: one value per input variable, in recipe order.
     pub fn send(&mut self, values: &[Value]) -> Result<(), RtdeError> {
         let recipe = self.input_recipe.as_ref().ok_or(RtdeError::NoInputRecipe)?;
@@ -520,6 +555,33 @@ impl RtdeClient {
                 Err(e) => return Err(map_io(e)),
             }
         }
+    }
+}
+
+/// Writes input data packages of one session from a thread other than the reader's (see
+/// [`RtdeClient::sender`]).
+#[derive(Debug)]
+pub struct RtdeSender {
+    stream: TcpStream,
+    recipe: Recipe,
+    timeout: Duration,
+}
+
+impl RtdeSender {
+    /// Writes one input data package: one value per input variable, in recipe order.
+    pub fn send(&mut self, values: &[Value]) -> Result<(), RtdeError> {
+        let bytes = encode(&self.recipe.to_package(values)?)?;
+        self.stream.write_all(&bytes).map_err(|e| match e.kind() {
+            ErrorKind::WouldBlock | ErrorKind::TimedOut => RtdeError::Timeout {
+                timeout: self.timeout,
+            },
+            _ => map_io(e),
+        })
+    }
+
+    /// Closes the connection both ways (the reader then sees it end).
+    pub fn shutdown(&self) {
+        let _ = self.stream.shutdown(Shutdown::Both);
     }
 }
 

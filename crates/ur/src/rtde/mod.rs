@@ -109,8 +109,8 @@ pub mod fuzz;
 pub mod protocol;
 pub mod server;
 
-pub use client::{ConnectOptions, RobotState, RtdeClient};
+pub use client::{ConnectOptions, RobotState, RtdeClient, RtdeSender};
 pub use error::{RecipeKind, RtdeError};
 pub use fields::{FieldRegistry, RobotStatus, SafetyStatus};
 pub use protocol::{Direction, FieldType, Package, Recipe, Value, decode, encode};
-pub use server::{RtdeServer, ServerOptions, SharedState, StateTable, StreamMode};
+pub use server::{RtdeServer, ServerOptions, SharedState, StateTable, StreamMode, fieldbus_inputs};

@@ -129,10 +129,30 @@ pub struct ServerOptions {
     pub mode: StreamMode,
     /// A client that does not take a package within this time is dropped.
     pub write_timeout: Duration,
+    /// Inputs no client can claim (`IN_USE` to every setup), as a controller whose fieldbus
+    /// adapter or URCap holds them answers: see [`fieldbus_inputs`].
+    pub reserved_inputs: Vec<String>,
 }
 
+/// The input registers a UR controller's fieldbus adapters (EtherNet/IP, PROFINET, MODBUS)
+/// and URCaps use: the integer and double registers 0–23. A cell with a PLC attached answers
+/// `IN_USE` for them.
+pub fn fieldbus_inputs() -> Vec<String> {
+    (0..24)
+        .flat_map(|i| {
+            [
+                format!("input_int_register_{i}"),
+                format!("input_double_register_{i}"),
+            ]
+        })
+        .collect()
+}
+
+/// The owner id of reserved inputs (connections count from 1).
+const RESERVED_OWNER: u64 = 0;
+
 impl Default for ServerOptions {
-    /// PolyScope 5.12.1, free-running, 1 s write timeout.
+    /// PolyScope 5.12.1, free-running, 1 s write timeout, no reserved inputs.
     fn default() -> Self {
         Self {
             controller_version: ControllerVersion {
@@ -143,6 +163,7 @@ impl Default for ServerOptions {
             },
             mode: StreamMode::FreeRunning,
             write_timeout: Duration::from_secs(1),
+            reserved_inputs: Vec::new(),
         }
     }
 }
@@ -216,13 +237,18 @@ impl RtdeServer {
         listener.set_nonblocking(true)?;
         let local_addr = listener.local_addr()?;
         let state = Arc::new(Mutex::new(StateTable::new(&registry)));
+        let reserved = options
+            .reserved_inputs
+            .iter()
+            .map(|n| (n.clone(), RESERVED_OWNER))
+            .collect();
         let shared = Arc::new(Shared {
             registry,
             state,
             options,
             stop: AtomicBool::new(false),
             conns: Mutex::new(Vec::new()),
-            input_owners: Mutex::new(HashMap::new()),
+            input_owners: Mutex::new(reserved),
             threads: Mutex::new(Vec::new()),
             next_conn_id: AtomicU64::new(1),
         });

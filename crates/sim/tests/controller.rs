@@ -1,0 +1,223 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+//! The simulated controller as UR documents it, and the driver against it: the uploaded
+//! program's RTDE watchdog enforced in wall time, fieldbus registers answered `IN_USE`, a stop
+//! from the dashboard seen at once, and a driver whose caller stalls without starving the
+//! watchdog or replaying a backlog.
+
+use std::time::{Duration, Instant};
+
+use sim::{CellOptions, CellServer, TrialCase};
+use ur::rtde::{ConnectOptions, RtdeClient, StreamMode, Value};
+use ur::{DashboardClient, Registers, RobotError, UrOptions, UrRobot, upload_script};
+
+const TIMEOUT: Duration = Duration::from_secs(5);
+
+fn cell(realistic: bool, fieldbus: bool) -> CellServer {
+    let case = TrialCase::named("8/10").unwrap();
+    CellServer::start(CellOptions {
+        realistic,
+        fieldbus,
+        ..CellOptions::ephemeral(case, StreamMode::FreeRunning)
+    })
+    .unwrap()
+}
+
+fn program_running(cell: &CellServer) -> bool {
+    cell.status().lock().unwrap().program_running
+}
+
+/// A client that writes pih's inputs by hand, as the driver did before it had an I/O thread:
+/// it uploads the servo program, writes `packages` input packages in step with the robot, then
+/// goes quiet.
+fn quiet_after(cell: &CellServer, packages: usize) -> (RtdeClient, i32) {
+    let table = Registers::default();
+    let a = cell.addresses();
+    let mut rtde = RtdeClient::connect(
+        a.rtde,
+        ConnectOptions {
+            outputs: table.driver_outputs(),
+            inputs: table.driver_inputs(),
+            timeout: TIMEOUT,
+            ..ConnectOptions::default()
+        },
+    )
+    .unwrap();
+    let session = 4321;
+    upload_script(&a.script.to_string(), &table.script(session), TIMEOUT).unwrap();
+    let mut values = vec![Value::Int32(0); 2];
+    values.extend([Value::Double(0.0); 6]);
+    for i in 0..packages {
+        rtde.receive().unwrap();
+        values[1] = Value::Int32(i as i32);
+        rtde.send(&values).unwrap();
+    }
+    (rtde, session)
+}
+
+#[test]
+fn a_driver_that_goes_quiet_is_stopped_by_the_watchdog() {
+    let cell = cell(true, false);
+    let (mut rtde, session) = quiet_after(&cell, 100);
+    assert!(program_running(&cell), "the program runs while it is fed");
+    std::thread::sleep(Duration::from_millis(120));
+    let status = cell.status().lock().unwrap().clone();
+    assert!(!status.program_running, "no input for 120 ms: stopped");
+    let why = status.program_stopped_by.unwrap_or_default();
+    assert!(why.contains("RTDE input watchdog"), "{why}");
+    // What the robot then reports: not playing, no program bit, and the session register left
+    // as it was (the program did not exit itself) — the stale value the driver must not trust.
+    // (This client has no I/O thread: read through its backlog to the live packages.)
+    let table = Registers::default();
+    let now_s = cell
+        .status()
+        .lock()
+        .unwrap()
+        .trial
+        .map_or(0.0, |t| t.time_s);
+    let mut state = rtde.receive().unwrap();
+    while state.timestamp_s().unwrap() < now_s {
+        state = rtde.receive().unwrap();
+    }
+    assert_eq!(state.runtime_state(), Some(1), "runtime_state STOPPED");
+    assert!(!state.robot_status().unwrap().program_running);
+    assert_eq!(state.get_i32(table.running_output()).unwrap(), session);
+}
+
+#[test]
+fn the_idealised_cell_has_no_watchdog() {
+    let cell = cell(false, false);
+    let (_rtde, _) = quiet_after(&cell, 100);
+    std::thread::sleep(Duration::from_millis(120));
+    assert!(program_running(&cell));
+}
+
+#[test]
+fn a_caller_that_stalls_keeps_the_program_and_reads_the_newest_state() {
+    // Before, the only thread that wrote the inputs was the caller's: a camera opening for
+    // 300 ms starved the 50 ms watchdog, and the next read returned the oldest of the 150
+    // packages queued meanwhile.
+    let cell = cell(true, false);
+    let mut robot = UrRobot::connect(&cell.addresses().robot(), TIMEOUT).unwrap();
+    let s = robot.read().unwrap();
+    robot.servo(s.tcp_pose).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let after = robot.read().unwrap();
+    assert!(after.program_running);
+    assert!(program_running(&cell));
+    assert!(
+        (120..=200).contains(&after.packages_since_last_read),
+        "{} packages came during the stall",
+        after.packages_since_last_read
+    );
+    // The newest: within a few periods of the simulator's clock, not 300 ms behind it.
+    let now_s = cell
+        .status()
+        .lock()
+        .unwrap()
+        .trial
+        .map_or(0.0, |t| t.time_s);
+    assert!(
+        now_s - after.time_s < 0.02,
+        "read {:.3} s, the cell is at {now_s:.3} s",
+        after.time_s
+    );
+    // And no backlog after it: the next read is the next package.
+    let next = robot.read().unwrap();
+    assert!(next.packages_since_last_read <= 3, "{next:?}");
+    assert!(next.time_s > after.time_s);
+}
+
+#[test]
+fn a_stop_from_the_dashboard_is_a_named_error_within_two_periods() {
+    let cell = cell(true, false);
+    let mut robot = UrRobot::connect(&cell.addresses().robot(), TIMEOUT).unwrap();
+    let mut dashboard =
+        DashboardClient::connect(&cell.addresses().dashboard.to_string(), TIMEOUT).unwrap();
+    for _ in 0..50 {
+        robot.read().unwrap();
+        robot.hold().unwrap();
+    }
+    dashboard.command("stop").unwrap();
+    let stopped_at = Instant::now();
+    let mut reads = 0;
+    let err = loop {
+        match robot.read() {
+            Ok(_) => reads += 1,
+            Err(e) => break e,
+        }
+        robot.hold().unwrap();
+        assert!(reads < 100, "still reading after the stop");
+    };
+    assert!(
+        matches!(
+            err,
+            RobotError::ProgramStopped {
+                runtime_state: 1,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(reads <= 2, "{reads} samples read after the stop");
+    assert!(stopped_at.elapsed() < Duration::from_millis(100));
+    assert!(err.to_string().contains("no longer running"), "{err}");
+}
+
+#[test]
+fn a_stop_handle_stops_the_program_from_another_thread() {
+    let cell = cell(true, false);
+    let mut robot = UrRobot::connect(&cell.addresses().robot(), TIMEOUT).unwrap();
+    robot.read().unwrap();
+    robot.hold().unwrap();
+    let handle = robot.stop_handle();
+    let sent = Instant::now();
+    std::thread::spawn(move || handle.stop().unwrap())
+        .join()
+        .unwrap();
+    while program_running(&cell) {
+        assert!(
+            sent.elapsed() < Duration::from_millis(10),
+            "not stopped in 10 ms"
+        );
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    // The caller's next reads end on it, named, within a few samples.
+    let mut reads = 0;
+    let err = loop {
+        match robot.read() {
+            Ok(_) => reads += 1,
+            Err(e) => break e,
+        }
+        assert!(reads < 5, "still reading after the stop");
+    };
+    assert!(matches!(err, RobotError::StoppedOnRequest), "{err}");
+    // A program told to stop exits itself: no watchdog or dashboard stop in the log.
+    assert_eq!(cell.status().lock().unwrap().program_stopped_by, None);
+}
+
+#[test]
+fn a_fieldbus_cell_refuses_registers_0_to_23_and_pih_uses_24_on() {
+    let cell = cell(true, true);
+    let a = cell.addresses().robot();
+    let robot = UrRobot::connect(&a, TIMEOUT).unwrap();
+    assert_eq!(robot.registers().offset(), 24);
+    drop(robot);
+    let err = UrRobot::connect_with(
+        &a,
+        UrOptions {
+            registers: Registers::new(0).unwrap(),
+            ..UrOptions::with_timeout(TIMEOUT)
+        },
+    )
+    .unwrap_err();
+    let text = err.to_string();
+    assert!(
+        matches!(&err, RobotError::RegistersInUse { names, offset: 0 }
+            if names.contains(&"input_int_register_0".to_owned())),
+        "{err:?}"
+    );
+    assert!(
+        text.contains("fieldbus") && text.contains("register offset"),
+        "{text}"
+    );
+}
