@@ -1,6 +1,8 @@
 //! The command-line flags a program on the cell shares: where the robot is (spelled as
 //! `sim-cell` spells them) and which camera, with the connection they describe.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use camera::{CameraError, CellCamera, FrameSource};
@@ -27,6 +29,11 @@ pub struct RobotArgs {
     /// Real-time script port (a `stopl` is sent here when the RTDE link fails).
     #[arg(long, default_value_t = 30003)]
     pub realtime_port: u16,
+    /// First general-purpose register of pih's table (its inputs and outputs take six of each
+    /// kind from here). UR reserves 0–23 for fieldbus adapters and URCaps; 24 is free on a
+    /// cell where no other RTDE client uses the upper registers.
+    #[arg(long, default_value_t = ur::DEFAULT_REGISTER_OFFSET)]
+    pub reg_offset: u8,
 }
 
 /// Which camera.
@@ -60,7 +67,13 @@ impl RobotArgs {
             rtde_port: self.rtde_port,
             script_port: self.script_port,
         };
-        UrRobot::connect(&addr, timeout).map_err(|e| {
+        let registers = ur::Registers::new(self.reg_offset)
+            .map_err(|e| CellError::Robot(format!("--reg-offset: {e}")))?;
+        let options = ur::UrOptions {
+            registers,
+            ..ur::UrOptions::with_timeout(timeout)
+        };
+        UrRobot::connect_with(&addr, options).map_err(|e| {
             CellError::Robot(format!(
                 "cannot drive the robot at {}:{} (RTDE) / {} (script): {e}",
                 self.host, self.rtde_port, self.script_port
@@ -126,4 +139,19 @@ fn open_realsense() -> Result<Box<dyn FrameSource>, CameraError> {
          --features realsense -- ...` (see crates/camera/src/realsense.rs)"
             .into(),
     ))
+}
+
+/// Ctrl-C and SIGTERM while `robot` may move: the returned flag is raised and the robot's
+/// program is told to stop at once, from the signal's own thread, whatever the main thread is
+/// doing (a search, a file write, a camera wait); the loops that take the flag then end with
+/// [`CellError::Interrupted`]. One handler per process.
+pub fn stop_on_interrupt(robot: &UrRobot) -> Result<Arc<AtomicBool>, CellError> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let (raised, stop) = (flag.clone(), robot.stop_handle());
+    ctrlc::set_handler(move || {
+        raised.store(true, Ordering::SeqCst);
+        let _ = stop.stop();
+    })
+    .map_err(|e| CellError::Robot(format!("cannot catch Ctrl-C: {e}")))?;
+    Ok(flag)
 }

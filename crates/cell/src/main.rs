@@ -2,10 +2,8 @@
 //! simulated (`sim-cell`), addressed the same way: `--host` and the robot's ports.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use cell::cli::{CameraArgs, RobotArgs};
 use cell::collect::CollectSettings;
 use cell::{CellError, Mover, Settle};
@@ -129,13 +127,6 @@ fn parse_range(s: &str) -> Result<[f64; 2], String> {
     }
 }
 
-fn interrupt_flag() -> Result<Arc<AtomicBool>> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let f = flag.clone();
-    ctrlc::set_handler(move || f.store(true, Ordering::SeqCst)).context("cannot catch Ctrl-C")?;
-    Ok(flag)
-}
-
 fn read_old_pose_file(path: &Path) -> Result<Option<PoseFile>> {
     if path.exists() {
         Ok(Some(cell::read_pose_file(path)?))
@@ -151,8 +142,9 @@ fn teach(args: &TeachArgs) -> Result<()> {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
+    // Ctrl-C stops the arm at once, from the signal's thread.
+    let flag = cell::cli::stop_on_interrupt(&robot)?;
     let (pose, how) = if args.search {
-        let flag = interrupt_flag()?;
         let report = cell::teach_by_search(&mut robot, &config, args.above_mm * 1e-3, Some(flag))
             .inspect_err(|e| {
             if matches!(e, CellError::Robot(_)) {
@@ -209,6 +201,7 @@ fn calibrate(args: &CalibrateArgs) -> Result<()> {
     let open = args.camera.opener(&args.robot.host)?;
     let mut source = open()?;
     let mut robot = args.robot.connect()?;
+    let flag = cell::cli::stop_on_interrupt(&robot)?;
     let above = hole * Translation3::new(0.0, 0.0, -args.height_mm * 1e-3);
     let mut mover = Mover::new(
         &mut robot,
@@ -217,7 +210,7 @@ fn calibrate(args: &CalibrateArgs) -> Result<()> {
             ..SafetyLimits::default()
         },
         ControlConfig::default().timing.period_s,
-        Some(interrupt_flag()?),
+        Some(flag),
     )?;
     mover.move_to(&above, &Settle::default())?;
     // The frame is taken while the robot holds (the simulated camera renders its state; a
@@ -291,6 +284,7 @@ fn collect(args: &CollectArgs) -> Result<()> {
     settings.settle.speed_m_per_s = args.settle_mm_s * 1e-3;
     let open = args.camera.opener(&args.robot.host)?;
     let mut robot = args.robot.connect()?;
+    let flag = cell::cli::stop_on_interrupt(&robot)?;
     let bar = ProgressBar::new(args.n as u64).with_style(
         ProgressStyle::with_template(
             "collect {bar:30} {pos}/{len} scenes, {per_sec}, eta {eta} {msg}",
@@ -303,7 +297,7 @@ fn collect(args: &CollectArgs) -> Result<()> {
         &poses,
         &args.out,
         &settings,
-        Some(interrupt_flag()?),
+        Some(flag),
         &mut |scene| {
             bar.set_position(scene.index as u64 + 1);
             bar.set_message(format!(

@@ -149,6 +149,43 @@ fn labels_from_the_measured_tcp_match_the_simulators_truth() {
 }
 
 #[test]
+fn collect_completes_on_the_realistic_controller_with_a_camera_that_opens_in_2_s() {
+    // The watchdog of pih's program is enforced (50 ms) and the camera takes 2 s to open, as a
+    // RealSense does: the driver's I/O thread keeps the program fed while the caller waits for
+    // the camera and writes each scene's PNGs. Before, the only thread that wrote the inputs
+    // was the one opening the camera, and the program stopped before the first scene.
+    let case = TrialCase::named("8/10").unwrap_or_else(|| panic!("case"));
+    let cell = CellServer::start(CellOptions {
+        tcp_noise_m: TCP_NOISE_MM * 1e-3,
+        seed: 7,
+        realistic: true,
+        camera_open_ms: 2000,
+        ..CellOptions::ephemeral(case, StreamMode::LockStep)
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    let mut robot = robot(&cell);
+    let poses = taught(&mut robot);
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let out = dir.path().join("collected");
+    let started = Instant::now();
+    let summary = collect_from(&cell, &mut robot, &poses, &out, &settings(12), &mut |_| {})
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        started.elapsed() >= Duration::from_secs(2),
+        "the camera's 2 s"
+    );
+    assert_eq!(summary.rows, 12);
+    assert!(data::check(&out).is_empty());
+    let status = cell
+        .status()
+        .lock()
+        .map(|s| s.clone())
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(status.program_running, "{:?}", status.program_stopped_by);
+    assert_eq!(status.program_stopped_by, None);
+}
+
+#[test]
 fn faults_stop_the_arm_and_leave_a_valid_dataset() {
     let cell = start_cell(3);
     let mut robot = robot(&cell);
@@ -362,6 +399,94 @@ fn rows(dir: &Path) -> usize {
     std::fs::read_to_string(dir.join(data::SAMPLES_FILE))
         .map(|t| t.lines().count().saturating_sub(1))
         .unwrap_or(0)
+}
+
+#[test]
+fn ctrl_c_during_teach_search_stops_the_program_at_once() {
+    // Before, `teach --search` only looked at its Ctrl-C flag between search steps, up to
+    // ~25 s later; now the signal's own thread tells the program to stop.
+    let cell = start_cell(3);
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let mut child = bin()
+        .args(["teach", "--search", "--out"])
+        .arg(dir.path().join("cell.toml"))
+        .args(&cell_flags(&cell)[..6])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let running = || {
+        cell.status()
+            .lock()
+            .map(|s| s.program_running)
+            .unwrap_or(false)
+    };
+    let started = Instant::now();
+    // Into the search: the program runs and the arm has moved for a while.
+    while !(running()
+        && cell
+            .status()
+            .lock()
+            .ok()
+            .and_then(|s| s.trial)
+            .is_some_and(|t| t.time_s > 0.5))
+    {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the search never started"
+        );
+        assert!(
+            child.try_wait().ok().flatten().is_none(),
+            "teach ended early"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(status.success());
+    let sent = Instant::now();
+    let sim_time = || {
+        cell.status()
+            .lock()
+            .ok()
+            .and_then(|s| s.trial)
+            .map_or(0.0, |t| t.time_s)
+    };
+    let at_kill = sim_time();
+    while running() {
+        assert!(
+            sent.elapsed() < Duration::from_secs(1),
+            "the program still runs"
+        );
+        std::thread::sleep(Duration::from_micros(100));
+    }
+    let took = sent.elapsed();
+    let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!(
+        "SIGINT to program stopped: {:.2} ms",
+        took.as_secs_f64() * 1e3
+    );
+    let why = cell
+        .status()
+        .lock()
+        .ok()
+        .and_then(|s| s.program_stopped_by.clone());
+    assert!(
+        took < Duration::from_millis(10),
+        "{took:?} (robot time {at_kill:.3} -> {:.3} s, {why:?}): {stderr}",
+        sim_time()
+    );
+    assert!(!out.status.success(), "{stderr}");
+    // A stop the program was told to make: a clean exit, not the watchdog.
+    assert_eq!(
+        cell.status()
+            .lock()
+            .ok()
+            .and_then(|s| s.program_stopped_by.clone()),
+        None
+    );
 }
 
 #[test]

@@ -69,6 +69,9 @@ fn main() -> Result<()> {
         None => &mut blind,
     };
     let mut robot = cli.robot.connect()?;
+    // Ctrl-C or SIGTERM stops the arm at once, from the signal's thread; the loop then ends on
+    // the program no longer running.
+    let _interrupted = cell::cli::stop_on_interrupt(&robot)?;
     let run = run_insertion(&mut robot, &config, vision, &hole, cli.timeout_s);
     let run = match run {
         Ok(r) => r,

@@ -169,3 +169,89 @@ fn insert_runs_one_insertion_toward_the_pose_files_hole() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/cell.toml"));
 }
+
+#[test]
+fn sigint_during_insert_stops_the_program_at_once() {
+    // Before, `insert` had no Ctrl-C handler: the arm stopped only when the watchdog noticed
+    // the dead process. Now the signal's own thread tells the program to stop.
+    let case = TrialCase::named("8/10").unwrap();
+    let cell = CellServer::start(CellOptions {
+        seed: 4,
+        ..CellOptions::ephemeral(case, StreamMode::FreeRunning)
+    })
+    .unwrap();
+    let a = *cell.addresses();
+    let dir = tempfile::tempdir().unwrap();
+    let hole = dir.path().join("cell.toml");
+    std::fs::write(
+        &hole,
+        PoseFile {
+            base_from_hole: PoseRecord::of(&SimTask::world_from_presumed_hole()),
+            tool_from_camera: None,
+        }
+        .to_toml(),
+    )
+    .unwrap();
+    let control = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/control/8_10.toml"
+    );
+    let ports = [
+        ("--rtde-port", a.rtde.port()),
+        ("--dashboard-port", a.dashboard.port()),
+        ("--script-port", a.script.port()),
+        ("--realtime-port", a.realtime.port()),
+    ]
+    .map(|(k, v)| [k.to_string(), v.to_string()]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_insert"))
+        .arg("--hole")
+        .arg(&hole)
+        .args(["--no-vision", "--control", control])
+        .args(ports.iter().flatten())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let running = || {
+        cell.status()
+            .lock()
+            .map(|s| s.program_running)
+            .unwrap_or(false)
+    };
+    let started = Instant::now();
+    // Half a second into the insertion (the bias takes 0.2 s).
+    let mut since = None;
+    loop {
+        assert!(started.elapsed() < Duration::from_secs(30), "never started");
+        assert!(child.try_wait().unwrap().is_none(), "insert ended early");
+        if running() {
+            let at = *since.get_or_insert_with(Instant::now);
+            if at.elapsed() > Duration::from_millis(500) {
+                break;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(
+        Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let sent = Instant::now();
+    while running() {
+        assert!(sent.elapsed() < Duration::from_secs(1), "still running");
+        std::thread::sleep(Duration::from_micros(100));
+    }
+    let took = sent.elapsed();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!(
+        "SIGINT to program stopped: {:.2} ms",
+        took.as_secs_f64() * 1e3
+    );
+    assert!(took < Duration::from_millis(10), "{took:?}");
+    assert!(!out.status.success());
+    assert!(stderr.contains("stopped on request"), "{stderr}");
+}
