@@ -6,30 +6,33 @@
 
 use std::process::Command;
 
-/// The names of every package in `package`'s normal dependency tree.
-fn tree(package: &str, features: &[&str]) -> Vec<String> {
-    let mut cmd = Command::new(env!("CARGO"));
-    cmd.current_dir(env!("CARGO_MANIFEST_DIR")).args([
-        "tree",
-        "--offline",
-        "-e",
-        "normal",
-        "--prefix",
-        "none",
-        "-p",
-        package,
-    ]);
-    for f in features {
-        cmd.args(["--features", f]);
-    }
-    let out = cmd.output().unwrap();
+/// The lines `cargo tree --offline --prefix none ARGS` prints.
+fn cargo_tree(args: &[&str]) -> Vec<String> {
+    let out = Command::new(env!("CARGO"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["tree", "--offline", "--prefix", "none"])
+        .args(args)
+        .output()
+        .unwrap();
     assert!(
         out.status.success(),
-        "cargo tree -p {package}: {}",
+        "cargo tree {args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout)
         .lines()
+        .map(str::to_owned)
+        .collect()
+}
+
+/// The names of every package in `package`'s normal dependency tree.
+fn tree(package: &str, features: &[&str]) -> Vec<String> {
+    let mut args = vec!["-e", "normal", "-p", package];
+    for f in features {
+        args.extend(["--features", f]);
+    }
+    cargo_tree(&args)
+        .iter()
         .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
         .collect()
 }
@@ -141,21 +144,12 @@ fn the_main_command_builds_only_the_backends_it_runs() {
     assert!(deps.iter().any(|d| d == "burn-ndarray"), "{deps:?}");
 }
 
-/// Every crate of `package`'s build, with its features, as `cargo tree` resolves them.
+/// Every crate of a build, with its features, as `cargo tree` resolves them.
 fn build_units(args: &[&str]) -> std::collections::BTreeSet<String> {
-    let out = Command::new(env!("CARGO"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["tree", "--offline", "--prefix", "none", "-f", "{p} [{f}]"])
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "cargo tree {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
+    let mut all = vec!["-f", "{p} [{f}]"];
+    all.extend(args);
+    cargo_tree(&all)
+        .into_iter()
         .map(|l| l.trim_end_matches(" (*)").to_owned())
         .collect()
 }

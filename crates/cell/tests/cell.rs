@@ -382,17 +382,7 @@ fn bin() -> Command {
 
 /// The robot and camera flags of the cell `cell`.
 fn cell_flags(cell: &CellServer) -> Vec<String> {
-    let a = cell.addresses();
-    [
-        ("--rtde-port", a.rtde.port()),
-        ("--dashboard-port", a.dashboard.port()),
-        ("--script-port", a.script.port()),
-        ("--realtime-port", a.realtime.port()),
-        ("--camera-port", a.camera.port()),
-    ]
-    .iter()
-    .flat_map(|(k, v)| [k.to_string(), v.to_string()])
-    .collect()
+    cell.addresses().flags()
 }
 
 fn rows(dir: &Path) -> usize {

@@ -35,6 +35,33 @@ fn tiny_run(dir: &Path) -> std::path::PathBuf {
     run
 }
 
+/// A free-running 8/10 mm cell (trial seed 4) and, in `dir`, the pose file of the hole as
+/// taught on an earlier part: this trial's part sits 1.5-3.5 mm off it.
+fn cell_and_hole(dir: &Path) -> (CellServer, std::path::PathBuf) {
+    let case = TrialCase::named("8/10").unwrap();
+    let cell = CellServer::start(CellOptions {
+        seed: 4,
+        ..CellOptions::ephemeral(case, StreamMode::FreeRunning)
+    })
+    .unwrap();
+    let hole = dir.join("cell.toml");
+    std::fs::write(
+        &hole,
+        PoseFile {
+            base_from_hole: PoseRecord::of(&SimTask::world_from_presumed_hole()),
+            tool_from_camera: None,
+        }
+        .to_toml(),
+    )
+    .unwrap();
+    (cell, hole)
+}
+
+const CONTROL: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../configs/control/8_10.toml"
+);
+
 #[test]
 fn estimates_arrive_from_the_thread_stamped_with_the_robots_clock() {
     let dir = tempfile::tempdir().unwrap();
@@ -97,45 +124,17 @@ fn estimates_arrive_from_the_thread_stamped_with_the_robots_clock() {
 
 #[test]
 fn insert_runs_one_insertion_toward_the_pose_files_hole() {
-    let case = TrialCase::named("8/10").unwrap();
-    let cell = CellServer::start(CellOptions {
-        seed: 4,
-        ..CellOptions::ephemeral(case, StreamMode::FreeRunning)
-    })
-    .unwrap();
-    let a = *cell.addresses();
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_run(dir.path());
-    // The hole as taught on an earlier part: this trial's part sits 1.5-3.5 mm off it.
-    let hole = dir.path().join("cell.toml");
-    std::fs::write(
-        &hole,
-        PoseFile {
-            base_from_hole: PoseRecord::of(&SimTask::world_from_presumed_hole()),
-            tool_from_camera: None,
-        }
-        .to_toml(),
-    )
-    .unwrap();
-    let control = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../configs/control/8_10.toml"
-    );
-    let ports = [
-        ("--rtde-port", a.rtde.port()),
-        ("--dashboard-port", a.dashboard.port()),
-        ("--script-port", a.script.port()),
-        ("--realtime-port", a.realtime.port()),
-        ("--camera-port", a.camera.port()),
-    ]
-    .map(|(k, v)| [k.to_string(), v.to_string()]);
+    let (cell, hole) = cell_and_hole(dir.path());
+    let control = CONTROL;
     let out = Command::new(env!("CARGO_BIN_EXE_insert"))
         .arg("--hole")
         .arg(&hole)
         .arg("--run")
         .arg(&run)
         .args(["--control", control])
-        .args(ports.iter().flatten())
+        .args(cell.addresses().flags())
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -174,40 +173,13 @@ fn insert_runs_one_insertion_toward_the_pose_files_hole() {
 fn sigint_during_insert_stops_the_program_at_once() {
     // Before, `insert` had no Ctrl-C handler: the arm stopped only when the watchdog noticed
     // the dead process. Now the signal's own thread tells the program to stop.
-    let case = TrialCase::named("8/10").unwrap();
-    let cell = CellServer::start(CellOptions {
-        seed: 4,
-        ..CellOptions::ephemeral(case, StreamMode::FreeRunning)
-    })
-    .unwrap();
-    let a = *cell.addresses();
     let dir = tempfile::tempdir().unwrap();
-    let hole = dir.path().join("cell.toml");
-    std::fs::write(
-        &hole,
-        PoseFile {
-            base_from_hole: PoseRecord::of(&SimTask::world_from_presumed_hole()),
-            tool_from_camera: None,
-        }
-        .to_toml(),
-    )
-    .unwrap();
-    let control = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../configs/control/8_10.toml"
-    );
-    let ports = [
-        ("--rtde-port", a.rtde.port()),
-        ("--dashboard-port", a.dashboard.port()),
-        ("--script-port", a.script.port()),
-        ("--realtime-port", a.realtime.port()),
-    ]
-    .map(|(k, v)| [k.to_string(), v.to_string()]);
+    let (cell, hole) = cell_and_hole(dir.path());
     let mut child = Command::new(env!("CARGO_BIN_EXE_insert"))
         .arg("--hole")
         .arg(&hole)
-        .args(["--no-vision", "--control", control])
-        .args(ports.iter().flatten())
+        .args(["--no-vision", "--control", CONTROL])
+        .args(&cell.addresses().flags()[..8])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()

@@ -26,6 +26,15 @@ fn program_running(cell: &CellServer) -> bool {
     cell.status().lock().unwrap().program_running
 }
 
+/// The simulator's clock now (s).
+fn robot_time(cell: &CellServer) -> f64 {
+    cell.status()
+        .lock()
+        .unwrap()
+        .trial
+        .map_or(0.0, |t| t.time_s)
+}
+
 /// A client that writes pih's inputs by hand, as the driver did before it had an I/O thread:
 /// it uploads the servo program, writes `packages` input packages in step with the robot, then
 /// goes quiet.
@@ -68,12 +77,7 @@ fn a_driver_that_goes_quiet_is_stopped_by_the_watchdog() {
     // as it was (the program did not exit itself) — the stale value the driver must not trust.
     // (This client has no I/O thread: read through its backlog to the live packages.)
     let table = Registers::default();
-    let now_s = cell
-        .status()
-        .lock()
-        .unwrap()
-        .trial
-        .map_or(0.0, |t| t.time_s);
+    let now_s = robot_time(&cell);
     let mut state = rtde.receive().unwrap();
     while state.timestamp_s().unwrap() < now_s {
         state = rtde.receive().unwrap();
@@ -110,12 +114,7 @@ fn a_caller_that_stalls_keeps_the_program_and_reads_the_newest_state() {
         after.packages_since_last_read
     );
     // The newest: within a few periods of the simulator's clock, not 300 ms behind it.
-    let now_s = cell
-        .status()
-        .lock()
-        .unwrap()
-        .trial
-        .map_or(0.0, |t| t.time_s);
+    let now_s = robot_time(&cell);
     assert!(
         now_s - after.time_s < 0.02,
         "read {:.3} s, the cell is at {now_s:.3} s",

@@ -258,6 +258,22 @@ pub struct CellAddresses {
 }
 
 impl CellAddresses {
+    /// The command-line flags that point `cell`, `insert` and the trials at this cell, as
+    /// `sim-cell` spells them: `--rtde-port`, `--dashboard-port`, `--script-port`,
+    /// `--realtime-port`, then `--camera-port`, each followed by its port.
+    pub fn flags(&self) -> Vec<String> {
+        [
+            ("--rtde-port", self.rtde.port()),
+            ("--dashboard-port", self.dashboard.port()),
+            ("--script-port", self.script.port()),
+            ("--realtime-port", self.realtime.port()),
+            ("--camera-port", self.camera.port()),
+        ]
+        .iter()
+        .flat_map(|(k, v)| [(*k).to_owned(), v.to_string()])
+        .collect()
+    }
+
     /// Where the `ur` driver reaches this cell's robot (its RTDE and script ports).
     pub fn robot(&self) -> RobotAddress {
         RobotAddress {
