@@ -150,8 +150,8 @@ fn labels_from_the_measured_tcp_match_the_simulators_truth() {
 
 #[test]
 fn collect_completes_on_the_realistic_controller_with_a_camera_that_opens_in_2_s() {
-    // The watchdog of pih's program is enforced (50 ms) and the camera takes 2 s to open, as a
-    // RealSense does: the driver's I/O thread keeps the program fed while the caller waits for
+    // A real-time cell: the watchdog of pih's program is enforced (50 ms) and the camera takes
+    // 2 s to open, as a RealSense does: the driver's I/O thread keeps the program fed while the caller waits for
     // the camera and writes each scene's PNGs. Before, the only thread that wrote the inputs
     // was the one opening the camera, and the program stopped before the first scene.
     let case = TrialCase::named("8/10").unwrap_or_else(|| panic!("case"));
@@ -160,7 +160,7 @@ fn collect_completes_on_the_realistic_controller_with_a_camera_that_opens_in_2_s
         seed: 7,
         realistic: true,
         camera_open_ms: 2000,
-        ..CellOptions::ephemeral(case, StreamMode::LockStep)
+        ..CellOptions::ephemeral(case, StreamMode::FreeRunning)
     })
     .unwrap_or_else(|e| panic!("{e}"));
     let mut robot = robot(&cell);

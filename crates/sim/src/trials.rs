@@ -318,7 +318,14 @@ pub fn run_trials(
     })?;
     let a = *cell.addresses();
     let timeout = Duration::from_secs(10);
-    let mut robot = UrRobot::connect(&a.robot(), timeout)?;
+    // Lock-step trials model the estimator's latency in robot time (CameraVision runs it
+    // inline and delivers its estimate that much later), so the cell must step on the
+    // controller's commands alone: no keep-alive packages from the driver while it waits.
+    let options = ur::UrOptions {
+        keepalive: (mode == StreamMode::FreeRunning).then_some(ur::KEEPALIVE),
+        ..ur::UrOptions::with_timeout(timeout)
+    };
+    let mut robot = UrRobot::connect_with(&a.robot(), options)?;
     let mut dashboard = DashboardClient::connect(&a.dashboard.to_string(), timeout)?;
     let task = case.task(range_vision);
     let mut in_threshold_mm = None;

@@ -8,7 +8,8 @@
 //! watchdog fed: when the caller has written nothing for [`KEEPALIVE`] it writes the current
 //! command again (the last target, a hold or a stop), whatever the caller is doing — opening a
 //! camera, writing PNGs, waiting for a network. The caller's own writes go out at once, from
-//! its thread, so the loop's latency is unchanged.
+//! its thread, so the loop's latency is unchanged. ([`UrOptions::keepalive`] `None` turns the
+//! repeats off, for a lock-step simulator that must step on the caller's commands alone.)
 //!
 //! [`UrRobot::read`] returns the newest state, never a backlog: after a stall the caller gets
 //! the package that came last, with the count of those it never saw
@@ -154,6 +155,11 @@ pub struct UrOptions {
     pub timeout: Duration,
     /// RTDE output rate (Hz; UR e-Series: 500).
     pub frequency_hz: f64,
+    /// How long the caller may write nothing before the I/O thread writes the current command
+    /// again ([`KEEPALIVE`]). `None`: only the caller writes — for a lock-step simulator that
+    /// must step on the caller's commands alone (its robot waits for the driver); a real
+    /// robot's watchdog needs `Some`.
+    pub keepalive: Option<Duration>,
 }
 
 impl UrOptions {
@@ -163,6 +169,7 @@ impl UrOptions {
             registers: Registers::default(),
             timeout,
             frequency_hz: 500.0,
+            keepalive: Some(KEEPALIVE),
         }
     }
 }
@@ -322,11 +329,13 @@ impl Link {
 
 /// The I/O thread: every package read and recorded, the watchdog fed, until closing or a
 /// failure (which the caller's next call returns).
-fn run_link(link: &Link, mut rtde: RtdeClient, timeout: Duration) {
+fn run_link(link: &Link, mut rtde: RtdeClient, timeout: Duration, keepalive: Option<Duration>) {
     let mut last_package = Instant::now();
     while !link.closing.load(Ordering::SeqCst) {
-        let keepalive_due = lock(&link.writer).last_write + KEEPALIVE;
-        let deadline = keepalive_due.min(last_package + timeout);
+        let mut deadline = last_package + timeout;
+        if let Some(keepalive) = keepalive {
+            deadline = deadline.min(lock(&link.writer).last_write + keepalive);
+        }
         match rtde.receive_until(deadline) {
             Ok(Some(state)) => {
                 last_package = Instant::now();
@@ -345,8 +354,11 @@ fn run_link(link: &Link, mut rtde: RtdeClient, timeout: Duration) {
                 return;
             }
         }
+        let Some(keepalive) = keepalive else {
+            continue;
+        };
         let mut writer = lock(&link.writer);
-        if writer.last_write.elapsed() >= KEEPALIVE {
+        if writer.last_write.elapsed() >= keepalive {
             let command = writer.command;
             if let Err(e) = writer.write(command) {
                 drop(writer);
@@ -445,10 +457,10 @@ impl UrRobot {
         });
         let io = {
             let link = Arc::clone(&link);
-            let timeout = options.timeout;
+            let (timeout, keepalive) = (options.timeout, options.keepalive);
             std::thread::Builder::new()
                 .name("ur-rtde-io".into())
-                .spawn(move || run_link(&link, rtde, timeout))
+                .spawn(move || run_link(&link, rtde, timeout, keepalive))
                 .map_err(|e| RobotError::Closed(format!("cannot start the I/O thread: {e}")))?
         };
         let mut robot = Self {

@@ -48,7 +48,7 @@ struct Cli {
     seed: u64,
     /// The idealised controller of before: no RTDE watchdog. By default the cell behaves as
     /// UR documents its controller (the uploaded program's `rtde_set_watchdog` enforced in
-    /// wall time).
+    /// wall time; not with --lockstep, which has no real-time clock).
     #[arg(long, conflicts_with = "realistic")]
     idealised: bool,
     /// The controller as UR documents it (the default; accepted for scripts that say so).

@@ -65,10 +65,12 @@ pub struct CellOptions {
     /// The trial the cell starts with (its seed draws the hole's error, the tool's
     /// calibration error and the camera's scene; `pih trial` changes it).
     pub seed: u64,
-    /// The controller as UR documents it (the default): the uploaded program's
-    /// `rtde_set_watchdog` is enforced in wall time — no input package for 50 ms and the
-    /// program stops, its status bits and `runtime_state` say so, its running register keeps
-    /// its last value. `false`: the idealised cell of before, with no watchdog.
+    /// The controller as UR documents it (the default): when the cell runs in real time
+    /// ([`StreamMode::FreeRunning`]) the uploaded program's `rtde_set_watchdog` is enforced
+    /// in wall time — no input package for 50 ms and the program stops, its status bits and
+    /// `runtime_state` say so, its running register keeps its last value. A lock-step cell
+    /// has no real-time clock (its robot waits for the driver's next package), so no
+    /// watchdog applies there. `false`: the idealised cell of before, with no watchdog.
     pub realistic: bool,
     /// A fieldbus adapter or URCap holds the input registers 0–23: an RTDE client asking for
     /// them is answered `IN_USE`, as on a cell with a PLC.
@@ -564,6 +566,7 @@ fn simulate(
         }
         watchdog.2 = running_now;
         if options.realistic
+            && options.mode == StreamMode::FreeRunning
             && running_now
             && let Some(program) = &servo
             && watchdog.1.elapsed().as_secs_f64() > program.watchdog_period_s()
