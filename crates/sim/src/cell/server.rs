@@ -34,7 +34,7 @@ use control::ur::{pose_from_vector, pose_to_vector};
 use ur::rtde::{
     FieldRegistry, RtdeServer, ServerOptions, SharedState, StreamMode, Value, fieldbus_inputs,
 };
-use ur::{Registers, RobotAddress, ServoMode};
+use ur::{Registers, RobotAddress, ServoMode, ServoProgram};
 
 /// Settings of a simulated cell.
 #[derive(Debug, Clone)]
@@ -526,6 +526,8 @@ fn simulate(
     let mut stopped_trial = false;
     // (input packages seen, when the count last changed, the program was running then).
     let mut watchdog = (last_seq, Instant::now(), false);
+    let mut servo: Option<ServoProgram> = None;
+    let mut registers = Registers::default();
     while !stop.load(Ordering::SeqCst) {
         // A new trial?
         let request = status.lock().ok().and_then(|mut s| s.trial_request.take());
@@ -534,14 +536,21 @@ fn simulate(
             cell = SimCell::new(&case.task(vision), config, seed);
             stopped_trial = false;
         }
-        // The program's register table (the default one while no servo program is loaded).
-        let (servo, running_now) = status
-            .lock()
-            .map(|s| (s.servo.clone(), s.program_running))
-            .unwrap_or((None, false));
-        let registers = servo
-            .as_ref()
-            .map_or_else(Registers::default, |p| p.registers.clone());
+        // The program's register table (the default one while no servo program is loaded),
+        // copied only when another program is loaded: this loop polls every 20 µs.
+        let running_now = match status.lock() {
+            Ok(s) => {
+                let key = |p: &ServoProgram| (p.registers.offset(), p.session);
+                if s.servo.as_ref().map(key) != servo.as_ref().map(key) {
+                    servo = s.servo.clone();
+                    registers = servo
+                        .as_ref()
+                        .map_or_else(Registers::default, |p| p.registers.clone());
+                }
+                s.program_running
+            }
+            Err(_) => false,
+        };
         // Wait for the step trigger.
         let (mode, target, heartbeat, seq) = {
             let t = match table.lock() {
