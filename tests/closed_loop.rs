@@ -5,10 +5,14 @@
 //!   renders the simulated robot's state with one scene per trial, never the label — and
 //!   `control` inserts the peg over RTDE in the lock-step simulated UR5e; the trials report
 //!   what happened (estimates, failures, fresh-estimate coverage, what started the insertion)
-//!   and the gate uses the run's threshold.
-//! * Vision against no vision on the same radial range, in the in-process contact simulation
-//!   with estimate errors that are *correlated over a trial* (a per-trial bias as large as the
-//!   frame-to-frame noise), over enough trials that the Wilson 95 % intervals separate.
+//!   and the gate uses the run's threshold; the estimates, compared with the simulator's
+//!   truth at each frame, beat the best constant guess on the same frames (a constant or
+//!   blind estimator cannot).
+//! * A *noisy oracle* (not vision: the truth plus Gaussian errors, no camera, no network)
+//!   against no estimate on the same radial range, in the in-process contact simulation with
+//!   errors that are *correlated over a trial* (a per-trial bias as large as the
+//!   frame-to-frame noise), over enough trials that the Wilson 95 % intervals separate: what
+//!   the controller makes of estimates of that quality.
 
 mod common;
 
@@ -33,10 +37,10 @@ fn full_stack_trials_see_the_robot_and_say_what_happened() {
         seed: 1,
         task: "classic_pih",
         camera: None,
-        scenes: 120,
+        scenes: 240,
         synth_seed: 4,
         variant: "late",
-        epochs: 3,
+        epochs: 6,
         batch_size: 16,
         lr: 3e-3,
         patches: 2,
@@ -52,7 +56,7 @@ fn full_stack_trials_see_the_robot_and_say_what_happened() {
         "the case config defers to the run"
     );
     let settings = TrialSettings {
-        n: 3,
+        n: 6,
         first_seed: 11,
         wide_range: false,
         mode: StreamMode::LockStep,
@@ -61,9 +65,22 @@ fn full_stack_trials_see_the_robot_and_say_what_happened() {
     };
     let mut log = |t: &pih::sim::trials::TrialResult| eprintln!("trial {t:?}");
     let result = run_trials(&case, &config, &settings, Some(&mut estimator), &mut log).unwrap();
-    assert_eq!(result.trials.len(), 3);
+    assert_eq!(result.trials.len(), 6);
     assert_eq!(result.in_threshold_mm, Some(run_threshold));
     assert_eq!(result.camera, "nominal");
+    // The camera and the network, not a constant: against the truth of the frames the robot
+    // saw, the estimates beat the best constant guess on those very frames.
+    let v = result
+        .vision_errors
+        .expect("vision trials compare with the truth");
+    eprintln!("vision against the truth: {v:?}");
+    assert_eq!(v.frames, result.estimates, "every estimate compared");
+    assert!(
+        v.angle_mae_deg < 0.9 * v.constant_angle_mae_deg,
+        "angle {:.1} deg vs the best constant's {:.1} deg",
+        v.angle_mae_deg,
+        v.constant_angle_mae_deg
+    );
     for t in &result.trials {
         assert!(t.estimates > 10, "{t:?}");
         assert_eq!(t.estimator_failures, 0, "{t:?}");
@@ -101,7 +118,7 @@ fn full_stack_trials_see_the_robot_and_say_what_happened() {
 }
 
 #[test]
-fn vision_beats_no_vision_on_the_same_range_with_correlated_errors() {
+fn a_noisy_oracle_beats_no_estimate_on_the_same_range_with_correlated_errors() {
     let case = TrialCase::named("8/10").unwrap();
     let config = case_config("8/10");
     // The wide (with-vision) range for both arms, 1.5–10 mm.
@@ -125,9 +142,9 @@ fn vision_beats_no_vision_on_the_same_range_with_correlated_errors() {
     let (with, without) = (count(true), count(false));
     let (w, wo) = (wilson_95(with, n as usize), wilson_95(without, n as usize));
     eprintln!(
-        "vision {with}/{n} [{:.2}, {:.2}], no vision {without}/{n} [{:.2}, {:.2}]",
+        "noisy oracle {with}/{n} [{:.2}, {:.2}], no estimate {without}/{n} [{:.2}, {:.2}]",
         w.0, w.1, wo.0, wo.1
     );
-    // The intervals do not overlap: vision's lower bound above no-vision's upper bound.
-    assert!(w.0 > wo.1, "vision {w:?} vs no vision {wo:?}");
+    // The intervals do not overlap: the oracle's lower bound above no estimate's upper bound.
+    assert!(w.0 > wo.1, "noisy oracle {w:?} vs no estimate {wo:?}");
 }

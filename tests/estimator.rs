@@ -22,7 +22,7 @@ fn estimator_matches_training_evaluation_and_rejects_bad_frames() {
         seed: 0,
         task: "medical_pipe",
         camera: None,
-        scenes: 40,
+        scenes: 60,
         synth_seed: 0,
         variant: "rgb",
         epochs: 1,
@@ -40,6 +40,11 @@ fn estimator_matches_training_evaluation_and_rejects_bad_frames() {
         .unwrap();
     let dataset = Arc::new(Dataset::open(&ds_dir).unwrap());
     let test = dataset.split_indices(Split::Test);
+    assert!(
+        test.len() >= 4,
+        "a test split to compare on: {} frames",
+        test.len()
+    );
     let manifest = estimator.manifest().clone();
     let records = train::eval::predict(
         &train::RunDir::at(&summary.dir)
@@ -58,6 +63,7 @@ fn estimator_matches_training_evaluation_and_rejects_bad_frames() {
         &Backend::Flex.device().unwrap(),
     )
     .unwrap();
+    assert_eq!(records.len(), test.len(), "one record a test frame");
     for (record, &index) in records.iter().zip(&test) {
         let e = estimator
             .estimate(&dataset.load_frame(index).unwrap())

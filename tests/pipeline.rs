@@ -109,10 +109,26 @@ fn train_evaluate_beat_a_constant_guess_and_reload() {
                 / records.len() as f32
         })
         .fold(f32::INFINITY, f32::min);
+    // The radius likewise, against the best constant radius (the median of the labels):
+    // six epochs do not yet beat it clearly, but a decoder that scales or offsets the radius
+    // wrongly (bins against the wrong r_max, the wrong unit) is far worse than it.
+    let mut radii: Vec<f32> = records.iter().map(|r| r.r_true_mm).collect();
+    radii.sort_by(f32::total_cmp);
+    let median = radii[radii.len() / 2];
+    let constant_radius = records
+        .iter()
+        .map(|r| f64::from((r.r_true_mm - median).abs()))
+        .sum::<f64>()
+        / records.len() as f64;
     eprintln!(
         "angle MAE {:.1} deg vs the best constant guess's {constant_mae:.1} deg; radius MAE \
-         {:.3} mm",
+         {:.3} mm vs the median's {constant_radius:.3} mm",
         test.angle_mae_deg, test.radius_mae_mm
+    );
+    assert!(
+        test.radius_mae_mm < 1.5 * constant_radius,
+        "radius MAE {} mm against the median's {constant_radius} mm",
+        test.radius_mae_mm
     );
     assert!(
         test.angle_mae_deg < 0.8 * f64::from(constant_mae),
@@ -195,7 +211,8 @@ fn train_evaluate_beat_a_constant_guess_and_reload() {
         }
         assert!((stream.angle_mae_deg - angle).abs() < 1e-3);
         assert!((stream.radius_mae_mm - radius).abs() < 1e-4);
-        assert!(stream.radius_mae_mm < 4.5, "{engine}: {stream}");
+        // The stream's figures are the evaluation's on these frames (checked above, frame by
+        // frame); no separate bound on 12 frames.
     }
 
     // A tampered preprocessing spec is refused.

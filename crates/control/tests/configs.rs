@@ -30,7 +30,9 @@ fn the_classic_config_records_its_tuning() {
         .tuning
         .expect("classic_pih.toml comes from a tuning run");
     assert_eq!(tuning.task, "classic_pih");
-    assert!(tuning.evaluation_episodes > 0 && (0.0..=1.0).contains(&tuning.success_rate));
+    assert_eq!(tuning.method, "cross_entropy");
+    // Whether the recorded success rate is what the config does is checked where the
+    // simulator is: `crates/sim/tests/episodes.rs` runs it on fresh episodes.
 }
 
 #[test]

@@ -306,7 +306,7 @@ fn conv_flops_of_resnet18_at_240() {
 }
 
 #[test]
-fn kernel_names_round_trip_and_best_is_the_fastest_available() {
+fn kernel_names_round_trip_and_best_follows_the_cpus_features() {
     for k in Kernel::ALL {
         assert_eq!(k.name().parse::<Kernel>().unwrap(), k);
     }
@@ -327,15 +327,27 @@ fn kernel_names_round_trip_and_best_is_the_fastest_available() {
     }
     let err = "avx1".parse::<Kernel>().unwrap_err().to_string();
     assert!(err.contains("avx1") && err.contains("avx2-f32"), "{err}");
-    // Without PIH_KERNEL (CI does not set it for this binary), the first available of ALL.
+    // Without PIH_KERNEL (CI does not set it for this binary), the preference the latency
+    // bench measured (AMX, then AVX-512, then AVX2, then the portable loops), derived here
+    // from the CPU's flags, not from `Kernel::ALL`'s order: AMX where the OS grants it (and
+    // `PIH_NO_AMX` does not refuse it).
     if std::env::var_os(infer::native::KERNEL_ENV).is_none() {
-        let first = Kernel::ALL.into_iter().find(|k| k.is_available()).unwrap();
-        assert_eq!(Kernel::best(), first);
-        let expected = match first {
+        let expected = if cpu.has("amx_tile") && Kernel::AmxBf16.is_available() {
+            Kernel::AmxBf16
+        } else if cpu.has("avx512f") {
+            Kernel::Avx512F32
+        } else if cpu.has("avx2") && cpu.has("fma") {
+            Kernel::Avx2F32
+        } else {
+            Kernel::F32
+        };
+        eprintln!("{cpu}: best kernel {:?}", Kernel::best());
+        assert_eq!(Kernel::best(), expected, "{cpu}");
+        let engine = match expected {
             Kernel::F32 => infer::Engine::Burn(model::Backend::Flex),
             k => infer::Engine::Native(k),
         };
-        assert_eq!(infer::Engine::auto(), expected);
+        assert_eq!(infer::Engine::auto(), engine);
     }
 }
 
@@ -362,7 +374,7 @@ fn int8_model(m: &PihModel, size: usize) -> NativeModel {
 }
 
 /// int8 on AVX2 against Burn on every variant (tiny) and on `rgb` and `late` at full width
-/// and 240x240: every convolution quantised (the stem about a zero point), outputs within 6 % of their
+/// and 240x240: every convolution quantised (the stem about a zero point), outputs within 4 % of their
 /// magnitude (7-bit activations and 8-bit weights over 20 layers; measured 0.7-1.2 % tiny,
 /// 1.0-2.1 % at full width with the stem in f32; 0.5-1.7 % and 0.6-1.1 % with it quantised).
 /// On a CPU without AVX2 the kernel is checked to be refused
@@ -411,8 +423,8 @@ fn avx2_int8_kernel_matches_burn_within_quantisation_tolerance() {
                 100.0 * d / s
             );
             assert!(
-                d <= 0.06 * s,
-                "{variant:?} at {}: {d} > 0.06 x {s}",
+                d <= 0.04 * s,
+                "{variant:?} at {}: {d} > 0.04 x {s}",
                 shape.1
             );
         }

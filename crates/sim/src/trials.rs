@@ -6,7 +6,9 @@
 //! optionally shifted away from what the model trained on ([`CameraSettings`]); the gate's
 //! threshold comes from the estimator's run unless the case's control config sets one; each
 //! trial reports what happened (estimates, failures, fresh-estimate coverage of the search,
-//! what started the insertion).
+//! what started the insertion) and, against the simulator's truth at each frame, how far the
+//! estimates were from where the peg really was ([`VisionErrors`]), beside the best constant
+//! guess on the same frames: a model that ignores its camera cannot beat that.
 
 use std::time::{Duration, Instant};
 
@@ -19,6 +21,7 @@ use serde::Serialize;
 use ur::rtde::StreamMode;
 use ur::{DashboardClient, PortError, RobotError, UrRobot};
 
+use crate::cell::CellStatus;
 use crate::{CameraSettings, CellOptions, CellServer, SimTask, TrialCase};
 
 /// When frames are captured and their estimates delivered, in robot time: a frame every
@@ -73,10 +76,69 @@ pub struct CameraVision<'a> {
     camera: CellCamera,
     estimator: &'a mut Estimator,
     clock: FrameClock,
+    truth: Option<CellStatus>,
     /// Estimates made.
     pub estimates: usize,
     /// Estimator failures (frames rejected).
     pub failures: usize,
+    /// Each estimate beside the simulator's truth at its frame (with [`Self::with_truth`]).
+    pub checked: Vec<FrameCheck>,
+}
+
+/// One estimate beside the truth of its frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FrameCheck {
+    /// The label the frame would have: alpha (deg) and r (mm) of the real tip to the hole.
+    pub truth: (f64, f64),
+    /// The estimator's alpha (deg) and r (mm).
+    pub estimate: (f64, f64),
+}
+
+/// The absolute difference of two angles in degrees, in [0, 180].
+fn circular_deg(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(360.0);
+    d.min(360.0 - d)
+}
+
+/// How far estimates were from the truth of their frames, and how far the best constant
+/// guess on the same frames is (the angle that minimises the mean circular error, on a 1°
+/// grid; the median radius).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct VisionErrors {
+    /// Frames compared.
+    pub frames: usize,
+    /// Mean circular angle error of the estimates (deg).
+    pub angle_mae_deg: f64,
+    /// Mean radius error of the estimates (mm).
+    pub radius_mae_mm: f64,
+    /// The best constant angle's mean error on the same frames (deg).
+    pub constant_angle_mae_deg: f64,
+    /// The best constant radius's (the median's) mean error on the same frames (mm).
+    pub constant_radius_mae_mm: f64,
+}
+
+impl VisionErrors {
+    /// The errors of `checks`; `None` for none.
+    pub fn of(checks: &[FrameCheck]) -> Option<Self> {
+        if checks.is_empty() {
+            return None;
+        }
+        let n = checks.len() as f64;
+        let mean = |f: &dyn Fn(&FrameCheck) -> f64| checks.iter().map(f).sum::<f64>() / n;
+        let constant_angle_mae_deg = (0..360)
+            .map(|g| mean(&|c| circular_deg(f64::from(g), c.truth.0)))
+            .fold(f64::INFINITY, f64::min);
+        let mut radii: Vec<f64> = checks.iter().map(|c| c.truth.1).collect();
+        radii.sort_by(f64::total_cmp);
+        let median = radii[radii.len() / 2];
+        Some(Self {
+            frames: checks.len(),
+            angle_mae_deg: mean(&|c| circular_deg(c.estimate.0, c.truth.0)),
+            radius_mae_mm: mean(&|c| (c.estimate.1 - c.truth.1).abs()),
+            constant_angle_mae_deg,
+            constant_radius_mae_mm: mean(&|c| (median - c.truth.1).abs()),
+        })
+    }
 }
 
 impl<'a> CameraVision<'a> {
@@ -86,9 +148,29 @@ impl<'a> CameraVision<'a> {
             camera,
             estimator,
             clock: FrameClock::new(rate_hz),
+            truth: None,
             estimates: 0,
             failures: 0,
+            checked: Vec::new(),
         }
+    }
+
+    /// Compares every estimate with the truth of its frame, read from the cell's status as
+    /// the frame is taken (exact on a lock-step cell, which does not move between the
+    /// camera's request and the estimate).
+    pub fn with_truth(mut self, status: CellStatus) -> Self {
+        self.truth = Some(status);
+        self
+    }
+
+    fn frame_truth(&self) -> Option<(f64, f64)> {
+        let status = self.truth.as_ref()?.lock().ok()?;
+        let tip = status.trial?.tip_mm;
+        let offset = nalgebra::Vector2::new(tip[0], tip[1]);
+        Some((
+            control::friction::alpha_rad(&offset).to_degrees(),
+            offset.norm(),
+        ))
     }
 }
 
@@ -101,9 +183,16 @@ impl EstimateSource for CameraVision<'_> {
                 .frame()
                 .map_err(InferError::from)
                 .and_then(|frame| self.estimator.estimate(&frame));
+            let truth = self.frame_truth();
             match estimate {
                 Ok(e) => {
                     self.estimates += 1;
+                    if let Some(truth) = truth {
+                        self.checked.push(FrameCheck {
+                            truth,
+                            estimate: (f64::from(e.alpha_deg), f64::from(e.r_mm)),
+                        });
+                    }
                     let latency = started.elapsed().as_secs_f64();
                     self.clock.submit(
                         now_s,
@@ -170,6 +259,8 @@ pub struct TrialResult {
     pub fresh_search_fraction: f64,
     /// What started the insertion.
     pub insert_trigger: InsertTrigger,
+    /// The estimates against the simulator's truth of their frames (`None` without vision).
+    pub vision_errors: Option<VisionErrors>,
 }
 
 /// A set of trials, summarised as the thesis's Table 6.6.
@@ -203,6 +294,9 @@ pub struct TrialSummary {
     pub estimator_failures: usize,
     /// Mean over the trials of the share of search ticks with a fresh estimate.
     pub mean_fresh_search_fraction: f64,
+    /// Every trial's estimates against the truth of their frames, pooled (`None` without
+    /// vision).
+    pub vision_errors: Option<VisionErrors>,
     /// Insertions started by the vision gate.
     pub gate_inserts: usize,
     /// Insertions started by the peg dropping in.
@@ -336,6 +430,7 @@ pub fn run_trials(
     let mut in_threshold_mm = None;
     let mut periods = Vec::new();
     let mut trials = Vec::with_capacity(n);
+    let mut all_checked = Vec::new();
     for seed in first_seed..end_seed {
         dashboard.command(&format!("pih trial {seed} {}", u8::from(range_vision)))?;
         let mut ready = false;
@@ -350,12 +445,13 @@ pub fn run_trials(
         if !ready {
             return Err(TrialError::Simulator(format!("trial {seed} never started")));
         }
-        let (run, estimates, estimator_failures) = match estimator.as_deref_mut() {
+        let (run, estimates, estimator_failures, checked) = match estimator.as_deref_mut() {
             Some(est) => {
                 let camera =
                     CellCamera::connect(&a.camera.to_string(), None, None, Duration::from_secs(10))
                         .map_err(InferError::from)?;
-                let mut source = CameraVision::new(camera, est, 30.0);
+                let mut source =
+                    CameraVision::new(camera, est, 30.0).with_truth(cell.status().clone());
                 let run = run_insertion(
                     &mut robot,
                     config,
@@ -363,7 +459,7 @@ pub fn run_trials(
                     &SimTask::world_from_presumed_hole(),
                     task.episode_timeout_s,
                 )?;
-                (run, source.estimates, source.failures)
+                (run, source.estimates, source.failures, source.checked)
             }
             None => (
                 run_insertion(
@@ -375,6 +471,7 @@ pub fn run_trials(
                 )?,
                 0,
                 0,
+                Vec::new(),
             ),
         };
         if vision {
@@ -406,7 +503,9 @@ pub fn run_trials(
                 run.fresh_search_ticks as f64 / run.search_ticks as f64
             },
             insert_trigger: InsertTrigger::of(&run),
+            vision_errors: VisionErrors::of(&checked),
         };
+        all_checked.extend_from_slice(&checked);
         on_trial(&result);
         if !robot_program_running(&mut robot)? {
             robot.start_program()?;
@@ -458,6 +557,7 @@ pub fn run_trials(
                 .collect();
             if f.is_empty() { f64::NAN } else { mean(&f) }
         },
+        vision_errors: VisionErrors::of(&all_checked),
         gate_inserts: trials
             .iter()
             .filter(|t| t.insert_trigger == InsertTrigger::Gate)

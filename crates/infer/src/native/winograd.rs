@@ -979,7 +979,18 @@ mod tests {
     #[test]
     fn filter_transform_matches_g_g_gt_in_f64() {
         if !Isa::Avx2.available() {
-            eprintln!("no AVX2 on this CPU: the transforms run only where it is");
+            // The transforms run only where AVX2 does: check that nothing can reach them here
+            // (the f32 kernels that use Winograd are refused; `best` falls back past them).
+            eprintln!("no AVX2 on this CPU: checking that the Winograd kernels are refused");
+            let best = crate::native::Kernel::best();
+            assert!(!crate::native::Kernel::Avx2F32.is_available());
+            assert!(
+                matches!(
+                    best,
+                    crate::native::Kernel::F32 | crate::native::Kernel::AmxBf16
+                ),
+                "{best:?}"
+            );
             return;
         }
         let (cin, cout) = (5, 16);

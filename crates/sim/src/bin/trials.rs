@@ -88,6 +88,8 @@ struct Record<'a> {
     /// preprocessing hashes), when vision ran.
     camera_run: Option<String>,
     camera_run_manifest_sha256: Option<String>,
+    /// The SHA-256 of the camera model's weights (`model.bpk`), when vision ran.
+    camera_run_model_sha256: Option<String>,
     summaries: &'a [sim::trials::TrialSummary],
 }
 
@@ -229,6 +231,18 @@ fn main() -> Result<()> {
             "trials: {} (vision {}) took {:.0} s of wall time; loop period p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, {} of {} cycles missed",
             s.case, s.vision, s.wall_s, t.p50_ms, t.p99_ms, t.max_ms, t.missed, t.cycles
         );
+        if let Some(v) = s.vision_errors {
+            eprintln!(
+                "trials: {} estimates against the simulator's truth: angle MAE {:.1}° (best \
+                 constant {:.1}°), radius MAE {:.2} mm (median {:.2} mm) over {} frames",
+                s.case,
+                v.angle_mae_deg,
+                v.constant_angle_mae_deg,
+                v.radius_mae_mm,
+                v.constant_radius_mae_mm,
+                v.frames
+            );
+        }
     }
     if let Some(out) = &cli.out {
         let provenance = cpu::Provenance::now(&std::env::args().collect::<Vec<_>>().join(" "));
@@ -251,6 +265,10 @@ fn main() -> Result<()> {
             camera_run_manifest_sha256: vision_run
                 .as_ref()
                 .map(|r| sha256_of(&r.join(rundir::MANIFEST_FILE)))
+                .transpose()?,
+            camera_run_model_sha256: vision_run
+                .as_ref()
+                .map(|r| sha256_of(&r.join(rundir::MODEL_FILE)))
                 .transpose()?,
             camera_run: vision_run.map(|r| r.display().to_string()),
             summaries: &summaries,
