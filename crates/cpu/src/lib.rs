@@ -98,7 +98,7 @@ fn features() -> Vec<&'static str> {
 }
 
 /// The commit, CPU and command a table was made with.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Provenance {
     /// `git rev-parse --short HEAD` (+ "-dirty"), or "unknown".
     pub commit: String,

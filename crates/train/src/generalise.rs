@@ -304,6 +304,22 @@ pub struct Row {
     /// unseen setting.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub emulated: Option<String>,
+    /// What else the row is to this run: a validation set (it chose the recipe), or in domain
+    /// because the run was fine-tuned on it. Neither counts as held out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label: Option<RowLabel>,
+}
+
+/// What a row is to the run besides the generator's shift ([`Row::label`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RowLabel {
+    /// The setting was used to choose the recipe (`generalise --validation FACTOR`): a
+    /// validation set, not a held-out one.
+    Validation,
+    /// The run was fine-tuned on this setting (`--shifts-of` with the run's own training
+    /// generator, or `--fine-tuned-on FACTOR`): in domain.
+    FineTuned,
 }
 
 /// Whether the training augmentation `aug` (on when `enabled`) emulates a held-out `shift`
@@ -404,6 +420,10 @@ pub struct Report {
     pub seed: u64,
     /// The rows, in-domain first.
     pub rows: Vec<Row>,
+    /// Where it came from: the commit, CPU and command of this evaluation, the hashes of the
+    /// run's config and weights (absent in reports written before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub record: Option<crate::report::RunRecord>,
 }
 
 impl Report {
@@ -440,44 +460,53 @@ impl Report {
         let Some(base) = self.in_domain().copied() else {
             return s;
         };
-        // [inside the training ranges, held out] x [missed, met].
+        // [inside the training ranges, held out] x [missed, met]; held-out rows the
+        // augmentation emulates, validation rows and fine-tuned rows counted apart.
         let mut counts = [[0usize; 2]; 2];
         let mut undecided = 0usize;
-        // Held-out rows the augmentation emulates: [missed, met].
         let mut emulated = [0usize; 2];
+        let mut validation = [0usize; 2];
+        let mut fine_tuned = 0usize;
         for (i, r) in self.rows.iter().enumerate() {
             let m = &r.metrics;
             let met = r.meets_goal(&base);
+            let held_out = r.held_out && r.label.is_none() && r.emulated.is_none();
             if i > 0 {
-                counts[usize::from(r.held_out)][usize::from(met)] += 1;
+                match (r.label, &r.emulated) {
+                    (Some(RowLabel::FineTuned), _) => fine_tuned += 1,
+                    (Some(RowLabel::Validation), _) => validation[usize::from(met)] += 1,
+                    (None, Some(_)) if r.held_out => emulated[usize::from(met)] += 1,
+                    _ => counts[usize::from(r.held_out)][usize::from(met)] += 1,
+                }
             }
             // Whether the draw of scenes alone could move the ratio across the goal.
             let unsure = r
                 .angle_ratio_ci95
                 .is_some_and(|[lo, hi]| lo <= GOAL_ANGLE_RATIO && GOAL_ANGLE_RATIO <= hi);
-            if i > 0 && r.held_out && unsure {
+            if i > 0 && held_out && unsure {
                 undecided += 1;
             }
-            let goal = match (i, met, unsure) {
-                (0, _, _) => "—",
-                (_, true, false) => "met",
-                (_, true, true) => "met (1.5x in the interval)",
-                (_, false, false) => "**missed**",
-                (_, false, true) => "**missed** (1.5x in the interval)",
+            let goal = match (i, r.label, met, unsure) {
+                (0, _, _, _) | (_, Some(RowLabel::FineTuned), _, _) => "—",
+                (_, _, true, false) => "met",
+                (_, _, true, true) => "met (1.5x in the interval)",
+                (_, _, false, false) => "**missed**",
+                (_, _, false, true) => "**missed** (1.5x in the interval)",
             };
             let ratio = m.angle_mae_deg / base.angle_mae_deg.max(1e-9);
             let ratio = match (i, r.angle_ratio_ci95) {
                 (0, _) | (_, None) => format!("{ratio:.2}"),
                 (_, Some([lo, hi])) => format!("{ratio:.2} ({lo:.2}–{hi:.2})"),
             };
-            let held = match (i, r.held_out, &r.emulated) {
-                (0, _, _) => "—".to_owned(),
-                (_, true, None) => "yes".to_owned(),
-                (_, true, Some(how)) => {
-                    emulated[usize::from(met)] += 1;
-                    format!("by the generator; {how}")
+            let held = match (i, r.label, r.held_out, &r.emulated) {
+                (0, _, _, _) => "—".to_owned(),
+                (_, Some(RowLabel::FineTuned), _, _) => "no: in domain (fine-tuned)".to_owned(),
+                (_, Some(RowLabel::Validation), _, _) => {
+                    "no: validation (chose the recipe)".to_owned()
                 }
-                (_, false, _) => "no (in range)".to_owned(),
+                (_, None, true, None) => "yes".to_owned(),
+                (_, None, true, Some(how)) => format!("by the generator; {how}"),
+                (_, None, false, _) => "no (in range)".to_owned(),
             };
             s.push_str(&format!(
                 "| {} | {} | {} | {held} | {:.2}° | {ratio} | {:.3} mm | {:.1} % | {goal} |\n",
@@ -493,37 +522,43 @@ impl Report {
             .rows
             .iter()
             .skip(1)
+            .filter(|r| r.held_out && r.label.is_none() && r.emulated.is_none())
             .max_by(|a, b| a.metrics.angle_mae_deg.total_cmp(&b.metrics.angle_mae_deg));
         let [inside, held] = counts;
-        s.push_str(&format!(
-            "\n{} of {} held-out shifts meet the goal",
-            held[1],
-            held[0] + held[1]
-        ));
+        let of = |[missed, met]: [usize; 2], what: &str| {
+            format!("{what}: {met} of {} meet the goal", missed + met)
+        };
+        let mut parts = vec![of(held, "held out")];
         if emulated[0] + emulated[1] > 0 {
-            s.push_str(&format!(
-                " ({} of the {} that the training augmentation emulates)",
-                emulated[1],
-                emulated[0] + emulated[1]
+            parts.push(of(
+                emulated,
+                "emulated by the training augmentation (not held out)",
             ));
+        }
+        if validation[0] + validation[1] > 0 {
+            parts.push(of(
+                validation,
+                "validation (chose the recipe, not held out)",
+            ));
+        }
+        if fine_tuned > 0 {
+            parts.push(format!("in domain (fine-tuned): {fine_tuned}"));
         }
         if inside[0] + inside[1] > 0 {
-            s.push_str(&format!(
-                " ({} of {} shifts inside the training ranges)",
-                inside[1],
-                inside[0] + inside[1]
-            ));
+            parts.push(of(inside, "inside the training ranges"));
         }
+        s.push('\n');
+        s.push_str(&parts.join("; "));
         if undecided > 0 {
             s.push_str(&format!(
-                "; for {undecided} of the {}, {GOAL_ANGLE_RATIO}x lies inside the 95 % interval \
-                 of the ratio, so another draw of scenes could turn the verdict",
+                "; for {undecided} of the {} held out, {GOAL_ANGLE_RATIO}x lies inside the 95 % \
+                 interval of the ratio, so another draw of scenes could turn the verdict",
                 held[0] + held[1]
             ));
         }
         if let Some(w) = worst {
             s.push_str(&format!(
-                "; the worst is {} → {} ({:.2}°, {:.1}x in domain)",
+                "; the worst held out is {} → {} ({:.2}°, {:.1}x in domain)",
                 w.factor,
                 w.evaluated,
                 w.metrics.angle_mae_deg,
@@ -554,7 +589,17 @@ pub struct GeneraliseOptions {
     pub seed: Option<u64>,
     /// Shift this run's training generator instead of the evaluated run's: e.g. a model
     /// fine-tuned on a shifted setting, measured on the sets of the run it started from.
+    /// Rows whose set the evaluated run's own `[data.synth]` generator draws (up to the
+    /// scene count and seed) are marked in domain (fine-tuned).
     pub shifts_of: Option<PathBuf>,
+    /// Factors (`renderer`, `camera distance`, ...) the evaluated run was fine-tuned on, for
+    /// a run that trained on a dataset on disk (which records no generator to compare): their
+    /// rows are marked in domain (fine-tuned). Needed with `shifts_of` for such a run.
+    pub fine_tuned_on: Vec<String>,
+    /// Factors whose rows were used to choose the recipe: marked validation, not held out.
+    pub validation: Vec<String>,
+    /// The commit, CPU and command, recorded in the report.
+    pub provenance: Provenance,
 }
 
 /// Evaluates the finished run at `run` on its in-domain set and every shift of
@@ -617,6 +662,59 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
         .seed
         .unwrap_or_else(|| base.seed.wrapping_add(EVAL_SEED_OFFSET));
     let all = shifts(&base, options.scenes, seed);
+    let factors: Vec<&str> = all.iter().skip(1).map(|s| s.factor).collect();
+    for (flag, names) in [
+        ("--validation", &options.validation),
+        ("--fine-tuned-on", &options.fine_tuned_on),
+    ] {
+        if let Some(bad) = names
+            .iter()
+            .find(|n| n.as_str() != "none" && !factors.contains(&n.as_str()))
+        {
+            let mut known = factors.clone();
+            known.dedup();
+            return Err(TrainError::InvalidConfig {
+                path: run_dir.file("config.toml"),
+                key: flag.into(),
+                reason: format!(
+                    "no row has the factor {bad:?}; the factors: {}",
+                    known.join(", ")
+                ),
+            });
+        }
+    }
+    // What the evaluated run itself trained on, when it is not the generator shifted.
+    let own_generator = match (&options.shifts_of, &c.data.synth) {
+        (None, _) => None,
+        (Some(_), Some(own)) => Some(own.to_synth_config()),
+        (Some(_), None) if options.fine_tuned_on.is_empty() => {
+            return Err(TrainError::Run {
+                dir: run.to_path_buf(),
+                reason: format!(
+                    "trained on a dataset on disk ({}), which records no generator to compare \
+                     with the shifts of {}: name the factors it was fine-tuned on with \
+                     `--fine-tuned-on FACTOR` (e.g. renderer), or `--fine-tuned-on none`",
+                    c.data
+                        .path
+                        .as_ref()
+                        .map_or_else(|| "?".into(), |p| p.display().to_string()),
+                    reference.display()
+                ),
+            });
+        }
+        (Some(_), None) => None,
+    };
+    let same_generator = |a: &SynthConfig, b: &SynthConfig| {
+        SynthConfig {
+            n: 0,
+            seed: 0,
+            ..a.clone()
+        } == SynthConfig {
+            n: 0,
+            seed: 0,
+            ..b.clone()
+        }
+    };
     let mut base_errors: Option<Vec<(usize, f32)>> = None;
     for (i, shift) in all.iter().enumerate() {
         let dir = crate::datasets::synthesise_with(
@@ -677,6 +775,19 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
             metrics: m,
             angle_ratio_ci95,
             emulated: emulated_by(&c.augment.spec, c.augment.enabled, &base, shift),
+            label: if i == 0 {
+                None
+            } else if options.fine_tuned_on.iter().any(|f| f == shift.factor)
+                || own_generator.as_ref().is_some_and(|own| {
+                    shift.renderer == Renderer::Pih && same_generator(own, &shift.config)
+                })
+            {
+                Some(RowLabel::FineTuned)
+            } else if options.validation.iter().any(|f| f == shift.factor) {
+                Some(RowLabel::Validation)
+            } else {
+                None
+            },
         });
     }
     Ok(Report {
@@ -685,6 +796,10 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
         scenes: options.scenes,
         seed,
         rows,
+        record: Some(crate::report::RunRecord {
+            provenance: options.provenance.clone(),
+            ..crate::report::RunRecord::of(&run_dir)?
+        }),
     })
 }
 
@@ -868,8 +983,36 @@ mod tests {
         );
         assert!(
             md.contains(
-                "2 of 3 held-out shifts meet the goal (1 of the 2 that the training \
-                 augmentation emulates)"
+                "held out: 1 of 1 meet the goal; emulated by the training augmentation (not \
+                 held out): 1 of 2 meet the goal"
+            ),
+            "{md}"
+        );
+        // A validation row and a fine-tuned row are named so and not counted as held out; the
+        // worst held-out row is not one of them.
+        let mut chose = table_row("renderer", 9.4, None, None);
+        chose.label = Some(RowLabel::Validation);
+        let mut own = table_row("camera distance", 5.0, None, None);
+        own.label = Some(RowLabel::FineTuned);
+        let md = table_markdown(vec![
+            table_row("in domain", 6.0, None, None),
+            chose,
+            own,
+            table_row("bend", 7.0, None, None),
+        ]);
+        assert!(
+            md.contains("| renderer | a | b | no: validation (chose the recipe) | 9.40° |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| camera distance | a | b | no: in domain (fine-tuned) | 5.00° |"),
+            "{md}"
+        );
+        assert!(
+            md.contains(
+                "held out: 1 of 1 meet the goal; validation (chose the recipe, not held \
+                 out): 0 of 1 meet the goal; in domain (fine-tuned): 1; the worst held out \
+                 is bend"
             ),
             "{md}"
         );
@@ -892,6 +1035,7 @@ mod tests {
             },
             angle_ratio_ci95: ci,
             emulated: emulated.map(str::to_owned),
+            label: None,
         }
     }
 
@@ -903,6 +1047,7 @@ mod tests {
             scenes: 300,
             seed: 1,
             rows,
+            record: None,
         };
         report.markdown(&Provenance {
             commit: "c".into(),
@@ -929,6 +1074,7 @@ mod tests {
             metrics: m(a, r),
             angle_ratio_ci95: None,
             emulated: None,
+            label: None,
         };
         let base = m(6.0, 0.3);
         assert!(row(9.0, 0.9).meets_goal(&base));
@@ -990,7 +1136,7 @@ mod tests {
             "{md}"
         );
         assert!(
-            md.contains("2 of 3 held-out shifts meet the goal; for 1 of the 3, 1.5x lies"),
+            md.contains("held out: 2 of 3 meet the goal; for 1 of the 3 held out, 1.5x lies"),
             "{md}"
         );
     }

@@ -153,6 +153,16 @@ enum Command {
         /// on a shifted setting on the sets of the run it started from).
         #[arg(long, value_name = "RUN")]
         shifts_of: Option<PathBuf>,
+        /// A factor (e.g. `renderer`) the evaluated run was fine-tuned on, for a run trained on
+        /// a dataset on disk: its rows are marked in domain (fine-tuned), not held out.
+        /// Repeatable; `none` when it covers no row. (A run fine-tuned on `[data.synth]` is
+        /// compared with the shifts by itself.)
+        #[arg(long = "fine-tuned-on", value_name = "FACTOR")]
+        fine_tuned_on: Vec<String>,
+        /// A factor whose rows were used to choose the recipe (e.g. `renderer` for the quick
+        /// start): marked validation, not held out. Repeatable.
+        #[arg(long = "validation", value_name = "FACTOR")]
+        validation: Vec<String>,
         /// Seed of the evaluation sets (default: the training seed + 7000001); another seed
         /// gives fresh sets, e.g. to measure a recipe chosen by its table.
         #[arg(long)]
@@ -267,6 +277,8 @@ fn main() -> Result<()> {
             run,
             scenes,
             shifts_of,
+            fine_tuned_on,
+            validation,
             seed,
             out,
             common,
@@ -280,6 +292,7 @@ fn main() -> Result<()> {
                     options.runs_dir.join(&loaded.config.name)
                 }
             };
+            let provenance = train::reproduce::Provenance::now(&command_line());
             let report = train::generalise::generalise(
                 &run,
                 &train::generalise::GeneraliseOptions {
@@ -289,10 +302,12 @@ fn main() -> Result<()> {
                     progress: options.progress,
                     batch_size: 64,
                     shifts_of,
+                    fine_tuned_on,
+                    validation,
                     seed,
+                    provenance: provenance.clone(),
                 },
             )?;
-            let provenance = train::reproduce::Provenance::now(&command_line());
             let out = out.unwrap_or_else(|| run.clone());
             let path = train::generalise::write(&report, &provenance, &out)?;
             println!(

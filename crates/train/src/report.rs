@@ -17,12 +17,44 @@ use rundir::{RunDir, RunManifest};
 /// Everything the report states, also written as `eval.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
+    /// Where the figures came from: the commit, CPU and command of the training, and the
+    /// hashes of the run's `config.toml` and `model.bpk` (the weights evaluated).
+    pub record: RunRecord,
     /// The dataset evaluated.
     pub dataset: String,
     /// Metrics on the nominal patch (what `infer` sees).
     pub metrics: Metrics,
     /// The insertion gate on consecutive views.
     pub gate: GateEffect,
+}
+
+/// What a run's figures trace back to ([`EvalReport::record`]).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct RunRecord {
+    /// Commit, CPU and command line of the process that trained and evaluated.
+    pub provenance: crate::reproduce::Provenance,
+    /// SHA-256 of the run's `config.toml`.
+    pub config_sha256: String,
+    /// SHA-256 of the run's `model.bpk`.
+    pub model_sha256: String,
+}
+
+impl RunRecord {
+    /// The record of the run in `run` now: this process's commit, CPU and command line, and
+    /// the hashes of the run's config and weights as they are on disk.
+    pub fn of(run: &RunDir) -> Result<RunRecord, TrainError> {
+        let hash = |name: &str| -> Result<String, TrainError> {
+            let path = run.file(name);
+            let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+            Ok(crate::trainer::sha256_hex(&bytes))
+        };
+        let command: Vec<String> = std::env::args().collect();
+        Ok(RunRecord {
+            provenance: crate::reproduce::Provenance::now(&command.join(" ")),
+            config_sha256: hash("config.toml")?,
+            model_sha256: hash(rundir::MODEL_FILE)?,
+        })
+    }
 }
 
 /// Evaluates `model` on `indices` of `dataset` and writes the report files into `run`.
@@ -78,6 +110,7 @@ pub fn evaluate_and_report(
         manifest.in_threshold_mm,
     )?;
     let report = EvalReport {
+        record: RunRecord::of(run)?,
         dataset: dataset.root().display().to_string(),
         metrics,
         gate,

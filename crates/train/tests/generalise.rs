@@ -103,7 +103,36 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     let line = format!("| depth camera | lidar | stereo | yes | {angle:.2}° |");
     assert!(md.contains(&line), "{line} not in\n{md}");
     assert!(md.contains(&format!("{radius:.3} mm")), "{md}");
-    assert!(md.contains("held-out shifts meet the goal"), "{md}");
+    assert!(md.contains("held out: "), "{md}");
+    // The record names the commit, the CPU, the command and the run's exact config and weights.
+    let record = &json["record"];
+    let sha = |name: &str| {
+        use sha2::Digest;
+        let digest = sha2::Sha256::digest(std::fs::read(run.join(name)).unwrap());
+        digest
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect::<String>()
+    };
+    assert_eq!(
+        record["model_sha256"],
+        sha("model.bpk").as_str(),
+        "{record}"
+    );
+    assert_eq!(
+        record["config_sha256"],
+        sha("config.toml").as_str(),
+        "{record}"
+    );
+    assert!(
+        record["provenance"]["cpu"]
+            .as_str()
+            .is_some_and(|c| !c.is_empty())
+            && record["provenance"]["command"]
+                .as_str()
+                .is_some_and(|c| c.contains("generalise")),
+        "{record}"
+    );
     // Every shifted row carries the bootstrap interval of its angle ratio; in domain none.
     assert!(rows[0]["angle_ratio_ci95"].is_null(), "{:?}", rows[0]);
     for r in &rows[1..] {
@@ -128,7 +157,12 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     assert_eq!(again["rows"], json["rows"]);
 
     // Another model (here a stereo one) on the same sets: `--shifts-of` the lidar run.
+    // Its generator is the lidar run's but for the depth camera (stereo is the default).
     let stereo = common::tiny_config(dir.path(), "tiny_stereo", 1);
+    let text = std::fs::read_to_string(&stereo)
+        .unwrap()
+        .replace("n = 60\n", "n = 60\nlight_intensity = [0.9, 1.1]\n");
+    std::fs::write(&stereo, text).unwrap();
     let (ok, stdout, stderr) = generalise(&["--config", stereo.to_str().unwrap()]);
     assert!(ok, "{stdout}\n{stderr}");
     let out = dir.path().join("on_lidar_sets");
@@ -156,6 +190,43 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
         other_rows[0]["metrics"], rows[0]["metrics"],
         "another model, other figures"
     );
+    // The stereo run's own training generator is the lidar run's "depth camera → stereo"
+    // set: in domain for it (fine-tuned), not held out; no other row is.
+    for r in other_rows {
+        let own = r["factor"] == "depth camera" && r["evaluated"] == "stereo";
+        assert_eq!(r["label"] == "fine_tuned", own, "{r}");
+    }
+    let other_md = std::fs::read_to_string(out.join("generalisation.md")).unwrap();
+    assert!(
+        other_md.contains("| depth camera | lidar | stereo | no: in domain (fine-tuned) |"),
+        "{other_md}"
+    );
+    // The rows that chose a recipe are named validation; an unknown factor is refused.
+    let (ok, _, stderr) = generalise(&[
+        "--run",
+        run.to_str().unwrap(),
+        "--validation",
+        "renderer",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
+            .unwrap();
+    let labelled: Vec<&serde_json::Value> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["label"] == "validation")
+        .map(|r| &r["factor"])
+        .collect();
+    assert_eq!(labelled, [&serde_json::json!("renderer")]);
+    let (ok, _, stderr) = generalise(&["--run", run.to_str().unwrap(), "--validation", "rendrer"]);
+    assert!(
+        !ok && stderr.contains("rendrer") && stderr.contains("renderer"),
+        "{stderr}"
+    );
 
     // A run trained on a dataset on disk has no generator to shift: a clear error.
     let ds = dir.path().join("disk");
@@ -177,4 +248,28 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
         stderr.contains("tiny_disk") && stderr.contains("no generator to shift"),
         "{stderr}"
     );
+    // On another run's shifts, a run trained on disk must say what it was fine-tuned on.
+    let disk_run = runs.join("tiny_disk");
+    let shifted = |extra: &[&str]| {
+        let mut args = vec![
+            "--run",
+            disk_run.to_str().unwrap(),
+            "--shifts-of",
+            run.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        generalise(&args)
+    };
+    let (ok, _, stderr) = shifted(&[]);
+    assert!(!ok && stderr.contains("--fine-tuned-on"), "{stderr}");
+    let (ok, _, stderr) = shifted(&["--fine-tuned-on", "renderer"]);
+    assert!(ok, "{stderr}");
+    let d: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
+            .unwrap();
+    for r in d["rows"].as_array().unwrap() {
+        assert_eq!(r["label"] == "fine_tuned", r["factor"] == "renderer", "{r}");
+    }
 }
