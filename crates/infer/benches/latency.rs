@@ -19,7 +19,9 @@
 //! Environment: `PIH_BENCH_FRAMES` (default 40), `PIH_BENCH_SLOW=1` to include the slow
 //! engines (ndarray and wgpu when compiled in; the native portable f32 kernel),
 //! `PIH_BENCH_ORT=1` to run the ONNX Runtime anchor (`scripts/ort_baseline.py`, needs
-//! `pip install onnxruntime onnx numpy`) in the same run, before and after the Rust cases.
+//! `pip install onnxruntime onnx numpy`) in the same run, before and after the Rust cases,
+//! `PIH_BENCH_RECORD=FILE` to write the table as a JSON record (commit, CPU, command, shape,
+//! every row) — the record `docs/results/latency/latency.json` the docs' tables are made from.
 
 use std::time::Instant;
 
@@ -74,8 +76,9 @@ fn main() -> Result<()> {
     let ort = std::env::var("PIH_BENCH_ORT").is_ok_and(|v| v == "1");
     println!("variant | engine | frames | frames/s | p50 ms | p99 ms");
     println!("---|---|---|---|---|---");
+    let mut rows: Vec<serde_json::Value> = Vec::new();
     if ort {
-        ort_anchor(frames)?;
+        rows.extend(ort_anchor(frames)?);
     }
     for variant in Variant::ALL {
         let dir = run_dir(root.path(), variant)?;
@@ -100,16 +103,43 @@ fn main() -> Result<()> {
             }
             let fps = n as f64 / started.elapsed().as_secs_f64();
             ms.sort_by(f64::total_cmp);
+            let (p50, p99) = (percentile(&ms, 0.5), percentile(&ms, 0.99));
             println!(
-                "{} | {engine} | {n} | {fps:.1} | {:.1} | {:.1}",
+                "{} | {engine} | {n} | {fps:.1} | {p50:.1} | {p99:.1}",
                 variant.name(),
-                percentile(&ms, 0.5),
-                percentile(&ms, 0.99)
             );
+            rows.push(serde_json::json!({
+                "variant": variant.name(),
+                "engine": engine.to_string(),
+                "scope": "frame to estimate",
+                "frames": n,
+                "frames_per_s": fps,
+                "p50_ms": p50,
+                "p99_ms": p99,
+            }));
         }
     }
     if ort {
-        ort_anchor(frames)?;
+        rows.extend(ort_anchor(frames)?);
+    }
+    if let Some(path) = std::env::var_os("PIH_BENCH_RECORD") {
+        let provenance = cpu::Provenance::now(&format!(
+            "PIH_BENCH_FRAMES={frames} PIH_BENCH_ORT={} cargo bench --bench latency",
+            u8::from(ort)
+        ));
+        let record = serde_json::json!({
+            "provenance": provenance,
+            "shape": "ResNet-18 at width 1, 240x240, batch 1; 320x240 stereo frames of the medical-tube task",
+            "rows": rows,
+        });
+        data::write_atomic(
+            std::path::Path::new(&path),
+            &serde_json::to_vec_pretty(&record)?,
+        )?;
+        println!(
+            "record written to {}",
+            std::path::Path::new(&path).display()
+        );
     }
     steps(&scenes, frames)?;
     profile(&scenes, frames)?;
@@ -316,7 +346,8 @@ fn steps(scenes: &[data::RgbdFrame], frames: usize) -> Result<()> {
 }
 
 /// Runs the ONNX Runtime anchor script; its rows join the table.
-fn ort_anchor(frames: usize) -> Result<()> {
+/// Runs the ONNX Runtime script and prints its rows; returns them as records.
+fn ort_anchor(frames: usize) -> Result<Vec<serde_json::Value>> {
     let script =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/ort_baseline.py");
     let out = std::process::Command::new("python3")
@@ -330,6 +361,27 @@ fn ort_anchor(frames: usize) -> Result<()> {
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    print!("{}", String::from_utf8_lossy(&out.stdout));
-    Ok(())
+    let text = String::from_utf8_lossy(&out.stdout);
+    print!("{text}");
+    let mut rows = Vec::new();
+    for line in text.lines() {
+        let cells: Vec<&str> = line.split(" | ").map(str::trim).collect();
+        let [variant, engine, n, fps, p50, p99] = cells[..] else {
+            anyhow::bail!("{}: unexpected line {line:?}", script.display());
+        };
+        let number = |v: &str| -> Result<f64> {
+            v.parse()
+                .map_err(|e| anyhow::anyhow!("{}: {v:?} in {line:?}: {e}", script.display()))
+        };
+        rows.push(serde_json::json!({
+            "variant": variant,
+            "engine": engine,
+            "scope": "network only",
+            "frames": number(n)? as usize,
+            "frames_per_s": number(fps)?,
+            "p50_ms": number(p50)?,
+            "p99_ms": number(p99)?,
+        }));
+    }
+    Ok(rows)
 }
