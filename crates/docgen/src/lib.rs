@@ -1,0 +1,1024 @@
+//! The tables pih's README and results pages quote, generated from the committed JSON records,
+//! and the checks that keep the pages true: every generated block equals what its records
+//! give, every record comes from a clean tree, and every relative link resolves.
+//!
+//! A page holds a generated table between two markers:
+//!
+//! ```text
+//! <!-- generated:trials -->
+//! ...the table...
+//! <!-- /generated -->
+//! ```
+//!
+//! `cargo run -p docgen` rewrites every block from the records ([`RECORDS`]); `cargo run -p
+//! docgen -- --check` (and the test `tests/docs.rs`) fails when a block, a record or a link is
+//! not what it should be. A record is a JSON file written by the command that measured it
+//! (`train`, `train generalise`, `trials`, the latency bench): it names the commit, the CPU and
+//! the command, and the hashes of the config and the model where there is one.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Component, Path, PathBuf};
+
+use serde_json::Value;
+
+/// The records the tables are made from, relative to the repository root.
+pub mod records {
+    /// The quick start's test split (`cargo run --release -p train` on a fresh clone): its
+    /// `eval.json`, beside the run's `run.json` and `report.md`.
+    pub const QUICKSTART: &str = "docs/results/quickstart/eval.json";
+    /// `train generalise --run runs/quickstart --validation renderer` of that model.
+    pub const GENERALISATION: &str = "docs/results/generalisation/quickstart/generalisation.json";
+    /// `scripts/trial-table`: the closed-loop trials on the realistic simulated UR5e cell.
+    pub const TRIALS: [(&str, &str); 4] = [
+        ("8/10 mm peg", "docs/trials/realistic_8_10.json"),
+        ("medical tube", "docs/trials/realistic_medical_tube.json"),
+        ("16/20 mm peg", "docs/trials/realistic_16_20.json"),
+        ("4.5/6 mm peg", "docs/trials/realistic_4_5_6.json"),
+    ];
+    /// `PIH_BENCH_ORT=1 PIH_BENCH_RECORD=... cargo bench --bench latency`.
+    pub const LATENCY: &str = "docs/results/latency/latency.json";
+}
+
+/// Every record [`tables`] reads.
+pub const RECORDS: [&str; 7] = [
+    records::QUICKSTART,
+    records::GENERALISATION,
+    records::TRIALS[0].1,
+    records::TRIALS[1].1,
+    records::TRIALS[2].1,
+    records::TRIALS[3].1,
+    records::LATENCY,
+];
+
+const OPEN: &str = "<!-- generated:";
+const CLOSE: &str = "<!-- /generated -->";
+
+/// What is wrong with the docs.
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum DocError {
+    /// A file could not be read or written.
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        error: std::io::Error,
+    },
+    /// A record is malformed, lacks a field, or comes from a dirty tree.
+    Record {
+        /// The record.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A page's markers are malformed or name no table.
+    Marker {
+        /// The page.
+        path: PathBuf,
+        /// Its line (1-based).
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+impl std::fmt::Display for DocError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DocError::Io { path, error } => write!(f, "{}: {error}", path.display()),
+            DocError::Record { path, reason } => write!(f, "record {}: {reason}", path.display()),
+            DocError::Marker { path, line, reason } => {
+                write!(f, "{}:{line}: {reason}", path.display())
+            }
+        }
+    }
+}
+
+impl std::error::Error for DocError {}
+
+fn read(path: &Path) -> Result<String, DocError> {
+    std::fs::read_to_string(path).map_err(|error| DocError::Io {
+        path: path.to_path_buf(),
+        error,
+    })
+}
+
+/// A record, read and checked: valid JSON whose provenance names a clean commit and a CPU.
+struct Record {
+    rel: &'static str,
+    path: PathBuf,
+    json: Value,
+}
+
+impl Record {
+    fn open(root: &Path, rel: &'static str) -> Result<Record, DocError> {
+        let path = root.join(rel);
+        let json: Value = serde_json::from_str(&read(&path)?).map_err(|e| DocError::Record {
+            path: path.clone(),
+            reason: format!("not JSON: {e}"),
+        })?;
+        let record = Record { rel, path, json };
+        let commit = record.provenance("commit")?;
+        if commit.ends_with("-dirty") || commit == "unknown" || commit.is_empty() {
+            return Err(record.bad(&format!(
+                "made at commit `{commit}`: a quoted figure must come from a clean, committed \
+                 tree (rerun its command on a clean checkout)"
+            )));
+        }
+        record.provenance("cpu")?;
+        record.provenance("command")?;
+        Ok(record)
+    }
+
+    fn bad(&self, reason: &str) -> DocError {
+        DocError::Record {
+            path: self.path.clone(),
+            reason: reason.to_owned(),
+        }
+    }
+
+    /// The provenance field `key`: under `record.provenance` (train), `provenance` (bench) or
+    /// at the top (trials).
+    fn provenance(&self, key: &str) -> Result<&str, DocError> {
+        let j = &self.json;
+        [
+            &j["record"]["provenance"][key],
+            &j["provenance"][key],
+            &j[key],
+        ]
+        .into_iter()
+        .find_map(Value::as_str)
+        .ok_or_else(|| self.bad(&format!("no provenance `{key}`")))
+    }
+
+    fn num(&self, v: &Value, what: &str) -> Result<f64, DocError> {
+        v.as_f64()
+            .ok_or_else(|| self.bad(&format!("`{what}` is not a number")))
+    }
+
+    fn str<'a>(&self, v: &'a Value, what: &str) -> Result<&'a str, DocError> {
+        v.as_str()
+            .ok_or_else(|| self.bad(&format!("`{what}` is not a string")))
+    }
+
+    /// `[file](relative link) (commit, CPU)` for a table's source line.
+    fn cite(&self, from_dir: &Path) -> Result<String, DocError> {
+        let name = Path::new(self.rel)
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        Ok(format!(
+            "[{name}]({}) (commit `{}`, {})",
+            relative(from_dir, Path::new(self.rel)),
+            self.provenance("commit")?,
+            self.provenance("cpu")?
+        ))
+    }
+
+    /// A short link to the record, for a table cell.
+    fn link(&self, from_dir: &Path, text: &str) -> String {
+        format!("[{text}]({})", relative(from_dir, Path::new(self.rel)))
+    }
+}
+
+/// `to` (relative to the root) as seen from the folder `from_dir` (relative to the root).
+fn relative(from_dir: &Path, to: &Path) -> String {
+    let parts = |p: &Path| -> Vec<String> {
+        p.components()
+            .filter_map(|c| match c {
+                Component::Normal(s) => Some(s.to_string_lossy().into_owned()),
+                _ => None,
+            })
+            .collect()
+    };
+    let (from, to) = (parts(from_dir), parts(to));
+    let common = from.iter().zip(&to).take_while(|(a, b)| a == b).count();
+    let mut out: Vec<String> = vec!["..".into(); from.len() - common];
+    out.extend(to[common..].iter().cloned());
+    out.join("/")
+}
+
+fn pct(x: f64) -> String {
+    format!("{:.0} %", 100.0 * x)
+}
+
+/// In/out accuracy of a `metrics.inout` object.
+fn inout_accuracy(r: &Record, m: &Value) -> Result<f64, DocError> {
+    let n = |k: &str| r.num(&m["inout"][k], &format!("metrics.inout.{k}"));
+    let (ti, to, fi, fo) = (
+        n("true_in")?,
+        n("true_out")?,
+        n("false_in")?,
+        n("false_out")?,
+    );
+    let total = ti + to + fi + fo;
+    if total <= 0.0 {
+        return Err(r.bad("metrics.inout counts nothing"));
+    }
+    Ok((ti + to) / total)
+}
+
+/// One generalisation row as the table shows it.
+struct GenRow<'a> {
+    factor: &'a str,
+    evaluated: &'a str,
+    kind: &'static str,
+    angle: f64,
+    radius: f64,
+    ratio: f64,
+}
+
+fn generalisation_rows(r: &Record) -> Result<Vec<GenRow<'_>>, DocError> {
+    let rows = r.json["rows"]
+        .as_array()
+        .filter(|rows| !rows.is_empty())
+        .ok_or_else(|| r.bad("no rows"))?;
+    let base = r.num(&rows[0]["metrics"]["angle_mae_deg"], "rows[0] angle")?;
+    rows.iter()
+        .enumerate()
+        .map(|(i, row)| {
+            let kind = match (
+                i,
+                row["label"].as_str(),
+                row["held_out"].as_bool(),
+                row["emulated"].is_string(),
+            ) {
+                (0, ..) => "in domain",
+                (_, Some("validation"), ..) => "validation",
+                (_, Some("fine_tuned"), ..) => "in domain (fine-tuned)",
+                (_, _, Some(true), true) => "emulated",
+                (_, _, Some(true), false) => "held out",
+                _ => "inside the training ranges",
+            };
+            let angle = r.num(&row["metrics"]["angle_mae_deg"], "angle_mae_deg")?;
+            Ok(GenRow {
+                factor: r.str(&row["factor"], "factor")?,
+                evaluated: r.str(&row["evaluated"], "evaluated")?,
+                kind,
+                angle,
+                radius: r.num(&row["metrics"]["radius_mae_mm"], "radius_mae_mm")?,
+                ratio: angle / base.max(1e-9),
+            })
+        })
+        .collect()
+}
+
+/// The realistic cell's rows of one trial record: (narrow blind, wide blind, wide vision).
+fn trial_summaries(r: &Record) -> Result<Vec<&Value>, DocError> {
+    r.json["summaries"]
+        .as_array()
+        .filter(|s| !s.is_empty())
+        .map(|s| s.iter().collect())
+        .ok_or_else(|| r.bad("no summaries"))
+}
+
+fn success(r: &Record, s: &Value) -> Result<(f64, f64, f64, f64), DocError> {
+    let n = r.num(&s["n"], "n")?;
+    let k = r.num(&s["successes"], "successes")?;
+    let lo = r.num(&s["wilson_95"][0], "wilson_95")?;
+    let hi = r.num(&s["wilson_95"][1], "wilson_95")?;
+    Ok((k, n, lo, hi))
+}
+
+fn range(r: &Record, s: &Value) -> Result<String, DocError> {
+    Ok(format!(
+        "{}–{} mm",
+        r.num(&s["radial_error_mm"][0], "radial_error_mm")?,
+        r.num(&s["radial_error_mm"][1], "radial_error_mm")?
+    ))
+}
+
+/// Renders every table, for a page in the folder `dir` (relative to the root; links are
+/// relative to it). Names: `headline`, `quickstart`, `generalisation`, `trials`, `latency`.
+pub fn table(root: &Path, name: &str, dir: &Path) -> Result<Option<String>, DocError> {
+    Ok(Some(match name {
+        "headline" => headline(root, dir)?,
+        "quickstart" => quickstart(root, dir)?,
+        "generalisation" => generalisation(root, dir)?,
+        "trials" => trials(root, dir)?,
+        "latency" => latency(root, dir)?,
+        _ => return Ok(None),
+    }))
+}
+
+fn quickstart(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let r = Record::open(root, records::QUICKSTART)?;
+    let m = &r.json["metrics"];
+    let mut s = String::from("| metric | quick start |\n|---|---|\n");
+    let _ = writeln!(s, "| test frames | {} |", r.num(&m["n"], "metrics.n")?);
+    let _ = writeln!(
+        s,
+        "| angle MAE, circular decoder | **{:.2}°** |",
+        r.num(&m["angle_mae_deg"], "angle_mae_deg")?
+    );
+    let _ = writeln!(
+        s,
+        "| angle MAE, Eq 5.1 | {:.2}° |",
+        r.num(&m["angle_mae_eq51_deg"], "angle_mae_eq51_deg")?
+    );
+    let _ = writeln!(
+        s,
+        "| radius MAE | **{:.3} mm** |",
+        r.num(&m["radius_mae_mm"], "radius_mae_mm")?
+    );
+    let _ = writeln!(
+        s,
+        "| in/out accuracy | {:.1} % |",
+        100.0 * inout_accuracy(&r, m)?
+    );
+    let _ = write!(
+        s,
+        "\nRecord: {}; config sha256 `{}`, model sha256 `{}`; `{}`.\n",
+        r.cite(dir)?,
+        short(r.str(&r.json["record"]["config_sha256"], "config_sha256")?),
+        short(r.str(&r.json["record"]["model_sha256"], "model_sha256")?),
+        r.provenance("command")?
+    );
+    Ok(s)
+}
+
+fn short(hash: &str) -> &str {
+    hash.get(..12).unwrap_or(hash)
+}
+
+fn generalisation(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let r = Record::open(root, records::GENERALISATION)?;
+    let rows = generalisation_rows(&r)?;
+    let mut s = String::from(
+        "| factor | evaluated on | what the row is | angle MAE | x in domain | radius MAE |\n\
+         |---|---|---|---|---|---|\n",
+    );
+    for g in &rows {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.2}° | {:.2} | {:.3} mm |",
+            g.factor, g.evaluated, g.kind, g.angle, g.ratio, g.radius
+        );
+    }
+    let count = |kind: &str| rows.iter().filter(|g| g.kind == kind).count();
+    let _ = write!(
+        s,
+        "\n{} held out + {} emulated by the training augmentation + {} validation + {} inside \
+         the training ranges. Record: {}; model sha256 `{}`; `{}`.\n",
+        count("held out"),
+        count("emulated"),
+        count("validation"),
+        count("inside the training ranges"),
+        r.cite(dir)?,
+        short(r.str(&r.json["record"]["model_sha256"], "model_sha256")?),
+        r.provenance("command")?
+    );
+    Ok(s)
+}
+
+fn trials(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let mut s = String::from(
+        "| case | vision | radial error | success [Wilson 95 %] | mean time | estimates against the truth: angle / radius MAE (best constant) | record |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    let mut cpus = Vec::new();
+    for (case, rel) in records::TRIALS {
+        let r = Record::open(root, rel)?;
+        cpus.push(r.cite(dir)?);
+        for summary in trial_summaries(&r)? {
+            let (k, n, lo, hi) = success(&r, summary)?;
+            let vision = summary["vision"].as_bool().unwrap_or(false);
+            let errors = &summary["vision_errors"];
+            let truth = if errors.is_object() {
+                format!(
+                    "{:.1}° ({:.1}°) / {:.2} mm ({:.2} mm)",
+                    r.num(&errors["angle_mae_deg"], "angle_mae_deg")?,
+                    r.num(&errors["constant_angle_mae_deg"], "constant_angle_mae_deg")?,
+                    r.num(&errors["radius_mae_mm"], "radius_mae_mm")?,
+                    r.num(&errors["constant_radius_mae_mm"], "constant_radius_mae_mm")?
+                )
+            } else {
+                "—".to_owned()
+            };
+            let _ = writeln!(
+                s,
+                "| {case} | {} | {} | {k}/{n} = {} [{}, {}] | {:.2} s | {truth} | {} |",
+                if vision { "on" } else { "off" },
+                range(&r, summary)?,
+                pct(k / n.max(1.0)),
+                pct(lo),
+                pct(hi),
+                r.num(&summary["mean_time_s"], "mean_time_s")?,
+                r.link(dir, "json")
+            );
+        }
+    }
+    let _ = write!(s, "\nRecords: {}.\n", cpus.join("; "));
+    Ok(s)
+}
+
+fn latency_rows(r: &Record) -> Result<&Vec<Value>, DocError> {
+    r.json["rows"]
+        .as_array()
+        .filter(|rows| !rows.is_empty())
+        .ok_or_else(|| r.bad("no rows"))
+}
+
+fn latency(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let r = Record::open(root, records::LATENCY)?;
+    let mut s = String::from(
+        "| variant | engine | what is timed | frames/s | p50 | p99 |\n|---|---|---|---|---|---|\n",
+    );
+    for row in latency_rows(&r)? {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.1} | {:.1} ms | {:.1} ms |",
+            r.str(&row["variant"], "variant")?,
+            r.str(&row["engine"], "engine")?,
+            r.str(&row["scope"], "scope")?,
+            r.num(&row["frames_per_s"], "frames_per_s")?,
+            r.num(&row["p50_ms"], "p50_ms")?,
+            r.num(&row["p99_ms"], "p99_ms")?
+        );
+    }
+    let _ = write!(
+        s,
+        "\n{}. Record: {}; `{}`.\n",
+        r.str(&r.json["shape"], "shape")?,
+        r.cite(dir)?,
+        r.provenance("command")?
+    );
+    Ok(s)
+}
+
+/// The p50 of the first row of `variant` whose engine starts with `engine`.
+fn latency_of(r: &Record, variant: &str, engine: &str) -> Result<f64, DocError> {
+    let row = latency_rows(r)?
+        .iter()
+        .find(|row| {
+            row["variant"] == variant
+                && row["engine"]
+                    .as_str()
+                    .is_some_and(|e| e.starts_with(engine))
+        })
+        .ok_or_else(|| r.bad(&format!("no `{variant}` row of an engine `{engine}…`")))?;
+    r.num(&row["p50_ms"], "p50_ms")
+}
+
+fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let q = Record::open(root, records::QUICKSTART)?;
+    let g = Record::open(root, records::GENERALISATION)?;
+    let t = Record::open(root, records::TRIALS[0].1)?;
+    let l = Record::open(root, records::LATENCY)?;
+    let mut s = String::from("| result | figure | CPU | record |\n|---|---|---|---|\n");
+    let m = &q.json["metrics"];
+    let _ = writeln!(
+        s,
+        "| quick start, its test split ({} frames): angle MAE / radius MAE / in-out | **{:.2}° / {:.3} mm** / {:.1} % | {} | {} |",
+        q.num(&m["n"], "metrics.n")?,
+        q.num(&m["angle_mae_deg"], "angle_mae_deg")?,
+        q.num(&m["radius_mae_mm"], "radius_mae_mm")?,
+        100.0 * inout_accuracy(&q, m)?,
+        q.provenance("cpu")?,
+        q.link(dir, "eval.json")
+    );
+    let rows = generalisation_rows(&g)?;
+    let held: Vec<&GenRow> = rows.iter().filter(|r| r.kind == "held out").collect();
+    let worst = held
+        .iter()
+        .max_by(|a, b| a.ratio.total_cmp(&b.ratio))
+        .ok_or_else(|| g.bad("no held-out row"))?;
+    let worst_radius = held
+        .iter()
+        .map(|r| r.radius)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let _ = writeln!(
+        s,
+        "| {} settings held out (not trained on, not emulated, not used to choose): worst angle / worst radius | {:.2}° ({}: {}, {:.2}x) / {:.3} mm | {} | {} |",
+        held.len(),
+        worst.angle,
+        worst.factor,
+        worst.evaluated,
+        worst.ratio,
+        worst_radius,
+        g.provenance("cpu")?,
+        g.link(dir, "generalisation.json")
+    );
+    for v in rows.iter().filter(|r| r.kind == "validation") {
+        let _ = writeln!(
+            s,
+            "| {} → {} (a validation set: it chose the recipe) | {:.2}° / {:.3} mm ({:.2}x) | {} | {} |",
+            v.factor,
+            v.evaluated,
+            v.angle,
+            v.radius,
+            v.ratio,
+            g.provenance("cpu")?,
+            g.link(dir, "generalisation.json")
+        );
+    }
+    let summaries = trial_summaries(&t)?;
+    let mut cells = Vec::new();
+    for summary in &summaries {
+        let (k, n, ..) = success(&t, summary)?;
+        let vision = summary["vision"].as_bool().unwrap_or(false);
+        cells.push(format!(
+            "{} {} {}",
+            pct(k / n.max(1.0)),
+            if vision { "with the camera" } else { "blind" },
+            range(&t, summary)?
+        ));
+    }
+    let _ = writeln!(
+        s,
+        "| closed-loop trials, 8/10 mm peg, simulated UR5e as UR documents it ({} trials a row) | {} | {} | {} |",
+        t.num(&summaries[0]["n"], "n")?,
+        cells.join(", "),
+        t.provenance("cpu")?,
+        t.link(dir, "realistic_8_10.json")
+    );
+    let ours = latency_of(&l, "late", "native")?;
+    let ort = latency_of(&l, "late", "onnxruntime")?;
+    let _ = writeln!(
+        s,
+        "| latency, late fusion at the paper's shape (240x240, width 1): pih frame to estimate vs ONNX Runtime network only, p50 | {ours:.1} ms vs {ort:.1} ms ({:.2}x) | {} | {} |",
+        ours / ort,
+        l.provenance("cpu")?,
+        l.link(dir, "latency.json")
+    );
+    Ok(s)
+}
+
+/// A generated block that differs from what its records give.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Stale {
+    /// The page (relative to the root).
+    pub page: PathBuf,
+    /// The table.
+    pub name: String,
+}
+
+/// The Markdown pages whose blocks and links are checked: the README, ARCHITECTURE.md,
+/// everything under `docs/`, and the crates' READMEs (relative to `root`, sorted).
+pub fn pages(root: &Path) -> Result<Vec<PathBuf>, DocError> {
+    let mut out = Vec::new();
+    for top in ["README.md", "ARCHITECTURE.md"] {
+        if root.join(top).is_file() {
+            out.push(PathBuf::from(top));
+        }
+    }
+    fn walk(root: &Path, rel: &Path, out: &mut Vec<PathBuf>) -> Result<(), DocError> {
+        let dir = root.join(rel);
+        let entries = std::fs::read_dir(&dir).map_err(|error| DocError::Io {
+            path: dir.clone(),
+            error,
+        })?;
+        for entry in entries {
+            let entry = entry.map_err(|error| DocError::Io {
+                path: dir.clone(),
+                error,
+            })?;
+            let rel = rel.join(entry.file_name());
+            let path = root.join(&rel);
+            if path.is_dir() {
+                walk(root, &rel, out)?;
+            } else if rel.extension().is_some_and(|e| e == "md") {
+                out.push(rel);
+            }
+        }
+        Ok(())
+    }
+    if root.join("docs").is_dir() {
+        walk(root, Path::new("docs"), &mut out)?;
+    }
+    if let Ok(crates) = std::fs::read_dir(root.join("crates")) {
+        for c in crates.flatten() {
+            let readme = Path::new("crates").join(c.file_name()).join("README.md");
+            if root.join(&readme).is_file() {
+                out.push(readme);
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// The page's text with every generated block replaced by what the records give; the names
+/// of the blocks that changed.
+fn regenerate(root: &Path, page: &Path, text: &str) -> Result<(String, Vec<String>), DocError> {
+    let dir = page.parent().unwrap_or(Path::new(""));
+    let mut out = String::with_capacity(text.len());
+    let mut changed = Vec::new();
+    let mut lines = text.split_inclusive('\n').enumerate();
+    let marker = |line: usize, reason: String| DocError::Marker {
+        path: page.to_path_buf(),
+        line,
+        reason,
+    };
+    while let Some((i, line)) = lines.next() {
+        out.push_str(line);
+        let trimmed = line.trim();
+        let Some(name) = trimmed
+            .strip_prefix(OPEN)
+            .and_then(|rest| rest.strip_suffix("-->"))
+            .map(str::trim)
+        else {
+            if trimmed == CLOSE {
+                return Err(marker(
+                    i + 1,
+                    "a closing marker without an opening one".into(),
+                ));
+            }
+            continue;
+        };
+        let mut old = String::new();
+        let mut closed = false;
+        for (_, l) in lines.by_ref() {
+            if l.trim() == CLOSE {
+                closed = true;
+                break;
+            }
+            old.push_str(l);
+        }
+        if !closed {
+            return Err(marker(
+                i + 1,
+                format!("`{name}` is never closed by `{CLOSE}`"),
+            ));
+        }
+        let Some(new) = table(root, name, dir)? else {
+            return Err(marker(
+                i + 1,
+                format!(
+                    "no table `{name}` (the tables: headline, quickstart, generalisation, trials, \
+                     latency)"
+                ),
+            ));
+        };
+        if old != new {
+            changed.push(name.to_owned());
+        }
+        out.push_str(&new);
+        out.push_str(CLOSE);
+        out.push('\n');
+    }
+    Ok((out, changed))
+}
+
+/// Every generated block of every page that differs from its records (nothing is written).
+pub fn stale(root: &Path) -> Result<Vec<Stale>, DocError> {
+    let mut out = Vec::new();
+    for page in pages(root)? {
+        let text = read(&root.join(&page))?;
+        let (_, changed) = regenerate(root, &page, &text)?;
+        out.extend(changed.into_iter().map(|name| Stale {
+            page: page.clone(),
+            name,
+        }));
+    }
+    Ok(out)
+}
+
+/// Rewrites every page whose generated blocks differ from their records (atomically: a
+/// temporary file beside it, then a rename); the blocks rewritten.
+pub fn write(root: &Path) -> Result<Vec<Stale>, DocError> {
+    let mut out = Vec::new();
+    for page in pages(root)? {
+        let path = root.join(&page);
+        let text = read(&path)?;
+        let (new, changed) = regenerate(root, &page, &text)?;
+        if changed.is_empty() {
+            continue;
+        }
+        let tmp = path.with_extension("md.tmp");
+        let io = |error| DocError::Io {
+            path: path.clone(),
+            error,
+        };
+        std::fs::write(&tmp, new).map_err(io)?;
+        std::fs::rename(&tmp, &path).map_err(io)?;
+        out.extend(changed.into_iter().map(|name| Stale {
+            page: page.clone(),
+            name,
+        }));
+    }
+    Ok(out)
+}
+
+/// GitHub's anchor of a heading's text: lower case, inline code and link markup dropped,
+/// every character but letters, digits, `-`, `_` and spaces dropped, spaces as `-`.
+pub fn slug(heading: &str) -> String {
+    let mut text = String::new();
+    let mut rest = heading;
+    // [text](url) → text
+    while let Some(open) = rest.find('[') {
+        let Some(mid) = rest[open..].find("](").map(|m| open + m) else {
+            break;
+        };
+        let Some(end) = rest[mid..].find(')').map(|e| mid + e) else {
+            break;
+        };
+        text.push_str(&rest[..open]);
+        text.push_str(&rest[open + 1..mid]);
+        rest = &rest[end + 1..];
+    }
+    text.push_str(rest);
+    text.to_lowercase()
+        .chars()
+        .filter_map(|c| match c {
+            ' ' => Some('-'),
+            c if c.is_alphanumeric() || c == '-' || c == '_' => Some(c),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The anchors of a page's headings (outside code fences), numbered as GitHub numbers
+/// repeated ones (`x`, `x-1`, ...).
+pub fn anchors(text: &str) -> Vec<String> {
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    let mut out = Vec::new();
+    let mut fence = false;
+    for line in text.lines() {
+        if line.trim_start().starts_with("```") {
+            fence = !fence;
+            continue;
+        }
+        if fence || !line.starts_with('#') {
+            continue;
+        }
+        let heading = line.trim_start_matches('#');
+        if !heading.starts_with(' ') {
+            continue;
+        }
+        let base = slug(heading.trim().trim_end_matches('#').trim());
+        let n = seen.entry(base.clone()).or_insert(0);
+        out.push(if *n == 0 {
+            base.clone()
+        } else {
+            format!("{base}-{n}")
+        });
+        *n += 1;
+    }
+    out
+}
+
+/// The targets of a page's inline links `[text](target)`, outside code fences and inline
+/// code, with their lines (1-based).
+pub fn links(text: &str) -> Vec<(usize, String)> {
+    let mut out = Vec::new();
+    let mut fence = false;
+    for (i, line) in text.lines().enumerate() {
+        if line.trim_start().starts_with("```") {
+            fence = !fence;
+            continue;
+        }
+        if fence {
+            continue;
+        }
+        // Drop inline code spans.
+        let mut plain = String::new();
+        for (k, part) in line.split('`').enumerate() {
+            if k % 2 == 0 {
+                plain.push_str(part);
+            }
+        }
+        let mut rest = plain.as_str();
+        while let Some(at) = rest.find("](") {
+            let after = &rest[at + 2..];
+            let Some(end) = after.find(')') else { break };
+            let target = after[..end].trim();
+            // `[x](<path>)` and `[x](path "title")`.
+            let target = target.split_whitespace().next().unwrap_or("");
+            let target = target.trim_start_matches('<').trim_end_matches('>');
+            out.push((i + 1, target.to_owned()));
+            rest = &after[end..];
+        }
+    }
+    out
+}
+
+/// Every relative link of every page that does not resolve: `page:line: target (why)`.
+pub fn broken_links(root: &Path) -> Result<Vec<String>, DocError> {
+    let mut out = Vec::new();
+    let mut cache: BTreeMap<PathBuf, Vec<String>> = BTreeMap::new();
+    for page in pages(root)? {
+        let text = read(&root.join(&page))?;
+        let dir = page.parent().unwrap_or(Path::new("")).to_path_buf();
+        for (line, target) in links(&text) {
+            if target.is_empty()
+                || target.contains("://")
+                || target.starts_with("mailto:")
+                || target.starts_with('/')
+            {
+                if target.starts_with('/') {
+                    out.push(format!(
+                        "{}:{line}: {target} (an absolute path: link within the repository)",
+                        page.display()
+                    ));
+                }
+                continue;
+            }
+            let (path, anchor) = match target.split_once('#') {
+                Some((p, a)) => (p, Some(a)),
+                None => (target.as_str(), None),
+            };
+            let file = if path.is_empty() {
+                page.clone()
+            } else {
+                normalise(&dir.join(path))
+            };
+            let full = root.join(&file);
+            if !full.exists() {
+                out.push(format!(
+                    "{}:{line}: {target} (no {})",
+                    page.display(),
+                    file.display()
+                ));
+                continue;
+            }
+            let Some(anchor) = anchor else { continue };
+            if file.extension().is_none_or(|e| e != "md") {
+                continue;
+            }
+            let known = match cache.get(&file) {
+                Some(a) => a,
+                None => {
+                    let a = anchors(&read(&full)?);
+                    cache.entry(file.clone()).or_insert(a)
+                }
+            };
+            if !known.iter().any(|a| a == anchor) {
+                out.push(format!(
+                    "{}:{line}: {target} (no heading #{anchor} in {})",
+                    page.display(),
+                    file.display()
+                ));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// `a/b/../c` → `a/c` (lexically; the path is relative to the root).
+fn normalise(path: &Path) -> PathBuf {
+    let mut out: Vec<std::ffi::OsString> = Vec::new();
+    for c in path.components() {
+        match c {
+            Component::ParentDir => {
+                if out.pop().is_none() {
+                    out.push("..".into());
+                }
+            }
+            Component::CurDir => {}
+            c => out.push(c.as_os_str().to_owned()),
+        }
+    }
+    out.iter().collect()
+}
+
+/// Everything wrong with the docs, as lines: stale blocks, broken links; and an error for a
+/// record that cannot be read or is not from a clean tree.
+pub fn check(root: &Path) -> Result<Vec<String>, DocError> {
+    let mut problems: Vec<String> = stale(root)?
+        .into_iter()
+        .map(|s| {
+            format!(
+                "{}: the table `{}` differs from its records (run `cargo run -p docgen`)",
+                s.page.display(),
+                s.name
+            )
+        })
+        .collect();
+    problems.extend(broken_links(root)?);
+    Ok(problems)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn slugs_follow_github() {
+        assert_eq!(slug("Quick start"), "quick-start");
+        assert_eq!(
+            slug("On the controller as UR documents it, with a UR5e's F/T sensor (issue 36)"),
+            "on-the-controller-as-ur-documents-it-with-a-ur5es-ft-sensor-issue-36"
+        );
+        assert_eq!(slug("`train generalise` rows"), "train-generalise-rows");
+        assert_eq!(slug("See [the guide](docs/x.md)"), "see-the-guide");
+        let text = "# A\n## B\n```\n# not a heading\n```\n## B\n#nospace\n";
+        assert_eq!(anchors(text), ["a", "b", "b-1"]);
+    }
+
+    #[test]
+    fn links_skip_code_and_read_titles() {
+        let text = "see [a](x.md#y) and `[b](nope.md)`\n```\n[c](fence.md)\n```\n[d](<z.md> \"t\")";
+        assert_eq!(
+            links(text),
+            [(1, "x.md#y".to_owned()), (5, "z.md".to_owned())]
+        );
+    }
+
+    #[test]
+    fn relative_paths_between_folders() {
+        assert_eq!(
+            relative(Path::new(""), Path::new("docs/a.json")),
+            "docs/a.json"
+        );
+        assert_eq!(
+            relative(Path::new("docs/results"), Path::new("docs/trials/t.json")),
+            "../trials/t.json"
+        );
+        assert_eq!(
+            normalise(Path::new("docs/results/../trials/t.json")),
+            PathBuf::from("docs/trials/t.json")
+        );
+    }
+
+    fn repo() -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        let results = dir.path().join("docs/results/quickstart");
+        std::fs::create_dir_all(&results).unwrap();
+        std::fs::write(
+            results.join("eval.json"),
+            r#"{"record": {"provenance": {"commit": "abc1234", "cpu": "AMD EPYC, 2 logical CPUs, avx2",
+                "command": "train"}, "config_sha256": "00112233445566778899", "model_sha256": "ffeeddccbbaa99887766"},
+                "metrics": {"n": 10, "angle_mae_deg": 5.714, "angle_mae_eq51_deg": 11.0, "radius_mae_mm": 0.3091,
+                "inout": {"true_in": 2, "true_out": 7, "false_in": 1, "false_out": 0}}}"#,
+        )
+        .unwrap();
+        dir
+    }
+
+    #[test]
+    fn blocks_are_written_checked_and_refused_from_a_dirty_record() {
+        let dir = repo();
+        let root = dir.path();
+        let page = root.join("docs/results/quickstart.md");
+        std::fs::write(
+            &page,
+            "# Q\n\n<!-- generated:quickstart -->\nold\n<!-- /generated -->\n\n[up](../../README.md)\n",
+        )
+        .unwrap();
+        std::fs::write(
+            root.join("README.md"),
+            "# R\n[q](docs/results/quickstart.md#q)\n",
+        )
+        .unwrap();
+        // Stale until written; then the block holds the record's figures and checks clean.
+        assert_eq!(stale(root).unwrap().len(), 1);
+        assert_eq!(write(root).unwrap().len(), 1);
+        let text = std::fs::read_to_string(&page).unwrap();
+        assert!(
+            text.contains("| angle MAE, circular decoder | **5.71°** |"),
+            "{text}"
+        );
+        assert!(text.contains("| in/out accuracy | 90.0 % |"), "{text}");
+        assert!(
+            text.contains("[eval.json](quickstart/eval.json) (commit `abc1234`"),
+            "{text}"
+        );
+        assert!(check(root).unwrap().is_empty(), "{:?}", check(root));
+        // A hand edit of a figure is caught.
+        std::fs::write(&page, text.replace("5.71°", "4.71°")).unwrap();
+        let problems = check(root).unwrap();
+        assert!(
+            problems[0].contains("quickstart") && problems[0].contains("differs"),
+            "{problems:?}"
+        );
+        // A record from a dirty tree is refused, naming it.
+        let record = root.join("docs/results/quickstart/eval.json");
+        let json = std::fs::read_to_string(&record).unwrap();
+        std::fs::write(&record, json.replace("abc1234", "abc1234-dirty")).unwrap();
+        let err = check(root).unwrap_err().to_string();
+        assert!(err.contains("eval.json") && err.contains("dirty"), "{err}");
+    }
+
+    #[test]
+    fn broken_links_and_bad_markers_are_named() {
+        let dir = repo();
+        let root = dir.path();
+        std::fs::write(
+            root.join("README.md"),
+            "# Top\n[ok](#top) [gone](docs/none.md) [anchor](README.md#nowhere) [web](https://x.y/z)\n",
+        )
+        .unwrap();
+        let broken = broken_links(root).unwrap();
+        assert_eq!(broken.len(), 2, "{broken:?}");
+        assert!(
+            broken[0].starts_with("README.md:2: docs/none.md"),
+            "{broken:?}"
+        );
+        assert!(broken[1].contains("#nowhere"), "{broken:?}");
+        std::fs::write(
+            root.join("docs/x.md"),
+            "<!-- generated:nothing -->\n<!-- /generated -->\n",
+        )
+        .unwrap();
+        let err = check(root).unwrap_err().to_string();
+        assert!(
+            err.contains("docs/x.md:1") && err.contains("no table `nothing`"),
+            "{err}"
+        );
+        std::fs::write(root.join("docs/x.md"), "<!-- generated:quickstart -->\n").unwrap();
+        let err = check(root).unwrap_err().to_string();
+        assert!(err.contains("never closed"), "{err}");
+    }
+}
