@@ -36,6 +36,10 @@ enum EngineArg {
     about = "Estimate the peg's position relative to the hole"
 )]
 struct Cli {
+    /// Print this CPU, which native kernels run on it and why the others are refused, then
+    /// exit.
+    #[arg(long)]
+    kernels: bool,
     /// Run directory written by `train` (default: the most recent one in `runs/`).
     #[arg(long)]
     run: Option<PathBuf>,
@@ -102,6 +106,19 @@ fn main() -> Result<()> {
         .target(env_logger::Target::Stderr)
         .init();
     let cli = Cli::parse();
+    if cli.kernels {
+        println!("CPU: {}", infer::native::CpuInfo::detect());
+        let all = Kernel::ALL.into_iter().chain([Kernel::Avx2Int8]);
+        for k in all {
+            match k.refusal() {
+                None => println!("  {:<11} runs here", k.name()),
+                Some(why) => println!("  {:<11} refused here: {why}", k.name()),
+            }
+        }
+        let auto = Engine::auto();
+        println!("Engine::auto(): {auto}");
+        return Ok(());
+    }
     let run = match cli.run.clone() {
         Some(run) => run,
         None => rundir::latest_run(&PathBuf::from("runs"))?,

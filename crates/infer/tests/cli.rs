@@ -337,3 +337,37 @@ fn the_estimators_profile_keeps_the_latest_frames() {
     }
     assert!(profile.iter().any(|s| s.p50_ms > 0.0));
 }
+
+#[test]
+fn kernels_lists_every_kernel_as_run_or_refused_with_the_reason() {
+    let out = infer().arg("--kernels").output().unwrap();
+    assert_success(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.starts_with("CPU: "), "{text}");
+    for k in infer::native::Kernel::ALL
+        .into_iter()
+        .chain([infer::native::Kernel::Avx2Int8])
+    {
+        let line = text
+            .lines()
+            .find(|l| l.trim_start().starts_with(&format!("{} ", k.name())))
+            .unwrap_or_else(|| panic!("no line for {}: {text}", k.name()));
+        if k.is_available() {
+            assert!(line.ends_with("runs here"), "{line}");
+        } else {
+            assert!(line.contains("refused here: "), "{line}");
+        }
+    }
+    // As on a CPU without AMX: the AMX kernel is refused, naming why.
+    let out = infer()
+        .arg("--kernels")
+        .env(infer::native::NO_AMX_ENV, "1")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.lines()
+            .any(|l| l.contains("amx-bf16") && l.contains("refused here")),
+        "{text}"
+    );
+}

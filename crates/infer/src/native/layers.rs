@@ -61,6 +61,30 @@ impl Kernel {
             .unwrap_or(Kernel::F32)
     }
 
+    /// Why the kernel does not run on this machine, in words; `None` when it does.
+    pub fn refusal(self) -> Option<String> {
+        if self.is_available() {
+            return None;
+        }
+        let cpu = super::CpuInfo::detect();
+        let missing = |flags: &[&str]| {
+            let absent: Vec<&str> = flags.iter().copied().filter(|f| !cpu.has(f)).collect();
+            format!("the CPU has no {}", absent.join(", no "))
+        };
+        Some(match self {
+            Kernel::AmxBf16 if std::env::var_os(super::NO_AMX_ENV).is_some() => {
+                format!("{} is set", super::NO_AMX_ENV)
+            }
+            Kernel::AmxBf16 if cpu.has("amx_tile") => {
+                "the OS refused the AMX tile state (arch_prctl)".to_owned()
+            }
+            Kernel::AmxBf16 => missing(&["amx_tile", "amx_bf16"]),
+            Kernel::Avx512F32 => missing(&["avx512f"]),
+            Kernel::Avx2F32 | Kernel::Avx2Int8 => missing(&["avx2", "fma"]),
+            Kernel::F32 => "never refused".to_owned(),
+        })
+    }
+
     /// Whether the kernel runs on this machine.
     pub fn is_available(self) -> bool {
         match self {
