@@ -1,5 +1,5 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
-//! The real-cell path of the README's "On a real cell", end to end against the simulated cell
+//! The real-cell path of docs/guide/real-cell.md, end to end against the simulated cell
 //! and at tiny sizes: teach the hole by search → collect a labelled dataset with the robot
 //! (each label checked against the simulator's truth at its frame) → train on it →
 //! closed-loop trials with that model.

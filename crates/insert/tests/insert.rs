@@ -146,9 +146,9 @@ fn insert_runs_one_insertion_toward_the_pose_files_hole() {
     assert_eq!(line["in_threshold_mm"], 1.0, "the run's threshold");
     let phase = line["phase"].as_str().unwrap();
     assert!(["Done", "Failed"].contains(&phase), "{line}");
-    // The simulator's truth: the tip went toward the hole — nearer its axis than the trial's
-    // initial radial error, down at the part's surface or in the bore (z into the part) — and
-    // is in the bore when insert says it is done.
+    // The simulator's truth: the tip went toward the hole — at least halfway from the trial's
+    // initial radial error to the axis, down at the part's surface or in the bore (z into the
+    // part) — and is in the bore when insert says it is done.
     let trial = cell.status().lock().unwrap().trial.unwrap();
     let (after, start_mm) = (trial.tip_mm, trial.radial_error_m * 1e3);
     let lateral = after[0].hypot(after[1]);
@@ -158,7 +158,7 @@ fn insert_runs_one_insertion_toward_the_pose_files_hole() {
         trial.inserted
     );
     assert!(
-        lateral < start_mm && after[2] > -1.0,
+        lateral < 0.5 * start_mm && after[2] > -1.0,
         "tip at {after:?} mm, started {start_mm:.2} mm off the axis: not toward the hole"
     );
     assert_eq!(phase == "Done", trial.inserted, "{line}");
