@@ -38,10 +38,39 @@ pub mod records {
     ];
     /// `PIH_BENCH_ORT=1 PIH_BENCH_RECORD=... cargo bench --bench latency`.
     pub const LATENCY: &str = "docs/results/latency/latency.json";
+    /// `PIH_TRIALS_PREFIX=realistic_ scripts/real-cell-demo`: the collected model, the same
+    /// recipe on synthetic scenes, and no vision, in lock-step trials.
+    pub const REAL_CELL: [(&str, &str, &str); 5] = [
+        (
+            "collected on the cell (scene 21)",
+            "scene 21, the collection's",
+            "docs/trials/realistic_cell_8_10_scene21.json",
+        ),
+        (
+            "collected on the cell (scene 21)",
+            "a new scene per trial",
+            "docs/trials/realistic_cell_8_10.json",
+        ),
+        (
+            "the same recipe on 300 synthetic scenes",
+            "scene 21, the collection's",
+            "docs/trials/realistic_synth300_8_10_scene21.json",
+        ),
+        (
+            "the same recipe on 300 synthetic scenes",
+            "a new scene per trial",
+            "docs/trials/realistic_synth300_8_10.json",
+        ),
+        (
+            "no vision",
+            "a new scene per trial",
+            "docs/trials/realistic_cell_8_10_no_vision.json",
+        ),
+    ];
 }
 
-/// Every record [`tables`] reads.
-pub const RECORDS: [&str; 7] = [
+/// Every record [`table`] reads.
+pub const RECORDS: [&str; 12] = [
     records::QUICKSTART,
     records::GENERALISATION,
     records::TRIALS[0].1,
@@ -49,6 +78,11 @@ pub const RECORDS: [&str; 7] = [
     records::TRIALS[2].1,
     records::TRIALS[3].1,
     records::LATENCY,
+    records::REAL_CELL[0].2,
+    records::REAL_CELL[1].2,
+    records::REAL_CELL[2].2,
+    records::REAL_CELL[3].2,
+    records::REAL_CELL[4].2,
 ];
 
 const OPEN: &str = "<!-- generated:";
@@ -288,14 +322,16 @@ fn range(r: &Record, s: &Value) -> Result<String, DocError> {
     ))
 }
 
-/// Renders every table, for a page in the folder `dir` (relative to the root; links are
-/// relative to it). Names: `headline`, `quickstart`, `generalisation`, `trials`, `latency`.
+/// Renders the table `name` for a page in the folder `dir` (relative to the root; links are
+/// relative to it); `None` for an unknown name. Names: `headline`, `quickstart`,
+/// `generalisation`, `trials`, `real-cell`, `latency`.
 pub fn table(root: &Path, name: &str, dir: &Path) -> Result<Option<String>, DocError> {
     Ok(Some(match name {
         "headline" => headline(root, dir)?,
         "quickstart" => quickstart(root, dir)?,
         "generalisation" => generalisation(root, dir)?,
         "trials" => trials(root, dir)?,
+        "real-cell" => real_cell(root, dir)?,
         "latency" => latency(root, dir)?,
         _ => return Ok(None),
     }))
@@ -383,18 +419,7 @@ fn trials(root: &Path, dir: &Path) -> Result<String, DocError> {
         for summary in trial_summaries(&r)? {
             let (k, n, lo, hi) = success(&r, summary)?;
             let vision = summary["vision"].as_bool().unwrap_or(false);
-            let errors = &summary["vision_errors"];
-            let truth = if errors.is_object() {
-                format!(
-                    "{:.1}° ({:.1}°) / {:.2} mm ({:.2} mm)",
-                    r.num(&errors["angle_mae_deg"], "angle_mae_deg")?,
-                    r.num(&errors["constant_angle_mae_deg"], "constant_angle_mae_deg")?,
-                    r.num(&errors["radius_mae_mm"], "radius_mae_mm")?,
-                    r.num(&errors["constant_radius_mae_mm"], "constant_radius_mae_mm")?
-                )
-            } else {
-                "—".to_owned()
-            };
+            let truth = truth_cell(&r, summary)?;
             let _ = writeln!(
                 s,
                 "| {case} | {} | {} | {k}/{n} = {} [{}, {}] | {:.2} s | {truth} | {} |",
@@ -409,6 +434,47 @@ fn trials(root: &Path, dir: &Path) -> Result<String, DocError> {
         }
     }
     let _ = write!(s, "\nRecords: {}.\n", cpus.join("; "));
+    Ok(s)
+}
+
+/// The estimates-against-the-truth cell of a trial summary.
+fn truth_cell(r: &Record, summary: &Value) -> Result<String, DocError> {
+    let errors = &summary["vision_errors"];
+    if !errors.is_object() {
+        return Ok("—".to_owned());
+    }
+    Ok(format!(
+        "{:.1}° ({:.1}°) / {:.2} mm ({:.2} mm)",
+        r.num(&errors["angle_mae_deg"], "angle_mae_deg")?,
+        r.num(&errors["constant_angle_mae_deg"], "constant_angle_mae_deg")?,
+        r.num(&errors["radius_mae_mm"], "radius_mae_mm")?,
+        r.num(&errors["constant_radius_mae_mm"], "constant_radius_mae_mm")?
+    ))
+}
+
+fn real_cell(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let mut s = String::from(
+        "| camera model | trials on | success [Wilson 95 %] | estimates against the truth: angle / radius MAE (best constant) | record |\n\
+         |---|---|---|---|---|\n",
+    );
+    let mut cites = Vec::new();
+    for (model, scene, rel) in records::REAL_CELL {
+        let r = Record::open(root, rel)?;
+        cites.push(r.cite(dir)?);
+        let summary = trial_summaries(&r)?[0];
+        let (k, n, lo, hi) = success(&r, summary)?;
+        let _ = writeln!(
+            s,
+            "| {model} | {scene} ({}) | {k}/{n} = {} [{}, {}] | {} | {} |",
+            range(&r, summary)?,
+            pct(k / n.max(1.0)),
+            pct(lo),
+            pct(hi),
+            truth_cell(&r, summary)?,
+            r.link(dir, "json")
+        );
+    }
+    let _ = write!(s, "\nRecords: {}.\n", cites.join("; "));
     Ok(s)
 }
 
@@ -446,18 +512,23 @@ fn latency(root: &Path, dir: &Path) -> Result<String, DocError> {
     Ok(s)
 }
 
-/// The p50 of the first row of `variant` whose engine starts with `engine`.
-fn latency_of(r: &Record, variant: &str, engine: &str) -> Result<f64, DocError> {
-    let row = latency_rows(r)?
+/// The lowest p50 of the rows of `variant` whose engine starts with `engine` and ends with
+/// `suffix` (the bench runs ONNX Runtime before and after pih's rows: the comparison takes
+/// its better run; pih's f32 rows, to compare like with like).
+fn latency_of(r: &Record, variant: &str, engine: &str, suffix: &str) -> Result<f64, DocError> {
+    latency_rows(r)?
         .iter()
-        .find(|row| {
+        .filter(|row| {
             row["variant"] == variant
                 && row["engine"]
                     .as_str()
-                    .is_some_and(|e| e.starts_with(engine))
+                    .is_some_and(|e| e.starts_with(engine) && e.ends_with(suffix))
         })
-        .ok_or_else(|| r.bad(&format!("no `{variant}` row of an engine `{engine}…`")))?;
-    r.num(&row["p50_ms"], "p50_ms")
+        .map(|row| r.num(&row["p50_ms"], "p50_ms"))
+        .try_fold(None, |best: Option<f64>, p| {
+            p.map(|p| Some(best.map_or(p, |b| b.min(p))))
+        })?
+        .ok_or_else(|| r.bad(&format!("no `{variant}` row of an engine `{engine}…`")))
 }
 
 fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
@@ -532,11 +603,11 @@ fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
         t.provenance("cpu")?,
         t.link(dir, "realistic_8_10.json")
     );
-    let ours = latency_of(&l, "late", "native")?;
-    let ort = latency_of(&l, "late", "onnxruntime")?;
+    let ours = latency_of(&l, "late", "native/", "-f32")?;
+    let ort = latency_of(&l, "late", "onnxruntime", "")?;
     let _ = writeln!(
         s,
-        "| latency, late fusion at the paper's shape (240x240, width 1): pih frame to estimate vs ONNX Runtime network only, p50 | {ours:.1} ms vs {ort:.1} ms ({:.2}x) | {} | {} |",
+        "| latency, late fusion at the paper's shape (240x240, width 1): pih's f32 engine frame to estimate vs ONNX Runtime fp32 network only (its better of two runs), p50 | {ours:.1} ms vs {ort:.1} ms ({:.2}x) | {} | {} |",
         ours / ort,
         l.provenance("cpu")?,
         l.link(dir, "latency.json")
@@ -646,7 +717,7 @@ fn regenerate(root: &Path, page: &Path, text: &str) -> Result<(String, Vec<Strin
                 i + 1,
                 format!(
                     "no table `{name}` (the tables: headline, quickstart, generalisation, trials, \
-                     latency)"
+                     real-cell, latency)"
                 ),
             ));
         };
