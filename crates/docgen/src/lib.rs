@@ -461,7 +461,18 @@ fn real_cell(root: &Path, dir: &Path) -> Result<String, DocError> {
     for (model, scene, rel) in records::REAL_CELL {
         let r = Record::open(root, rel)?;
         cites.push(r.cite(dir)?);
-        let summary = trial_summaries(&r)?[0];
+        // A set of several rows (no vision: the narrow and the wide range): the widest, the
+        // range the camera models ran on.
+        let summaries = trial_summaries(&r)?;
+        let widest = |s: &&Value| {
+            s["radial_error_mm"][1]
+                .as_f64()
+                .unwrap_or(f64::NEG_INFINITY)
+        };
+        let summary = *summaries
+            .iter()
+            .max_by(|a, b| widest(a).total_cmp(&widest(b)))
+            .ok_or_else(|| r.bad("no summaries"))?;
         let (k, n, lo, hi) = success(&r, summary)?;
         let _ = writeln!(
             s,
