@@ -94,10 +94,10 @@ pub struct FrameCheck {
     pub estimate: (f64, f64),
 }
 
-/// The absolute difference of two angles in degrees, in [0, 180].
+/// The absolute difference of two angles in degrees, in [0, 180]: the metric of every angle
+/// MAE in pih ([`model::decode::circular_error_deg`]).
 fn circular_deg(a: f64, b: f64) -> f64 {
-    let d = (a - b).rem_euclid(360.0);
-    d.min(360.0 - d)
+    f64::from(model::decode::circular_error_deg(a as f32, b as f32))
 }
 
 /// How far estimates were from the truth of their frames, and how far the best constant
@@ -156,8 +156,8 @@ impl<'a> CameraVision<'a> {
     }
 
     /// Compares every estimate with the truth of its frame, read from the cell's status as
-    /// the frame is taken (exact on a lock-step cell, which does not move between the
-    /// camera's request and the estimate).
+    /// soon as the frame has arrived (exact on a lock-step cell, which does not move while it
+    /// waits for the controller; on a free-running one, within the frame's transfer time).
     pub fn with_truth(mut self, status: CellStatus) -> Self {
         self.truth = Some(status);
         self
@@ -178,12 +178,11 @@ impl EstimateSource for CameraVision<'_> {
     fn latest(&mut self, now_s: f64) -> Option<VisionEstimate> {
         if self.clock.tick(now_s) {
             let started = Instant::now();
-            let estimate = self
-                .camera
-                .frame()
-                .map_err(InferError::from)
-                .and_then(|frame| self.estimator.estimate(&frame));
+            let frame = self.camera.frame().map_err(InferError::from);
+            // The truth of the frame's instant: read before the estimator runs, while a
+            // free-running cell has not yet moved on.
             let truth = self.frame_truth();
+            let estimate = frame.and_then(|frame| self.estimator.estimate(&frame));
             match estimate {
                 Ok(e) => {
                     self.estimates += 1;
