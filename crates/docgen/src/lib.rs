@@ -10,7 +10,7 @@
 //! <!-- /generated -->
 //! ```
 //!
-//! `cargo run -p docgen` rewrites every block from the records ([`RECORDS`]); `cargo run -p
+//! `cargo run -p docgen` rewrites every block from the records ([`records`]); `cargo run -p
 //! docgen -- --check` (and the test `tests/docs.rs`) fails when a block, a record or a link is
 //! not what it should be. A record is a JSON file written by the command that measured it
 //! (`train`, `train generalise`, `trials`, the latency bench): it names the commit, the CPU and
@@ -69,22 +69,6 @@ pub mod records {
     ];
 }
 
-/// Every record [`table`] reads.
-pub const RECORDS: [&str; 12] = [
-    records::QUICKSTART,
-    records::GENERALISATION,
-    records::TRIALS[0].1,
-    records::TRIALS[1].1,
-    records::TRIALS[2].1,
-    records::TRIALS[3].1,
-    records::LATENCY,
-    records::REAL_CELL[0].2,
-    records::REAL_CELL[1].2,
-    records::REAL_CELL[2].2,
-    records::REAL_CELL[3].2,
-    records::REAL_CELL[4].2,
-];
-
 const OPEN: &str = "<!-- generated:";
 const CLOSE: &str = "<!-- /generated -->";
 
@@ -99,6 +83,8 @@ pub enum DocError {
         /// The error.
         error: std::io::Error,
     },
+    /// A page could not be rewritten (the error names the file).
+    Write(data::DataError),
     /// A record is malformed, lacks a field, or comes from a dirty tree.
     Record {
         /// The record.
@@ -121,6 +107,7 @@ impl std::fmt::Display for DocError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             DocError::Io { path, error } => write!(f, "{}: {error}", path.display()),
+            DocError::Write(e) => write!(f, "{e}"),
             DocError::Record { path, reason } => write!(f, "record {}: {reason}", path.display()),
             DocError::Marker { path, line, reason } => {
                 write!(f, "{}:{line}: {reason}", path.display())
@@ -608,7 +595,7 @@ fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
     }
     let _ = writeln!(
         s,
-        "| closed-loop trials, 8/10 mm peg, simulated UR5e as UR documents it ({} trials a row) | {} | {} | {} |",
+        "| closed-loop trials, 8/10 mm peg, simulated UR5e as UR documents it ({} trials a row; the camera model trained on the generator the simulated camera renders with, so in distribution) | {} | {} | {} |",
         t.num(&summaries[0]["n"], "n")?,
         cells.join(", "),
         t.provenance("cpu")?,
@@ -756,8 +743,8 @@ pub fn stale(root: &Path) -> Result<Vec<Stale>, DocError> {
     Ok(out)
 }
 
-/// Rewrites every page whose generated blocks differ from their records (atomically: a
-/// temporary file beside it, then a rename); the blocks rewritten.
+/// Rewrites every page whose generated blocks differ from their records (through
+/// `data::write_atomic`, as every file pih writes); the blocks rewritten.
 pub fn write(root: &Path) -> Result<Vec<Stale>, DocError> {
     let mut out = Vec::new();
     for page in pages(root)? {
@@ -767,13 +754,7 @@ pub fn write(root: &Path) -> Result<Vec<Stale>, DocError> {
         if changed.is_empty() {
             continue;
         }
-        let tmp = path.with_extension("md.tmp");
-        let io = |error| DocError::Io {
-            path: path.clone(),
-            error,
-        };
-        std::fs::write(&tmp, new).map_err(io)?;
-        std::fs::rename(&tmp, &path).map_err(io)?;
+        data::write_atomic(&path, new.as_bytes()).map_err(DocError::Write)?;
         out.extend(changed.into_iter().map(|name| Stale {
             page: page.clone(),
             name,
