@@ -88,6 +88,31 @@ pub const CPU_EPOCHS: usize = 5;
 /// Patches per training scene at CPU scale (the thesis: 3).
 pub const CPU_PATCHES: usize = 2;
 
+/// The frames, window and input of the 1 mm wire's cells at CPU scale: those of the wire recipe
+/// (`configs/wire.toml`, checked equal by a test). In the other tasks' 320x240 frames and 0.4
+/// window the wire is about 2 px wide in a 64x64 input and every variant reads near chance
+/// (57–69°); at the camera's native 640x480 a 128-px window around the unbent tip keeps it
+/// about 5 px wide in a 96x96 input (#42).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NativeWindow {
+    /// Frame width, pixels.
+    pub width: u32,
+    /// Frame height, pixels.
+    pub height: u32,
+    /// The window's side as a fraction of the frame's height.
+    pub size_frac: f32,
+    /// The network's input side, pixels.
+    pub input_size: u32,
+}
+
+/// The wire recipe's [`NativeWindow`].
+pub const WIRE_WINDOW: NativeWindow = NativeWindow {
+    width: 640,
+    height: 480,
+    size_frac: 0.2667,
+    input_size: 96,
+};
+
 impl Scale {
     /// The name used in folders ("cpu", "paper").
     pub fn name(self) -> &'static str {
@@ -103,7 +128,9 @@ impl Scale {
             Scale::Cpu => format!(
                 "CPU scale — the quick start's recipe with fewer scenes and epochs: {CPU_SCENES} \
                  synthetic scenes of 320x240 ({CPU_PATCHES} patches each, 80/10/10 split), 64x64 input from \
-                 a window of 0.4 of the frame, ResNet-18 at width 0.25, {CPU_EPOCHS} epochs of \
+                 a window of 0.4 of the frame (the electric wire: the wire recipe's 640x480 \
+                 frames, 128-px window and 96x96 input, configs/wire.toml), ResNet-18 at width \
+                 0.25, {CPU_EPOCHS} epochs of \
                  Adam from 2e-3 down a cosine to 0, soft bin labels (κ 40, σ 0.75 bin); \
                  tested on {CPU_TEST_SCENES} separate scenes of the test generator (the cell's \
                  test set, or the training generator with seed + 1)"
@@ -124,9 +151,15 @@ impl Scale {
         let Some(synth) = c.data.synth.as_mut() else {
             return;
         };
+        let (width, height, size_frac, input) = if synth.task == Task::ElectricWire {
+            let w = WIRE_WINDOW;
+            (w.width, w.height, w.size_frac, w.input_size)
+        } else {
+            (320, 240, 0.4, 64)
+        };
         synth.n = CPU_SCENES;
-        synth.width = Some(320);
-        synth.height = Some(240);
+        synth.width = Some(width);
+        synth.height = Some(height);
         if c.data.test_path.is_none() {
             let mut test = c.data.test_synth.clone().unwrap_or_else(|| {
                 let mut t = synth.clone();
@@ -134,13 +167,13 @@ impl Scale {
                 t
             });
             test.n = CPU_TEST_SCENES;
-            test.width = Some(320);
-            test.height = Some(240);
+            test.width = Some(width);
+            test.height = Some(height);
             c.data.test_synth = Some(test);
         }
-        c.preprocess.input_size = 64;
-        c.preprocess.roi.size_frac = 0.4;
-        c.model.input_size = 64;
+        c.preprocess.input_size = input;
+        c.preprocess.roi.size_frac = size_frac;
+        c.model.input_size = input as usize;
         c.model.width = 0.25;
         c.train.epochs = CPU_EPOCHS;
         c.train.batch_size = 32;
@@ -1095,10 +1128,46 @@ mod tests {
             (c.train.epochs, c.train.patches_per_scene),
             (CPU_EPOCHS, CPU_PATCHES)
         );
+        assert_eq!(test.width, Some(320));
+        assert_eq!(c.preprocess.roi.size_frac, 0.4);
         let mut p = LoadedConfig::load(&dir.join("paper/medical_pipe_late.toml"), &[]).unwrap();
         let before = p.config.clone();
         Scale::Paper.apply(&mut p.config);
         assert_eq!(p.config, before);
+    }
+
+    #[test]
+    fn the_wire_cells_at_cpu_scale_look_through_the_wire_recipe() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let recipe = LoadedConfig::load(&dir.join("wire.toml"), &[])
+            .unwrap()
+            .config;
+        let synth = recipe.data.synth.as_ref().unwrap();
+        assert_eq!(
+            WIRE_WINDOW,
+            NativeWindow {
+                width: synth.width.unwrap(),
+                height: synth.height.unwrap(),
+                size_frac: recipe.preprocess.roi.size_frac,
+                input_size: recipe.preprocess.input_size,
+            },
+            "configs/wire.toml and reproduce's WIRE_WINDOW disagree"
+        );
+        let mut l = LoadedConfig::load(&dir.join("paper/electric_wire_late.toml"), &[]).unwrap();
+        Scale::Cpu.apply(&mut l.config);
+        l.validate().unwrap();
+        let c = &l.config;
+        let (s, t) = (
+            c.data.synth.as_ref().unwrap(),
+            c.data.test_synth.as_ref().unwrap(),
+        );
+        assert_eq!(
+            (s.width, s.height, t.width, t.height),
+            (Some(640), Some(480), Some(640), Some(480))
+        );
+        assert_eq!((c.preprocess.input_size, c.model.input_size), (96, 96));
+        assert_eq!(c.preprocess.roi.size_frac, WIRE_WINDOW.size_frac);
+        assert_eq!((s.n, c.train.epochs), (CPU_SCENES, CPU_EPOCHS));
     }
 
     #[test]
