@@ -36,6 +36,28 @@ pub mod records {
         ("16/20 mm peg", "docs/trials/realistic_16_20.json"),
         ("4.5/6 mm peg", "docs/trials/realistic_4_5_6.json"),
     ];
+    /// `train generalise --run runs/wire`: the wire recipe's seed-0 model off its generator.
+    pub const GENERALISATION_WIRE: &str = "docs/results/generalisation/wire/generalisation.json";
+    /// The wire (#42): runs of `configs/wire.toml` and what was tried on the way, each a
+    /// training run's `eval.json` beside its `run.json`, `metrics.jsonl`, `estimates.csv` and
+    /// `config.toml`; (what the row is, its frames, the record).
+    pub const WIRE: [(&str, &str, &str); 3] = [
+        (
+            "tried: the quick start's input",
+            "640x480",
+            "docs/results/wire/tried-input64/eval.json",
+        ),
+        (
+            "`configs/wire.toml`, seed 0",
+            "640x480",
+            "docs/results/wire/seed0/eval.json",
+        ),
+        (
+            "`configs/wire.toml`, seed 1",
+            "640x480",
+            "docs/results/wire/seed1/eval.json",
+        ),
+    ];
     /// `PIH_BENCH_ORT=1 PIH_BENCH_RECORD=... cargo bench --bench latency`.
     pub const LATENCY: &str = "docs/results/latency/latency.json";
     /// `PIH_TRIALS_PREFIX=realistic_ scripts/real-cell-demo`: the collected model, the same
@@ -311,12 +333,15 @@ fn range(r: &Record, s: &Value) -> Result<String, DocError> {
 
 /// Renders the table `name` for a page in the folder `dir` (relative to the root; links are
 /// relative to it); `None` for an unknown name. Names: `headline`, `quickstart`,
-/// `generalisation`, `trials`, `real-cell`, `latency`.
+/// `generalisation`, `generalisation-wire`, `wire`, `wire-by-radius`, `trials`, `real-cell`, `latency`.
 pub fn table(root: &Path, name: &str, dir: &Path) -> Result<Option<String>, DocError> {
     Ok(Some(match name {
         "headline" => headline(root, dir)?,
         "quickstart" => quickstart(root, dir)?,
-        "generalisation" => generalisation(root, dir)?,
+        "generalisation" => generalisation(root, records::GENERALISATION, dir)?,
+        "generalisation-wire" => generalisation(root, records::GENERALISATION_WIRE, dir)?,
+        "wire" => wire(root, dir)?,
+        "wire-by-radius" => wire_by_radius(root, dir)?,
         "trials" => trials(root, dir)?,
         "real-cell" => real_cell(root, dir)?,
         "latency" => latency(root, dir)?,
@@ -364,8 +389,8 @@ fn short(hash: &str) -> &str {
     hash.get(..12).unwrap_or(hash)
 }
 
-fn generalisation(root: &Path, dir: &Path) -> Result<String, DocError> {
-    let r = Record::open(root, records::GENERALISATION)?;
+fn generalisation(root: &Path, rel: &'static str, dir: &Path) -> Result<String, DocError> {
+    let r = Record::open(root, rel)?;
     let rows = generalisation_rows(&r)?;
     let mut s = String::from(
         "| factor | evaluated on | what the row is | angle MAE | x in domain | radius MAE |\n\
@@ -391,6 +416,183 @@ fn generalisation(root: &Path, dir: &Path) -> Result<String, DocError> {
         short(r.str(&r.json["record"]["model_sha256"], "model_sha256")?),
         r.provenance("command")?
     );
+    Ok(s)
+}
+
+/// A training run's figures beyond its `eval.json`, from the files beside it.
+struct RunFiles {
+    /// The angle MAE over the test frames whose true radius is at least the in/out threshold
+    /// (inside it the peg is over the hole and its direction has no meaning), and how many.
+    angle_outside_deg: f64,
+    outside: usize,
+    /// Seconds of the training epochs (`metrics.jsonl`).
+    training_s: f64,
+    /// The network's input side and the window's side as a fraction of the frame's height.
+    input_size: f64,
+    size_frac: f64,
+    /// Per band of the true radius ([`RADIUS_BANDS`]): frames, angle MAE, radius MAE.
+    bands: Vec<(usize, f64, f64)>,
+}
+
+/// The bands of the true radius the wire's errors are shown in, mm (the last one closed).
+const RADIUS_BANDS: [f64; 8] = [0.0, 0.3, 0.6, 1.0, 1.5, 2.0, 2.5, 3.0];
+
+fn band_of(r: f64) -> Option<usize> {
+    let last = RADIUS_BANDS.len() - 2;
+    RADIUS_BANDS
+        .windows(2)
+        .position(|w| w[0] <= r && r < w[1])
+        .or((r == RADIUS_BANDS[last + 1]).then_some(last))
+}
+
+/// The smallest angle between two directions, degrees in [0, 180].
+fn circular_deg(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(360.0);
+    d.min(360.0 - d)
+}
+
+fn run_files(root: &Path, r: &Record) -> Result<RunFiles, DocError> {
+    let dir = r.path.parent().unwrap_or(root);
+    let run: Value = serde_json::from_str(&read(&dir.join("run.json"))?)
+        .map_err(|e| r.bad(&format!("run.json beside it is not JSON: {e}")))?;
+    let threshold = r.num(&run["in_threshold_mm"], "run.json in_threshold_mm")?;
+    let csv = read(&dir.join("estimates.csv"))?;
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| r.bad(&format!("estimates.csv has no column `{name}`")))
+    };
+    let (ta, tr, ea) = (col("alpha_true_deg")?, col("r_true_mm")?, col("alpha_deg")?);
+    let er = col("r_mm")?;
+    let (mut all, mut n_all, mut outside, mut n_out) = (0.0, 0usize, 0.0, 0usize);
+    let mut bands = vec![(0usize, 0.0, 0.0); RADIUS_BANDS.len() - 1];
+    for (i, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |c: usize| {
+            f.get(c).and_then(|v| v.parse::<f64>().ok()).ok_or_else(|| {
+                r.bad(&format!(
+                    "estimates.csv line {}: no number in column {c}",
+                    i + 2
+                ))
+            })
+        };
+        let e = circular_deg(num(ea)?, num(ta)?);
+        all += e;
+        n_all += 1;
+        if let Some(b) = band_of(num(tr)?) {
+            bands[b].0 += 1;
+            bands[b].1 += e;
+            bands[b].2 += (num(er)? - num(tr)?).abs();
+        }
+        if num(tr)? >= threshold {
+            outside += e;
+            n_out += 1;
+        }
+    }
+    let m = &r.json["metrics"];
+    let quoted = r.num(&m["angle_mae_deg"], "angle_mae_deg")?;
+    if n_all as f64 != r.num(&m["n"], "metrics.n")?
+        || (all / n_all.max(1) as f64 - quoted).abs() > 1e-3
+    {
+        return Err(r.bad(&format!(
+            "estimates.csv beside it ({n_all} frames, angle MAE {:.4}°) is not the run that \
+             eval.json reports ({quoted:.4}°)",
+            all / n_all.max(1) as f64
+        )));
+    }
+    let mut training_s = 0.0;
+    for (i, line) in read(&dir.join("metrics.jsonl"))?.lines().enumerate() {
+        let epoch: Value = serde_json::from_str(line)
+            .map_err(|e| r.bad(&format!("metrics.jsonl line {}: {e}", i + 1)))?;
+        training_s += r.num(&epoch["seconds"], "metrics.jsonl seconds")?;
+    }
+    Ok(RunFiles {
+        angle_outside_deg: outside / n_out.max(1) as f64,
+        outside: n_out,
+        training_s,
+        input_size: r.num(
+            &run["preprocess"]["input_size"],
+            "run.json preprocess.input_size",
+        )?,
+        size_frac: r.num(
+            &run["preprocess"]["roi"]["size_frac"],
+            "run.json preprocess.roi.size_frac",
+        )?,
+        bands: bands
+            .into_iter()
+            .map(|(n, a, e)| (n, a / n.max(1) as f64, e / n.max(1) as f64))
+            .collect(),
+    })
+}
+
+/// The wire recipe's errors by the true radius, one column pair per seed.
+fn wire_by_radius(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let runs = [&records::WIRE[1], &records::WIRE[2]]
+        .into_iter()
+        .map(|(what, _, rel)| {
+            let r = Record::open(root, rel)?;
+            let f = run_files(root, &r)?;
+            Ok((*what, r, f))
+        })
+        .collect::<Result<Vec<_>, DocError>>()?;
+    let mut s = String::from("| true radius |");
+    for (what, ..) in &runs {
+        let _ = write!(s, " {what}: frames, angle MAE, radius MAE |");
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(runs.len()));
+    s.push('\n');
+    for (b, w) in RADIUS_BANDS.windows(2).enumerate() {
+        let _ = write!(s, "| {:.1}–{:.1} mm |", w[0], w[1]);
+        for (_, _, f) in &runs {
+            let (n, a, e) = f.bands[b];
+            let _ = write!(s, " {n}, {a:.1}°, {e:.3} mm |");
+        }
+        s.push('\n');
+    }
+    let _ = write!(s, "\nRecords:");
+    for (what, r, _) in &runs {
+        let _ = write!(s, " {what}: {};", r.cite(dir)?);
+    }
+    s.pop();
+    s.push_str(".\n");
+    Ok(s)
+}
+
+fn wire(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let mut s = String::from(
+        "| run | frames, window → input | test frames | angle MAE | angle MAE, r ≥ in/out threshold (frames) | radius MAE | in/out | training | CPU | record |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (what, frames, rel) in records::WIRE {
+        let r = Record::open(root, rel)?;
+        let f = run_files(root, &r)?;
+        let m = &r.json["metrics"];
+        let height: f64 = frames
+            .split('x')
+            .nth(1)
+            .and_then(|h| h.parse().ok())
+            .unwrap_or(f64::NAN);
+        let _ = writeln!(
+            s,
+            "| {what} | {frames}, {:.0} px → {:.0}x{:.0} | {} | **{:.2}°** | {:.2}° ({}) | **{:.3} mm** | {:.1} % | {:.1} min | {} | {} |",
+            f.size_frac * height,
+            f.input_size,
+            f.input_size,
+            r.num(&m["n"], "metrics.n")?,
+            r.num(&m["angle_mae_deg"], "angle_mae_deg")?,
+            f.angle_outside_deg,
+            f.outside,
+            r.num(&m["radius_mae_mm"], "radius_mae_mm")?,
+            100.0 * inout_accuracy(&r, m)?,
+            f.training_s / 60.0,
+            r.provenance("cpu")?,
+            r.link(dir, "eval.json")
+        );
+    }
     Ok(s)
 }
 
@@ -529,6 +731,39 @@ fn latency_of(r: &Record, variant: &str, engine: &str, suffix: &str) -> Result<f
         .ok_or_else(|| r.bad(&format!("no `{variant}` row of an engine `{engine}…`")))
 }
 
+/// The headline's row of a generalisation record's held-out settings: how many, the worst
+/// angle (by its ratio to the in-domain set's) and the worst radius.
+fn held_out_row(
+    s: &mut String,
+    g: &Record,
+    rows: &[GenRow],
+    dir: &Path,
+    who: &str,
+) -> Result<(), DocError> {
+    let held: Vec<&GenRow> = rows.iter().filter(|r| r.kind == "held out").collect();
+    let worst = held
+        .iter()
+        .max_by(|a, b| a.ratio.total_cmp(&b.ratio))
+        .ok_or_else(|| g.bad("no held-out row"))?;
+    let worst_radius = held
+        .iter()
+        .map(|r| r.radius)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let _ = writeln!(
+        s,
+        "| {who}{} settings held out (not trained on, not emulated, not used to choose): worst angle / worst radius | {:.2}° ({}: {}, {:.2}x) / {:.3} mm | {} | {} |",
+        held.len(),
+        worst.angle,
+        worst.factor,
+        worst.evaluated,
+        worst.ratio,
+        worst_radius,
+        g.provenance("cpu")?,
+        g.link(dir, "generalisation.json")
+    );
+    Ok(())
+}
+
 fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
     let q = Record::open(root, records::QUICKSTART)?;
     let g = Record::open(root, records::GENERALISATION)?;
@@ -547,27 +782,7 @@ fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
         q.link(dir, "eval.json")
     );
     let rows = generalisation_rows(&g)?;
-    let held: Vec<&GenRow> = rows.iter().filter(|r| r.kind == "held out").collect();
-    let worst = held
-        .iter()
-        .max_by(|a, b| a.ratio.total_cmp(&b.ratio))
-        .ok_or_else(|| g.bad("no held-out row"))?;
-    let worst_radius = held
-        .iter()
-        .map(|r| r.radius)
-        .fold(f64::NEG_INFINITY, f64::max);
-    let _ = writeln!(
-        s,
-        "| {} settings held out (not trained on, not emulated, not used to choose): worst angle / worst radius | {:.2}° ({}: {}, {:.2}x) / {:.3} mm | {} | {} |",
-        held.len(),
-        worst.angle,
-        worst.factor,
-        worst.evaluated,
-        worst.ratio,
-        worst_radius,
-        g.provenance("cpu")?,
-        g.link(dir, "generalisation.json")
-    );
+    held_out_row(&mut s, &g, &rows, dir, "")?;
     for v in rows.iter().filter(|r| r.kind == "validation") {
         let _ = writeln!(
             s,
@@ -581,6 +796,30 @@ fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
             g.link(dir, "generalisation.json")
         );
     }
+    let seeds = [records::WIRE[1].2, records::WIRE[2].2]
+        .into_iter()
+        .map(|rel| Record::open(root, rel))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut figures = Vec::new();
+    for w in &seeds {
+        let m = &w.json["metrics"];
+        figures.push(format!(
+            "{:.2}° / {:.3} mm",
+            w.num(&m["angle_mae_deg"], "angle_mae_deg")?,
+            w.num(&m["radius_mae_mm"], "radius_mae_mm")?
+        ));
+    }
+    let _ = writeln!(
+        s,
+        "| the 1 mm wire (`configs/wire.toml`), its test split ({} frames), seeds 0 and 1: angle MAE / radius MAE | **{}** | {} | {}, {} |",
+        seeds[0].num(&seeds[0].json["metrics"]["n"], "metrics.n")?,
+        figures.join("; "),
+        seeds[0].provenance("cpu")?,
+        seeds[0].link(dir, "seed 0"),
+        seeds[1].link(dir, "seed 1")
+    );
+    let gw = Record::open(root, records::GENERALISATION_WIRE)?;
+    held_out_row(&mut s, &gw, &generalisation_rows(&gw)?, dir, "the wire: ")?;
     let summaries = trial_summaries(&t)?;
     let mut cells = Vec::new();
     for summary in &summaries {
@@ -1052,6 +1291,66 @@ mod tests {
         std::fs::write(&record, json.replace("abc1234", "abc1234-dirty")).unwrap();
         let err = check(root).unwrap_err().to_string();
         assert!(err.contains("eval.json") && err.contains("dirty"), "{err}");
+    }
+
+    #[test]
+    fn a_wire_run_is_read_with_its_estimates_and_refused_when_they_disagree() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        let run = root.join("docs/results/wire/seed0");
+        std::fs::create_dir_all(&run).unwrap();
+        // Three frames: 10° off at r 2 mm, 30° off across 0°/360° at r 1 mm, 170° off inside
+        // the 0.3 mm threshold. All: 70°; at r >= 0.3 mm: 20° over two.
+        let eval = r#"{"record": {"provenance": {"commit": "abc1234", "cpu": "AMD EPYC, 2 logical CPUs, avx2",
+            "command": "train"}}, "metrics": {"n": 3, "angle_mae_deg": 70.0, "radius_mae_mm": 0.3,
+            "inout": {"true_in": 1, "true_out": 2, "false_in": 0, "false_out": 0}}}"#;
+        std::fs::write(run.join("eval.json"), eval).unwrap();
+        std::fs::write(
+            run.join("run.json"),
+            r#"{"in_threshold_mm": 0.3, "preprocess": {"input_size": 96, "roi": {"size_frac": 0.2667}}}"#,
+        )
+        .unwrap();
+        std::fs::write(
+            run.join("estimates.csv"),
+            "index,alpha_true_deg,r_true_mm,alpha_deg,alpha_eq51_deg,r_mm,confidence\n\
+             0,100,2.0,110,110,2.0,0.9\n1,350,1.0,20,20,1.0,0.9\n2,0,0.1,170,170,0.1,0.9\n",
+        )
+        .unwrap();
+        std::fs::write(
+            run.join("metrics.jsonl"),
+            "{\"epoch\":1,\"seconds\":60.0}\n{\"epoch\":2,\"seconds\":30.0}\n",
+        )
+        .unwrap();
+        let record = Record::open(root, "docs/results/wire/seed0/eval.json").unwrap();
+        let f = run_files(root, &record).unwrap();
+        assert!(
+            (f.angle_outside_deg - 20.0).abs() < 1e-9,
+            "{}",
+            f.angle_outside_deg
+        );
+        assert_eq!(f.outside, 2);
+        assert!((f.training_s - 90.0).abs() < 1e-9);
+        assert_eq!((f.input_size, f.size_frac), (96.0, 0.2667));
+        // Bands: 0.1 mm falls in the first (170°), 1.0 in 1.0–1.5 (30°), 2.0 in 2.0–2.5.
+        assert_eq!((f.bands[0].0, f.bands[0].1), (1, 170.0));
+        assert_eq!((f.bands[3].0, f.bands[3].1), (1, 30.0));
+        assert_eq!((f.bands[5].0, f.bands[5].1), (1, 10.0));
+        assert_eq!(f.bands.iter().map(|b| b.0).sum::<usize>(), 3);
+        assert_eq!(
+            (band_of(3.0), band_of(3.01), band_of(-0.1)),
+            (Some(6), None, None)
+        );
+        // Estimates of another run than the one eval.json reports are refused.
+        std::fs::write(run.join("eval.json"), eval.replace("70.0", "60.0")).unwrap();
+        let record = Record::open(root, "docs/results/wire/seed0/eval.json").unwrap();
+        let err = run_files(root, &record)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            err.contains("estimates.csv") && err.contains("70.0000"),
+            "{err}"
+        );
     }
 
     #[test]
