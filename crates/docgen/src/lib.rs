@@ -528,10 +528,10 @@ fn run_files(root: &Path, r: &Record) -> Result<RunFiles, DocError> {
     })
 }
 
-/// The wire recipe's errors by the true radius, one column pair per seed.
+/// The wire's errors by the true radius, one column per run (the tried run and the seeds).
 fn wire_by_radius(root: &Path, dir: &Path) -> Result<String, DocError> {
-    let runs = [&records::WIRE[1], &records::WIRE[2]]
-        .into_iter()
+    let runs = records::WIRE
+        .iter()
         .map(|(what, _, rel)| {
             let r = Record::open(root, rel)?;
             let f = run_files(root, &r)?;
