@@ -58,6 +58,20 @@ pub mod records {
             "docs/results/wire/seed1/eval.json",
         ),
     ];
+    /// The wire recipe's idea on the quick start's tube (#42): the quick start's record beside
+    /// the same config with its frames rendered at 640x480; (what, frames, the record).
+    pub const NATIVE_TUBE: [(&str, &str, &str); 2] = [
+        (
+            "the quick start",
+            "320x240",
+            "docs/results/quickstart/eval.json",
+        ),
+        (
+            "the quick start at native resolution",
+            "640x480",
+            "docs/results/wire/tube-native/eval.json",
+        ),
+    ];
     /// `PIH_BENCH_ORT=1 PIH_BENCH_RECORD=... cargo bench --bench latency`.
     pub const LATENCY: &str = "docs/results/latency/latency.json";
     /// `PIH_TRIALS_PREFIX=realistic_ scripts/real-cell-demo`: the collected model, the same
@@ -333,7 +347,7 @@ fn range(r: &Record, s: &Value) -> Result<String, DocError> {
 
 /// Renders the table `name` for a page in the folder `dir` (relative to the root; links are
 /// relative to it); `None` for an unknown name. Names: `headline`, `quickstart`,
-/// `generalisation`, `generalisation-wire`, `wire`, `wire-by-radius`, `trials`, `real-cell`, `latency`.
+/// `generalisation`, `generalisation-wire`, `wire`, `wire-by-radius`, `native-tube`, `trials`, `real-cell`, `latency`.
 pub fn table(root: &Path, name: &str, dir: &Path) -> Result<Option<String>, DocError> {
     Ok(Some(match name {
         "headline" => headline(root, dir)?,
@@ -342,6 +356,7 @@ pub fn table(root: &Path, name: &str, dir: &Path) -> Result<Option<String>, DocE
         "generalisation-wire" => generalisation(root, records::GENERALISATION_WIRE, dir)?,
         "wire" => wire(root, dir)?,
         "wire-by-radius" => wire_by_radius(root, dir)?,
+        "native-tube" => native_tube(root, dir)?,
         "trials" => trials(root, dir)?,
         "real-cell" => real_cell(root, dir)?,
         "latency" => latency(root, dir)?,
@@ -526,6 +541,41 @@ fn run_files(root: &Path, r: &Record) -> Result<RunFiles, DocError> {
             .map(|(n, a, e)| (n, a / n.max(1) as f64, e / n.max(1) as f64))
             .collect(),
     })
+}
+
+/// The quick start's tube at its own frames and at native resolution (same window fraction,
+/// input and seeds).
+fn native_tube(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let mut s = String::from(
+        "| run | frames, window → input | test frames | angle MAE | radius MAE | in/out | CPU | record |\n\
+         |---|---|---|---|---|---|---|---|\n",
+    );
+    for (what, frames, rel) in records::NATIVE_TUBE {
+        let r = Record::open(root, rel)?;
+        let dir_of = r.path.parent().unwrap_or(root);
+        let run: Value = serde_json::from_str(&read(&dir_of.join("run.json"))?)
+            .map_err(|e| r.bad(&format!("run.json beside it is not JSON: {e}")))?;
+        let p = &run["preprocess"];
+        let height: f64 = frames
+            .split('x')
+            .nth(1)
+            .and_then(|h| h.parse().ok())
+            .unwrap_or(f64::NAN);
+        let input = r.num(&p["input_size"], "run.json preprocess.input_size")?;
+        let m = &r.json["metrics"];
+        let _ = writeln!(
+            s,
+            "| {what} | {frames}, {:.0} px → {input:.0}x{input:.0} | {} | {:.2}° | {:.3} mm | {:.1} % | {} | {} |",
+            r.num(&p["roi"]["size_frac"], "run.json preprocess.roi.size_frac")? * height,
+            r.num(&m["n"], "metrics.n")?,
+            r.num(&m["angle_mae_deg"], "angle_mae_deg")?,
+            r.num(&m["radius_mae_mm"], "radius_mae_mm")?,
+            100.0 * inout_accuracy(&r, m)?,
+            r.provenance("cpu")?,
+            r.link(dir, "eval.json")
+        );
+    }
+    Ok(s)
 }
 
 /// The wire's errors by the true radius, one column per run (the tried run and the seeds).
