@@ -466,10 +466,25 @@ fn circular_deg(a: f64, b: f64) -> f64 {
     d.min(360.0 - d)
 }
 
+/// The `run.json` beside a training run's `eval.json`.
+fn run_json(root: &Path, r: &Record) -> Result<Value, DocError> {
+    let dir = r.path.parent().unwrap_or(root);
+    serde_json::from_str(&read(&dir.join("run.json"))?)
+        .map_err(|e| r.bad(&format!("run.json beside it is not JSON: {e}")))
+}
+
+/// The height of a `WIDTHxHEIGHT` frame label, pixels (NaN if it is not one).
+fn frame_height(frames: &str) -> f64 {
+    frames
+        .split('x')
+        .nth(1)
+        .and_then(|h| h.parse().ok())
+        .unwrap_or(f64::NAN)
+}
+
 fn run_files(root: &Path, r: &Record) -> Result<RunFiles, DocError> {
     let dir = r.path.parent().unwrap_or(root);
-    let run: Value = serde_json::from_str(&read(&dir.join("run.json"))?)
-        .map_err(|e| r.bad(&format!("run.json beside it is not JSON: {e}")))?;
+    let run = run_json(root, r)?;
     let threshold = r.num(&run["in_threshold_mm"], "run.json in_threshold_mm")?;
     let csv = read(&dir.join("estimates.csv"))?;
     let mut lines = csv.lines();
@@ -552,15 +567,9 @@ fn native_tube(root: &Path, dir: &Path) -> Result<String, DocError> {
     );
     for (what, frames, rel) in records::NATIVE_TUBE {
         let r = Record::open(root, rel)?;
-        let dir_of = r.path.parent().unwrap_or(root);
-        let run: Value = serde_json::from_str(&read(&dir_of.join("run.json"))?)
-            .map_err(|e| r.bad(&format!("run.json beside it is not JSON: {e}")))?;
+        let run = run_json(root, &r)?;
         let p = &run["preprocess"];
-        let height: f64 = frames
-            .split('x')
-            .nth(1)
-            .and_then(|h| h.parse().ok())
-            .unwrap_or(f64::NAN);
+        let height = frame_height(frames);
         let input = r.num(&p["input_size"], "run.json preprocess.input_size")?;
         let m = &r.json["metrics"];
         let _ = writeln!(
@@ -621,11 +630,7 @@ fn wire(root: &Path, dir: &Path) -> Result<String, DocError> {
         let r = Record::open(root, rel)?;
         let f = run_files(root, &r)?;
         let m = &r.json["metrics"];
-        let height: f64 = frames
-            .split('x')
-            .nth(1)
-            .and_then(|h| h.parse().ok())
-            .unwrap_or(f64::NAN);
+        let height = frame_height(frames);
         let _ = writeln!(
             s,
             "| {what} | {frames}, {:.0} px → {:.0}x{:.0} | {} | **{:.2}°** | {:.2}° ({}) | **{:.3} mm** | {:.1} % | {:.1} min | {} | {} |",
