@@ -796,6 +796,83 @@ mod tests {
         assert_eq!(toml_spec.invalid_depth, InvalidDepth::Apart);
     }
 
+    #[test]
+    fn a_d405_frame_and_its_4_3_centre_cut_give_the_wire_recipe_the_same_input() {
+        // configs/wire.toml trains on 640x480 renders, the 4:3 centre of the D405's 848x480
+        // stream (same focal length); on the cell the camera delivers 848x480. The window is a
+        // fraction of the frame's height, centred, so both frames give the network one input.
+        let spec = PreprocessSpec {
+            input_size: 96,
+            roi: RoiSpec {
+                x_frac: 0.5,
+                y_frac: 0.5,
+                size_frac: 0.2667,
+            },
+            ..PreprocessSpec::default()
+        };
+        let (w, h, x0, cw) = (848u32, 480u32, 104u32, 640u32);
+        let mut wide = RgbdFrame {
+            width: w,
+            height: h,
+            rgb: vec![0; (w * h * 3) as usize],
+            depth: Some(vec![0; (w * h) as usize]),
+            depth_scale_m: 0.0001,
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let i = (y * w + x) as usize;
+                let v = x
+                    .wrapping_mul(2_654_435_761)
+                    .wrapping_add(y.wrapping_mul(40_503));
+                wide.rgb[3 * i..3 * i + 3].copy_from_slice(&[
+                    v as u8,
+                    (v >> 8) as u8,
+                    (v >> 16) as u8,
+                ]);
+                if let Some(d) = wide.depth.as_mut() {
+                    d[i] = if v % 7 == 0 {
+                        0
+                    } else {
+                        500 + (v % 900) as u16
+                    };
+                }
+            }
+        }
+        let mut centre = RgbdFrame {
+            width: cw,
+            height: h,
+            rgb: Vec::new(),
+            depth: Some(Vec::new()),
+            depth_scale_m: 0.0001,
+        };
+        for y in 0..h {
+            let row = (y * w + x0) as usize..(y * w + x0 + cw) as usize;
+            centre
+                .rgb
+                .extend_from_slice(&wide.rgb[3 * row.start..3 * row.end]);
+            if let (Some(c), Some(d)) = (centre.depth.as_mut(), wide.depth.as_ref()) {
+                c.extend_from_slice(&d[row]);
+            }
+        }
+        let a = preprocess(&spec, &wide, &Patch::nominal(&spec, w, h)).unwrap_or_default();
+        let b = preprocess(&spec, &centre, &Patch::nominal(&spec, cw, h)).unwrap_or_default();
+        assert_eq!(a.len(), spec.tensor_len());
+        let worst = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        // Equal up to the rounding of the window's edges (128.016 px at two offsets).
+        assert!(worst < 1e-3, "inputs differ by up to {worst}");
+        // ... and not trivially: a window 8 px to the side is another input.
+        let shifted = Patch {
+            x0: Patch::nominal(&spec, w, h).x0 + 8.0,
+            ..Patch::nominal(&spec, w, h)
+        };
+        let c = preprocess(&spec, &wide, &shifted).unwrap_or_default();
+        assert!(a.iter().zip(&c).any(|(x, y)| (x - y).abs() > 0.1));
+    }
+
     fn frame(w: u32, h: u32) -> RgbdFrame {
         let mut rgb = Vec::new();
         let mut depth = Vec::new();
