@@ -130,6 +130,13 @@ macro_rules! display_by_name {
 }
 display_by_name!(Task, CameraKind, Background, Split);
 
+/// Absolute difference of two angles on the circle, in degrees, in `[0, 180]`: pih's one angle
+/// metric (labels' alpha against estimates), used by the evaluation, the trials and the docs.
+pub fn circular_error_deg(a_deg: f32, b_deg: f32) -> f32 {
+    let d = (a_deg - b_deg).rem_euclid(360.0);
+    d.min(360.0 - d)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -24,7 +24,7 @@ pub use format::{
     read_depth_png, read_rgb_png,
 };
 pub use frame::RgbdFrame;
-pub use kinds::{Background, CameraKind, Split, Task};
+pub use kinds::{Background, CameraKind, Split, Task, circular_error_deg};
 pub use loader::{
     Batch, DEFAULT_CACHE_BYTES, EpochIter, Loader, LoaderConfig, PREFETCH_PER_WORKER,
 };

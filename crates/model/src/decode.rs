@@ -77,11 +77,9 @@ pub fn angle_deg(probs: &mut [f32], decoder: AngleDecoder, threshold: f32) -> f3
     }
 }
 
-/// Absolute difference of two angles on the circle, in degrees, in `[0, 180]`.
-pub fn circular_error_deg(a_deg: f32, b_deg: f32) -> f32 {
-    let d = (a_deg - b_deg).rem_euclid(360.0);
-    d.min(360.0 - d)
-}
+/// Absolute difference of two angles on the circle, in degrees, in `[0, 180]` (defined in
+/// `data`, beside the labels, so that crates without Burn use the same metric).
+pub use data::circular_error_deg;
 
 /// The bin of `value` in `[0, domain)` split into `bins` (values outside are clamped;
 /// `wrap` maps angles onto the circle first).
