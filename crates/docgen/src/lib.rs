@@ -442,9 +442,6 @@ struct RunFiles {
     outside: usize,
     /// Seconds of the training epochs (`metrics.jsonl`).
     training_s: f64,
-    /// The network's input side and the window's side as a fraction of the frame's height.
-    input_size: f64,
-    size_frac: f64,
     /// Per band of the true radius ([`RADIUS_BANDS`]): frames, angle MAE, radius MAE.
     bands: Vec<(usize, f64, f64)>,
 }
@@ -458,12 +455,6 @@ fn band_of(r: f64) -> Option<usize> {
         .windows(2)
         .position(|w| w[0] <= r && r < w[1])
         .or((r == RADIUS_BANDS[last + 1]).then_some(last))
-}
-
-/// The smallest angle between two directions, degrees in [0, 180].
-fn circular_deg(a: f64, b: f64) -> f64 {
-    let d = (a - b).rem_euclid(360.0);
-    d.min(360.0 - d)
 }
 
 /// The `run.json` beside a training run's `eval.json`.
@@ -482,9 +473,21 @@ fn frame_height(frames: &str) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-fn run_files(root: &Path, r: &Record) -> Result<RunFiles, DocError> {
+/// "`frames`, W px → NxN": the frame label, the window in pixels of its height and the
+/// network's input, from the run's `run.json`.
+fn window(r: &Record, run: &Value, frames: &str) -> Result<String, DocError> {
+    let p = &run["preprocess"];
+    let input = r.num(&p["input_size"], "run.json preprocess.input_size")?;
+    let size_frac = r.num(&p["roi"]["size_frac"], "run.json preprocess.roi.size_frac")?;
+    Ok(format!(
+        "{frames}, {:.0} px → {input:.0}x{input:.0}",
+        size_frac * frame_height(frames)
+    ))
+}
+
+/// The figures of a training run's files beside its `eval.json` (`run` is its `run.json`).
+fn run_files(root: &Path, r: &Record, run: &Value) -> Result<RunFiles, DocError> {
     let dir = r.path.parent().unwrap_or(root);
-    let run = run_json(root, r)?;
     let threshold = r.num(&run["in_threshold_mm"], "run.json in_threshold_mm")?;
     let csv = read(&dir.join("estimates.csv"))?;
     let mut lines = csv.lines();
@@ -509,7 +512,7 @@ fn run_files(root: &Path, r: &Record) -> Result<RunFiles, DocError> {
                 ))
             })
         };
-        let e = circular_deg(num(ea)?, num(ta)?);
+        let e = f64::from(data::circular_error_deg(num(ea)? as f32, num(ta)? as f32));
         all += e;
         n_all += 1;
         if let Some(b) = band_of(num(tr)?) {
@@ -543,14 +546,6 @@ fn run_files(root: &Path, r: &Record) -> Result<RunFiles, DocError> {
         angle_outside_deg: outside / n_out.max(1) as f64,
         outside: n_out,
         training_s,
-        input_size: r.num(
-            &run["preprocess"]["input_size"],
-            "run.json preprocess.input_size",
-        )?,
-        size_frac: r.num(
-            &run["preprocess"]["roi"]["size_frac"],
-            "run.json preprocess.roi.size_frac",
-        )?,
         bands: bands
             .into_iter()
             .map(|(n, a, e)| (n, a / n.max(1) as f64, e / n.max(1) as f64))
@@ -567,15 +562,11 @@ fn native_tube(root: &Path, dir: &Path) -> Result<String, DocError> {
     );
     for (what, frames, rel) in records::NATIVE_TUBE {
         let r = Record::open(root, rel)?;
-        let run = run_json(root, &r)?;
-        let p = &run["preprocess"];
-        let height = frame_height(frames);
-        let input = r.num(&p["input_size"], "run.json preprocess.input_size")?;
+        let window = window(&r, &run_json(root, &r)?, frames)?;
         let m = &r.json["metrics"];
         let _ = writeln!(
             s,
-            "| {what} | {frames}, {:.0} px → {input:.0}x{input:.0} | {} | {:.2}° | {:.3} mm | {:.1} % | {} | {} |",
-            r.num(&p["roi"]["size_frac"], "run.json preprocess.roi.size_frac")? * height,
+            "| {what} | {window} | {} | {:.2}° | {:.3} mm | {:.1} % | {} | {} |",
             r.num(&m["n"], "metrics.n")?,
             r.num(&m["angle_mae_deg"], "angle_mae_deg")?,
             r.num(&m["radius_mae_mm"], "radius_mae_mm")?,
@@ -593,7 +584,7 @@ fn wire_by_radius(root: &Path, dir: &Path) -> Result<String, DocError> {
         .iter()
         .map(|(what, _, rel)| {
             let r = Record::open(root, rel)?;
-            let f = run_files(root, &r)?;
+            let f = run_files(root, &r, &run_json(root, &r)?)?;
             Ok((*what, r, f))
         })
         .collect::<Result<Vec<_>, DocError>>()?;
@@ -628,15 +619,13 @@ fn wire(root: &Path, dir: &Path) -> Result<String, DocError> {
     );
     for (what, frames, rel) in records::WIRE {
         let r = Record::open(root, rel)?;
-        let f = run_files(root, &r)?;
+        let run = run_json(root, &r)?;
+        let f = run_files(root, &r, &run)?;
         let m = &r.json["metrics"];
-        let height = frame_height(frames);
         let _ = writeln!(
             s,
-            "| {what} | {frames}, {:.0} px → {:.0}x{:.0} | {} | **{:.2}°** | {:.2}° ({}) | **{:.3} mm** | {:.1} % | {:.1} min | {} | {} |",
-            f.size_frac * height,
-            f.input_size,
-            f.input_size,
+            "| {what} | {} | {} | **{:.2}°** | {:.2}° ({}) | **{:.3} mm** | {:.1} % | {:.1} min | {} | {} |",
+            window(&r, &run, frames)?,
             r.num(&m["n"], "metrics.n")?,
             r.num(&m["angle_mae_deg"], "angle_mae_deg")?,
             f.angle_outside_deg,
@@ -1377,7 +1366,8 @@ mod tests {
         )
         .unwrap();
         let record = Record::open(root, "docs/results/wire/seed0/eval.json").unwrap();
-        let f = run_files(root, &record).unwrap();
+        let meta = run_json(root, &record).unwrap();
+        let f = run_files(root, &record, &meta).unwrap();
         assert!(
             (f.angle_outside_deg - 20.0).abs() < 1e-9,
             "{}",
@@ -1385,7 +1375,10 @@ mod tests {
         );
         assert_eq!(f.outside, 2);
         assert!((f.training_s - 90.0).abs() < 1e-9);
-        assert_eq!((f.input_size, f.size_frac), (96.0, 0.2667));
+        assert_eq!(
+            window(&record, &meta, "640x480").unwrap(),
+            "640x480, 128 px → 96x96"
+        );
         // Bands: 0.1 mm falls in the first (170°), 1.0 in 1.0–1.5 (30°), 2.0 in 2.0–2.5.
         assert_eq!((f.bands[0].0, f.bands[0].1), (1, 170.0));
         assert_eq!((f.bands[3].0, f.bands[3].1), (1, 30.0));
@@ -1398,7 +1391,7 @@ mod tests {
         // Estimates of another run than the one eval.json reports are refused.
         std::fs::write(run.join("eval.json"), eval.replace("70.0", "60.0")).unwrap();
         let record = Record::open(root, "docs/results/wire/seed0/eval.json").unwrap();
-        let err = run_files(root, &record)
+        let err = run_files(root, &record, &meta)
             .err()
             .map(|e| e.to_string())
             .unwrap_or_default();
