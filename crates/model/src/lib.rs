@@ -3,6 +3,7 @@
 mod backend;
 mod config;
 pub mod config_file;
+pub mod conv;
 pub mod decode;
 mod error;
 mod freeze;

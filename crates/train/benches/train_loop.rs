@@ -1,15 +1,23 @@
-//! `cargo bench --workspace --features model/wgpu,model/ndarray --bench train_loop`: throughput of the real
+//! `cargo bench --workspace --features model/wgpu --bench train_loop`: throughput of the real
 //! training loop (loader workers, preprocessing, augmentation, forward, backward, Adam) in
-//! images/s for the quick-start config and a paper config, on the flex backend.
+//! samples/s for the quick-start config and the paper shape (`medical_pipe_late`, batch 16,
+//! 240x240), on the flex backend with pih's convolutions (`model::conv`, the default) and with
+//! Burn flex's own, and — with `PIH_BENCH_TORCH=1` — PyTorch eager on the same network shapes
+//! (`scripts/torch_baseline.py`, a measuring stick, not part of pih; `pip install torch`).
 //!
 //! Each case synthesises a small dataset of its own (cached under the system temp folder),
 //! trains one epoch cut to a fixed number of batches, and reports the loop's samples/s and the
-//! share of time spent waiting for data.
+//! share of time spent waiting for data. `PIH_BENCH_CASES=quickstart` runs the cases whose label
+//! starts with it.
 
 use std::path::Path;
 
 use train::config::LoadedConfig;
 use train::{RunOptions, train};
+
+/// The training binary's allocator (`crates/train/src/main.rs`), so the rows are its speed.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> anyhow::Result<()> {
     // Cargo passes `--bench`; ignore arguments.
@@ -39,14 +47,34 @@ fn main() -> anyhow::Result<()> {
             None,
         ),
     ];
+    let only = std::env::var("PIH_BENCH_CASES").unwrap_or_default();
+    // `PIH_BENCH_ENGINE=pih` or `=burn`: one engine's rows only (profiling one of them).
+    let engines = std::env::var("PIH_BENCH_ENGINE").ok().map(|e| e == "pih");
     println!("CPU: {}", cpu::CpuInfo::detect());
-    println!("case | batch | input | replicas | batches | images/s | data wait");
-    for (label, config, batches, scenes, replicas) in cases {
+    println!("case | batch | input | engine | replicas | batches | samples/s | data wait");
+    for ((label, config, batches, scenes, replicas), pih) in cases
+        .into_iter()
+        .flat_map(|case| [(case.clone(), true), (case, false)])
+    {
+        if !label.starts_with(only.as_str()) || engines.is_some_and(|e| e != pih) {
+            continue;
+        }
+        model::conv::set_pih_kernels(pih);
+        let engine = if pih {
+            "pih (flex + model::conv)"
+        } else {
+            "burn flex"
+        };
         let mut overrides = vec![
             "train.epochs=1".to_owned(),
             format!("data.synth.n={scenes}"),
             format!("name=bench_{}", label.replace([' ', ','], "_")),
         ];
+        if label.starts_with("paper") {
+            // The paper shape of issue #38: batch 16 (the config's 64 would not change the
+            // per-sample figure much and takes four times as long a step).
+            overrides.push("train.batch_size=16".to_owned());
+        }
         if let Some(r) = replicas {
             overrides.push(format!("train.replicas={r}"));
         }
@@ -66,7 +94,7 @@ fn main() -> anyhow::Result<()> {
         };
         let train_s = m.seconds.max(1e-9);
         println!(
-            "{label} | {} | {}x{} | {} | {batches} | {:.2} | {:.1} %",
+            "{label} | {} | {}x{} | {engine} | {} | {batches} | {:.2} | {:.1} %",
             loaded.config.train.batch_size,
             loaded.config.model.input_size,
             loaded.config.model.input_size,
@@ -74,6 +102,45 @@ fn main() -> anyhow::Result<()> {
             m.samples_per_s,
             100.0 * m.data_wait_s / train_s
         );
+    }
+    model::conv::set_pih_kernels(true);
+    if std::env::var("PIH_BENCH_TORCH").is_ok_and(|v| v == "1") {
+        torch_rows(&only)?;
+    }
+    Ok(())
+}
+
+/// The PyTorch anchor's rows: `scripts/torch_baseline.py` on the same shapes, same threads.
+fn torch_rows(only: &str) -> anyhow::Result<()> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/torch_baseline.py");
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let cases: Vec<&str> = [
+        "quickstart:0.25:64:32:40",
+        "paper medical_pipe_late:1.0:240:16:4",
+    ]
+    .into_iter()
+    .filter(|case| case.starts_with(only))
+    .collect();
+    let output = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(threads.to_string())
+        .args(&cases)
+        .output()?;
+    if !output.status.success() {
+        anyhow::bail!(
+            "{} failed ({}): {}",
+            script.display(),
+            output.status,
+            String::from_utf8_lossy(&output.stderr).trim()
+        );
+    }
+    // The script prints `case | batch | input | engine | samples/s`; the table has replicas,
+    // batches and data wait columns besides (none for torch: one process, random inputs).
+    for line in String::from_utf8_lossy(&output.stdout).lines() {
+        let cells: Vec<&str> = line.split(" | ").collect();
+        if let [case, batch, input, engine, rate] = cells[..] {
+            println!("{case} | {batch} | {input} | {engine} | - | - | {rate} | -");
+        }
     }
     Ok(())
 }

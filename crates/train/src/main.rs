@@ -11,6 +11,11 @@ use model::Backend;
 use train::config::LoadedConfig;
 use train::{RunDir, RunOptions};
 
+/// mimalloc keeps freed tensor buffers for the next step; glibc returns each large one to the
+/// system and faults it in again page by page (issue #38's profile).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "train",

@@ -48,7 +48,7 @@ impl Downsample {
     /// - input: `[batch, channels_in, h, w]`
     /// - output: `[batch, channels_out, h / stride, w / stride]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.bn.forward(self.conv.forward(x))
+        self.bn.forward(crate::conv::conv2d(&self.conv, x))
     }
 }
 
@@ -119,8 +119,8 @@ impl BasicBlock {
             Some(downsample) => downsample.forward(x.clone()),
             None => x.clone(),
         };
-        let out = relu(self.bn1.forward(self.conv1.forward(x)));
-        let out = self.bn2.forward(self.conv2.forward(out));
+        let out = relu(self.bn1.forward(crate::conv::conv2d(&self.conv1, x)));
+        let out = self.bn2.forward(crate::conv::conv2d(&self.conv2, out));
         relu(out + identity)
     }
 }

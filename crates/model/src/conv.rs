@@ -1,0 +1,750 @@
+//! The network's convolutions on the flex backend, forward and backward, as three GEMMs over one
+//! im2col matrix of the whole batch.
+//!
+//! burn-flex 0.22.1 runs a convolution's backward pass through burn-backend's defaults: the input
+//! gradient as a transposed convolution and the weight gradient as a convolution of the input
+//! (batch as channels) with the output gradient as its kernel, which lands in GEMMs of 9 or 49
+//! rows (a kernel's taps) per input plane — the narrow micro-kernel that took a fifth of a
+//! training step in the profile of issue #38. [`PihConv`], a Burn backend extension for `Flex`
+//! and `Autodiff<Flex>`, computes all three products of a bias-free, ungrouped, undilated
+//! convolution over `col[K, B·L]` (`K = C_in·kh·kw`, `L = H_out·W_out`, the whole batch side by
+//! side) instead:
+//!
+//! ```text
+//! forward        Y[C_out, B·L]  = W[C_out, K] · col[K, B·L]
+//! weight grad   dW[C_out, K]    = dY[C_out, B·L] · col[K, B·L]ᵀ
+//! input grad  dcol[K, B·L]      = W[C_out, K]ᵀ · dY[C_out, B·L],  then col2im
+//! ```
+//!
+//! Every product has the batch in its long dimension, so even the last stage of a 64x64 input
+//! (2x2 outputs) is a GEMM of `B·4` columns. The GEMMs are flex's own `float_matmul` (the `gemm`
+//! crate, strided, threaded by rayon); im2col and col2im are here, in safe Rust, over rayon.
+//! The input is not kept: the backward pass rebuilds `col` from the checkpointed input.
+//!
+//! [`conv2d`] is what the network calls: it takes this path on a flex device (with or without
+//! autodiff) for f32 tensors and the convolutions ResNet-18 has, and Burn's own `Conv2d::forward`
+//! everywhere else (wgpu, ndarray, CUDA, other dtypes, bias, groups, dilation), so the two are
+//! one switch apart ([`set_pih_kernels`]) and tested against each other.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use burn::backend::flex::FlexTensor;
+use burn::backend::ops::FloatTensorOps;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Backend as BurnBackend, Dispatch, DispatchDevice, Flex, backend_extension};
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2d;
+use burn::prelude::*;
+use burn::tensor::{DType, TensorData};
+use rayon::prelude::*;
+
+/// Whether [`conv2d`] takes pih's path on flex (the default) or Burn's own convolution.
+static PIH_KERNELS: AtomicBool = AtomicBool::new(true);
+
+/// Chooses, for the whole process, whether [`conv2d`] runs pih's GEMM path on a flex device
+/// (`true`, the default) or Burn flex's own convolution (`false`; the training benchmark's
+/// "burn" rows and the tests that compare the two).
+pub fn set_pih_kernels(enabled: bool) {
+    PIH_KERNELS.store(enabled, Ordering::Relaxed);
+}
+
+/// Whether [`conv2d`] takes pih's path on a flex device (see [`set_pih_kernels`]).
+pub fn pih_kernels() -> bool {
+    PIH_KERNELS.load(Ordering::Relaxed)
+}
+
+/// A convolution's shape parameters that pih's path takes: stride and symmetric padding per
+/// axis (height, width); no bias, one group, no dilation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvParams {
+    /// Stride along height and width.
+    pub stride: [usize; 2],
+    /// Zero padding on both sides of height and of width.
+    pub padding: [usize; 2],
+}
+
+/// pih's convolution as a Burn backend extension (see the module documentation). Flex runs it
+/// forward; `Autodiff<Flex>` records it with its own backward pass. Call it through
+/// [`conv2d`], which checks the device: the extension has no route to other backends.
+#[backend_extension(Flex, Autodiff: cfg(feature = "autodiff"))]
+pub trait PihConv: BurnBackend {
+    /// `x` `[B, C_in, H, W]` convolved with `weight` `[C_out, C_in, kh, kw]`, f32.
+    fn pih_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        params: ConvParams,
+    ) -> FloatTensor<Self>;
+}
+
+impl PihConv for Flex {
+    fn pih_conv2d(x: FlexTensor, weight: FlexTensor, params: ConvParams) -> FlexTensor {
+        forward(x, weight, params)
+    }
+}
+
+/// The convolution `conv` applied to `x`: pih's path where it applies (a flex device, f32, no
+/// bias, one group, no dilation, explicit symmetric padding), `conv.forward(x)` otherwise.
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    match pih_params(conv, &x) {
+        Some(params) => pih_conv2d(x, conv.weight.val(), params),
+        None => conv.forward(x),
+    }
+}
+
+/// [`PihConv::pih_conv2d`] on high-level tensors (flex devices only: see [`conv2d`]).
+fn pih_conv2d(x: Tensor<4>, weight: Tensor<4>, params: ConvParams) -> Tensor<4> {
+    Tensor::from_dispatch(<Dispatch as PihConv>::pih_conv2d(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        params,
+    ))
+}
+
+/// Whether [`conv2d`] takes pih's path for `conv` on `x`.
+pub fn takes(conv: &Conv2d, x: &Tensor<4>) -> bool {
+    pih_params(conv, x).is_some()
+}
+
+/// The parameters of pih's path for `conv` on `x`, or `None` where Burn's convolution runs.
+fn pih_params(conv: &Conv2d, x: &Tensor<4>) -> Option<ConvParams> {
+    if !pih_kernels()
+        || conv.bias.is_some()
+        || conv.groups != 1
+        || conv.dilation != [1, 1]
+        || x.dtype() != DType::F32
+        || !is_flex(&x.device())
+    {
+        return None;
+    }
+    let padding = match conv.padding {
+        PaddingConfig2d::Valid => [0, 0],
+        PaddingConfig2d::Explicit(top, left, bottom, right) if top == bottom && left == right => {
+            [top, left]
+        }
+        _ => return None,
+    };
+    Some(ConvParams {
+        stride: conv.stride,
+        padding,
+    })
+}
+
+/// Whether `device` is flex's, with or without autodiff.
+fn is_flex(device: &Device) -> bool {
+    matches!(
+        device.clone().inner().as_dispatch(),
+        DispatchDevice::Flex(_)
+    )
+}
+
+/// One convolution's sizes.
+#[derive(Debug, Clone, Copy)]
+struct Geometry {
+    batch: usize,
+    c_in: usize,
+    h: usize,
+    w: usize,
+    c_out: usize,
+    kh: usize,
+    kw: usize,
+    stride: [usize; 2],
+    padding: [usize; 2],
+    ho: usize,
+    wo: usize,
+}
+
+impl Geometry {
+    fn new(x: &[usize], weight: &[usize], params: ConvParams) -> Geometry {
+        let (batch, c_in, h, w) = (x[0], x[1], x[2], x[3]);
+        let (c_out, kh, kw) = (weight[0], weight[2], weight[3]);
+        let [sh, sw] = params.stride;
+        let [ph, pw] = params.padding;
+        Geometry {
+            batch,
+            c_in,
+            h,
+            w,
+            c_out,
+            kh,
+            kw,
+            stride: params.stride,
+            padding: params.padding,
+            ho: (h + 2 * ph).saturating_sub(kh) / sh.max(1) + 1,
+            wo: (w + 2 * pw).saturating_sub(kw) / sw.max(1) + 1,
+        }
+    }
+
+    /// Rows of `col`: one per input plane and kernel tap.
+    fn k(&self) -> usize {
+        self.c_in * self.kh * self.kw
+    }
+
+    /// Output pixels of one image.
+    fn l(&self) -> usize {
+        self.ho * self.wo
+    }
+
+    /// Columns of `col`: every output pixel of the batch.
+    fn n(&self) -> usize {
+        self.batch * self.l()
+    }
+
+    /// The output columns `ow` whose input column `ow·s + j − p` lies inside the image, as a
+    /// range, and the input column of its first element.
+    fn valid_cols(&self, j: usize) -> (std::ops::Range<usize>, usize) {
+        valid_range(self.w, self.wo, self.stride[1], self.padding[1], j)
+    }
+
+    /// As [`Self::valid_cols`], for the rows `oh` of tap row `i`.
+    fn valid_rows(&self, i: usize) -> (std::ops::Range<usize>, usize) {
+        valid_range(self.h, self.ho, self.stride[0], self.padding[0], i)
+    }
+}
+
+/// The outputs `o` in `0..outputs` with `o·stride + tap − pad` in `0..size`, and that input index
+/// for the first of them.
+fn valid_range(
+    size: usize,
+    outputs: usize,
+    stride: usize,
+    pad: usize,
+    tap: usize,
+) -> (std::ops::Range<usize>, usize) {
+    let stride = stride.max(1);
+    // o·stride + tap ≥ pad  ⇔  o ≥ ceil((pad − tap) / stride)
+    let lo = pad.saturating_sub(tap).div_ceil(stride);
+    // o·stride + tap − pad ≤ size − 1  ⇔  o ≤ (size − 1 + pad − tap) / stride
+    let hi = match (size + pad).checked_sub(tap + 1) {
+        Some(last) => (last / stride + 1).min(outputs),
+        None => 0,
+    };
+    let lo = lo.min(hi);
+    (lo..hi, (lo * stride + tap).saturating_sub(pad))
+}
+
+/// `col[K, B·L]` of `x` `[B, C_in, H, W]` (contiguous), zero where a tap falls in the padding.
+/// Every element is written, so the buffer comes from [`COLS`] as it was left.
+fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
+    let (n, l) = (g.n(), g.l());
+    let mut col = COLS.take(g.k() * n);
+    if n == 0 {
+        return col;
+    }
+    let plane = g.h * g.w;
+    col.par_chunks_mut(n).enumerate().for_each(|(row, out)| {
+        let c = row / (g.kh * g.kw);
+        let (i, j) = ((row / g.kw) % g.kh, row % g.kw);
+        let (rows, ih0) = g.valid_rows(i);
+        let (cols, iw0) = g.valid_cols(j);
+        let [sh, sw] = g.stride;
+        for b in 0..g.batch {
+            let src = &x[(b * g.c_in + c) * plane..][..plane];
+            let dst = &mut out[b * l..][..l];
+            dst[..rows.start * g.wo].fill(0.0);
+            dst[rows.end * g.wo..].fill(0.0);
+            for (step, oh) in rows.clone().enumerate() {
+                let ih = ih0 + step * sh;
+                let src_row = &src[ih * g.w..][..g.w];
+                let dst_row = &mut dst[oh * g.wo..][..g.wo];
+                dst_row[..cols.start].fill(0.0);
+                dst_row[cols.end..].fill(0.0);
+                if sw == 1 {
+                    dst_row[cols.clone()].copy_from_slice(&src_row[iw0..iw0 + cols.len()]);
+                } else {
+                    let taps = src_row[iw0..].iter().step_by(sw);
+                    for (d, s) in dst_row[cols.clone()].iter_mut().zip(taps) {
+                        *d = *s;
+                    }
+                }
+            }
+        }
+    });
+    col
+}
+
+/// Spare `col` buffers: a training step builds the same matrices every step, and a fresh
+/// allocation of tens of MiB is faulted in (and zeroed by the kernel) page by page each time.
+static COLS: ColPool = ColPool::new();
+
+/// Spare buffers, reused by size: at most [`ColPool::MAX_BUFFERS`] of them and
+/// [`ColPool::MAX_BYTES`] in all (a late-fusion step keeps about 40 `col`s between its forward
+/// and backward passes).
+struct ColPool {
+    spare: std::sync::Mutex<Vec<Vec<f32>>>,
+}
+
+impl ColPool {
+    const MAX_BUFFERS: usize = 64;
+    const MAX_BYTES: usize = 1 << 30;
+
+    const fn new() -> ColPool {
+        ColPool {
+            spare: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+
+    /// A buffer of `len` values, contents unspecified (a spare one when one is large enough).
+    fn take(&self, len: usize) -> Vec<f32> {
+        let spare = self.spare.lock().ok().and_then(|mut spare| {
+            // The smallest spare that holds `len`.
+            let best = (0..spare.len())
+                .filter(|&i| spare[i].capacity() >= len)
+                .min_by_key(|&i| spare[i].capacity())?;
+            Some(spare.swap_remove(best))
+        });
+        match spare {
+            Some(mut buffer) => {
+                buffer.resize(len, 0.0);
+                buffer
+            }
+            None => vec![0.0; len],
+        }
+    }
+
+    /// Returns `col`'s buffer to the pool when no other tensor shares it.
+    fn give(&self, col: FlexTensor) {
+        let data = col.data_arc();
+        drop(col);
+        let Ok(bytes) = std::sync::Arc::try_unwrap(data) else {
+            return;
+        };
+        let Ok(buffer) = bytes.try_into_vec::<f32>() else {
+            return;
+        };
+        if let Ok(mut spare) = self.spare.lock() {
+            let held: usize = spare.iter().map(|b| b.capacity() * size_of::<f32>()).sum();
+            if spare.len() < Self::MAX_BUFFERS
+                && held + buffer.capacity() * size_of::<f32>() <= Self::MAX_BYTES
+            {
+                spare.push(buffer);
+            }
+        }
+    }
+}
+
+/// `dx` `[B, C_in, H, W]` from `dcol[K, B·L]`: every tap's gradient added to the input pixel
+/// it read.
+fn col2im(dcol: &[f32], g: &Geometry) -> Vec<f32> {
+    let (n, l) = (g.n(), g.l());
+    let image = g.c_in * g.h * g.w;
+    let mut dx = vec![0.0f32; g.batch * image];
+    if image == 0 {
+        return dx;
+    }
+    let plane = g.h * g.w;
+    let [sh, sw] = g.stride;
+    dx.par_chunks_mut(image).enumerate().for_each(|(b, dx)| {
+        for c in 0..g.c_in {
+            let dst = &mut dx[c * plane..][..plane];
+            for i in 0..g.kh {
+                let (rows, ih0) = g.valid_rows(i);
+                for j in 0..g.kw {
+                    let (cols, iw0) = g.valid_cols(j);
+                    let row = (c * g.kh + i) * g.kw + j;
+                    let src = &dcol[row * n + b * l..][..l];
+                    for (step, oh) in rows.clone().enumerate() {
+                        let ih = ih0 + step * sh;
+                        let dst_row = &mut dst[ih * g.w..][..g.w];
+                        let src_row = &src[oh * g.wo..][..g.wo];
+                        if sw == 1 {
+                            let dst_row = &mut dst_row[iw0..iw0 + cols.len()];
+                            for (d, s) in dst_row.iter_mut().zip(&src_row[cols.clone()]) {
+                                *d += s;
+                            }
+                        } else {
+                            for (step, ow) in cols.clone().enumerate() {
+                                dst_row[iw0 + step * sw] += src_row[ow];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    });
+    dx
+}
+
+/// A contiguous f32 flex tensor of `shape` holding `values`.
+fn flex(values: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape))
+}
+
+/// The f32 values of `t` in row-major order (copied only when `t` is not contiguous).
+fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match t.as_slice::<f32>() {
+        Some(slice) if t.is_contiguous() => std::borrow::Cow::Borrowed(slice),
+        _ => std::borrow::Cow::Owned(t.to_contiguous().storage::<f32>().to_vec()),
+    }
+}
+
+/// `[C_out, B·L]` (a GEMM's output) as `[B, C_out, H_out, W_out]`, contiguous.
+fn to_nchw(y: FlexTensor, g: &Geometry) -> FlexTensor {
+    let y = y.reshape(Shape::new([g.c_out, g.batch, g.l()]));
+    y.transpose(0, 1)
+        .to_contiguous()
+        .reshape(Shape::new([g.batch, g.c_out, g.ho, g.wo]))
+}
+
+/// `[B, C_out, H_out, W_out]` as `[C_out, B·L]`, contiguous.
+fn from_nchw(dy: &FlexTensor, g: &Geometry) -> FlexTensor {
+    dy.reshape(Shape::new([g.batch, g.c_out, g.l()]))
+        .transpose(0, 1)
+        .to_contiguous()
+        .reshape(Shape::new([g.c_out, g.n()]))
+}
+
+/// The forward convolution on flex tensors.
+fn forward(x: FlexTensor, weight: FlexTensor, params: ConvParams) -> FlexTensor {
+    forward_keeping(x, weight, params, false).0
+}
+
+/// The forward convolution, and its `col` matrix when `keep` asks for it and it fits
+/// [`KEPT_COL_BYTES`] (the backward pass then skips its im2col).
+fn forward_keeping(
+    x: FlexTensor,
+    weight: FlexTensor,
+    params: ConvParams,
+    keep: bool,
+) -> (FlexTensor, Option<FlexTensor>) {
+    let g = Geometry::new(x.layout().shape(), weight.layout().shape(), params);
+    let col = flex(im2col(&values(&x), &g), [g.k(), g.n()]);
+    let w2 = weight.reshape(Shape::new([g.c_out, g.k()]));
+    let y = to_nchw(Flex::float_matmul(w2, col.clone()), &g);
+    if keep && g.k() * g.n() * size_of::<f32>() <= KEPT_COL_BYTES {
+        (y, Some(col))
+    } else {
+        COLS.give(col);
+        (y, None)
+    }
+}
+
+/// The largest `col` a recorded convolution keeps for its backward pass: 32 MiB (every
+/// convolution of the quick start at batch 32; the paper shape's first stages rebuild theirs).
+const KEPT_COL_BYTES: usize = 32 << 20;
+
+/// The two gradients of the convolution (`dx`, `dW`), each only when asked for.
+fn backward(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    col: Option<FlexTensor>,
+    dy: &FlexTensor,
+    params: ConvParams,
+    want_x: bool,
+    want_weight: bool,
+) -> (Option<FlexTensor>, Option<FlexTensor>) {
+    let g = Geometry::new(x.layout().shape(), weight.layout().shape(), params);
+    let dy2 = from_nchw(dy, &g);
+    let dw =
+        want_weight.then(|| weight_grad(x, col, &dy2, &g).reshape(weight.layout().shape().clone()));
+    let dx = want_x.then(|| input_grad(dy, weight, dy2, &g, x.layout().shape().clone()));
+    (dx, dw)
+}
+
+/// The fewest output columns of a batch part in [`weight_grad`]'s split: below it the split
+/// costs more than the idle core saves.
+const SPLIT_COLUMNS: usize = 2048;
+
+/// The most parts [`weight_grad`] splits the batch into. A constant, not the thread count, so
+/// that the gradient's summation order (and every digit of a run) is the same on any machine.
+const MAX_PARTS: usize = 4;
+
+/// `dW[C_out, K] = dY[C_out, B·L] · col[K, B·L]ᵀ`. The product's output is small and its inner
+/// dimension long, which one GEMM call runs on one core: the batch is split into parts whose
+/// products run side by side and are added in order.
+fn weight_grad(
+    x: &FlexTensor,
+    col: Option<FlexTensor>,
+    dy2: &FlexTensor,
+    g: &Geometry,
+) -> FlexTensor {
+    let col = col.unwrap_or_else(|| flex(im2col(&values(x), g), [g.k(), g.n()]));
+    let parts = (g.n() / SPLIT_COLUMNS).clamp(1, MAX_PARTS.min(g.batch.max(1)));
+    let per = g.batch.div_ceil(parts) * g.l();
+    let products: Vec<FlexTensor> = (0..parts)
+        .into_par_iter()
+        .filter_map(|part| {
+            let start = part * per;
+            let len = per.min(g.n().saturating_sub(start));
+            (len > 0).then(|| {
+                Flex::float_matmul(
+                    dy2.narrow(1, start, len),
+                    col.narrow(1, start, len).transpose(0, 1),
+                )
+            })
+        })
+        .collect();
+    COLS.give(col);
+    products
+        .into_iter()
+        .reduce(Flex::float_add)
+        .unwrap_or_else(|| flex(vec![0.0; g.c_out * g.k()], [g.c_out, g.k()]))
+}
+
+/// `W'[C_in, C_out, kh, kw]` with `W'[i, o, a, b] = W[o, i, kh − 1 − a, kw − 1 − b]`.
+fn turn(weight: &[f32], g: &Geometry) -> Vec<f32> {
+    let taps = g.kh * g.kw;
+    let mut turned = vec![0.0f32; weight.len()];
+    for (o, filter) in weight.chunks_exact(g.c_in * taps).enumerate() {
+        for (i, plane) in filter.chunks_exact(taps).enumerate() {
+            let dst = &mut turned[(i * g.c_out + o) * taps..][..taps];
+            for (d, s) in dst.iter_mut().zip(plane.iter().rev()) {
+                *d = *s;
+            }
+        }
+    }
+    turned
+}
+
+/// `dx`: for stride 1, the forward convolution of `dY` with the weight turned round (planes
+/// swapped, taps mirrored) and padding `k − 1 − p`; otherwise `dcol = Wᵀ · dY` and col2im.
+fn input_grad(
+    dy: &FlexTensor,
+    weight: &FlexTensor,
+    dy2: FlexTensor,
+    g: &Geometry,
+    x_shape: Shape,
+) -> FlexTensor {
+    // On small images (the last stages) the col2im route is the faster one.
+    if g.stride == [1, 1] && g.padding[0] < g.kh && g.padding[1] < g.kw && g.l() >= 64 {
+        let turned = flex(turn(&values(weight), g), [g.c_in * g.c_out, g.kh * g.kw])
+            .reshape(Shape::new([g.c_in, g.c_out, g.kh, g.kw]));
+        let params = ConvParams {
+            stride: [1, 1],
+            padding: [g.kh - 1 - g.padding[0], g.kw - 1 - g.padding[1]],
+        };
+        return forward(dy.to_contiguous(), turned, params);
+    }
+    let w2 = weight.reshape(Shape::new([g.c_out, g.k()]));
+    let dcol = Flex::float_matmul(w2.transpose(0, 1), dy2);
+    FlexTensor::from_data(TensorData::new(col2im(&values(&dcol), g), x_shape))
+}
+
+#[cfg(feature = "autodiff")]
+mod autodiff {
+    use burn::backend::Autodiff;
+    use burn::backend::autodiff::NodeId;
+    use burn::backend::autodiff::checkpoint::base::Checkpointer;
+    use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+    use burn::backend::autodiff::grads::Gradients;
+    use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+    use burn::backend::flex::FlexTensor;
+    use burn::backend::tensor::FloatTensor;
+
+    use super::{ConvParams, Flex, PihConv, backward, forward, forward_keeping};
+
+    /// The backward step of [`PihConv::pih_conv2d`]: both gradients from the checkpointed
+    /// input and weight.
+    #[derive(Debug)]
+    struct PihConvBackward;
+
+    impl Backward<Flex, 2> for PihConvBackward {
+        /// Input, weight, shape, and the forward pass's `col` where it was kept.
+        type State = (NodeId, NodeId, ConvParams, Option<FlexTensor>);
+
+        fn backward(
+            self,
+            ops: Ops<Self::State, 2>,
+            grads: &mut Gradients,
+            checkpointer: &mut Checkpointer,
+        ) {
+            let [node_x, node_weight] = ops.parents;
+            let dy = grads.consume::<Flex>(&ops.node);
+            let (x_state, weight_state, params, col) = ops.state;
+            let x = checkpointer.retrieve_node_output::<FlexTensor>(x_state);
+            let weight = checkpointer.retrieve_node_output::<FlexTensor>(weight_state);
+            let (dx, dw) = backward(
+                &x,
+                &weight,
+                col,
+                &dy,
+                params,
+                node_x.is_some(),
+                node_weight.is_some(),
+            );
+            if let (Some(node), Some(dx)) = (node_x, dx) {
+                grads.register::<Flex>(node.id, dx);
+            }
+            if let (Some(node), Some(dw)) = (node_weight, dw) {
+                grads.register::<Flex>(node.id, dw);
+            }
+        }
+    }
+
+    impl<C: CheckpointStrategy> PihConv for Autodiff<Flex, C> {
+        fn pih_conv2d(
+            x: FloatTensor<Self>,
+            weight: FloatTensor<Self>,
+            params: ConvParams,
+        ) -> FloatTensor<Self> {
+            match PihConvBackward
+                .prepare::<C>([x.node(), weight.node()])
+                .compute_bound()
+                .stateful()
+            {
+                OpsKind::Tracked(mut prep) => {
+                    let x_state = prep.checkpoint(&x);
+                    let weight_state = prep.checkpoint(&weight);
+                    let wants_weight_grad = weight.is_tracked();
+                    let (y, col) = forward_keeping(
+                        x.into_primitive(),
+                        weight.into_primitive(),
+                        params,
+                        wants_weight_grad,
+                    );
+                    prep.finish((x_state, weight_state, params, col), y)
+                }
+                OpsKind::UnTracked(prep) => {
+                    prep.finish(forward(x.into_primitive(), weight.into_primitive(), params))
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::conv::Conv2dConfig;
+    use burn::tensor::Distribution;
+
+    /// pih's path for `conv`, whatever [`set_pih_kernels`] says (tests run in parallel).
+    fn pih(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+        let [stride, padding] = match conv.padding {
+            PaddingConfig2d::Explicit(p, q, _, _) => [conv.stride, [p, q]],
+            _ => [conv.stride, [0, 0]],
+        };
+        pih_conv2d(x, conv.weight.val(), ConvParams { stride, padding })
+    }
+
+    fn values_of<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap_or_default()
+    }
+
+    /// Largest difference relative to the largest magnitude of `want`.
+    fn rel_diff(got: &[f32], want: &[f32]) -> f32 {
+        assert_eq!(got.len(), want.len());
+        let scale = want.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+        got.iter()
+            .zip(want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max)
+            / scale
+    }
+
+    #[test]
+    fn valid_ranges_keep_exactly_the_taps_inside_the_image() {
+        for (size, stride, pad, k) in [(7, 1, 1, 3), (8, 2, 3, 7), (5, 2, 0, 1), (4, 2, 1, 3)] {
+            let outputs = (size + 2 * pad - k) / stride + 1;
+            for tap in 0..k {
+                let (range, first) = valid_range(size, outputs, stride, pad, tap);
+                let want: Vec<usize> = (0..outputs)
+                    .filter(|o| {
+                        let i = (o * stride + tap) as isize - pad as isize;
+                        (0..size as isize).contains(&i)
+                    })
+                    .collect();
+                assert_eq!(
+                    range.clone().collect::<Vec<_>>(),
+                    want,
+                    "{size} {stride} {pad} {k} {tap}"
+                );
+                if let Some(&o) = want.first() {
+                    assert_eq!(first, o * stride + tap - pad);
+                }
+            }
+        }
+    }
+
+    /// pih's path against Burn flex's convolution, forward and both gradients, on the shapes
+    /// ResNet-18 has (7x7/2 stem, 3x3/1, 3x3/2, 1x1/2 projection) and odd sizes.
+    #[test]
+    fn the_gemm_path_matches_burn_flex_forward_and_backward() {
+        let device = Device::flex().autodiff();
+        device.seed(7);
+        // (batch, c_in, c_out, h, w, kernel, stride, padding)
+        let cases = [
+            (3, 3, 16, 22, 18, 7, 2, 3),
+            (2, 1, 8, 17, 17, 7, 2, 3),
+            (4, 16, 16, 9, 9, 3, 1, 1),
+            (2, 16, 32, 9, 8, 3, 2, 1),
+            (2, 16, 32, 9, 8, 1, 2, 0),
+            (5, 32, 64, 2, 2, 3, 1, 1),
+            (1, 4, 5, 6, 7, 3, 1, 0),
+            // 6,400 output columns: the weight gradient split into parts.
+            (4, 3, 8, 40, 40, 3, 1, 1),
+            (2, 8, 8, 70, 64, 7, 2, 3),
+        ];
+        for (batch, c_in, c_out, h, w, k, s, p) in cases {
+            let conv = Conv2dConfig::new([c_in, c_out], [k, k])
+                .with_stride([s, s])
+                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+                .with_bias(false)
+                .init(&device);
+            let x =
+                Tensor::<4>::random([batch, c_in, h, w], Distribution::Normal(0.0, 1.0), &device)
+                    .require_grad();
+            let y_burn = conv.forward(x.clone());
+            let y_pih = pih(&conv, x.clone());
+            let mix = Tensor::<4>::random(y_burn.dims(), Distribution::Default, &device);
+            assert_eq!(y_pih.dims(), y_burn.dims());
+            let fwd = rel_diff(&values_of(y_pih.clone()), &values_of(y_burn.clone()));
+            assert!(fwd < 1e-5, "{batch}x{c_in}x{h}x{w} k{k}/{s}: forward {fwd}");
+            let grads = |y: Tensor<4>| {
+                let g = (y * mix.clone()).sum().backward();
+                (
+                    values_of(x.grad(&g).expect("input gradient")),
+                    values_of(conv.weight.val().grad(&g).expect("weight gradient")),
+                )
+            };
+            let (dx_burn, dw_burn) = grads(y_burn);
+            let (dx_pih, dw_pih) = grads(y_pih);
+            let dx = rel_diff(&dx_pih, &dx_burn);
+            let dw = rel_diff(&dw_pih, &dw_burn);
+            assert!(
+                dx < 1e-5,
+                "{batch}x{c_in}x{h}x{w} k{k}/{s}: input grad {dx}"
+            );
+            assert!(
+                dw < 1e-5,
+                "{batch}x{c_in}x{h}x{w} k{k}/{s}: weight grad {dw}"
+            );
+        }
+    }
+
+    /// A pooled `col` buffer comes back holding the last convolution's values: the next
+    /// im2col must overwrite all of them, padding included.
+    #[test]
+    fn a_reused_col_buffer_leaves_nothing_behind() {
+        let device = Device::flex();
+        device.seed(11);
+        let conv = Conv2dConfig::new([6, 4], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .with_bias(false)
+            .init(&device);
+        for scale in [1e3, 1.0, -7.0] {
+            let x = Tensor::<4>::random([3, 6, 11, 9], Distribution::Normal(0.0, scale), &device);
+            let want = values_of(conv.forward(x.clone()));
+            let got = values_of(pih(&conv, x));
+            assert!(rel_diff(&got, &want) < 1e-5, "scale {scale}");
+        }
+    }
+
+    /// `conv2d` takes pih's path exactly where it applies.
+    #[test]
+    fn conv2d_takes_the_pih_path_only_where_it_applies() {
+        let flex = Device::flex();
+        let x = Tensor::<4>::zeros([1, 3, 8, 8], &flex);
+        let plain = Conv2dConfig::new([3, 4], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .with_bias(false);
+        assert!(takes(&plain.init(&flex), &x));
+        assert!(takes(&plain.init(&flex.clone().autodiff()), &x.clone()));
+        assert!(!takes(&plain.clone().with_bias(true).init(&flex), &x));
+        assert!(!takes(&plain.clone().with_dilation([2, 2]).init(&flex), &x));
+        let asymmetric = plain
+            .clone()
+            .with_padding(PaddingConfig2d::Explicit(1, 0, 0, 1));
+        assert!(!takes(&asymmetric.init(&flex), &x));
+        assert!(!takes(&plain.init(&flex), &x.clone().cast(DType::F64)));
+    }
+}
