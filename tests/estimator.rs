@@ -94,3 +94,48 @@ fn estimator_matches_training_evaluation_and_rejects_bad_frames() {
     frame.rgb.truncate(10);
     assert!(estimator.estimate(&frame).is_err());
 }
+
+/// Every native kernel this CPU runs is compared with the portable path when an estimator
+/// loads it, agrees within its tested tolerance, and keeps running; the portable kernel and
+/// Burn have nothing to compare with. Kernels this CPU lacks are refused at load (not skipped).
+#[test]
+fn every_native_kernel_passes_its_self_check_at_load() {
+    use pih::infer::Engine;
+    use pih::infer::native::Kernel;
+
+    let dir = tempfile::tempdir().unwrap();
+    let summary = Tiny {
+        name: "check",
+        seed: 1,
+        task: "medical_pipe",
+        camera: None,
+        scenes: 40,
+        synth_seed: 2,
+        variant: "late",
+        epochs: 1,
+        batch_size: 8,
+        lr: 1e-3,
+        patches: 1,
+    }
+    .train(dir.path());
+    let burn = Estimator::from_run_with(&summary.dir, Engine::Burn(Backend::Flex)).unwrap();
+    assert!(burn.self_check().is_none());
+    for kernel in Kernel::ALL {
+        let loaded = Estimator::from_run_with(&summary.dir, Engine::Native(kernel));
+        if !kernel.is_available() {
+            assert!(loaded.is_err(), "{kernel:?} refused on this CPU");
+            continue;
+        }
+        let estimator = loaded.unwrap();
+        assert_eq!(estimator.engine(), Engine::Native(kernel));
+        match kernel {
+            Kernel::F32 => assert!(estimator.self_check().is_none()),
+            _ => {
+                let check = estimator.self_check().expect("a SIMD kernel is checked");
+                eprintln!("{kernel:?}: {check:?}");
+                assert!(check.passed(), "{check:?}");
+                assert_eq!(check.tolerance, kernel.tolerance());
+            }
+        }
+    }
+}

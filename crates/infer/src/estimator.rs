@@ -4,7 +4,9 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use burn::prelude::*;
-use data::{Patch, PreprocessSpec, RgbdFrame, preprocess_into_split};
+use data::{
+    CameraKind, Patch, PreprocessSpec, RgbdFrame, SynthConfig, SyntheticCell, preprocess_into_split,
+};
 use model::decode::{AngleDecoder, Decoded, decode_prediction};
 use model::{Backend, PihModel};
 
@@ -127,10 +129,81 @@ enum Runner {
     Native(Box<NativeModel>),
 }
 
+/// What an [`Estimator`] found when it compared its native kernel with the portable path at
+/// load ([`Estimator::self_check`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SelfCheck {
+    /// The kernel checked.
+    pub kernel: Kernel,
+    /// Largest |difference| of the two paths' outputs (log-probabilities or values).
+    pub max_diff: f32,
+    /// Largest |value| of the portable path's outputs (at least 1): the tolerance's scale.
+    pub scale: f32,
+    /// The kernel's [`Kernel::tolerance`], relative to `scale`.
+    pub tolerance: f32,
+    /// Why the check failed, when it did: the difference, or the kernel's error.
+    pub failure: Option<String>,
+}
+
+impl SelfCheck {
+    /// Compares the kernel's outputs with the portable path's on the same input.
+    pub fn compare(
+        kernel: Kernel,
+        candidate: &crate::native::NativeOutput,
+        portable: &crate::native::NativeOutput,
+    ) -> SelfCheck {
+        let pairs = || {
+            candidate
+                .angle
+                .iter()
+                .zip(&portable.angle)
+                .chain(candidate.radius.iter().zip(&portable.radius))
+        };
+        let same_shape = candidate.angle.len() == portable.angle.len()
+            && candidate.radius.len() == portable.radius.len();
+        // NaN counts as infinitely far.
+        let max_diff = pairs()
+            .map(|(a, b)| {
+                let d = (a - b).abs();
+                if d.is_nan() { f32::INFINITY } else { d }
+            })
+            .fold(0.0f32, f32::max);
+        let scale = portable
+            .angle
+            .iter()
+            .chain(&portable.radius)
+            .fold(1.0f32, |m, v| m.max(v.abs()));
+        let tolerance = kernel.tolerance();
+        let failure = if !same_shape {
+            Some("the kernel's outputs have another shape than the portable path's".to_owned())
+        } else if max_diff > tolerance * scale {
+            Some(format!(
+                "its outputs differ from the portable path's by {max_diff:.3e}, more than the \
+                 tested {tolerance:.0e} x {scale:.2}"
+            ))
+        } else {
+            None
+        };
+        SelfCheck {
+            kernel,
+            max_diff,
+            scale,
+            tolerance,
+            failure,
+        }
+    }
+
+    /// Whether the kernel agreed with the portable path.
+    pub fn passed(&self) -> bool {
+        self.failure.is_none()
+    }
+}
+
 /// A trained network with its preprocessing, ready for frames.
 pub struct Estimator {
     runner: Runner,
     engine: Engine,
+    self_check: Option<SelfCheck>,
     manifest: RunManifest,
     dir: PathBuf,
     input: Vec<f32>,
@@ -173,6 +246,13 @@ impl Estimator {
     }
 
     /// Loads the run in `dir` for `engine`.
+    ///
+    /// A native engine on any kernel but the portable one is checked first: one frame of the
+    /// run's task, rendered by the synthetic cell, goes through the kernel and through the
+    /// portable path, and if their outputs differ by more than the kernel's tested tolerance
+    /// ([`Kernel::tolerance`]) — or the kernel fails — the estimator runs Burn on flex instead
+    /// and logs why at `warn`: a kernel never run on this kind of CPU does not steer a robot
+    /// unchecked. [`Estimator::self_check`] tells what was found, [`Estimator::engine`] what runs.
     pub fn from_run_with(dir: &Path, engine: Engine) -> Result<Self, InferError> {
         let backend = match engine {
             Engine::Burn(b) => b,
@@ -181,21 +261,56 @@ impl Estimator {
         let device = backend.device()?;
         let (manifest, model) = RunDir::at(dir).load_model(&device)?;
         let model = model.valid();
+        let mut engine = engine;
+        let mut self_check = None;
         let runner = match engine {
             Engine::Burn(_) => Runner::Burn {
                 model: Box::new(model),
                 device,
             },
-            Engine::Native(Kernel::Avx2Int8) => {
-                let calibration = load_calibration(dir, &manifest)?;
-                Runner::Native(Box::new(NativeModel::quantized(&model, &calibration)?))
+            Engine::Native(kernel) => {
+                let native = match kernel {
+                    Kernel::Avx2Int8 => {
+                        let calibration = load_calibration(dir, &manifest)?;
+                        NativeModel::quantized(&model, &calibration)?
+                    }
+                    kernel => NativeModel::new(&model, kernel)?,
+                };
+                let (native, check) = checked(native, &model, &manifest)?;
+                let passed = check.as_ref().is_none_or(SelfCheck::passed);
+                if let Some(check) = &check {
+                    match &check.failure {
+                        None => log::info!(
+                            "self-check: {} agrees with the portable path ({:.1e} <= {:.0e} x {:.2})",
+                            kernel.name(),
+                            check.max_diff,
+                            check.tolerance,
+                            check.scale
+                        ),
+                        Some(why) => log::warn!(
+                            "self-check: {} on this CPU ({}): {why}; running burn/flex instead",
+                            kernel.name(),
+                            crate::native::CpuInfo::detect()
+                        ),
+                    }
+                }
+                self_check = check;
+                if passed {
+                    Runner::Native(Box::new(native))
+                } else {
+                    engine = Engine::Burn(Backend::Flex);
+                    Runner::Burn {
+                        model: Box::new(model),
+                        device,
+                    }
+                }
             }
-            Engine::Native(kernel) => Runner::Native(Box::new(NativeModel::new(&model, kernel)?)),
         };
         let len = manifest.preprocess.tensor_len();
         Ok(Self {
             runner,
             engine,
+            self_check,
             manifest,
             dir: dir.to_path_buf(),
             input: vec![0.0; len],
@@ -317,9 +432,15 @@ impl Estimator {
         Ok(file.calibration)
     }
 
-    /// Where the network runs.
+    /// Where the network runs (Burn on flex when a native kernel failed its self-check).
     pub fn engine(&self) -> Engine {
         self.engine
+    }
+
+    /// The load-time comparison of the native kernel with the portable path; `None` for Burn
+    /// and for the portable kernel itself.
+    pub fn self_check(&self) -> Option<&SelfCheck> {
+        self.self_check.as_ref()
     }
 
     /// The run's manifest (task, thresholds, preprocessing).
@@ -393,6 +514,38 @@ impl Estimator {
     }
 }
 
+/// `native` checked against the portable path on one frame of the run's task (no check for the
+/// portable kernel itself). A kernel that fails to run the frame fails the check.
+fn checked(
+    mut native: NativeModel,
+    model: &PihModel,
+    manifest: &RunManifest,
+) -> Result<(NativeModel, Option<SelfCheck>), InferError> {
+    let kernel = native.kernel();
+    if kernel == Kernel::F32 {
+        return Ok((native, None));
+    }
+    let spec = &manifest.preprocess;
+    // A frame like the training data's (so the int8 kernel's calibrated ranges hold): the
+    // task's synthetic cell, the peg 2 mm out at 30°.
+    let cell = SyntheticCell::new(SynthConfig::for_task(manifest.task, CameraKind::Stereo))?;
+    let frame = cell.render_at(30.0, 2.0, 0);
+    let mut input = vec![0.0; spec.tensor_len()];
+    prepare(spec, &frame, &mut input, 1)?;
+    let portable = NativeModel::new(model, Kernel::F32)?.forward(&input)?;
+    let check = match native.forward(&input) {
+        Ok(out) => SelfCheck::compare(kernel, &out, &portable),
+        Err(e) => SelfCheck {
+            kernel,
+            max_diff: f32::INFINITY,
+            scale: 1.0,
+            tolerance: kernel.tolerance(),
+            failure: Some(format!("the kernel failed on the check frame: {e}")),
+        },
+    };
+    Ok((native, Some(check)))
+}
+
 /// The network's input from one frame, as in training: the nominal patch, preprocessed into
 /// `input` in `parts` bands of rows; a frame whose depth has no valid pixel is [`InferError::NoDepth`].
 fn prepare(
@@ -433,4 +586,58 @@ fn load_calibration(dir: &Path, manifest: &RunManifest) -> Result<Calibration, I
         )));
     }
     Ok(file.calibration)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::native::NativeOutput;
+    use model::Objective;
+
+    fn output(angle: &[f32], radius: &[f32]) -> NativeOutput {
+        NativeOutput {
+            angle: angle.to_vec(),
+            radius: radius.to_vec(),
+            objective: Objective::Classification,
+        }
+    }
+
+    #[test]
+    fn the_self_check_passes_within_tolerance_and_fails_beyond_it() {
+        let portable = output(&[-2.0, -0.5, -8.0], &[-1.0, -3.0]);
+        // Scale 8: the AVX2 f32 kernel may differ by 2e-4 x 8 = 1.6e-3.
+        let near = output(&[-2.001, -0.5, -8.0], &[-1.0, -3.0]);
+        let check = SelfCheck::compare(Kernel::Avx2F32, &near, &portable);
+        assert!(check.passed(), "{check:?}");
+        assert_eq!(check.scale, 8.0);
+        let far = output(&[-2.01, -0.5, -8.0], &[-1.0, -3.0]);
+        let check = SelfCheck::compare(Kernel::Avx2F32, &far, &portable);
+        assert!(!check.passed());
+        assert!(
+            check
+                .failure
+                .as_deref()
+                .is_some_and(|f| f.contains("differ")),
+            "{check:?}"
+        );
+        // The same difference is within bf16's tolerance.
+        assert!(SelfCheck::compare(Kernel::AmxBf16, &far, &portable).passed());
+    }
+
+    #[test]
+    fn a_nan_or_a_shape_mismatch_fails_the_self_check() {
+        let portable = output(&[-2.0, -0.5], &[-1.0]);
+        let nan = output(&[f32::NAN, -0.5], &[-1.0]);
+        let check = SelfCheck::compare(Kernel::AmxBf16, &nan, &portable);
+        assert!(!check.passed() && check.max_diff.is_infinite(), "{check:?}");
+        let short = output(&[-2.0], &[-1.0]);
+        let check = SelfCheck::compare(Kernel::Avx512F32, &short, &portable);
+        assert!(
+            check
+                .failure
+                .as_deref()
+                .is_some_and(|f| f.contains("shape")),
+            "{check:?}"
+        );
+    }
 }

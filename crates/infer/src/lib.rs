@@ -14,7 +14,7 @@ pub mod publish;
 pub mod stream;
 
 pub use estimator::{
-    CALIBRATION_FILE, Engine, Estimate, Estimator, InferError, PROFILE_FRAMES, StepTime,
+    CALIBRATION_FILE, Engine, Estimate, Estimator, InferError, PROFILE_FRAMES, SelfCheck, StepTime,
 };
 pub use gate::InsertGate;
 pub use publish::Publisher;

@@ -155,6 +155,24 @@ fn main() -> Result<()> {
         .with_context(|| format!("loading {}", run.display()))?
         .with_profile(cli.profile);
     let manifest = estimator.manifest().clone();
+    if let Some(check) = estimator.self_check() {
+        match &check.failure {
+            None => eprintln!(
+                "infer: self-check: {} agrees with the portable path on a check frame \
+                 (max |diff| {:.1e}, tolerance {:.0e} x {:.2})",
+                check.kernel.name(),
+                check.max_diff,
+                check.tolerance,
+                check.scale
+            ),
+            Some(why) => eprintln!(
+                "infer: self-check: {} failed on this CPU: {why}; running {} instead",
+                check.kernel.name(),
+                estimator.engine()
+            ),
+        }
+    }
+    let engine = estimator.engine();
     let mut gate = InsertGate::new(manifest.eval.gate);
     let mut source = open_source(&cli, &manifest, cli.frames)?;
     let publisher = match &cli.tcp {

@@ -243,10 +243,34 @@ fn int8_runs_on_the_calibration_it_writes_and_a_split_replays_alone() {
     assert_eq!(lines.len(), test, "only the test split");
     assert!(lines.iter().all(|l| l["estimate"].is_object()), "{lines:?}");
     assert!(
-        stderr(&out).contains("native/avx2-int8"),
+        stderr(&out).contains("native/avx2-int8")
+            && stderr(&out).contains("self-check: avx2-int8 agrees"),
         "{}",
         stderr(&out)
     );
+
+    // A calibration with every range 10^4 times too wide quantises each activation to a few
+    // levels: the load-time self-check sees the kernel disagree with the portable path, and
+    // the stream runs on Burn instead, with every estimate.
+    let mut wide = file.clone();
+    for key in ["input_max", "input_abs_max"] {
+        if let Some(ranges) = wide["calibration"][key].as_object_mut() {
+            for v in ranges.values_mut() {
+                *v = serde_json::json!(v.as_f64().unwrap() * 1e4);
+            }
+        }
+    }
+    std::fs::write(run.join("int8.json"), serde_json::to_vec(&wide).unwrap()).unwrap();
+    let out = int8();
+    assert_success(&out);
+    let err = stderr(&out);
+    assert!(
+        err.contains("self-check: avx2-int8 failed on this CPU")
+            && err.contains("running burn/flex instead")
+            && err.contains("on burn/flex"),
+        "{err}"
+    );
+    assert_eq!(json_lines(&out.stdout).len(), test, "every frame estimated");
 
     // A calibration of another training is refused.
     let mut stale = file.clone();

@@ -21,12 +21,14 @@
 //! crate, strided, threaded by rayon); im2col and col2im are here, in safe Rust, over rayon.
 //! The input is not kept: the backward pass rebuilds `col` from the checkpointed input.
 //!
-//! [`conv2d`] is what the network calls: it takes this path on a flex device (with or without
-//! autodiff) for f32 tensors and the convolutions ResNet-18 has, and Burn's own `Conv2d::forward`
-//! everywhere else (wgpu, ndarray, CUDA, other dtypes, bias, groups, dilation), so the two are
-//! one switch apart ([`set_pih_kernels`]) and tested against each other.
+//! [`conv2d`] is what the network calls: when [`set_pih_kernels`] turns this path on (training's
+//! `train.conv = "pih"`; off by default, so runs keep their digits), it takes it on a flex
+//! device (with or without autodiff) for f32 tensors and the convolutions ResNet-18 has, and
+//! Burn's own `Conv2d::forward` everywhere else (wgpu, ndarray, CUDA, other dtypes, bias,
+//! groups, dilation). The two are tested against each other; they agree to float rounding,
+//! not bit for bit.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::cell::Cell;
 
 use burn::backend::flex::FlexTensor;
 use burn::backend::ops::FloatTensorOps;
@@ -38,19 +40,42 @@ use burn::prelude::*;
 use burn::tensor::{DType, TensorData};
 use rayon::prelude::*;
 
-/// Whether [`conv2d`] takes pih's path on flex (the default) or Burn's own convolution.
-static PIH_KERNELS: AtomicBool = AtomicBool::new(true);
-
-/// Chooses, for the whole process, whether [`conv2d`] runs pih's GEMM path on a flex device
-/// (`true`, the default) or Burn flex's own convolution (`false`; the training benchmark's
-/// "burn" rows and the tests that compare the two).
-pub fn set_pih_kernels(enabled: bool) {
-    PIH_KERNELS.store(enabled, Ordering::Relaxed);
+thread_local! {
+    /// Whether [`conv2d`] takes pih's path on flex or Burn's own convolution (the default),
+    /// for the network run on this thread.
+    static PIH_KERNELS: Cell<bool> = const { Cell::new(false) };
 }
 
-/// Whether [`conv2d`] takes pih's path on a flex device (see [`set_pih_kernels`]).
+/// Where a network's convolutions run on the flex backend (`[train] conv`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConvEngine {
+    /// Burn flex's own convolution (the default).
+    #[default]
+    Burn,
+    /// pih's batch-wide GEMM path of this module.
+    Pih,
+}
+
+impl ConvEngine {
+    /// Whether this is the default, Burn's (configs leave it unwritten).
+    pub fn is_burn(&self) -> bool {
+        *self == ConvEngine::Burn
+    }
+}
+
+/// Chooses, for the networks run on the calling thread, whether [`conv2d`] runs pih's GEMM path
+/// on a flex device (`true`) or Burn flex's own convolution (`false`, the default). Training
+/// sets it from the config's `train.conv` on its thread and its replicas'; a thread of its own
+/// per setting keeps two trainings in one process apart.
+pub fn set_pih_kernels(enabled: bool) {
+    PIH_KERNELS.with(|k| k.set(enabled));
+}
+
+/// Whether [`conv2d`] takes pih's path on a flex device on this thread (see
+/// [`set_pih_kernels`]).
 pub fn pih_kernels() -> bool {
-    PIH_KERNELS.load(Ordering::Relaxed)
+    PIH_KERNELS.with(Cell::get)
 }
 
 /// A convolution's shape parameters that pih's path takes: stride and symmetric padding per
@@ -729,7 +754,7 @@ mod tests {
         }
     }
 
-    /// `conv2d` takes pih's path exactly where it applies.
+    /// `conv2d` takes pih's path exactly where it applies, once turned on for the thread.
     #[test]
     fn conv2d_takes_the_pih_path_only_where_it_applies() {
         let flex = Device::flex();
@@ -737,6 +762,9 @@ mod tests {
         let plain = Conv2dConfig::new([3, 4], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .with_bias(false);
+        set_pih_kernels(false);
+        assert!(!takes(&plain.init(&flex), &x), "off: Burn's convolution");
+        set_pih_kernels(true);
         assert!(takes(&plain.init(&flex), &x));
         assert!(takes(&plain.init(&flex.clone().autodiff()), &x.clone()));
         assert!(!takes(&plain.clone().with_bias(true).init(&flex), &x));
@@ -746,5 +774,10 @@ mod tests {
             .with_padding(PaddingConfig2d::Explicit(1, 0, 0, 1));
         assert!(!takes(&asymmetric.init(&flex), &x));
         assert!(!takes(&plain.init(&flex), &x.clone().cast(DType::F64)));
+        // Another thread has its own switch, off.
+        let conv = plain.init(&flex);
+        std::thread::scope(|s| {
+            s.spawn(|| assert!(!takes(&conv, &x)));
+        });
     }
 }

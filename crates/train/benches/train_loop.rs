@@ -59,13 +59,13 @@ fn main() -> anyhow::Result<()> {
         if !label.starts_with(only.as_str()) || engines.is_some_and(|e| e != pih) {
             continue;
         }
-        model::conv::set_pih_kernels(pih);
         let engine = if pih {
             "pih (flex + model::conv)"
         } else {
             "burn flex"
         };
         let mut overrides = vec![
+            format!("train.conv=\"{}\"", if pih { "pih" } else { "burn" }),
             "train.epochs=1".to_owned(),
             format!("data.synth.n={scenes}"),
             format!("name=bench_{}", label.replace([' ', ','], "_")),
@@ -103,7 +103,6 @@ fn main() -> anyhow::Result<()> {
             100.0 * m.data_wait_s / train_s
         );
     }
-    model::conv::set_pih_kernels(true);
     if std::env::var("PIH_BENCH_TORCH").is_ok_and(|v| v == "1") {
         torch_rows(&only)?;
     }

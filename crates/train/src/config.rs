@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use data::{AugmentSpec, Background, CameraKind, PreprocessSpec, SynthConfig, Task};
+use model::conv::ConvEngine;
 use model::{Backend, ModelConfig};
 pub use rundir::EvalConfig;
 use serde::{Deserialize, Serialize};
@@ -301,6 +302,12 @@ pub struct LoopConfig {
     /// count.
     #[serde(default = "default_replicas", skip_serializing_if = "is_one")]
     pub replicas: usize,
+    /// Where the convolutions run on the flex backend: `burn` (the default, Burn flex's own)
+    /// or `pih` (`model::conv`: forward and both gradients as batch-wide GEMMs; faster on a
+    /// 2-core CPU, see `docs/results/training-speed.md`). The two agree to float rounding, not
+    /// bit for bit, so a run's figures depend on it. Other backends ignore it.
+    #[serde(default, skip_serializing_if = "ConvEngine::is_burn")]
+    pub conv: ConvEngine,
     /// Keep an exponential moving average of the weights with this decay per step (0 = off,
     /// the default; e.g. 0.998: an average over the last ~500 steps, see [`crate::ema`]). The
     /// run's model, its test figures and its checkpoints' `ema.bpk` are the average's; the
@@ -689,6 +696,7 @@ mod tests {
             plateau: PlateauConfig::default(),
             schedule: LrSchedule::Plateau,
             replicas: 1,
+            conv: ConvEngine::Burn,
             ema_decay: 0.0,
             freeze: Vec::new(),
             labels: LabelConfig::default(),
@@ -696,6 +704,7 @@ mod tests {
         .unwrap();
         assert!(!text.contains("schedule"), "{text}");
         assert!(!text.contains("replicas"), "{text}");
+        assert!(!text.contains("conv"), "{text}");
         assert!(!text.contains("ema"), "{text}");
         assert!(!text.contains("freeze"), "{text}");
     }

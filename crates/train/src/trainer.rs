@@ -176,12 +176,15 @@ fn step_gradients(
         .ok_or_else(inconsistent)?;
     let weight = |b: &Batch| Some(b.alpha_deg.len() as f32 / n as f32);
     let replicas: Vec<PihModel> = (1..k).map(|_| model.valid().train()).collect();
+    // The replicas' threads run the convolutions where this thread does.
+    let pih_kernels = model::conv::pih_kernels();
     let results = std::thread::scope(|scope| {
         let handles: Vec<_> = replicas
             .iter()
             .zip(&shards[1..])
             .map(|(replica, shard)| {
                 scope.spawn(move || {
+                    model::conv::set_pih_kernels(pih_kernels);
                     shard_gradients(replica, shard, weight(shard), c, r_max_mm, device)
                 })
             })
@@ -487,6 +490,8 @@ pub fn train(
     let config_sha256 = sha256_hex(resolved.as_bytes());
     let backend = options.backend.unwrap_or(c.backend);
     let device = backend.training_device()?;
+    // On this thread (and the replicas'): this run's convolutions, its evaluation's included.
+    model::conv::set_pih_kernels(c.train.conv == model::conv::ConvEngine::Pih);
     let (dataset, test_dataset) = datasets(loaded, &options.runs_dir, options.progress)?;
     let meta = dataset.meta().clone();
     let r_max_mm = meta.r_max_mm;
@@ -1126,5 +1131,35 @@ mod tests {
         let (loss, _) = step_gradients(&m, &batch(3, false), &tiny(2), 6.0, &device).unwrap();
         let (reference, _) = step_gradients(&m, &batch(3, false), &one, 6.0, &device).unwrap();
         assert_eq!(loss.to_bits(), reference.to_bits());
+    }
+
+    /// A step on pih's convolutions (`train.conv = "pih"`), on two replicas, gives Burn's loss
+    /// and gradients to float rounding and is deterministic.
+    #[test]
+    fn pih_convolutions_give_burns_step_to_rounding_deterministically() {
+        let device = model::Backend::Flex.training_device().unwrap();
+        let b = batch(8, false);
+        let c = tiny(2);
+        let m = model(&c, &device);
+        model::conv::set_pih_kernels(false);
+        let (burn_loss, g) = step_gradients(&m, &b, &c, 6.0, &device).unwrap();
+        let burn = gradients(&m, &g);
+        model::conv::set_pih_kernels(true);
+        let runs: Vec<(f64, Vec<Vec<f32>>)> = (0..2)
+            .map(|_| {
+                let (loss, g) = step_gradients(&m, &b, &c, 6.0, &device).unwrap();
+                (loss, gradients(&m, &g))
+            })
+            .collect();
+        model::conv::set_pih_kernels(false);
+        assert_eq!(runs[1].0.to_bits(), runs[0].0.to_bits());
+        assert_eq!(runs[1].1, runs[0].1, "pih's step is not deterministic");
+        assert!((runs[0].0 - burn_loss).abs() < 1e-4 * burn_loss.abs().max(1.0));
+        let d = relative(&runs[0].1, &burn);
+        assert!(d < 1e-3, "gradients differ from Burn's by {d}");
+        assert!(
+            runs[0].1 != burn,
+            "the pih path ran (Burn's digits differ in the last bits)"
+        );
     }
 }

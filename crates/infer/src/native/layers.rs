@@ -96,6 +96,20 @@ impl Kernel {
         }
     }
 
+    /// How far this kernel's outputs may lie from the portable path's ([`Kernel::F32`]) on one
+    /// input, relative to the outputs' largest magnitude: the tolerance `tests/native.rs` holds
+    /// each kernel to against Burn (f32 kernels 1e-4 at full width and 240x240, AMX bf16 5e-2,
+    /// int8 4e-2) plus the portable path's own 1e-4, since both are measured against Burn.
+    pub fn tolerance(self) -> f32 {
+        const PORTABLE: f32 = 1e-4;
+        match self {
+            Kernel::F32 => 0.0,
+            Kernel::Avx512F32 | Kernel::Avx2F32 => 1e-4 + PORTABLE,
+            Kernel::AmxBf16 => 5e-2 + PORTABLE,
+            Kernel::Avx2Int8 => 4e-2 + PORTABLE,
+        }
+    }
+
     /// Stable lower-case name.
     pub fn name(self) -> &'static str {
         match self {
