@@ -23,20 +23,22 @@ fn main() -> anyhow::Result<()> {
     // Cargo passes `--bench`; ignore arguments.
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
     let runs = std::env::temp_dir().join("pih-bench-train-loop");
-    // (label, config, batches, scenes, data-parallel replicas)
+    // (label, config, batches, scenes, data-parallel replicas). Enough scenes for the batches:
+    // 80 % of them train, each cut into `patches_per_scene` samples (quick start: 1,000 scenes,
+    // 1,600 samples, 50 batches of 32; paper: 120 scenes, 288 samples, 18 batches of 16).
     let cases = [
         (
             "quickstart",
             root.join("quickstart.toml"),
             40usize,
-            300usize,
+            1000usize,
             None,
         ),
         (
             "quickstart, 1 replica",
             root.join("quickstart.toml"),
             40,
-            300,
+            1000,
             Some(1usize),
         ),
         (
