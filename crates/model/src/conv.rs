@@ -148,6 +148,18 @@ fn pih_params(conv: &Conv2d, x: &Tensor<4>) -> Option<ConvParams> {
         }
         _ => return None,
     };
+    // Shapes Burn's convolution would refuse (a kernel wider than the padded input, a zero
+    // stride, a weight of another dtype or of other planes) go to it, for its error.
+    let [_, c_in, h, w] = x.dims();
+    let [_, weight_in, kh, kw] = conv.weight.dims();
+    if conv.stride.contains(&0)
+        || weight_in != c_in
+        || conv.weight.val().dtype() != DType::F32
+        || h + 2 * padding[0] < kh
+        || w + 2 * padding[1] < kw
+    {
+        return None;
+    }
     Some(ConvParams {
         stride: conv.stride,
         padding,
@@ -774,6 +786,11 @@ mod tests {
             .with_padding(PaddingConfig2d::Explicit(1, 0, 0, 1));
         assert!(!takes(&asymmetric.init(&flex), &x));
         assert!(!takes(&plain.init(&flex), &x.clone().cast(DType::F64)));
+        // A kernel wider than the padded input, or planes that do not match: Burn's error.
+        let wide = Conv2dConfig::new([3, 4], [11, 11]).with_bias(false);
+        assert!(!takes(&wide.init(&flex), &x));
+        let other = Conv2dConfig::new([5, 4], [3, 3]).with_bias(false);
+        assert!(!takes(&other.init(&flex), &x));
         // Another thread has its own switch, off.
         let conv = plain.init(&flex);
         std::thread::scope(|s| {
