@@ -37,7 +37,11 @@ fn main() {
         let x = Tensor::<4>::random([batch, c_in, size, size], Distribution::Default, &device)
             .require_grad();
         let time = |pih: bool, backward: bool| {
-            model::conv::set_pih_kernels(pih);
+            let _engine = model::conv::use_engine(if pih {
+                model::conv::ConvEngine::Pih
+            } else {
+                model::conv::ConvEngine::Burn
+            });
             let reps = 20;
             let mut best = f64::MAX;
             for _ in 0..reps {

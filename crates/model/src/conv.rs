@@ -21,8 +21,9 @@
 //! crate, strided, threaded by rayon); im2col and col2im are here, in safe Rust, over rayon.
 //! The input is not kept: the backward pass rebuilds `col` from the checkpointed input.
 //!
-//! [`conv2d`] is what the network calls: when [`set_pih_kernels`] turns this path on (training's
-//! `train.conv = "pih"`; off by default, so runs keep their digits), it takes it on a flex
+//! [`conv2d`] is what the network calls: while [`use_engine`] has chosen [`ConvEngine::Pih`] on
+//! the calling thread (training's `train.conv = "pih"`; Burn's by default, so runs keep their
+//! digits), it takes this path on a flex
 //! device (with or without autodiff) for f32 tensors and the convolutions ResNet-18 has, and
 //! Burn's own `Conv2d::forward` everywhere else (wgpu, ndarray, CUDA, other dtypes, bias,
 //! groups, dilation). The two are tested against each other; they agree to float rounding,
@@ -41,9 +42,8 @@ use burn::tensor::{DType, TensorData};
 use rayon::prelude::*;
 
 thread_local! {
-    /// Whether [`conv2d`] takes pih's path on flex or Burn's own convolution (the default),
-    /// for the network run on this thread.
-    static PIH_KERNELS: Cell<bool> = const { Cell::new(false) };
+    /// Where [`conv2d`] runs the convolutions of the networks run on this thread.
+    static ENGINE: Cell<ConvEngine> = const { Cell::new(ConvEngine::Burn) };
 }
 
 /// Where a network's convolutions run on the flex backend (`[train] conv`).
@@ -64,18 +64,32 @@ impl ConvEngine {
     }
 }
 
-/// Chooses, for the networks run on the calling thread, whether [`conv2d`] runs pih's GEMM path
-/// on a flex device (`true`) or Burn flex's own convolution (`false`, the default). Training
-/// sets it from the config's `train.conv` on its thread and its replicas'; a thread of its own
-/// per setting keeps two trainings in one process apart.
-pub fn set_pih_kernels(enabled: bool) {
-    PIH_KERNELS.with(|k| k.set(enabled));
+/// Where [`conv2d`] runs on this thread (see [`use_engine`]).
+pub fn engine() -> ConvEngine {
+    ENGINE.with(Cell::get)
 }
 
-/// Whether [`conv2d`] takes pih's path on a flex device on this thread (see
-/// [`set_pih_kernels`]).
-pub fn pih_kernels() -> bool {
-    PIH_KERNELS.with(Cell::get)
+/// Chooses where [`conv2d`] runs the convolutions of the networks run on the calling thread,
+/// until the returned guard is dropped (the thread's previous choice then comes back). Training
+/// takes its config's `train.conv` so, on its thread and its replicas'; other threads keep
+/// theirs, so two trainings in one process stay apart.
+#[must_use = "the choice lasts while the guard lives"]
+pub fn use_engine(engine: ConvEngine) -> EngineGuard {
+    EngineGuard {
+        previous: ENGINE.with(|e| e.replace(engine)),
+    }
+}
+
+/// Restores the calling thread's previous [`ConvEngine`] when dropped ([`use_engine`]).
+#[derive(Debug)]
+pub struct EngineGuard {
+    previous: ConvEngine,
+}
+
+impl Drop for EngineGuard {
+    fn drop(&mut self) {
+        ENGINE.with(|e| e.set(self.previous));
+    }
 }
 
 /// A convolution's shape parameters that pih's path takes: stride and symmetric padding per
@@ -132,7 +146,7 @@ pub fn takes(conv: &Conv2d, x: &Tensor<4>) -> bool {
 
 /// The parameters of pih's path for `conv` on `x`, or `None` where Burn's convolution runs.
 fn pih_params(conv: &Conv2d, x: &Tensor<4>) -> Option<ConvParams> {
-    if !pih_kernels()
+    if engine() != ConvEngine::Pih
         || conv.bias.is_some()
         || conv.groups != 1
         || conv.dilation != [1, 1]
@@ -644,7 +658,7 @@ mod tests {
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::Distribution;
 
-    /// pih's path for `conv`, whatever [`set_pih_kernels`] says (tests run in parallel).
+    /// pih's path for `conv`, whatever the thread's [`engine`].
     fn pih(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         let [stride, padding] = match conv.padding {
             PaddingConfig2d::Explicit(p, q, _, _) => [conv.stride, [p, q]],
@@ -774,9 +788,11 @@ mod tests {
         let plain = Conv2dConfig::new([3, 4], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .with_bias(false);
-        set_pih_kernels(false);
-        assert!(!takes(&plain.init(&flex), &x), "off: Burn's convolution");
-        set_pih_kernels(true);
+        assert!(
+            !takes(&plain.init(&flex), &x),
+            "by default: Burn's convolution"
+        );
+        let guard = use_engine(ConvEngine::Pih);
         assert!(takes(&plain.init(&flex), &x));
         assert!(takes(&plain.init(&flex.clone().autodiff()), &x.clone()));
         assert!(!takes(&plain.clone().with_bias(true).init(&flex), &x));
@@ -796,5 +812,8 @@ mod tests {
         std::thread::scope(|s| {
             s.spawn(|| assert!(!takes(&conv, &x)));
         });
+        // The guard gone, the thread's previous choice is back.
+        drop(guard);
+        assert!(!takes(&conv, &x));
     }
 }

@@ -177,14 +177,14 @@ fn step_gradients(
     let weight = |b: &Batch| Some(b.alpha_deg.len() as f32 / n as f32);
     let replicas: Vec<PihModel> = (1..k).map(|_| model.valid().train()).collect();
     // The replicas' threads run the convolutions where this thread does.
-    let pih_kernels = model::conv::pih_kernels();
+    let engine = model::conv::engine();
     let results = std::thread::scope(|scope| {
         let handles: Vec<_> = replicas
             .iter()
             .zip(&shards[1..])
             .map(|(replica, shard)| {
                 scope.spawn(move || {
-                    model::conv::set_pih_kernels(pih_kernels);
+                    let _engine = model::conv::use_engine(engine);
                     shard_gradients(replica, shard, weight(shard), c, r_max_mm, device)
                 })
             })
@@ -490,8 +490,9 @@ pub fn train(
     let config_sha256 = sha256_hex(resolved.as_bytes());
     let backend = options.backend.unwrap_or(c.backend);
     let device = backend.training_device()?;
-    // On this thread (and the replicas'): this run's convolutions, its evaluation's included.
-    model::conv::set_pih_kernels(c.train.conv == model::conv::ConvEngine::Pih);
+    // On this thread (and the replicas'), until the run returns: its convolutions, its
+    // evaluation's included.
+    let _engine = model::conv::use_engine(c.train.conv);
     let (dataset, test_dataset) = datasets(loaded, &options.runs_dir, options.progress)?;
     let meta = dataset.meta().clone();
     let r_max_mm = meta.r_max_mm;
@@ -1141,17 +1142,16 @@ mod tests {
         let b = batch(8, false);
         let c = tiny(2);
         let m = model(&c, &device);
-        model::conv::set_pih_kernels(false);
         let (burn_loss, g) = step_gradients(&m, &b, &c, 6.0, &device).unwrap();
         let burn = gradients(&m, &g);
-        model::conv::set_pih_kernels(true);
+        let engine = model::conv::use_engine(model::conv::ConvEngine::Pih);
         let runs: Vec<(f64, Vec<Vec<f32>>)> = (0..2)
             .map(|_| {
                 let (loss, g) = step_gradients(&m, &b, &c, 6.0, &device).unwrap();
                 (loss, gradients(&m, &g))
             })
             .collect();
-        model::conv::set_pih_kernels(false);
+        drop(engine);
         assert_eq!(runs[1].0.to_bits(), runs[0].0.to_bits());
         assert_eq!(runs[1].1, runs[0].1, "pih's step is not deterministic");
         assert!((runs[0].0 - burn_loss).abs() < 1e-4 * burn_loss.abs().max(1.0));
