@@ -124,9 +124,23 @@ impl PihConv for Flex {
 /// The convolution `conv` applied to `x`: pih's path where it applies (a flex device, f32, no
 /// bias, one group, no dilation, explicit symmetric padding), `conv.forward(x)` otherwise.
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    match pih_params(conv, &x) {
-        Some(params) => pih_conv2d(x, conv.weight.val(), params),
-        None => conv.forward(x),
+    conv2d_or(conv, x, Conv2d::forward)
+}
+
+/// As [`conv2d`], with `otherwise` where pih's path does not apply (the stem's own way round
+/// burn-flex's slow small-channel kernel).
+pub fn conv2d_or(
+    conv: &Conv2d,
+    x: Tensor<4>,
+    otherwise: impl FnOnce(&Conv2d, Tensor<4>) -> Tensor<4>,
+) -> Tensor<4> {
+    if engine() != ConvEngine::Pih {
+        return otherwise(conv, x);
+    }
+    let weight = conv.weight.val();
+    match pih_params(conv, &x, &weight) {
+        Some(params) => pih_conv2d(x, weight, params),
+        None => otherwise(conv, x),
     }
 }
 
@@ -139,15 +153,15 @@ fn pih_conv2d(x: Tensor<4>, weight: Tensor<4>, params: ConvParams) -> Tensor<4> 
     ))
 }
 
-/// Whether [`conv2d`] takes pih's path for `conv` on `x`.
+/// Whether [`conv2d`] takes pih's path for `conv` on `x` on this thread.
 pub fn takes(conv: &Conv2d, x: &Tensor<4>) -> bool {
-    pih_params(conv, x).is_some()
+    engine() == ConvEngine::Pih && pih_params(conv, x, &conv.weight.val()).is_some()
 }
 
-/// The parameters of pih's path for `conv` on `x`, or `None` where Burn's convolution runs.
-fn pih_params(conv: &Conv2d, x: &Tensor<4>) -> Option<ConvParams> {
-    if engine() != ConvEngine::Pih
-        || conv.bias.is_some()
+/// The parameters of pih's path for `conv` (its weight `weight`) on `x`, or `None` where
+/// Burn's convolution runs.
+fn pih_params(conv: &Conv2d, x: &Tensor<4>, weight: &Tensor<4>) -> Option<ConvParams> {
+    if conv.bias.is_some()
         || conv.groups != 1
         || conv.dilation != [1, 1]
         || x.dtype() != DType::F32
@@ -165,10 +179,10 @@ fn pih_params(conv: &Conv2d, x: &Tensor<4>) -> Option<ConvParams> {
     // Shapes Burn's convolution would refuse (a kernel wider than the padded input, a zero
     // stride, a weight of another dtype or of other planes) go to it, for its error.
     let [_, c_in, h, w] = x.dims();
-    let [_, weight_in, kh, kw] = conv.weight.dims();
+    let [_, weight_in, kh, kw] = weight.dims();
     if conv.stride.contains(&0)
         || weight_in != c_in
-        || conv.weight.val().dtype() != DType::F32
+        || weight.dtype() != DType::F32
         || h + 2 * padding[0] < kh
         || w + 2 * padding[1] < kw
     {

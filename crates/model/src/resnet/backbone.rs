@@ -89,15 +89,16 @@ const STEM_PADDING: usize = 3;
 /// times them). So a stem of 2 to 4 planes in and at most 16 out runs with one zero filter
 /// more and drops its plane: the same output and gradients up to summation order, the
 /// parameter still `[16, c, 7, 7]`. Any other stem is the plain convolution. Where pih's own
-/// path applies ([`crate::conv`], the default on flex) it takes the stem as it is.
+/// path applies ([`crate::conv`], `train.conv = "pih"` on flex) it takes the stem as it is.
 fn stem(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    crate::conv::conv2d_or(conv, x, padded_stem)
+}
+
+/// Burn's convolution of a stem, with the zero filter where it is the faster (see [`stem`]).
+fn padded_stem(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     let [planes, channels_in, kh, kw] = conv.weight.dims();
-    if crate::conv::takes(conv, &x)
-        || !(2..=4).contains(&channels_in)
-        || planes > 16
-        || conv.bias.is_some()
-    {
-        return crate::conv::conv2d(conv, x);
+    if !(2..=4).contains(&channels_in) || planes > 16 || conv.bias.is_some() {
+        return conv.forward(x);
     }
     let device = x.device();
     let weight = Tensor::cat(
