@@ -209,10 +209,7 @@ fn every_kernel_matches_burn_at_full_width_and_240() {
         let (angle, radius) = burn_outputs(&m, &x);
         let s = scale(&angle, &radius);
         for &kernel in &kernels {
-            let tolerance = match kernel {
-                Kernel::AmxBf16 => 5e-2,
-                _ => 1e-4,
-            };
+            let tolerance = kernel.tested_tolerance();
             // The SIMD f32 kernels run their 3x3, stride-1 convolutions by Winograd's
             // F(4x4, 3x3) or F(2x2, 3x3) unless told not to: both ways are checked.
             let simd = matches!(kernel, Kernel::Avx512F32 | Kernel::Avx2F32);
@@ -355,7 +352,7 @@ fn kernel_names_round_trip_and_best_follows_the_cpus_features() {
 fn amx_bf16_kernel_matches_burn_within_bf16_tolerance() {
     // bf16 keeps 8 bits of mantissa: ~0.4 % relative error per input, accumulated in f32
     // over 20 layers. Stated tolerance on log-probabilities and values: 0.05.
-    compare(Kernel::AmxBf16, 5e-2);
+    compare(Kernel::AmxBf16, Kernel::AmxBf16.tested_tolerance());
 }
 
 #[test]
@@ -422,9 +419,10 @@ fn avx2_int8_kernel_matches_burn_within_quantisation_tolerance() {
                 shape.1,
                 100.0 * d / s
             );
+            let tolerance = Kernel::Avx2Int8.tested_tolerance();
             assert!(
-                d <= 0.04 * s,
-                "{variant:?} at {}: {d} > 0.04 x {s}",
+                d <= tolerance * s,
+                "{variant:?} at {}: {d} > {tolerance} x {s}",
                 shape.1
             );
         }

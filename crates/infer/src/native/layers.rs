@@ -96,17 +96,25 @@ impl Kernel {
         }
     }
 
+    /// How far `tests/native.rs` holds this kernel's outputs to Burn's at full width and
+    /// 240x240, relative to the outputs' largest magnitude: 1e-4 for the f32 kernels (the
+    /// portable one included), 5e-2 for AMX bf16, 4e-2 for int8.
+    pub fn tested_tolerance(self) -> f32 {
+        match self {
+            Kernel::F32 | Kernel::Avx512F32 | Kernel::Avx2F32 => 1e-4,
+            Kernel::AmxBf16 => 5e-2,
+            Kernel::Avx2Int8 => 4e-2,
+        }
+    }
+
     /// How far this kernel's outputs may lie from the portable path's ([`Kernel::F32`]) on one
-    /// input, relative to the outputs' largest magnitude: the tolerance `tests/native.rs` holds
-    /// each kernel to against Burn (f32 kernels 1e-4 at full width and 240x240, AMX bf16 5e-2,
-    /// int8 4e-2) plus the portable path's own 1e-4, since both are measured against Burn.
+    /// input, relative to the outputs' largest magnitude: its [`Kernel::tested_tolerance`]
+    /// plus the portable path's, since both are measured against Burn (0 for the portable
+    /// path itself).
     pub fn tolerance(self) -> f32 {
-        const PORTABLE: f32 = 1e-4;
         match self {
             Kernel::F32 => 0.0,
-            Kernel::Avx512F32 | Kernel::Avx2F32 => 1e-4 + PORTABLE,
-            Kernel::AmxBf16 => 5e-2 + PORTABLE,
-            Kernel::Avx2Int8 => 4e-2 + PORTABLE,
+            kernel => kernel.tested_tolerance() + Kernel::F32.tested_tolerance(),
         }
     }
 
