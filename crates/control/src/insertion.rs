@@ -6,10 +6,10 @@ use std::time::Instant;
 use nalgebra::Isometry3;
 
 use crate::config::ControlConfig;
-use crate::controller::{InsertionController, TickInput};
-use crate::robot::Robot;
+use crate::controller::{InsertionController, TickInput, TickOutput};
+use crate::robot::{Robot, RobotState};
 use crate::state_machine::{Phase, TransitionReason};
-use crate::vision::EstimateSource;
+use crate::vision::{EstimateSource, VisionEstimate};
 use crate::{CommandKind, ControlError, LateralSource, Wrench};
 
 /// Readings averaged to zero the sensor bias before each insertion (0.2 s at 500 Hz).
@@ -57,6 +57,24 @@ pub struct InsertionRun {
     pub sample_gaps: u64,
 }
 
+/// One control cycle of an insertion, as [`run_insertion_observed`] hands it to its observer:
+/// what the robot reported, what the controller was given and what it commanded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InsertionTick {
+    /// Robot time since the insertion started (s): the controller's clock.
+    pub t_s: f64,
+    /// The cycle's number, from 0.
+    pub tick: u64,
+    /// The sample the cycle read (measured TCP, raw wrench, the robot's own clock).
+    pub state: RobotState,
+    /// The vision estimate the controller was given, if any (fresh or not).
+    pub estimate: Option<VisionEstimate>,
+    /// What the controller made of it: the command, phase, transition, compensated wrench.
+    pub output: TickOutput,
+    /// The run of consecutive new "in" estimates toward the vision gate after this cycle.
+    pub gate_run: u32,
+}
+
 /// Runs one insertion: zeroes the sensor bias over [`BIAS_SAMPLES`] samples holding still,
 /// takes the in/out threshold from `config` or else from `vision`
 /// ([`EstimateSource::in_threshold_mm`]), starts the controller toward `world_from_hole`, and ticks it on every sample until it
@@ -70,7 +88,27 @@ pub fn run_insertion<R: Robot + ?Sized>(
     world_from_hole: &Isometry3<f64>,
     timeout_s: f64,
 ) -> Result<InsertionRun, InsertionError<R::Error>> {
-    let result = insert(robot, config, vision, world_from_hole, timeout_s);
+    run_insertion_observed(
+        robot,
+        config,
+        vision,
+        world_from_hole,
+        timeout_s,
+        &mut |_| {},
+    )
+}
+
+/// [`run_insertion`], handing every control cycle to `on_tick` after its command is sent (for
+/// recordings and plots; it runs inside the control loop, so it must return quickly).
+pub fn run_insertion_observed<R: Robot + ?Sized>(
+    robot: &mut R,
+    config: &ControlConfig,
+    vision: &mut dyn EstimateSource,
+    world_from_hole: &Isometry3<f64>,
+    timeout_s: f64,
+    on_tick: &mut dyn FnMut(&InsertionTick),
+) -> Result<InsertionRun, InsertionError<R::Error>> {
+    let result = insert(robot, config, vision, world_from_hole, timeout_s, on_tick);
     if result.is_err() {
         // Best effort: the link may be what failed.
         let _ = robot.stop();
@@ -84,6 +122,7 @@ fn insert<R: Robot + ?Sized>(
     vision: &mut dyn EstimateSource,
     world_from_hole: &Isometry3<f64>,
     timeout_s: f64,
+    on_tick: &mut dyn FnMut(&InsertionTick),
 ) -> Result<InsertionRun, InsertionError<R::Error>> {
     let mut config = config.clone();
     config.insertion.in_threshold_mm = config
@@ -132,12 +171,14 @@ fn insert<R: Robot + ?Sized>(
         run.periods_s.push((now - last).as_secs_f64());
         last = now;
         let t = sample.time_s - t0;
+        let estimate = vision.latest(t);
         let out = controller.tick(&TickInput {
             stamp_s: t,
             wrench_sensor: sample.wrench_sensor,
             world_from_tip: sample.world_from_tip,
-            estimate: vision.latest(t),
+            estimate,
         });
+        let tick = run.ticks;
         run.ticks += 1;
         run.sample_gaps += u64::from(out.sample_gap);
         if matches!(out.lateral_source, LateralSource::VisualFriction { .. }) {
@@ -159,6 +200,14 @@ fn insert<R: Robot + ?Sized>(
             }
         }
         .map_err(InsertionError::Robot)?;
+        on_tick(&InsertionTick {
+            t_s: t,
+            tick,
+            state: sample,
+            estimate,
+            output: out,
+            gate_run: controller.state_machine().gate_run(),
+        });
         run.phase = out.phase;
         run.time_s = t;
         if out.phase.is_terminal() || t >= timeout_s {

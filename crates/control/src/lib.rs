@@ -25,7 +25,10 @@ pub use controller::{InsertionController, TickInput, TickOutput};
 pub use error::ControlError;
 pub use filter::LowPassFilter;
 pub use friction::FrictionConfig;
-pub use insertion::{BIAS_SAMPLES, InsertionError, InsertionRun, run_insertion};
+pub use insertion::{
+    BIAS_SAMPLES, InsertionError, InsertionRun, InsertionTick, run_insertion,
+    run_insertion_observed,
+};
 pub use robot::{Robot, RobotState};
 pub use safety::{
     CommandKind, GuardMode, LimitsApplied, SafeCommand, SafetyFault, SafetyGuard, SafetyLimits,
