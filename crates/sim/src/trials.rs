@@ -13,10 +13,12 @@
 use std::time::{Duration, Instant};
 
 use control::{
-    ControlConfig, EstimateSource, InsertionError, InsertionRun, NoVision, Phase, TransitionReason,
-    VisionEstimate, run_insertion,
+    ControlConfig, EstimateSource, InsertionError, InsertionRun, InsertionTick, NoVision, Phase,
+    TransitionReason, VisionEstimate, run_insertion_observed,
 };
-use infer::{CellCamera, Estimator, InferError};
+use data::RgbdFrame;
+use infer::{CellCamera, Estimate, Estimator, InferError};
+use nalgebra::Isometry3;
 use serde::Serialize;
 use ur::rtde::StreamMode;
 use ur::{DashboardClient, PortError, RobotError, UrRobot};
@@ -83,6 +85,22 @@ pub struct CameraVision<'a> {
     pub failures: usize,
     /// Each estimate beside the simulator's truth at its frame (with [`Self::with_truth`]).
     pub checked: Vec<FrameCheck>,
+    on_frame: Option<&'a mut dyn FnMut(&CapturedFrame<'_>)>,
+}
+
+/// A camera frame of a trial as [`CameraVision`] captured it, for an observer
+/// ([`TrialObserver::frame`]).
+#[derive(Debug, Clone, Copy)]
+pub struct CapturedFrame<'f> {
+    /// When it was captured: robot time since the insertion started (s).
+    pub capture_s: f64,
+    /// The frame.
+    pub frame: &'f RgbdFrame,
+    /// The estimator's estimate of it (`None`: the estimator rejected it).
+    pub estimate: Option<&'f Estimate>,
+    /// The simulator's truth of the frame's instant: alpha (deg) and r (mm) of the real tip
+    /// to the hole (with [`CameraVision::with_truth`]).
+    pub truth: Option<(f64, f64)>,
 }
 
 /// One estimate beside the truth of its frame.
@@ -152,7 +170,15 @@ impl<'a> CameraVision<'a> {
             estimates: 0,
             failures: 0,
             checked: Vec::new(),
+            on_frame: None,
         }
+    }
+
+    /// Shows every captured frame, its estimate and its truth to `on_frame` (called inline,
+    /// before the estimate is delivered).
+    pub fn on_frame(mut self, on_frame: &'a mut dyn FnMut(&CapturedFrame<'_>)) -> Self {
+        self.on_frame = Some(on_frame);
+        self
     }
 
     /// Compares every estimate with the truth of its frame, read from the cell's status as
@@ -182,7 +208,21 @@ impl EstimateSource for CameraVision<'_> {
             // The truth of the frame's instant: read before the estimator runs, while a
             // free-running cell has not yet moved on.
             let truth = self.frame_truth();
-            let estimate = frame.and_then(|frame| self.estimator.estimate(&frame));
+            let (frame, estimate) = match frame {
+                Ok(frame) => {
+                    let estimate = self.estimator.estimate(&frame);
+                    (Some(frame), estimate)
+                }
+                Err(e) => (None, Err(e)),
+            };
+            if let (Some(on_frame), Some(frame)) = (self.on_frame.as_mut(), frame.as_ref()) {
+                on_frame(&CapturedFrame {
+                    capture_s: now_s,
+                    frame,
+                    estimate: estimate.as_ref().ok(),
+                    truth,
+                });
+            }
             match estimate {
                 Ok(e) => {
                     self.estimates += 1;
@@ -378,6 +418,50 @@ pub struct TrialSettings {
     pub realistic: bool,
 }
 
+/// What the simulator knows of a control cycle: where the real tip is in the true hole's
+/// frame (mm; z into the part), read from the cell as the cycle's sample arrived.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickTruth {
+    /// The real tip in the true hole's frame (mm).
+    pub tip_in_hole_mm: [f64; 3],
+}
+
+/// Sees a trial set as it runs ([`run_trials_observed`]): for recordings and progress output.
+/// Every method has an empty default; all run on the trials' thread, inside the control loop
+/// for [`tick`](Self::tick) and [`frame`](Self::frame), so they must return quickly.
+pub trait TrialObserver {
+    /// Trial `seed` starts; the controller goes for `world_from_presumed_hole`.
+    fn trial_started(
+        &mut self,
+        seed: u64,
+        vision: bool,
+        world_from_presumed_hole: &Isometry3<f64>,
+    ) {
+        let _ = (seed, vision, world_from_presumed_hole);
+    }
+    /// One control cycle of trial `seed`, with the simulator's truth of it.
+    fn tick(&mut self, seed: u64, tick: &InsertionTick, truth: Option<TickTruth>) {
+        let _ = (seed, tick, truth);
+    }
+    /// A camera frame of trial `seed` and its estimate (vision only).
+    fn frame(&mut self, seed: u64, frame: &CapturedFrame<'_>) {
+        let _ = (seed, frame);
+    }
+    /// Trial `result.seed` ended.
+    fn trial_finished(&mut self, result: &TrialResult) {
+        let _ = result;
+    }
+}
+
+/// A closure that sees each trial's result: the observer of [`run_trials`].
+struct OnTrial<'f>(&'f mut dyn FnMut(&TrialResult));
+
+impl TrialObserver for OnTrial<'_> {
+    fn trial_finished(&mut self, result: &TrialResult) {
+        (self.0)(result);
+    }
+}
+
 /// Runs `settings.n` trials of `case` with the controller `config` in a simulated cell
 /// started here, with vision from `estimator` or without (virtual friction only); `on_trial`
 /// sees each result as it comes.
@@ -385,8 +469,20 @@ pub fn run_trials(
     case: &TrialCase,
     config: &ControlConfig,
     settings: &TrialSettings,
-    mut estimator: Option<&mut Estimator>,
+    estimator: Option<&mut Estimator>,
     on_trial: &mut dyn FnMut(&TrialResult),
+) -> Result<TrialSummary, TrialError> {
+    run_trials_observed(case, config, settings, estimator, &mut OnTrial(on_trial))
+}
+
+/// [`run_trials`] with an observer that sees every trial's start, control cycles, camera
+/// frames and result ([`TrialObserver`]).
+pub fn run_trials_observed(
+    case: &TrialCase,
+    config: &ControlConfig,
+    settings: &TrialSettings,
+    mut estimator: Option<&mut Estimator>,
+    observer: &mut dyn TrialObserver,
 ) -> Result<TrialSummary, TrialError> {
     let TrialSettings {
         n,
@@ -444,29 +540,45 @@ pub fn run_trials(
         if !ready {
             return Err(TrialError::Simulator(format!("trial {seed} never started")));
         }
+        let hole = SimTask::world_from_presumed_hole();
+        observer.trial_started(seed, vision, &hole);
+        // The observer's two callbacks share it: the frame hook lives in the estimate source
+        // while the tick hook runs in the control loop, never at the same time.
+        let shared = std::cell::RefCell::new(&mut *observer);
+        let status = cell.status().clone();
+        let mut on_tick = |tick: &InsertionTick| {
+            let truth = status.lock().ok().and_then(|s| s.trial).map(|t| TickTruth {
+                tip_in_hole_mm: t.tip_mm,
+            });
+            shared.borrow_mut().tick(seed, tick, truth);
+        };
         let (run, estimates, estimator_failures, checked) = match estimator.as_deref_mut() {
             Some(est) => {
                 let camera =
                     CellCamera::connect(&a.camera.to_string(), None, None, Duration::from_secs(10))
                         .map_err(InferError::from)?;
-                let mut source =
-                    CameraVision::new(camera, est, 30.0).with_truth(cell.status().clone());
-                let run = run_insertion(
+                let mut on_frame = |f: &CapturedFrame<'_>| shared.borrow_mut().frame(seed, f);
+                let mut source = CameraVision::new(camera, est, 30.0)
+                    .with_truth(cell.status().clone())
+                    .on_frame(&mut on_frame);
+                let run = run_insertion_observed(
                     &mut robot,
                     config,
                     &mut source,
-                    &SimTask::world_from_presumed_hole(),
+                    &hole,
                     task.episode_timeout_s,
+                    &mut on_tick,
                 )?;
                 (run, source.estimates, source.failures, source.checked)
             }
             None => (
-                run_insertion(
+                run_insertion_observed(
                     &mut robot,
                     config,
                     &mut NoVision,
-                    &SimTask::world_from_presumed_hole(),
+                    &hole,
                     task.episode_timeout_s,
+                    &mut on_tick,
                 )?,
                 0,
                 0,
@@ -505,7 +617,7 @@ pub fn run_trials(
             vision_errors: VisionErrors::of(&checked),
         };
         all_checked.extend_from_slice(&checked);
-        on_trial(&result);
+        observer.trial_finished(&result);
         if !robot_program_running(&mut robot)? {
             robot.start_program()?;
         }
