@@ -40,5 +40,6 @@ pub use synth::noise::{
 };
 pub use synth::writer::{SceneSource, write_scenes, write_synthetic};
 pub use synth::{
-    Colours, Label, PegState, SynthConfig, SyntheticCell, TrialCamera, intrinsics_for,
+    Colours, Label, LabelPixels, LabelProjector, PegState, SynthConfig, SyntheticCell, TrialCamera,
+    intrinsics_for,
 };

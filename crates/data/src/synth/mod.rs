@@ -329,6 +329,70 @@ impl SyntheticCell {
     }
 }
 
+/// Where a label lands in the images of a dataset's task and camera: the peg tip, the hole and
+/// the hole's radius in pixels, for the task's nominal camera mount (the generator's, without
+/// its jitter). A dataset rendered or captured with another mount is drawn as if it had this
+/// one: for pictures (`data view`, `train eval --record`), not for measuring.
+#[derive(Clone, Debug)]
+pub struct LabelProjector {
+    cell: SyntheticCell,
+    hole_radius_px: f32,
+}
+
+/// A label's place in an image ([`LabelProjector::project`]), pixels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LabelPixels {
+    /// The peg tip's centre.
+    pub tip: (f32, f32),
+    /// The hole's centre.
+    pub hole: (f32, f32),
+    /// The hole's radius.
+    pub hole_radius_px: f32,
+}
+
+impl LabelProjector {
+    /// The projector of `width x height` images of `meta`'s task and camera.
+    pub fn new(meta: &DatasetMeta, width: u32, height: u32) -> Result<Self, DataError> {
+        let mut cfg = SynthConfig::for_task(meta.task, meta.camera);
+        cfg.width = width;
+        cfg.height = height;
+        let cell = SyntheticCell::new(cfg)?;
+        // Pixels per millimetre at the hole: how far its image moves when the tool moves 1 mm
+        // along the insertion frame's x (the tilted camera's scale differs with direction).
+        let hole = |r_mm| {
+            cell.nominal_projection(Label {
+                alpha_deg: 0.0,
+                r_mm,
+            })
+            .1
+        };
+        let (a, b) = (hole(0.0), hole(1.0));
+        let px_per_mm = (a.0 - b.0).hypot(a.1 - b.1);
+        let hole_radius_px = 0.5 * meta.hole_diameter_mm * px_per_mm;
+        Ok(Self {
+            cell,
+            hole_radius_px: if hole_radius_px.is_finite() {
+                hole_radius_px
+            } else {
+                0.0
+            },
+        })
+    }
+
+    /// Where `label` lands; `None` when a point falls behind the camera.
+    pub fn project(&self, label: Label) -> Option<LabelPixels> {
+        let (tip, hole) = self.cell.nominal_projection(label);
+        [tip.0, tip.1, hole.0, hole.1]
+            .iter()
+            .all(|v| v.is_finite())
+            .then_some(LabelPixels {
+                tip,
+                hole,
+                hole_radius_px: self.hole_radius_px,
+            })
+    }
+}
+
 /// Pixel `(u, v)` and depth (mm) of `point` (insertion frame, m) seen by a camera mounted by
 /// `hand_eye` on the tool at `hole_from_tool`.
 fn project(
@@ -353,10 +417,43 @@ fn project(
 mod tests {
     use super::*;
 
-    /// The mirror augmentation's label map (`AugmentSpec::mirror_axis_deg`, default 90) is
-    /// the renderer's geometry: with the nominal mount, the hole of label `alpha` projects to
-    /// the column-mirror (u -> width - u) of the hole of the mirrored label, and not of the
-    /// label mirrored about another axis.
+    /// The projector's hole moves in proportion to the offset along a direction, the other
+    /// way across it, and its radius is the task's hole's at that scale.
+    #[test]
+    fn a_projected_label_moves_the_hole_by_its_radius_in_pixels() {
+        for task in Task::ALL {
+            let cfg = SynthConfig::for_task(task, CameraKind::Stereo);
+            let meta = SyntheticCell::new(cfg.clone()).unwrap().meta();
+            let p = LabelProjector::new(&meta, cfg.width, cfg.height).unwrap();
+            let at = |alpha_deg, r_mm| p.project(Label { alpha_deg, r_mm }).unwrap().hole;
+            let r = meta.r_max_mm;
+            let (near, mid, far) = (at(0.0, r - 2.0), at(0.0, r - 1.0), at(0.0, r));
+            let px_per_mm = (mid.0 - near.0).hypot(mid.1 - near.1);
+            assert!(px_per_mm > 1.0, "{task:?}: {px_per_mm}");
+            let radius = p
+                .project(Label {
+                    alpha_deg: 0.0,
+                    r_mm: r,
+                })
+                .unwrap()
+                .hole_radius_px;
+            let ratio = radius / (0.5 * meta.hole_diameter_mm * px_per_mm);
+            assert!((ratio - 1.0).abs() < 0.02, "{task:?}: {ratio}");
+            // Two millimetres along the same direction move the hole twice as far.
+            let d = (far.0 - near.0).hypot(far.1 - near.1) / px_per_mm;
+            assert!((d - 2.0).abs() < 0.05, "{task:?}: {d}");
+            // One millimetre across it, (r - 2, 1) mm, moves it the other way, at a scale
+            // within a fifth (the camera is tilted: its scale differs with direction).
+            let across = at(1.0f32.atan2(r - 2.0).to_degrees(), (r - 2.0).hypot(1.0));
+            let (dx, dy) = (across.0 - near.0, across.1 - near.1);
+            let (ax, ay) = (mid.0 - near.0, mid.1 - near.1);
+            let cos = (dx * ax + dy * ay) / (dx.hypot(dy) * ax.hypot(ay));
+            assert!(cos.abs() < 0.3, "{task:?}: cos {cos}");
+            let scale = dx.hypot(dy) / px_per_mm;
+            assert!((0.8..1.25).contains(&scale), "{task:?}: {scale}");
+        }
+    }
+
     #[test]
     fn a_left_right_mirror_of_the_image_mirrors_the_label_about_the_mount_plane() {
         use rand::SeedableRng;
