@@ -14,13 +14,33 @@
 //! estimator inline instead, in robot time.
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use camera::{CameraError, FrameSource};
 use control::{EstimateSource, VisionEstimate};
-use infer::{Estimator, InferError};
+use data::{Patch, RgbdFrame};
+use infer::{Estimate, Estimator, InferError};
+
+/// A frame the vision thread took, with its estimate, for a recording
+/// ([`ThreadedVision::start_tapped`]).
+#[derive(Debug, Clone)]
+pub struct TappedFrame {
+    /// Its capture time on the robot's clock (s), as its estimate is stamped.
+    pub stamp_s: f64,
+    /// The frame.
+    pub frame: RgbdFrame,
+    /// Its estimate (`None`: the estimator rejected it).
+    pub estimate: Option<Estimate>,
+    /// The network's window on it.
+    pub window: Patch,
+}
+
+/// Frames the tap holds before it drops new ones: the vision thread never waits for a
+/// recording.
+pub const TAP_FRAMES: usize = 8;
 
 /// What the vision thread did.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -79,6 +99,38 @@ impl ThreadedVision {
         C: FnOnce() -> Result<Box<dyn FrameSource>, CameraError> + Send + 'static,
         E: FnOnce() -> Result<Estimator, InferError> + Send + 'static,
     {
+        Self::start_with(open_camera, open_estimator, rate_hz, None)
+    }
+
+    /// [`start`](Self::start), and every frame with its estimate goes to the returned
+    /// receiver as well (for a recording; up to [`TAP_FRAMES`] wait there, later ones are
+    /// dropped while it is full).
+    pub fn start_tapped<C, E>(
+        open_camera: C,
+        open_estimator: E,
+        rate_hz: f64,
+    ) -> Result<(Self, Receiver<TappedFrame>), InferError>
+    where
+        C: FnOnce() -> Result<Box<dyn FrameSource>, CameraError> + Send + 'static,
+        E: FnOnce() -> Result<Estimator, InferError> + Send + 'static,
+    {
+        let (tx, rx) = std::sync::mpsc::sync_channel(TAP_FRAMES);
+        Ok((
+            Self::start_with(open_camera, open_estimator, rate_hz, Some(tx))?,
+            rx,
+        ))
+    }
+
+    fn start_with<C, E>(
+        open_camera: C,
+        open_estimator: E,
+        rate_hz: f64,
+        tap: Option<SyncSender<TappedFrame>>,
+    ) -> Result<Self, InferError>
+    where
+        C: FnOnce() -> Result<Box<dyn FrameSource>, CameraError> + Send + 'static,
+        E: FnOnce() -> Result<Estimator, InferError> + Send + 'static,
+    {
         if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 1000.0) {
             return Err(CameraError::InvalidSetting {
                 name: "rate",
@@ -117,7 +169,26 @@ impl ThreadedVision {
                         let result = match camera.next_frame() {
                             Ok(Some(f)) => {
                                 stamp_s = capture_stamp_s(f.captured, latest_tick(), asked_s);
-                                estimator.estimate(&f.frame)
+                                let estimate = estimator.estimate(&f.frame);
+                                if let Some(tx) = &tap {
+                                    let window = Patch::nominal(
+                                        &estimator.manifest().preprocess,
+                                        f.frame.width,
+                                        f.frame.height,
+                                    );
+                                    let tapped = TappedFrame {
+                                        stamp_s,
+                                        estimate: estimate.as_ref().ok().copied(),
+                                        frame: f.frame,
+                                        window,
+                                    };
+                                    // Full: dropped. Gone: the recording ended; go on.
+                                    match tx.try_send(tapped) {
+                                        Ok(()) | Err(TrySendError::Full(_)) => {}
+                                        Err(TrySendError::Disconnected(_)) => {}
+                                    }
+                                }
+                                estimate
                             }
                             Ok(None) => Err(InferError::from(CameraError::Device(format!(
                                 "{} ended its stream",
