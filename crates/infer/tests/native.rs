@@ -503,7 +503,7 @@ fn probe_variant() -> Variant {
     }
 }
 
-/// Timing probe, run by hand (`cargo test --release --workspace --features
+/// Timing probe, run by hand (`cargo test --release --workspace --exclude recording --features
 /// model/wgpu,model/ndarray --test native -- --ignored threads_probe --nocapture
 /// --test-threads=1`): `rgb` at full width and 240x240, network only, on 1 and 2 threads for
 /// the AVX2 f32 kernel with and without Winograd and the int8 kernel with its stem in int8
@@ -688,7 +688,7 @@ fn profile_times_every_step_of_each_backbone() {
     }
 }
 
-/// Per-step timing probe, run by hand (`cargo test --release --workspace --features
+/// Per-step timing probe, run by hand (`cargo test --release --workspace --exclude recording --features
 /// model/wgpu,model/ndarray --test native -- --ignored layers_probe --nocapture
 /// --test-threads=1`): the full-width network at 240x240 with the best kernel on two
 /// threads (`PIH_PROBE_VARIANT`, `PIH_PROBE_KERNEL`, `PIH_PROBE_THREADS` choose others), 30
