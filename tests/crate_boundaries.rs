@@ -158,12 +158,15 @@ fn build_units(args: &[&str]) -> std::collections::BTreeSet<String> {
 fn the_test_command_reuses_the_main_commands_build() {
     // README's two commands share one build: every crate `cargo run --release -p train` compiles
     // must be compiled by `scripts/test` (`cargo test --workspace --features model/wgpu`, dev-
-    // dependencies included) with the very same features, or cargo builds it, and everything
+    // dependencies included, the recordings left out) with the very same features, or cargo
+    // builds it, and everything
     // above it, a second time (a changed libc feature alone rebuilds all of Burn). The fix for
     // a failure here is in crates/train/Cargo.toml's feature-unification block.
     let main = build_units(&["-p", "train", "-e", "normal,build"]);
     let tests = build_units(&[
         "--workspace",
+        "--exclude",
+        "recording",
         "--features",
         "model/wgpu",
         "-e",
@@ -175,4 +178,23 @@ fn the_test_command_reuses_the_main_commands_build() {
         rebuilt.is_empty(),
         "built by the main command with other features than by scripts/test: {rebuilt:?}"
     );
+}
+
+#[test]
+fn recordings_are_only_in_the_builds_that_ask_for_them() {
+    // Rerun's SDK is the `rerun` feature of the commands that record, nowhere else: the
+    // default builds of every crate are without it, and the controller and the UR driver never
+    // link it.
+    for package in ["train", "sim", "data", "insert", "infer", "control", "ur"] {
+        assert_absent(package, &[], &["recording", "rerun"]);
+    }
+    for package in ["train", "sim", "data", "insert"] {
+        let deps = tree(package, &["rerun"]);
+        for needed in ["recording", "rerun"] {
+            assert!(
+                deps.iter().any(|d| d == needed),
+                "{package} --features rerun: no {needed}"
+            );
+        }
+    }
 }

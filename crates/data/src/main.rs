@@ -4,7 +4,10 @@
 //! data synth --task medical_pipe --camera stereo --background flat --n 2500 --seed 0 --out DIR
 //! data check DIR
 //! data merge --out DIR A B [C ...]
+//! data view DIR [--record FILE] [--viewer [URL]] [--split test] [--first 0] [--count 200]
 //! ```
+//!
+//! `view` needs the `rerun` feature (`cargo run --release -p data --features rerun -- view`).
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -87,7 +90,33 @@ enum Cmd {
         #[arg(required = true, num_args = 2..)]
         sources: Vec<PathBuf>,
     },
+    /// Record a dataset for the Rerun viewer: each scene's colour and depth, its label drawn
+    /// on the image (the hole where the task's nominal camera mount projects it, the tip, the
+    /// offset between them), its split and camera (needs the `rerun` feature).
+    View {
+        /// The dataset folder.
+        dir: PathBuf,
+        /// The recording to write [default: `<DIR's name>.rrd` in the current folder].
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Stream to a running Rerun viewer as well [default address:
+        /// `rerun+http://127.0.0.1:9876/proxy`].
+        #[arg(long, num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+        viewer: Option<String>,
+        /// Only the scenes of this split.
+        #[arg(long, value_enum)]
+        split: Option<data::Split>,
+        /// First scene (row of `samples.csv`, after the split filter).
+        #[arg(long, default_value_t = 0)]
+        first: usize,
+        /// Scenes to record (a 640x480 scene is about 1.5 MB of recording).
+        #[arg(long, default_value_t = 200)]
+        count: usize,
+    },
 }
+
+#[cfg(feature = "rerun")]
+mod view;
 
 fn main() -> Result<()> {
     match Cli::parse().cmd {
@@ -192,6 +221,48 @@ fn main() -> Result<()> {
                 println!("{p}");
             }
             bail!("{}: {} problem(s)", dir.display(), problems.len())
+        }
+        Cmd::View {
+            dir,
+            record,
+            viewer,
+            split,
+            first,
+            count,
+        } => {
+            let record = match record {
+                Some(r) => r,
+                None => {
+                    let name = dir.file_name().with_context(|| {
+                        format!(
+                            "{}: no folder name to name the recording after; give --record",
+                            dir.display()
+                        )
+                    })?;
+                    PathBuf::from(format!("{}.rrd", name.to_string_lossy()))
+                }
+            };
+            #[cfg(feature = "rerun")]
+            {
+                let options = view::Options {
+                    split,
+                    first,
+                    count,
+                    viewer,
+                };
+                view::record(&dir, &record, &options)
+            }
+            #[cfg(not(feature = "rerun"))]
+            {
+                let _ = (viewer, split, first, count);
+                bail!(
+                    "data view {}: this `data` was built without recordings; build it with the \
+                     `rerun` feature: cargo run --release -p data --features rerun -- view {} --record {}",
+                    dir.display(),
+                    dir.display(),
+                    record.display()
+                )
+            }
         }
         Cmd::Merge { out, sources } => {
             let refs: Vec<&std::path::Path> = sources.iter().map(PathBuf::as_path).collect();

@@ -197,3 +197,19 @@ fn merge_joins_two_datasets_that_check_accepts() {
     let stderr = String::from_utf8_lossy(&mixed.stderr);
     assert!(stderr.contains("`camera`"), "{stderr}");
 }
+
+/// Without the `rerun` feature, `data view` says how to get it instead of failing obscurely.
+#[cfg(not(feature = "rerun"))]
+#[test]
+fn view_without_the_rerun_feature_says_how_to_build_it() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out = data()
+        .arg("view")
+        .arg(dir.path())
+        .args(["--record", "x.rrd"])
+        .output()
+        .expect("run view");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--features rerun"), "{err}");
+}

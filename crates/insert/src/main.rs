@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use cell::cli::{CameraArgs, RobotArgs};
 use clap::Parser;
-use control::{ControlConfig, EstimateSource, NoVision, run_insertion};
+use control::{ControlConfig, EstimateSource, NoVision, run_insertion_observed};
 use infer::{Engine, Estimator};
 use insert::ThreadedVision;
 
@@ -41,6 +41,90 @@ struct Cli {
     /// Longest insertion, robot time (s).
     #[arg(long, default_value_t = 30.0)]
     timeout_s: f64,
+    /// Record the insertion for the Rerun viewer to this `.rrd` file: the TCP path, the hole,
+    /// the wrench, phase and gate per control cycle on the robot clock, and each camera frame
+    /// at its capture time with its estimate (needs the `rerun` feature:
+    /// `cargo run --release -p insert --features rerun -- ...`).
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Stream the recording to a running Rerun viewer as well [default address:
+    /// `rerun+http://127.0.0.1:9876/proxy`].
+    #[arg(long, requires = "record", num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+    viewer: Option<String>,
+}
+
+#[cfg(feature = "rerun")]
+mod record {
+    //! `insert --record`: the insertion's cycles and camera frames as a Rerun recording.
+
+    use std::sync::mpsc::Receiver;
+
+    use insert::TappedFrame;
+    use recording::{CameraFrame, Colour, Depth, Polar, Recorder, RecordingError, Rect, Tick};
+
+    /// The recording of one insertion: its cycles, and the frames the vision thread tapped.
+    pub struct InsertRecording {
+        pub recorder: Recorder,
+        pub frames: Option<Receiver<TappedFrame>>,
+        pub error: Option<RecordingError>,
+    }
+
+    /// The trial's name in the recording.
+    pub const NAME: &str = "insert";
+
+    impl InsertRecording {
+        fn keep(&mut self, r: Result<(), RecordingError>) {
+            if let Err(e) = r {
+                self.error.get_or_insert(e);
+            }
+        }
+
+        /// Logs a cycle, and the frames that arrived since the last one.
+        pub fn tick(&mut self, t: &control::InsertionTick) {
+            let r = self.recorder.tick(NAME, &Tick::of_control(t, None, None));
+            self.keep(r);
+            let tapped: Vec<TappedFrame> = self
+                .frames
+                .as_ref()
+                .map(|rx| rx.try_iter().collect())
+                .unwrap_or_default();
+            for f in tapped {
+                let frame = &f.frame;
+                let row = CameraFrame {
+                    capture_s: f.stamp_s,
+                    colour: Colour {
+                        width: frame.width,
+                        height: frame.height,
+                        rgb: &frame.rgb,
+                    },
+                    depth: frame.depth.as_deref().map(|raw| Depth {
+                        width: frame.width,
+                        height: frame.height,
+                        raw,
+                        scale_m: frame.depth_scale_m,
+                    }),
+                    window: Some(Rect {
+                        x: f.window.x0,
+                        y: f.window.y0,
+                        width: f.window.width,
+                        height: f.window.height,
+                    }),
+                    estimate: f.estimate.map(|e| {
+                        (
+                            Polar {
+                                alpha_deg: f64::from(e.alpha_deg),
+                                r_mm: f64::from(e.r_mm),
+                            },
+                            f64::from(e.confidence),
+                        )
+                    }),
+                    truth: None,
+                };
+                let r = self.recorder.camera_frame(NAME, &row);
+                self.keep(r);
+            }
+        }
+    }
 }
 
 fn main() -> Result<()> {
@@ -70,21 +154,56 @@ fn main() -> Result<()> {
             cli.hole.display()
         ),
     }
+    #[cfg(not(feature = "rerun"))]
+    if let Some(path) = &cli.record {
+        bail!(
+            "--record {}: this `insert` was built without recordings; build it with the `rerun` \
+             feature: cargo run --release -p insert --features rerun -- ...",
+            path.display()
+        );
+    }
+    let mut frames = None;
     let mut threaded = if cli.no_vision {
         None
     } else {
         let run = cli.run.clone().unwrap_or_default();
         let open = cli.camera.opener(&cli.robot.host)?;
         let engine = Engine::auto();
-        Some(
-            ThreadedVision::start(
-                open,
-                move || Estimator::from_run_with(&run, engine),
-                cli.rate,
-            )
-            .with_context(|| "starting the camera and the estimator")?,
-        )
+        let open_estimator = move || Estimator::from_run_with(&run, engine);
+        let started = if cli.record.is_some() {
+            ThreadedVision::start_tapped(open, open_estimator, cli.rate).map(|(v, rx)| {
+                frames = Some(rx);
+                v
+            })
+        } else {
+            ThreadedVision::start(open, open_estimator, cli.rate)
+        };
+        Some(started.with_context(|| "starting the camera and the estimator")?)
     };
+    #[cfg(feature = "rerun")]
+    let mut recording = match &cli.record {
+        Some(path) => {
+            let mut recorder =
+                recording::Recorder::create("pih_insert", path, cli.viewer.as_deref())
+                    .with_context(|| format!("starting the recording {}", path.display()))?;
+            let p = hole.translation.vector;
+            let axis = hole.rotation * nalgebra::Vector3::z();
+            recorder.trial_started(
+                record::NAME,
+                [p.x, p.y, p.z],
+                [axis.x, axis.y, axis.z],
+                &format!("insertion toward {}", cli.hole.display()),
+            )?;
+            Some(record::InsertRecording {
+                recorder,
+                frames: frames.take(),
+                error: None,
+            })
+        }
+        None => None,
+    };
+    #[cfg(not(feature = "rerun"))]
+    let _ = (frames, &cli.viewer);
     let mut blind = NoVision;
     let vision: &mut dyn EstimateSource = match threaded.as_mut() {
         Some(v) => v,
@@ -94,7 +213,50 @@ fn main() -> Result<()> {
     // Ctrl-C or SIGTERM stops the arm at once, from the signal's thread; the loop then ends on
     // the program no longer running.
     let _interrupted = cell::cli::stop_on_interrupt(&robot)?;
-    let run = run_insertion(&mut robot, &config, vision, &hole, cli.timeout_s);
+    #[cfg(feature = "rerun")]
+    let mut on_tick = |t: &control::InsertionTick| {
+        if let Some(r) = recording.as_mut() {
+            r.tick(t);
+        }
+    };
+    #[cfg(not(feature = "rerun"))]
+    let mut on_tick = |_: &control::InsertionTick| {};
+    let run = run_insertion_observed(
+        &mut robot,
+        &config,
+        vision,
+        &hole,
+        cli.timeout_s,
+        &mut on_tick,
+    );
+    #[cfg(feature = "rerun")]
+    if let Some(mut r) = recording {
+        let outcome = match &run {
+            Ok(run) => format!(
+                "{:?} after {:.2} s ({:?})",
+                run.phase, run.time_s, run.last_reason
+            ),
+            Err(e) => format!("stopped: {e}"),
+        };
+        let finished = r.recorder.trial_finished(record::NAME, &outcome);
+        let written = match (r.error.take(), finished) {
+            (Some(e), _) | (None, Err(e)) => Err(e),
+            (None, Ok(())) => r.recorder.finish(),
+        };
+        match written {
+            Ok(f) => {
+                if let Some(why) = &f.viewer_error {
+                    eprintln!("insert: the viewer did not get everything: {why}");
+                }
+                eprintln!(
+                    "insert: recording {} (open it with `rerun {}`)",
+                    f.path.display(),
+                    f.path.display()
+                );
+            }
+            Err(e) => eprintln!("insert: the recording failed: {e}"),
+        }
+    }
     let run = match run {
         Ok(r) => r,
         Err(e) => {

@@ -5,6 +5,8 @@ pub mod cell;
 mod contact;
 mod episode;
 mod noise;
+#[cfg(feature = "rerun")]
+pub mod record;
 pub mod trials;
 pub mod tuning;
 

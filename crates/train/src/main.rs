@@ -86,6 +86,18 @@ enum Command {
         /// a cell's data it gets wrong.
         #[arg(long)]
         estimates: Option<PathBuf>,
+        /// Record the worst frames by angle error and by radius error for the Rerun viewer to
+        /// this `.rrd` file, estimate beside label (needs the `rerun` feature:
+        /// `cargo run --release -p train --features rerun -- eval ...`).
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Frames per list in the recording.
+        #[arg(long, default_value_t = 20, requires = "record")]
+        worst: usize,
+        /// Stream the recording to a running Rerun viewer as well [default address:
+        /// `rerun+http://127.0.0.1:9876/proxy`].
+        #[arg(long, requires = "record", num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+        viewer: Option<String>,
         #[command(flatten)]
         common: Common,
     },
@@ -211,6 +223,9 @@ fn main() -> Result<()> {
             split,
             batch_size,
             estimates,
+            record,
+            worst,
+            viewer,
             common,
         }) => eval_cmd(
             &run,
@@ -218,6 +233,11 @@ fn main() -> Result<()> {
             split,
             batch_size,
             estimates.as_deref(),
+            record.as_deref().map(|path| EvalRecording {
+                path,
+                worst,
+                viewer: viewer.as_deref(),
+            }),
             &common,
         ),
         Some(Command::Matrix {
@@ -365,14 +385,34 @@ fn train_cmd(args: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// `train eval --record`: where the recording goes and how many frames per list.
+#[cfg_attr(not(feature = "rerun"), allow(dead_code))]
+struct EvalRecording<'a> {
+    path: &'a std::path::Path,
+    worst: usize,
+    viewer: Option<&'a str>,
+}
+
+#[cfg(feature = "rerun")]
+mod eval_record;
+
 fn eval_cmd(
     run: &std::path::Path,
     dataset: &std::path::Path,
     split: Option<data::Split>,
     batch_size: usize,
     estimates: Option<&std::path::Path>,
+    recording: Option<EvalRecording<'_>>,
     common: &Common,
 ) -> Result<()> {
+    #[cfg(not(feature = "rerun"))]
+    if let Some(r) = &recording {
+        bail!(
+            "--record {}: this `train` was built without recordings; build it with the `rerun` \
+             feature: cargo run --release -p train --features rerun -- eval ...",
+            r.path.display()
+        );
+    }
     let run_dir = RunDir::at(run);
     let manifest = run_dir.manifest()?;
     let backend = common.backend.unwrap_or(Backend::Flex);
@@ -382,7 +422,7 @@ fn eval_cmd(
         debug_assert_eq!(m, manifest);
         (m, model)
     };
-    let ds = data::Dataset::open(dataset)?;
+    let ds = Arc::new(data::Dataset::open(dataset)?);
     if ds.meta().task != manifest.task {
         bail!(
             "dataset {} is task {:?} but run {} was trained for {:?}",
@@ -398,7 +438,7 @@ fn eval_cmd(
     };
     let records = train::eval::predict(
         &model,
-        Arc::new(ds),
+        ds.clone(),
         indices,
         &manifest.preprocess,
         1,
@@ -425,6 +465,20 @@ fn eval_cmd(
     if let Some(path) = estimates {
         data::write_atomic(path, train::report::estimates_csv(&records).as_bytes())?;
         println!("estimates of {} samples: {}", records.len(), path.display());
+    }
+    #[cfg(feature = "rerun")]
+    if let Some(r) = recording {
+        let finished = eval_record::record(&ds, &records, &manifest.preprocess, &r)?;
+        if let Some(why) = &finished.viewer_error {
+            eprintln!("eval: the viewer did not get everything: {why}");
+        }
+        let path = finished.path;
+        println!(
+            "the worst {} frames by angle and by radius: {} (open it with `rerun {}`)",
+            r.worst,
+            path.display(),
+            path.display()
+        );
     }
     Ok(())
 }

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use control::ControlConfig;
 use infer::{Engine, Estimator};
-use sim::trials::{TrialResult, TrialSettings, TrialSummary, run_trials};
+use sim::trials::{TrialResult, TrialSettings, TrialSummary, run_trials_observed};
 use sim::{CameraArgs, TrialCase};
 use ur::rtde::StreamMode;
 
@@ -68,6 +68,103 @@ struct Cli {
     /// their hashes) with every trial and the summaries as JSON here.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Record every trial for the Rerun viewer to this `.rrd` file: the TCP path, the hole,
+    /// the wrench, phase and gate per control cycle on the robot clock, each camera frame
+    /// with its estimate against the simulator's truth (needs the `rerun` feature:
+    /// `cargo run --release -p sim --features rerun --bin trials -- ...`).
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Stream the recording to a running Rerun viewer as well (with --record; default
+    /// address `rerun+http://127.0.0.1:9876/proxy`).
+    #[arg(long, requires = "record", num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+    viewer: Option<String>,
+}
+
+/// Where the trials go besides their results: a Rerun recording (feature `rerun`), or nowhere.
+#[cfg(feature = "rerun")]
+type Observer = Option<sim::record::TrialRecording>;
+#[cfg(not(feature = "rerun"))]
+type Observer = Option<NoRecording>;
+
+/// No recording: this build has no `rerun` feature ([`observer`] refuses `--record`).
+#[cfg(not(feature = "rerun"))]
+enum NoRecording {}
+
+#[cfg(not(feature = "rerun"))]
+impl sim::trials::TrialObserver for NoRecording {}
+
+#[cfg(feature = "rerun")]
+fn observer(cli: &Cli) -> Result<Observer> {
+    let Some(path) = &cli.record else {
+        return Ok(None);
+    };
+    let recorder = recording::Recorder::create("pih_trials", path, cli.viewer.as_deref())
+        .with_context(|| format!("starting the recording {}", path.display()))?;
+    Ok(Some(sim::record::TrialRecording::new(recorder, None)))
+}
+
+#[cfg(not(feature = "rerun"))]
+fn observer(cli: &Cli) -> Result<Observer> {
+    match &cli.record {
+        Some(path) => anyhow::bail!(
+            "--record {}: this `trials` was built without recordings; build it with the \
+             `rerun` feature: cargo run --release -p sim --features rerun --bin trials -- ...",
+            path.display()
+        ),
+        None => Ok(None),
+    }
+}
+
+/// Prints each trial's result, and hands everything to the recording when there is one.
+struct Progress<'a> {
+    name: String,
+    vision: bool,
+    recording: &'a mut Observer,
+}
+
+impl sim::trials::TrialObserver for Progress<'_> {
+    fn trial_started(&mut self, seed: u64, vision: bool, hole: &nalgebra::Isometry3<f64>) {
+        if let Some(r) = self.recording.as_mut() {
+            sim::trials::TrialObserver::trial_started(r, seed, vision, hole);
+        }
+    }
+
+    fn tick(
+        &mut self,
+        seed: u64,
+        tick: &control::InsertionTick,
+        truth: Option<sim::trials::TickTruth>,
+    ) {
+        if let Some(r) = self.recording.as_mut() {
+            sim::trials::TrialObserver::tick(r, seed, tick, truth);
+        }
+    }
+
+    fn frame(&mut self, seed: u64, frame: &sim::trials::CapturedFrame<'_>) {
+        if let Some(r) = self.recording.as_mut() {
+            sim::trials::TrialObserver::frame(r, seed, frame);
+        }
+    }
+
+    fn trial_finished(&mut self, t: &TrialResult) {
+        if let Some(r) = self.recording.as_mut() {
+            sim::trials::TrialObserver::trial_finished(r, t);
+        }
+        eprintln!(
+            "trials: {} {} seed {}: {} in {:.2} s, peak {:.1} N, error {:.2} mm, start {:?}, {} estimates ({} failed, fresh on {:.0} % of the search)",
+            self.name,
+            if self.vision { "vision" } else { "no vision" },
+            t.seed,
+            if t.success { "inserted" } else { "FAILED" },
+            t.time_s,
+            t.peak_force_n,
+            t.radial_error_mm,
+            t.insert_trigger,
+            t.estimates,
+            t.estimator_failures,
+            100.0 * t.fresh_search_fraction
+        )
+    }
 }
 
 /// What a trials JSON file records beside the trials: enough to rerun it and to know what ran.
@@ -97,6 +194,28 @@ fn sha256_of(path: &std::path::Path) -> Result<String> {
     use sha2::Digest;
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     Ok(format!("{:x}", sha2::Sha256::digest(&bytes)))
+}
+
+/// The observer of one set of trials: `wide` is the with-vision radial error range.
+fn progress<'a>(
+    case: &TrialCase,
+    wide: bool,
+    vision: bool,
+    recording: &'a mut Observer,
+) -> Progress<'a> {
+    #[cfg(feature = "rerun")]
+    if let Some(r) = recording.as_mut() {
+        r.set(match (vision, wide) {
+            (true, _) => "vision",
+            (false, false) => "no_vision",
+            (false, true) => "no_vision_wide",
+        });
+    }
+    Progress {
+        name: case.task(wide).name,
+        vision,
+        recording,
+    }
 }
 
 fn row(s: &TrialSummary) -> String {
@@ -152,41 +271,24 @@ fn main() -> Result<()> {
         camera,
         realistic: !cli.idealised,
     };
-    let progress = |wide: bool, vision: bool| {
-        let name = case.task(wide).name;
-        move |t: &TrialResult| {
-            eprintln!(
-                "trials: {name} {} seed {}: {} in {:.2} s, peak {:.1} N, error {:.2} mm, start {:?}, {} estimates ({} failed, fresh on {:.0} % of the search)",
-                if vision { "vision" } else { "no vision" },
-                t.seed,
-                if t.success { "inserted" } else { "FAILED" },
-                t.time_s,
-                t.peak_force_n,
-                t.radial_error_mm,
-                t.insert_trigger,
-                t.estimates,
-                t.estimator_failures,
-                100.0 * t.fresh_search_fraction
-            )
-        }
-    };
+    let mut recording = observer(&cli)?;
     let mut summaries = Vec::new();
     if matches!(cli.vision, VisionArg::Both | VisionArg::Off) {
-        summaries.push(run_trials(
+        summaries.push(run_trials_observed(
             &case,
             &config,
             &settings,
             None,
-            &mut progress(false, false),
+            &mut progress(&case, false, false, &mut recording),
         )?);
         if !cli.no_wide_off {
             settings.wide_range = true;
-            summaries.push(run_trials(
+            summaries.push(run_trials_observed(
                 &case,
                 &config,
                 &settings,
                 None,
-                &mut progress(true, false),
+                &mut progress(&case, true, false, &mut recording),
             )?);
             settings.wide_range = false;
         }
@@ -212,12 +314,16 @@ fn main() -> Result<()> {
                 "from the run"
             }
         );
-        summaries.push(run_trials(
+        #[cfg(feature = "rerun")]
+        if let Some(r) = recording.as_mut() {
+            r.set_preprocess(Some(estimator.manifest().preprocess.clone()));
+        }
+        summaries.push(run_trials_observed(
             &case,
             &config,
             &settings,
             Some(&mut estimator),
-            &mut progress(true, true),
+            &mut progress(&case, true, true, &mut recording),
         )?);
     }
     println!(
@@ -275,6 +381,19 @@ fn main() -> Result<()> {
         };
         let json = serde_json::to_vec_pretty(&record)?;
         data::write_atomic(out, &json)?;
+    }
+    #[cfg(feature = "rerun")]
+    if let Some(r) = recording {
+        let finished = r.finish().context("writing the recording")?;
+        if let Some(why) = &finished.viewer_error {
+            eprintln!("trials: the viewer did not get everything: {why}");
+        }
+        let path = finished.path;
+        eprintln!(
+            "trials: recording {} (open it with `rerun {}`)",
+            path.display(),
+            path.display()
+        );
     }
     Ok(())
 }
