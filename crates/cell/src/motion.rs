@@ -367,38 +367,6 @@ mod tests {
     use super::*;
     use control::ControlConfig;
 
-    /// A robot that goes exactly where it is told and whose sensor reads only its payload's
-    /// weight (no contact, no noise).
-    struct Hanging {
-        cal: VirtualSensorCalibration,
-        pose: Isometry3<f64>,
-        time_s: f64,
-    }
-
-    impl Robot for Hanging {
-        type Error = std::convert::Infallible;
-        fn read(&mut self) -> Result<RobotState, Self::Error> {
-            self.time_s += 0.002;
-            Ok(RobotState {
-                time_s: self.time_s,
-                world_from_tip: self.pose,
-                wrench_sensor: VirtualSensor::new(self.cal).unwrap().gravity_wrench(
-                    &(self.pose.rotation * self.cal.sensor_from_tip.rotation.inverse()),
-                ),
-            })
-        }
-        fn servo(&mut self, command: &control::SafeCommand) -> Result<(), Self::Error> {
-            self.pose = *command.world_from_tip();
-            Ok(())
-        }
-        fn hold(&mut self) -> Result<(), Self::Error> {
-            Ok(())
-        }
-        fn stop(&mut self) -> Result<(), Self::Error> {
-            Ok(())
-        }
-    }
-
     #[test]
     fn a_turned_tool_reads_no_contact_once_the_payload_is_compensated() {
         let cal = ControlConfig::default().virtual_sensor.calibration();
@@ -409,11 +377,7 @@ mod tests {
             UnitQuaternion::from_euler_angles(20f64.to_radians(), 0.0, 0.0),
         );
         let change_after_turn = |compensate: bool| {
-            let mut robot = Hanging {
-                cal,
-                pose: start,
-                time_s: 0.0,
-            };
+            let mut robot = control::FreeSpaceRobot::new(cal, start, 0.002).unwrap();
             let limits = SafetyLimits::default();
             let mut mover = Mover::new(&mut robot, limits, 0.002, None).unwrap();
             if compensate {

@@ -29,7 +29,7 @@ pub use insertion::{
     BIAS_SAMPLES, InsertionError, InsertionRun, InsertionTick, run_insertion,
     run_insertion_observed,
 };
-pub use robot::{Robot, RobotState};
+pub use robot::{FreeSpaceRobot, Robot, RobotState};
 pub use safety::{
     CommandKind, GuardMode, LimitsApplied, SafeCommand, SafetyFault, SafetyGuard, SafetyLimits,
 };

@@ -7,7 +7,7 @@
 
 use nalgebra::Isometry3;
 
-use crate::{SafeCommand, Wrench};
+use crate::{ControlError, SafeCommand, VirtualSensor, VirtualSensorCalibration, Wrench};
 
 /// One sample of the robot's state.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,4 +41,75 @@ pub trait Robot {
 
     /// Stops: decelerate and leave servo control. Called on every fault.
     fn stop(&mut self) -> Result<(), Self::Error>;
+}
+
+/// A robot in free space that goes exactly where it is told, one period after each command,
+/// and whose F/T sensor reads only its payload's weight (no contact, no noise): for tests,
+/// examples and dry runs of a controller config. It cannot fail.
+#[derive(Debug, Clone)]
+pub struct FreeSpaceRobot {
+    sensor: VirtualSensor,
+    calibration: VirtualSensorCalibration,
+    pose: Isometry3<f64>,
+    period_s: f64,
+    time_s: f64,
+    servos: u64,
+}
+
+impl FreeSpaceRobot {
+    /// A robot at `pose` with the payload and mount of `calibration`, sampled every
+    /// `period_s`.
+    pub fn new(
+        calibration: VirtualSensorCalibration,
+        pose: Isometry3<f64>,
+        period_s: f64,
+    ) -> Result<Self, ControlError> {
+        Ok(Self {
+            sensor: VirtualSensor::new(calibration)?,
+            calibration,
+            pose,
+            period_s,
+            time_s: 0.0,
+            servos: 0,
+        })
+    }
+
+    /// Where the TCP is.
+    pub fn pose(&self) -> &Isometry3<f64> {
+        &self.pose
+    }
+
+    /// The servo commands it was sent.
+    pub fn servos(&self) -> u64 {
+        self.servos
+    }
+}
+
+impl Robot for FreeSpaceRobot {
+    type Error = std::convert::Infallible;
+
+    fn read(&mut self) -> Result<RobotState, Self::Error> {
+        self.time_s += self.period_s;
+        let world_from_sensor =
+            self.pose.rotation * self.calibration.sensor_from_tip.rotation.inverse();
+        Ok(RobotState {
+            time_s: self.time_s,
+            world_from_tip: self.pose,
+            wrench_sensor: self.sensor.gravity_wrench(&world_from_sensor),
+        })
+    }
+
+    fn servo(&mut self, command: &SafeCommand) -> Result<(), Self::Error> {
+        self.pose = *command.world_from_tip();
+        self.servos += 1;
+        Ok(())
+    }
+
+    fn hold(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
 }
