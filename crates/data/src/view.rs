@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use data::{Dataset, Label, LabelProjector, Split};
 use indicatif::{ProgressBar, ProgressStyle};
-use recording::{Colour, Depth, Polar, Projection, Recorder, Scene};
+use recording::{Polar, Projection, Recorder, Scene};
 
 /// Which scenes, and where else the recording goes.
 pub struct Options {
@@ -71,26 +71,21 @@ pub fn record(dir: &Path, record: &Path, options: &Options) -> Result<()> {
         let projection = projector
             .as_ref()
             .and_then(|(_, p)| projection(p, sample.alpha_deg, sample.r_mm));
+        let (colour, depth) = recording::rgbd(
+            frame.width,
+            frame.height,
+            &frame.rgb,
+            frame.depth.as_deref(),
+            frame.depth_scale_m,
+        );
         recorder.scene(&Scene {
             index: i as u64,
             id: &sample.id,
             split: sample.effective_split().name(),
             camera,
-            colour: Colour {
-                width: frame.width,
-                height: frame.height,
-                rgb: &frame.rgb,
-            },
-            depth: frame.depth.as_deref().map(|raw| Depth {
-                width: frame.width,
-                height: frame.height,
-                raw,
-                scale_m: frame.depth_scale_m,
-            }),
-            label: Polar {
-                alpha_deg: f64::from(sample.alpha_deg),
-                r_mm: f64::from(sample.r_mm),
-            },
+            colour,
+            depth,
+            label: Polar::of(sample.alpha_deg, sample.r_mm),
             projection,
             window: None,
         })?;

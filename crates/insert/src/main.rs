@@ -55,74 +55,128 @@ struct Cli {
 
 #[cfg(feature = "rerun")]
 mod record {
-    //! `insert --record`: the insertion's cycles and camera frames as a Rerun recording.
+    //! `insert --record`: the insertion's cycles and camera frames as a Rerun recording, made
+    //! on a thread of its own: the 500 Hz loop only hands each cycle over (a copy into a
+    //! bounded channel), so recording never costs the robot a deadline.
 
-    use std::sync::mpsc::Receiver;
+    use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+    use std::thread::JoinHandle;
+    use std::time::Duration;
 
     use insert::TappedFrame;
-    use recording::{CameraFrame, Colour, Depth, Polar, Recorder, RecordingError, Rect, Tick};
-
-    /// The recording of one insertion: its cycles, and the frames the vision thread tapped.
-    pub struct InsertRecording {
-        pub recorder: Recorder,
-        pub frames: Option<Receiver<TappedFrame>>,
-        pub error: Option<RecordingError>,
-    }
+    use recording::{CameraFrame, Finished, Polar, Recorder, RecordingError, Rect, Tick};
 
     /// The trial's name in the recording.
     pub const NAME: &str = "insert";
 
-    impl InsertRecording {
-        fn keep(&mut self, r: Result<(), RecordingError>) {
-            if let Err(e) = r {
-                self.error.get_or_insert(e);
+    /// Cycles the channel holds (2 s at 500 Hz) before the loop drops new ones.
+    const QUEUED_CYCLES: usize = 1000;
+
+    // The cycle is nearly every message: boxing it would allocate in the 500 Hz loop.
+    #[allow(clippy::large_enum_variant)]
+    enum Message {
+        Cycle(control::InsertionTick),
+        End(String),
+    }
+
+    /// The recording thread: [`cycle`](Self::cycle) from the control loop, then
+    /// [`finish`](Self::finish).
+    pub struct RecordingThread {
+        tx: SyncSender<Message>,
+        dropped: u64,
+        thread: JoinHandle<Result<Finished, RecordingError>>,
+    }
+
+    fn log_frame(recorder: &Recorder, f: &TappedFrame) -> Result<(), RecordingError> {
+        let frame = &f.frame;
+        let (colour, depth) = recording::rgbd(
+            frame.width,
+            frame.height,
+            &frame.rgb,
+            frame.depth.as_deref(),
+            frame.depth_scale_m,
+        );
+        recorder.camera_frame(
+            NAME,
+            &CameraFrame {
+                capture_s: f.stamp_s,
+                colour,
+                depth,
+                window: Some(Rect {
+                    x: f.window.x0,
+                    y: f.window.y0,
+                    width: f.window.width,
+                    height: f.window.height,
+                }),
+                estimate: f
+                    .estimate
+                    .map(|e| (Polar::of(e.alpha_deg, e.r_mm), f64::from(e.confidence))),
+                truth: None,
+            },
+        )
+    }
+
+    impl RecordingThread {
+        /// Starts recording to `recorder` the cycles [`cycle`](Self::cycle) hands over and the
+        /// frames of `frames`.
+        pub fn start(
+            mut recorder: Recorder,
+            frames: Option<Receiver<TappedFrame>>,
+        ) -> std::io::Result<Self> {
+            let (tx, rx) = std::sync::mpsc::sync_channel(QUEUED_CYCLES);
+            let thread = std::thread::Builder::new()
+                .name("insert-recording".into())
+                .spawn(move || {
+                    let drain_frames = |recorder: &Recorder| -> Result<(), RecordingError> {
+                        for f in frames.iter().flat_map(|rx| rx.try_iter()) {
+                            log_frame(recorder, &f)?;
+                        }
+                        Ok(())
+                    };
+                    let outcome = loop {
+                        match rx.recv_timeout(Duration::from_millis(20)) {
+                            Ok(Message::Cycle(t)) => {
+                                recorder.tick(NAME, &Tick::of_control(&t, None, None))?;
+                            }
+                            Ok(Message::End(outcome)) => break outcome,
+                            Err(RecvTimeoutError::Timeout) => {}
+                            Err(RecvTimeoutError::Disconnected) => {
+                                break "the insertion ended without an outcome".to_owned();
+                            }
+                        }
+                        drain_frames(&recorder)?;
+                    };
+                    drain_frames(&recorder)?;
+                    recorder.trial_finished(NAME, &outcome)?;
+                    recorder.finish()
+                })?;
+            Ok(Self {
+                tx,
+                dropped: 0,
+                thread,
+            })
+        }
+
+        /// Hands one cycle over; never waits (a full queue drops it, counted).
+        pub fn cycle(&mut self, t: &control::InsertionTick) {
+            match self.tx.try_send(Message::Cycle(*t)) {
+                Ok(()) => {}
+                Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => self.dropped += 1,
             }
         }
 
-        /// Logs a cycle, and the frames that arrived since the last one.
-        pub fn tick(&mut self, t: &control::InsertionTick) {
-            let r = self.recorder.tick(NAME, &Tick::of_control(t, None, None));
-            self.keep(r);
-            let tapped: Vec<TappedFrame> = self
-                .frames
-                .as_ref()
-                .map(|rx| rx.try_iter().collect())
-                .unwrap_or_default();
-            for f in tapped {
-                let frame = &f.frame;
-                let row = CameraFrame {
-                    capture_s: f.stamp_s,
-                    colour: Colour {
-                        width: frame.width,
-                        height: frame.height,
-                        rgb: &frame.rgb,
-                    },
-                    depth: frame.depth.as_deref().map(|raw| Depth {
-                        width: frame.width,
-                        height: frame.height,
-                        raw,
-                        scale_m: frame.depth_scale_m,
-                    }),
-                    window: Some(Rect {
-                        x: f.window.x0,
-                        y: f.window.y0,
-                        width: f.window.width,
-                        height: f.window.height,
-                    }),
-                    estimate: f.estimate.map(|e| {
-                        (
-                            Polar {
-                                alpha_deg: f64::from(e.alpha_deg),
-                                r_mm: f64::from(e.r_mm),
-                            },
-                            f64::from(e.confidence),
-                        )
-                    }),
-                    truth: None,
-                };
-                let r = self.recorder.camera_frame(NAME, &row);
-                self.keep(r);
-            }
+        /// Ends the recording with `outcome`; the file, and the cycles the queue dropped.
+        pub fn finish(self, outcome: String) -> (Result<Finished, RecordingError>, u64) {
+            // Blocking here is fine: the insertion is over.
+            let _ = self.tx.send(Message::End(outcome));
+            drop(self.tx);
+            let result = self.thread.join().unwrap_or_else(|_| {
+                Err(RecordingError::Flush {
+                    path: std::path::PathBuf::new(),
+                    message: "the recording thread panicked".into(),
+                })
+            });
+            (result, self.dropped)
         }
     }
 }
@@ -194,11 +248,10 @@ fn main() -> Result<()> {
                 [axis.x, axis.y, axis.z],
                 &format!("insertion toward {}", cli.hole.display()),
             )?;
-            Some(record::InsertRecording {
-                recorder,
-                frames: frames.take(),
-                error: None,
-            })
+            Some(
+                record::RecordingThread::start(recorder, frames.take())
+                    .context("starting the recording thread")?,
+            )
         }
         None => None,
     };
@@ -216,7 +269,7 @@ fn main() -> Result<()> {
     #[cfg(feature = "rerun")]
     let mut on_tick = |t: &control::InsertionTick| {
         if let Some(r) = recording.as_mut() {
-            r.tick(t);
+            r.cycle(t);
         }
     };
     #[cfg(not(feature = "rerun"))]
@@ -230,7 +283,7 @@ fn main() -> Result<()> {
         &mut on_tick,
     );
     #[cfg(feature = "rerun")]
-    if let Some(mut r) = recording {
+    if let Some(r) = recording {
         let outcome = match &run {
             Ok(run) => format!(
                 "{:?} after {:.2} s ({:?})",
@@ -238,11 +291,10 @@ fn main() -> Result<()> {
             ),
             Err(e) => format!("stopped: {e}"),
         };
-        let finished = r.recorder.trial_finished(record::NAME, &outcome);
-        let written = match (r.error.take(), finished) {
-            (Some(e), _) | (None, Err(e)) => Err(e),
-            (None, Ok(())) => r.recorder.finish(),
-        };
+        let (written, dropped) = r.finish(outcome);
+        if dropped > 0 {
+            eprintln!("insert: the recording fell behind and left out {dropped} control cycles");
+        }
         match written {
             Ok(f) => {
                 if let Some(why) = &f.viewer_error {

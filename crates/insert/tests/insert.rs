@@ -244,3 +244,50 @@ fn sigint_during_insert_stops_the_program_at_once() {
     assert!(!out.status.success());
     assert!(stderr.contains("stopped on request"), "{stderr}");
 }
+
+/// `insert --record` (feature `rerun`): the insertion's every control cycle and the camera
+/// frames of the vision thread, recorded on a thread of their own, read back with the SDK's
+/// decoder.
+#[cfg(feature = "rerun")]
+#[test]
+fn insert_records_its_cycles_and_camera_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let (cell, hole) = cell_and_hole(dir.path());
+    let rrd = dir.path().join("insert.rrd");
+    let out = Command::new(env!("CARGO_BIN_EXE_insert"))
+        .arg("--hole")
+        .arg(&hole)
+        .arg("--run")
+        .arg(&run)
+        .args(["--control", CONTROL])
+        .args(cell.addresses().flags())
+        .arg("--record")
+        .arg(&rrd)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let line: serde_json::Value = serde_json::from_slice(out.stdout.trim_ascii()).unwrap();
+    let c = recording::read(&rrd).unwrap();
+    assert_eq!(c.application.as_deref(), Some("pih_insert"));
+    // Every cycle, unless the recording fell behind (then insert says how many it left out).
+    let ticks = line["ticks"].as_u64().unwrap() as usize;
+    let left_out = stderr
+        .lines()
+        .find_map(|l| l.split("left out ").nth(1))
+        .and_then(|r| r.split_whitespace().next())
+        .map_or(0, |n| n.parse::<usize>().unwrap());
+    assert_eq!(
+        c.rows("trial/insert/world/tcp") + left_out,
+        ticks,
+        "{stderr}"
+    );
+    assert!(ticks > 100, "{ticks}");
+    // Frames from the vision thread, each with the network's window; no simulator truth.
+    let frames = c.rows("trial/insert/camera/rgb");
+    assert!(frames > 5, "{frames} frames");
+    assert_eq!(c.rows("trial/insert/camera/rgb/window"), frames);
+    assert_eq!(c.under("trial/insert/truth").count(), 0);
+    assert!(c.rows("trial/insert/estimate/r_mm") > 0);
+}

@@ -14,7 +14,7 @@
 //! | `dataset/rgb/hole`, `…/tip`, `…/offset`, `…/window` | the label drawn on the image: the hole where the nominal mount projects it, the tip, the offset between them, the network's window | `scene` |
 //! | `dataset/label/alpha_deg`, `…/r_mm`, `dataset/scene` | the label, and the scene's id, split and camera | `scene` |
 //! | `trial/<seed>/world/{tcp,path,hole,true_hole}` | the measured TCP and its path, the hole the controller goes for and (simulator) where the hole is, in metres in the robot's base frame | `robot_time`, `tick` |
-//! | `trial/<seed>/wrench/{fx,fy,fz,tx,ty,tz}` | the compensated wrench at the tip (N, N·m) | `robot_time`, `tick` |
+//! | `trial/<seed>/wrench/force_n`, `…/torque_nm` | the compensated wrench at the tip: `fx fy fz` (N) and `tx ty tz` (N·m), one plot each | `robot_time`, `tick` |
 //! | `trial/<seed>/phase`, `…/phase_index`, `…/gate_run` | each phase change with its reason, the phase as a number; the run of "in" estimates toward the gate | `robot_time`, `tick` |
 //! | `trial/<seed>/estimate/{alpha_deg,r_mm,confidence}`, `…/truth/{alpha_deg,r_mm}` | each new estimate; the simulator's truth | `robot_time`, `tick` |
 //! | `trial/<seed>/camera/rgb` (+ `…/window`), `…/depth` | each camera frame at its capture time, the estimate (and truth) written on the network's window | `robot_time` |
@@ -121,6 +121,26 @@ pub struct Depth<'a> {
     pub scale_m: f32,
 }
 
+/// The colour and depth images of one RGB-D frame's buffers (`depth`: raw units, `None` for a
+/// colour-only camera), as a camera or a dataset hands them over.
+pub fn rgbd<'a>(
+    width: u32,
+    height: u32,
+    rgb: &'a [u8],
+    depth: Option<&'a [u16]>,
+    depth_scale_m: f32,
+) -> (Colour<'a>, Option<Depth<'a>>) {
+    (
+        Colour { width, height, rgb },
+        depth.map(|raw| Depth {
+            width,
+            height,
+            raw,
+            scale_m: depth_scale_m,
+        }),
+    )
+}
+
 /// A relative position in the insertion frame: the label's or an estimate's.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Polar {
@@ -128,6 +148,16 @@ pub struct Polar {
     pub alpha_deg: f64,
     /// Distance, mm.
     pub r_mm: f64,
+}
+
+impl Polar {
+    /// From the `f32` degrees and millimetres of labels and estimates.
+    pub fn of(alpha_deg: f32, r_mm: f32) -> Self {
+        Self {
+            alpha_deg: f64::from(alpha_deg),
+            r_mm: f64::from(r_mm),
+        }
+    }
 }
 
 /// A rectangle in pixels: the network's window on a frame.
@@ -561,6 +591,19 @@ impl Recorder {
             &format!("trial/{name}/phase"),
             &TextLog::new(description.to_owned()),
         )?;
+        // The wrench's components as named lines of one plot each, force and torque.
+        for (entity, names) in [
+            ("force_n", ["fx", "fy", "fz"]),
+            ("torque_nm", ["tx", "ty", "tz"]),
+        ] {
+            let entity = format!("trial/{name}/wrench/{entity}");
+            self.stream
+                .log_static(
+                    entity.as_str(),
+                    &rerun::SeriesLines::new().with_names(names),
+                )
+                .map_err(log_error(&entity))?;
+        }
         self.paths.insert(name.to_owned(), Vec::new());
         self.last_estimate.remove(name);
         Ok(())
@@ -593,9 +636,15 @@ impl Recorder {
                     .with_labels(["hole (simulator's truth)"]),
             )?;
         }
-        for (axis, v) in ["fx", "fy", "fz", "tx", "ty", "tz"].iter().zip(t.wrench) {
-            self.scalar(&format!("{p}/wrench/{axis}"), v)?;
-        }
+        let w = t.wrench;
+        self.log(
+            &format!("{p}/wrench/force_n"),
+            &Scalars::new([w[0], w[1], w[2]]),
+        )?;
+        self.log(
+            &format!("{p}/wrench/torque_nm"),
+            &Scalars::new([w[3], w[4], w[5]]),
+        )?;
         self.scalar(&format!("{p}/gate_run"), f64::from(t.gate_run))?;
         if let Some((from, to, reason)) = t.transition {
             self.log(

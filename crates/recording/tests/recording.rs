@@ -5,9 +5,7 @@
 
 use std::path::Path;
 
-use control::{
-    ControlConfig, NoVision, Robot, RobotState, SafeCommand, VirtualSensor, run_insertion_observed,
-};
+use control::{ControlConfig, FreeSpaceRobot, NoVision, run_insertion_observed};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use recording::{
     CameraFrame, Colour, Depth, EvalFrame, Polar, Projection, Recorder, RecordingError, Rect,
@@ -160,52 +158,14 @@ fn a_file_that_is_not_a_recording_is_refused_with_its_path() {
     ));
 }
 
-/// A robot in free space that goes where it is told; its sensor reads its payload's weight.
-struct Hanging {
-    sensor: VirtualSensor,
-    sensor_from_tip: UnitQuaternion<f64>,
-    pose: Isometry3<f64>,
-    time_s: f64,
-}
-
-impl Robot for Hanging {
-    type Error = std::convert::Infallible;
-    fn read(&mut self) -> Result<RobotState, Self::Error> {
-        self.time_s += 0.002;
-        Ok(RobotState {
-            time_s: self.time_s,
-            world_from_tip: self.pose,
-            wrench_sensor: self
-                .sensor
-                .gravity_wrench(&(self.pose.rotation * self.sensor_from_tip.inverse())),
-        })
-    }
-    fn servo(&mut self, command: &SafeCommand) -> Result<(), Self::Error> {
-        self.pose = *command.world_from_tip();
-        Ok(())
-    }
-    fn hold(&mut self) -> Result<(), Self::Error> {
-        Ok(())
-    }
-    fn stop(&mut self) -> Result<(), Self::Error> {
-        Ok(())
-    }
-}
-
 #[test]
 fn a_trial_recording_holds_every_control_cycle_and_camera_frame() {
     let config = ControlConfig::default();
-    let cal = config.virtual_sensor.calibration();
     // The hole 5 cm below the start, its axis along the base's -z (tool pointing down).
     let down = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
     let start = Isometry3::from_parts(Translation3::new(0.4, 0.0, 0.35), down);
     let hole = Isometry3::from_parts(Translation3::new(0.4, 0.0, 0.30), down);
-    let mut robot = Hanging {
-        sensor: VirtualSensor::new(cal).unwrap(),
-        sensor_from_tip: cal.sensor_from_tip.rotation,
-        pose: start,
-        time_s: 0.0,
-    };
+    let mut robot = FreeSpaceRobot::new(config.virtual_sensor.calibration(), start, 0.002).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("trial.rrd");
     let mut rec = Recorder::create("pih_trials", &path, None).unwrap();
@@ -272,8 +232,15 @@ fn a_trial_recording_holds_every_control_cycle_and_camera_frame() {
 
     let c = recording::read(&path).unwrap();
     let n = ticks as usize;
-    for axis in ["fx", "fy", "fz", "tx", "ty", "tz"] {
-        assert_eq!(c.rows(&format!("trial/7/wrench/{axis}")), n, "{axis}");
+    for part in ["force_n", "torque_nm"] {
+        let e = &c.entities[&format!("trial/7/wrench/{part}")];
+        // One row per cycle, and the static row naming the three lines.
+        assert_eq!(e.rows, n + 1, "{part}");
+        assert!(
+            e.components.contains("SeriesLines:names"),
+            "{part}: {:?}",
+            e.components
+        );
     }
     assert_eq!(c.rows("trial/7/world/tcp"), n);
     assert_eq!(c.rows("trial/7/gate_run"), n);

@@ -3,7 +3,7 @@
 //! simulator's truth beside the estimates.
 
 use nalgebra::{Isometry3, Vector2, Vector3};
-use recording::{CameraFrame, Colour, Depth, Polar, Recorder, RecordingError, Rect, Tick};
+use recording::{CameraFrame, Polar, Recorder, RecordingError, Rect, Tick};
 
 use crate::trials::{CapturedFrame, TickTruth, TrialObserver, TrialResult};
 
@@ -117,29 +117,21 @@ impl TrialObserver for TrialRecording {
                 height: p.height,
             }
         });
+        let (colour, depth) = recording::rgbd(
+            frame.width,
+            frame.height,
+            &frame.rgb,
+            frame.depth.as_deref(),
+            frame.depth_scale_m,
+        );
         let row = CameraFrame {
             capture_s: f.capture_s,
-            colour: Colour {
-                width: frame.width,
-                height: frame.height,
-                rgb: &frame.rgb,
-            },
-            depth: frame.depth.as_deref().map(|raw| Depth {
-                width: frame.width,
-                height: frame.height,
-                raw,
-                scale_m: frame.depth_scale_m,
-            }),
+            colour,
+            depth,
             window,
-            estimate: f.estimate.map(|e| {
-                (
-                    Polar {
-                        alpha_deg: f64::from(e.alpha_deg),
-                        r_mm: f64::from(e.r_mm),
-                    },
-                    f64::from(e.confidence),
-                )
-            }),
+            estimate: f
+                .estimate
+                .map(|e| (Polar::of(e.alpha_deg, e.r_mm), f64::from(e.confidence))),
             truth: f.truth.map(|(alpha_deg, r_mm)| Polar { alpha_deg, r_mm }),
         };
         let r = self.recorder.camera_frame(&self.name, &row);

@@ -33,13 +33,9 @@ fn trials_record_every_cycle_of_every_trial() {
         let p = format!("trial/no_vision/{seed}");
         let cycles = c.rows(&format!("{p}/world/tcp"));
         assert!(cycles > 100, "{p}: {cycles} cycles");
-        for e in [
-            "wrench/fz",
-            "gate_run",
-            "phase_index",
-            "truth/r_mm",
-            "world/true_hole",
-        ] {
+        // The wrench's one row per cycle and its static row naming the lines.
+        assert_eq!(c.rows(&format!("{p}/wrench/force_n")), cycles + 1, "{p}");
+        for e in ["gate_run", "phase_index", "truth/r_mm", "world/true_hole"] {
             assert_eq!(c.rows(&format!("{p}/{e}")), cycles, "{p}/{e}");
         }
         // Its start, at least the approach's end, and its outcome.

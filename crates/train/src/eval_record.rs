@@ -4,7 +4,7 @@
 
 use anyhow::{Context, Result};
 use data::{Dataset, Label, LabelProjector, Patch, PreprocessSpec};
-use recording::{Colour, Depth, EvalFrame, Finished, Polar, Projection, Recorder, Rect};
+use recording::{EvalFrame, Finished, Polar, Projection, Recorder, Rect};
 use train::eval::Record;
 
 use crate::EvalRecording;
@@ -56,37 +56,29 @@ pub fn record(
                 })
             });
             let w = Patch::nominal(spec, frame.width, frame.height);
+            let (colour, depth) = recording::rgbd(
+                frame.width,
+                frame.height,
+                &frame.rgb,
+                frame.depth.as_deref(),
+                frame.depth_scale_m,
+            );
             recorder.eval_frame(&EvalFrame {
                 list,
                 rank: rank as u64,
                 id: &sample.id,
-                colour: Colour {
-                    width: frame.width,
-                    height: frame.height,
-                    rgb: &frame.rgb,
-                },
-                depth: frame.depth.as_deref().map(|raw| Depth {
-                    width: frame.width,
-                    height: frame.height,
-                    raw,
-                    scale_m: frame.depth_scale_m,
-                }),
+                colour,
+                depth,
                 window: Some(Rect {
                     x: w.x0,
                     y: w.y0,
                     width: w.width,
                     height: w.height,
                 }),
-                label: Polar {
-                    alpha_deg: f64::from(rec.alpha_true_deg),
-                    r_mm: f64::from(rec.r_true_mm),
-                },
+                label: Polar::of(rec.alpha_true_deg, rec.r_true_mm),
                 projection,
                 estimate: (
-                    Polar {
-                        alpha_deg: f64::from(rec.alpha_deg),
-                        r_mm: f64::from(rec.r_mm),
-                    },
+                    Polar::of(rec.alpha_deg, rec.r_mm),
                     f64::from(rec.confidence),
                 ),
                 error: (
