@@ -167,3 +167,79 @@ fn matrix_trains_skips_finished_runs_and_writes_a_table_then_eval_reads_any_data
         "{stderr}"
     );
 }
+
+/// Without the `rerun` feature, `eval --record` says how to get it, before loading anything.
+#[cfg(not(feature = "rerun"))]
+#[test]
+fn eval_record_without_the_rerun_feature_says_how_to_build_it() {
+    let out = train_bin()
+        .args([
+            "eval",
+            "--run",
+            "/nonexistent/run",
+            "--data",
+            "/nonexistent/data",
+        ])
+        .args(["--record", "eval.rrd"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--features rerun"), "{stderr}");
+}
+
+/// `eval --record` (feature `rerun`): the worst frames of both lists, read back with the
+/// SDK's decoder.
+#[cfg(feature = "rerun")]
+#[test]
+fn eval_records_the_worst_frames_by_angle_and_by_radius() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::tiny_config(dir.path(), "tiny", 1);
+    let runs = dir.path().join("runs");
+    let trained = train_bin()
+        .args(["--no-progress", "--config"])
+        .arg(&config)
+        .arg("--runs-dir")
+        .arg(&runs)
+        .output()
+        .unwrap();
+    assert!(
+        trained.status.success(),
+        "{}",
+        String::from_utf8_lossy(&trained.stderr)
+    );
+    let dataset = std::fs::read_dir(runs.join("datasets"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+        .unwrap();
+    let rrd = dir.path().join("eval.rrd");
+    let out = train_bin()
+        .args(["eval", "--run"])
+        .arg(runs.join("tiny"))
+        .arg("--data")
+        .arg(&dataset)
+        .args(["--split", "test", "--worst", "3", "--record"])
+        .arg(&rrd)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let c = recording::read(&rrd).unwrap();
+    assert_eq!(c.application.as_deref(), Some("pih_eval"));
+    for list in ["worst_angle", "worst_radius"] {
+        for e in [
+            "rgb",
+            "depth",
+            "rgb/window",
+            "rgb/hole",
+            "error/angle_deg",
+            "frame",
+        ] {
+            assert_eq!(c.rows(&format!("eval/{list}/{e}")), 3, "{list}/{e}");
+        }
+    }
+}
