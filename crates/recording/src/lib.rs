@@ -337,10 +337,8 @@ pub struct Recorder {
     path: PathBuf,
     /// Streamed to a viewer as well.
     streamed: bool,
-    /// The TCP path of each trial so far, decimated (one point in [`PATH_EVERY`] cycles).
-    paths: BTreeMap<String, Vec<[f32; 3]>>,
-    /// The stamp of the last estimate logged per trial: an estimate is logged once.
-    last_estimate: BTreeMap<String, f64>,
+    /// Each trial's entities and what its recording keeps between cycles.
+    trials: BTreeMap<String, TrialState>,
 }
 
 /// A finished recording ([`Recorder::finish`]).
@@ -357,6 +355,48 @@ pub const PATH_EVERY: u64 = 20;
 
 /// The default address of a running viewer (`rerun` listens there).
 pub const DEFAULT_VIEWER: &str = "rerun+http://127.0.0.1:9876/proxy";
+
+/// A trial's entity paths, made once when it starts (not per control cycle), its TCP path so far
+/// (decimated: one point in [`PATH_EVERY`] cycles) and the stamp of the last estimate logged
+/// (an estimate is logged once, not on every cycle that holds it).
+struct TrialState {
+    tcp: rerun::EntityPath,
+    path: rerun::EntityPath,
+    true_hole: rerun::EntityPath,
+    force: rerun::EntityPath,
+    torque: rerun::EntityPath,
+    gate_run: rerun::EntityPath,
+    phase: rerun::EntityPath,
+    phase_index: rerun::EntityPath,
+    estimate: [rerun::EntityPath; 3],
+    truth: [rerun::EntityPath; 2],
+    points: Vec<[f32; 3]>,
+    last_estimate_s: Option<f64>,
+}
+
+impl TrialState {
+    fn new(name: &str) -> Self {
+        let e = |leaf: &str| rerun::EntityPath::from(format!("trial/{name}/{leaf}"));
+        Self {
+            tcp: e("world/tcp"),
+            path: e("world/path"),
+            true_hole: e("world/true_hole"),
+            force: e("wrench/force_n"),
+            torque: e("wrench/torque_nm"),
+            gate_run: e("gate_run"),
+            phase: e("phase"),
+            phase_index: e("phase_index"),
+            estimate: [
+                e("estimate/alpha_deg"),
+                e("estimate/r_mm"),
+                e("estimate/confidence"),
+            ],
+            truth: [e("truth/alpha_deg"), e("truth/r_mm")],
+            points: Vec::new(),
+            last_estimate_s: None,
+        }
+    }
+}
 
 fn log_error(entity: &str) -> impl FnOnce(rerun::RecordingStreamError) -> RecordingError + '_ {
     move |e| RecordingError::Log {
@@ -406,8 +446,7 @@ impl Recorder {
             partial,
             path: path.to_owned(),
             streamed: viewer.is_some(),
-            paths: BTreeMap::new(),
-            last_estimate: BTreeMap::new(),
+            trials: BTreeMap::new(),
         })
     }
 
@@ -604,32 +643,47 @@ impl Recorder {
                 )
                 .map_err(log_error(&entity))?;
         }
-        self.paths.insert(name.to_owned(), Vec::new());
-        self.last_estimate.remove(name);
+        self.trials.insert(name.to_owned(), TrialState::new(name));
         Ok(())
     }
 
-    /// Logs one control cycle of trial `name`.
+    /// Logs one control cycle of trial `name` (started by [`trial_started`](Self::trial_started);
+    /// an unknown name starts it without a hole).
     pub fn tick(&mut self, name: &str, t: &Tick<'_>) -> Result<(), RecordingError> {
         self.stream.set_duration_secs("robot_time", t.t_s);
         self.stream.set_time_sequence("tick", t.tick as i64);
-        let p = format!("trial/{name}");
+        if !self.trials.contains_key(name) {
+            self.trials.insert(name.to_owned(), TrialState::new(name));
+        }
+        let Some(trial) = self.trials.get_mut(name) else {
+            return Ok(());
+        };
+        let stream = &self.stream;
+        let log = |entity: &rerun::EntityPath, what: &dyn rerun::AsComponents| {
+            stream
+                .log(entity.clone(), what)
+                .map_err(|e| RecordingError::Log {
+                    entity: entity.to_string(),
+                    source: Box::new(e),
+                })
+        };
         let tcp = [t.tcp_m[0] as f32, t.tcp_m[1] as f32, t.tcp_m[2] as f32];
-        self.log(
-            &format!("{p}/world/tcp"),
+        log(
+            &trial.tcp,
             &Points3D::new([tcp])
                 .with_radii([0.001])
                 .with_colors([rerun::Color::from_rgb(255, 80, 40)]),
         )?;
         if t.tick.is_multiple_of(PATH_EVERY) || t.transition.is_some() {
-            let path = self.paths.entry(name.to_owned()).or_default();
-            path.push(tcp);
-            let strip = LineStrips3D::new([path.clone()]).with_radii([0.0003]);
-            self.log(&format!("{p}/world/path"), &strip)?;
+            trial.points.push(tcp);
+            log(
+                &trial.path,
+                &LineStrips3D::new([trial.points.as_slice()]).with_radii([0.0003]),
+            )?;
         }
         if let Some(h) = t.true_hole_m {
-            self.log(
-                &format!("{p}/world/true_hole"),
+            log(
+                &trial.true_hole,
                 &Points3D::new([[h[0] as f32, h[1] as f32, h[2] as f32]])
                     .with_radii([0.0015])
                     .with_colors([rerun::Color::from_rgb(60, 220, 90)])
@@ -637,33 +691,32 @@ impl Recorder {
             )?;
         }
         let w = t.wrench;
-        self.log(
-            &format!("{p}/wrench/force_n"),
-            &Scalars::new([w[0], w[1], w[2]]),
-        )?;
-        self.log(
-            &format!("{p}/wrench/torque_nm"),
-            &Scalars::new([w[3], w[4], w[5]]),
-        )?;
-        self.scalar(&format!("{p}/gate_run"), f64::from(t.gate_run))?;
+        log(&trial.force, &Scalars::new([w[0], w[1], w[2]]))?;
+        log(&trial.torque, &Scalars::new([w[3], w[4], w[5]]))?;
+        log(&trial.gate_run, &Scalars::single(f64::from(t.gate_run)))?;
         if let Some((from, to, reason)) = t.transition {
-            self.log(
-                &format!("{p}/phase"),
+            log(
+                &trial.phase,
                 &TextLog::new(format!("{from} → {to}: {reason}")),
             )?;
         }
-        self.scalar(&format!("{p}/phase_index"), f64::from(t.phase_index))?;
+        log(
+            &trial.phase_index,
+            &Scalars::single(f64::from(t.phase_index)),
+        )?;
         if let Some((stamp, e, confidence)) = t.estimate
-            && self.last_estimate.get(name) != Some(&stamp)
+            && trial.last_estimate_s != Some(stamp)
         {
-            self.last_estimate.insert(name.to_owned(), stamp);
-            self.scalar(&format!("{p}/estimate/alpha_deg"), e.alpha_deg)?;
-            self.scalar(&format!("{p}/estimate/r_mm"), e.r_mm)?;
-            self.scalar(&format!("{p}/estimate/confidence"), confidence)?;
+            trial.last_estimate_s = Some(stamp);
+            let [alpha, r, c] = &trial.estimate;
+            log(alpha, &Scalars::single(e.alpha_deg))?;
+            log(r, &Scalars::single(e.r_mm))?;
+            log(c, &Scalars::single(confidence))?;
         }
         if let Some(truth) = t.truth {
-            self.scalar(&format!("{p}/truth/alpha_deg"), truth.alpha_deg)?;
-            self.scalar(&format!("{p}/truth/r_mm"), truth.r_mm)?;
+            let [alpha, r] = &trial.truth;
+            log(alpha, &Scalars::single(truth.alpha_deg))?;
+            log(r, &Scalars::single(truth.r_mm))?;
         }
         Ok(())
     }
@@ -694,12 +747,12 @@ impl Recorder {
 
     /// Ends trial `name` with a line on how it went.
     pub fn trial_finished(&mut self, name: &str, outcome: &str) -> Result<(), RecordingError> {
-        if let Some(path) = self.paths.remove(name)
-            && !path.is_empty()
+        if let Some(trial) = self.trials.remove(name)
+            && !trial.points.is_empty()
         {
             self.log(
                 &format!("trial/{name}/world/path"),
-                &LineStrips3D::new([path]).with_radii([0.0003]),
+                &LineStrips3D::new([trial.points]).with_radii([0.0003]),
             )?;
         }
         self.log(

@@ -91,7 +91,13 @@ impl TrialObserver for TrialRecording {
         self.keep(r);
     }
 
-    fn tick(&mut self, _seed: u64, tick: &control::InsertionTick, truth: Option<TickTruth>) {
+    fn tick(
+        &mut self,
+        _seed: u64,
+        tick: &control::InsertionTick,
+        truth: &dyn Fn() -> Option<TickTruth>,
+    ) {
+        let truth = truth();
         // The true hole, placed from the measured TCP and the simulator's tip offset (the
         // hole frame's axes taken as the presumed hole's).
         let true_hole = truth.map(|t| {
@@ -101,9 +107,9 @@ impl TrialObserver for TrialRecording {
         });
         let truth = truth.map(|t| polar(t.tip_in_hole_mm[0], t.tip_in_hole_mm[1]));
         let row = Tick::of_control(tick, truth, true_hole);
-        let name = self.name.clone();
-        let r = self.recorder.tick(&name, &row);
-        self.keep(r);
+        if let Err(e) = self.recorder.tick(&self.name, &row) {
+            self.error.get_or_insert(e);
+        }
     }
 
     fn frame(&mut self, _seed: u64, f: &CapturedFrame<'_>) {

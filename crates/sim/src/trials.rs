@@ -439,8 +439,9 @@ pub trait TrialObserver {
     ) {
         let _ = (seed, vision, world_from_presumed_hole);
     }
-    /// One control cycle of trial `seed`, with the simulator's truth of it.
-    fn tick(&mut self, seed: u64, tick: &InsertionTick, truth: Option<TickTruth>) {
+    /// One control cycle of trial `seed`; `truth` reads the simulator's truth of it (a lock
+    /// of the cell's state: called only by an observer that wants it).
+    fn tick(&mut self, seed: u64, tick: &InsertionTick, truth: &dyn Fn() -> Option<TickTruth>) {
         let _ = (seed, tick, truth);
     }
     /// A camera frame of trial `seed` and its estimate (vision only).
@@ -546,12 +547,12 @@ pub fn run_trials_observed(
         // while the tick hook runs in the control loop, never at the same time.
         let shared = std::cell::RefCell::new(&mut *observer);
         let status = cell.status().clone();
-        let mut on_tick = |tick: &InsertionTick| {
-            let truth = status.lock().ok().and_then(|s| s.trial).map(|t| TickTruth {
+        let truth = || {
+            status.lock().ok().and_then(|s| s.trial).map(|t| TickTruth {
                 tip_in_hole_mm: t.tip_mm,
-            });
-            shared.borrow_mut().tick(seed, tick, truth);
+            })
         };
+        let mut on_tick = |tick: &InsertionTick| shared.borrow_mut().tick(seed, tick, &truth);
         let (run, estimates, estimator_failures, checked) = match estimator.as_deref_mut() {
             Some(est) => {
                 let camera =

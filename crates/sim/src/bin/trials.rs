@@ -133,7 +133,7 @@ impl sim::trials::TrialObserver for Progress<'_> {
         &mut self,
         seed: u64,
         tick: &control::InsertionTick,
-        truth: Option<sim::trials::TickTruth>,
+        truth: &dyn Fn() -> Option<sim::trials::TickTruth>,
     ) {
         if let Some(r) = self.recording.as_mut() {
             sim::trials::TrialObserver::tick(r, seed, tick, truth);
