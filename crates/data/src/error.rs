@@ -117,6 +117,13 @@ pub enum DataError {
         /// What is wrong.
         message: String,
     },
+    /// A frame whose depth cannot give the metric window its scale (`roi.size_mm`): too few
+    /// valid depths in the probe window, or no intrinsics to turn millimetres into pixels.
+    #[error("no metric scale for the window: {reason}")]
+    NoScale {
+        /// Why, with the counts or the missing input.
+        reason: String,
+    },
     /// A sample index past the end of the dataset.
     #[error("sample index {index} out of range: the dataset has {len} samples")]
     Index {

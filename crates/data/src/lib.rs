@@ -31,8 +31,9 @@ pub use loader::{
 pub use merge::{MergeReport, merge};
 pub use meta::{DatasetMeta, Distortion, DistortionModel, FORMAT_VERSION, Intrinsics};
 pub use preprocess::{
-    DepthBand, DepthReference, InvalidDepth, Patch, PatchSpec, PreprocessSpec, RoiSpec, preprocess,
-    preprocess_into, preprocess_into_split, training_patch, training_patches,
+    DepthBand, DepthReference, InvalidDepth, MIN_SCALE_FRACTION, Patch, PatchSpec, PreprocessSpec,
+    RoiSpec, preprocess, preprocess_into, preprocess_into_split, training_patch,
+    training_patch_around, training_patches,
 };
 pub use synth::noise::{
     LIDAR_RANGE_MM, STEREO_BASELINE_MM, STEREO_DISPARITY_STEP_PX, STEREO_RANGE_MM,

@@ -11,7 +11,7 @@ use crate::augment::{AugmentParams, AugmentSpec};
 use crate::dataset::Dataset;
 use crate::error::DataError;
 use crate::frame::RgbdFrame;
-use crate::preprocess::{Patch, PreprocessSpec, run, training_patch};
+use crate::preprocess::{Patch, PreprocessSpec, run, training_patch_around};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -360,14 +360,25 @@ fn build_batch(
     let pps = inner.cfg.patches_per_scene;
     for (slot, &(idx, k)) in batch.images.chunks_exact_mut(len).zip(chunk) {
         let frame = inner.cache.frame(&inner.dataset, idx)?;
+        let in_row = |error: DataError| {
+            let s = &inner.dataset.samples()[idx];
+            DataError::InRow {
+                dataset: inner.dataset.root_of(idx).to_path_buf(),
+                line: inner.dataset.line_of(idx).unwrap_or(0),
+                id: s.id.clone(),
+                error: Box::new(error),
+            }
+        };
+        let window = Patch::window(&inner.spec, &frame, Some(&inner.dataset.meta().intrinsics))
+            .map_err(in_row)?;
         let patch = if pps == 1 {
-            Patch::nominal(&inner.spec, frame.width, frame.height)
+            window
         } else {
             let mut rng = derive_rng(inner.cfg.seed, b"patch", &[idx as u64]);
             // Draw all patches of the scene so patch k is the same whichever k is asked.
-            let mut p = Patch::nominal(&inner.spec, frame.width, frame.height);
+            let mut p = window;
             for j in 0..=k {
-                p = training_patch(&inner.spec, frame.width, frame.height, j, pps, &mut rng);
+                p = training_patch_around(&window, &inner.spec, j, pps, &mut rng);
             }
             p
         };
@@ -379,15 +390,7 @@ fn build_batch(
             }
             _ => AugmentParams::identity(),
         };
-        run(&inner.spec, &frame, &patch, &params, slot, 1).map_err(|error| {
-            let s = &inner.dataset.samples()[idx];
-            DataError::InRow {
-                dataset: inner.dataset.root_of(idx).to_path_buf(),
-                line: inner.dataset.line_of(idx).unwrap_or(0),
-                id: s.id.clone(),
-                error: Box::new(error),
-            }
-        })?;
+        run(&inner.spec, &frame, &patch, &params, slot, 1).map_err(in_row)?;
         let s = &inner.dataset.samples()[idx];
         batch.alpha_deg.push(params.alpha_deg(s.alpha_deg));
         batch.r_mm.push(s.r_mm);

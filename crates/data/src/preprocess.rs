@@ -32,6 +32,7 @@
 use crate::augment::AugmentParams;
 use crate::error::DataError;
 use crate::frame::RgbdFrame;
+use crate::meta::Intrinsics;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -55,8 +56,16 @@ pub struct RoiSpec {
     pub x_frac: f32,
     /// Centre y as a fraction of the frame height.
     pub y_frac: f32,
-    /// Side of the square window as a fraction of `min(width, height)`.
+    /// Side of the square window as a fraction of `min(width, height)`; with `size_mm`, the
+    /// probe window whose depths measure the distance.
     pub size_frac: f32,
+    /// The window's side in millimetres at the measured distance (optional; `None`: the
+    /// window is `size_frac` of the frame). Each frame's window is then
+    /// `fx · size_mm / z` by `fy · size_mm / z` pixels, `z` the median valid depth inside the
+    /// `size_frac` window, so a millimetre is the same number of input pixels at any camera
+    /// distance and focal length ([`Patch::window`]; issue #39).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub size_mm: Option<f32>,
 }
 
 impl Default for RoiSpec {
@@ -65,6 +74,7 @@ impl Default for RoiSpec {
             x_frac: 0.5,
             y_frac: 0.5,
             size_frac: 1.0,
+            size_mm: None,
         }
     }
 }
@@ -258,6 +268,11 @@ impl PreprocessSpec {
         if !(self.depth_mean.is_finite() && crate::error::is_positive(self.depth_std)) {
             return bad("depth_std", format!("must be > 0, got {}", self.depth_std));
         }
+        if let Some(mm) = r.size_mm
+            && !(mm.is_finite() && (1.0..=500.0).contains(&mm))
+        {
+            return bad("roi.size_mm", format!("must be in [1, 500] mm, got {mm}"));
+        }
         let p = self.patches;
         if !(p.scale[0] > 0.0 && p.scale[0] <= p.scale[1] && p.scale[1].is_finite()) {
             return bad(
@@ -338,7 +353,76 @@ impl Patch {
     pub fn centre(&self) -> (f32, f32) {
         (self.x0 + 0.5 * self.width, self.y0 + 0.5 * self.height)
     }
+
+    /// The window the network sees in `frame`, in training and on the cell alike: without
+    /// `roi.size_mm` [`Patch::nominal`]; with it, a window of `size_mm` at the distance the
+    /// frame's own depth measures — the median valid depth `z` inside the nominal window —
+    /// centred where the nominal one is, `fx · size_mm / z` pixels wide and
+    /// `fy · size_mm / z` high (`intrinsics` of the frame's camera). A frame whose nominal
+    /// window has valid depth in fewer than [`MIN_SCALE_FRACTION`] of its pixels, or no
+    /// intrinsics, is [`DataError::NoScale`]. The median is of the raw depth units, so the
+    /// window is the same bits wherever it is computed.
+    pub fn window(
+        spec: &PreprocessSpec,
+        frame: &RgbdFrame,
+        intrinsics: Option<&Intrinsics>,
+    ) -> Result<Patch, DataError> {
+        let nominal = Patch::nominal(spec, frame.width, frame.height);
+        let Some(size_mm) = spec.roi.size_mm else {
+            return Ok(nominal);
+        };
+        let no = |reason: String| Err(DataError::NoScale { reason });
+        let Some(intr) = intrinsics else {
+            return no(format!(
+                "roi.size_mm = {size_mm} needs the camera's intrinsics (fx, fy) and none were given"
+            ));
+        };
+        if !(crate::error::is_positive(intr.fx) && crate::error::is_positive(intr.fy)) {
+            return no(format!("intrinsics fx {} / fy {} must be > 0", intr.fx, intr.fy));
+        }
+        let Some(depth) = &frame.depth else {
+            return no("the frame has no depth image".into());
+        };
+        let (w, h) = (frame.width as usize, frame.height as usize);
+        let clip = |a: f32, n: usize| (a.max(0.0) as usize).min(n);
+        let (x0, x1) = (clip(nominal.x0, w), clip(nominal.x0 + nominal.width, w));
+        let (y0, y1) = (clip(nominal.y0, h), clip(nominal.y0 + nominal.height, h));
+        let mut valid: Vec<u16> = Vec::with_capacity((x1 - x0) * (y1 - y0));
+        for row in depth.chunks_exact(w.max(1)).take(y1).skip(y0) {
+            valid.extend(row[x0..x1].iter().copied().filter(|&d| d > 0));
+        }
+        let total = (x1 - x0) * (y1 - y0);
+        if total == 0 || (valid.len() as f32) < MIN_SCALE_FRACTION * total as f32 {
+            return no(format!(
+                "{} of the {total} pixels of the {:.0}x{:.0} probe window at ({:.0}, {:.0}) have \
+                 depth; at least {:.0} % are needed",
+                valid.len(),
+                nominal.width,
+                nominal.height,
+                nominal.x0,
+                nominal.y0,
+                100.0 * MIN_SCALE_FRACTION
+            ));
+        }
+        let mid = valid.len() / 2;
+        let (_, &mut median, _) = valid.select_nth_unstable(mid);
+        let z_mm = f32::from(median) * frame.depth_scale_m * 1e3;
+        let (pw, ph) = (intr.fx * size_mm / z_mm, intr.fy * size_mm / z_mm);
+        let (cx, cy) = nominal.centre();
+        Ok(Patch {
+            x0: cx - 0.5 * pw,
+            y0: cy - 0.5 * ph,
+            width: pw,
+            height: ph,
+        })
+    }
 }
+
+/// The least share of the probe window's pixels that must have depth for [`Patch::window`]
+/// to measure the distance: a tenth, nearly a thousand pixels of a 96x96 window (a stereo
+/// camera loses the pixels nearer than its minimum range and in occlusion shadows: of the
+/// quick start's 3,000 training scenes the emptiest window kept 17 %, 16 kept under 25 %).
+pub const MIN_SCALE_FRACTION: f32 = 0.1;
 
 /// The 3 training patches of one scene: sizes stratified over `spec.patches.scale` (one
 /// small, one middle, one large), aspect log-uniform in `spec.patches.aspect`, centres
@@ -360,19 +444,30 @@ pub fn training_patch(
     n: usize,
     rng: &mut impl Rng,
 ) -> Patch {
-    let nominal = Patch::nominal(spec, w, h);
-    let side = nominal.width;
-    let (cx, cy) = nominal.centre();
+    training_patch_around(&Patch::nominal(spec, w, h), spec, k, n, rng)
+}
+
+/// Patch `k` of `n` stratified training patches around the frame's window `window`
+/// ([`Patch::window`]; [`training_patch`] is this around the nominal one).
+pub fn training_patch_around(
+    window: &Patch,
+    spec: &PreprocessSpec,
+    k: usize,
+    n: usize,
+    rng: &mut impl Rng,
+) -> Patch {
+    let (sw, sh) = (window.width, window.height);
+    let (cx, cy) = window.centre();
     let ps = spec.patches;
     let n = n.max(1) as f32;
     let u: f32 = rng.random();
     let scale = ps.scale[0] + (ps.scale[1] - ps.scale[0]) * ((k as f32 + u) / n);
     let (la, lb) = (ps.aspect[0].ln(), ps.aspect[1].ln());
     let aspect = (la + (lb - la) * rng.random::<f32>()).exp();
-    let pw = side * scale * aspect.sqrt();
-    let ph = side * scale / aspect.sqrt();
-    let dx = (rng.random::<f32>() * 2.0 - 1.0) * ps.shift_frac * side;
-    let dy = (rng.random::<f32>() * 2.0 - 1.0) * ps.shift_frac * side;
+    let pw = sw * scale * aspect.sqrt();
+    let ph = sh * scale / aspect.sqrt();
+    let dx = (rng.random::<f32>() * 2.0 - 1.0) * ps.shift_frac * sw;
+    let dy = (rng.random::<f32>() * 2.0 - 1.0) * ps.shift_frac * sh;
     Patch {
         x0: cx + dx - 0.5 * pw,
         y0: cy + dy - 0.5 * ph,
@@ -807,6 +902,7 @@ mod tests {
                 x_frac: 0.5,
                 y_frac: 0.5,
                 size_frac: 0.2667,
+                size_mm: None,
             },
             ..PreprocessSpec::default()
         };

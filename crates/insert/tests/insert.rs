@@ -28,6 +28,7 @@ fn tiny_run(dir: &Path) -> std::path::PathBuf {
             x_frac: 0.5,
             y_frac: 0.5,
             size_frac: 0.4,
+            size_mm: None,
         },
         ..PreprocessSpec::default()
     };

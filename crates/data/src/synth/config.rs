@@ -82,6 +82,11 @@ pub struct SynthConfig {
     /// `camera`'s (optional; default 0).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub other_sensor_fraction: f32,
+    /// The lens's focal length against the camera kind's, a factor on `fx` and `fy` (1.1: a
+    /// 10 % longer lens, a narrower field of view); the dataset's intrinsics say it
+    /// (optional; default 1).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub focal_scale: f32,
 }
 
 /// The colours of the peg, part and connector.
@@ -119,6 +124,12 @@ fn is_unit_range(v: &[f32; 2]) -> bool {
 fn is_zero(v: &f32) -> bool {
     *v == 0.0
 }
+fn one() -> f32 {
+    1.0
+}
+fn is_one(v: &f32) -> bool {
+    *v == 1.0
+}
 
 impl SynthConfig {
     /// The defaults of `task` seen by `camera`: 2500 scenes, 320x240, flat background,
@@ -152,6 +163,7 @@ impl SynthConfig {
             camera_roll_deg: 0.0,
             colours: Colours::Task,
             other_sensor_fraction: 0.0,
+            focal_scale: 1.0,
         }
     }
 
@@ -268,6 +280,7 @@ impl SynthConfig {
             ("image_noise", self.image_noise[0], 0.0, 20.0),
             ("image_noise", self.image_noise[1], 0.0, 20.0),
             ("camera_roll_deg", self.camera_roll_deg, -180.0, 180.0),
+            ("focal_scale", self.focal_scale, 0.25, 4.0),
             (
                 "other_sensor_fraction",
                 self.other_sensor_fraction,
@@ -330,7 +343,12 @@ impl SynthConfig {
             task: self.task,
             background: self.background,
             camera: self.camera,
-            intr: intrinsics_for(self.camera, self.width, self.height),
+            intr: {
+                let mut intr = intrinsics_for(self.camera, self.width, self.height);
+                intr.fx *= self.focal_scale;
+                intr.fy *= self.focal_scale;
+                intr
+            },
             geom: part_geometry(self.task, self.peg_diameter_mm, self.hole_diameter_mm),
             flexible,
             r_min_mm,
