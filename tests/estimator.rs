@@ -95,6 +95,81 @@ fn estimator_matches_training_evaluation_and_rejects_bad_frames() {
     assert!(estimator.estimate(&frame).is_err());
 }
 
+/// A run whose window is sized in millimetres at each frame's measured distance
+/// (`roi.size_mm`, issue #39) needs the camera's intrinsics: without them a frame is a typed
+/// error; with them the estimates are the training crate's evaluation of the same frames.
+#[test]
+fn a_metric_window_needs_the_cameras_intrinsics_and_matches_training_evaluation() {
+    let dir = tempfile::tempdir().unwrap();
+    let tiny = Tiny {
+        name: "metric",
+        seed: 0,
+        task: "medical_pipe",
+        camera: None,
+        scenes: 40,
+        synth_seed: 3,
+        variant: "late",
+        epochs: 1,
+        batch_size: 8,
+        lr: 1e-3,
+        patches: 2,
+    };
+    let text = tiny.toml().replace(
+        "size_frac = 0.4 }",
+        "size_frac = 0.4, size_mm = 38.0 }",
+    );
+    assert!(text.contains("size_mm"));
+    let summary = tiny.train_text(dir.path(), &text);
+    let mut estimator = Estimator::from_run(&summary.dir, Backend::Flex).unwrap();
+    assert!(estimator.needs_intrinsics());
+    assert_eq!(estimator.spec().roi.size_mm, Some(38.0));
+
+    let ds_dir = std::fs::read_dir(dir.path().join("runs/datasets"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+        .unwrap();
+    let dataset = Arc::new(Dataset::open(&ds_dir).unwrap());
+    let test = dataset.split_indices(Split::Test);
+    let frame = dataset.load_frame(test[0]).unwrap();
+    match estimator.estimate(&frame) {
+        Err(InferError::Frame(pih::data::DataError::NoScale { reason })) => {
+            assert!(reason.contains("intrinsics"), "{reason}")
+        }
+        other => panic!("{other:?}"),
+    }
+    estimator.set_intrinsics(Some(dataset.meta().intrinsics));
+    let manifest = estimator.manifest().clone();
+    let records = train::eval::predict(
+        &train::RunDir::at(&summary.dir)
+            .load_model(&Backend::Flex.device().unwrap())
+            .unwrap()
+            .1
+            .valid(),
+        dataset.clone(),
+        test.clone(),
+        &manifest.preprocess,
+        1,
+        4,
+        1,
+        manifest.r_max_mm,
+        manifest.eval.threshold,
+        &Backend::Flex.device().unwrap(),
+    )
+    .unwrap();
+    assert_eq!(records.len(), test.len());
+    for (record, &index) in records.iter().zip(&test) {
+        let frame = dataset.load_frame(index).unwrap();
+        let e = estimator.estimate(&frame).unwrap();
+        assert!((e.alpha_deg - record.alpha_deg).abs() < 1e-3, "{e:?} vs {record:?}");
+        assert!((e.r_mm - record.r_mm).abs() < 1e-4);
+        // The window drawn is the one the network saw: sized from the frame's depth.
+        let w = estimator.window(&frame);
+        let nominal = pih::data::Patch::nominal(estimator.spec(), frame.width, frame.height);
+        assert_ne!(w, nominal);
+    }
+}
+
 /// Every native kernel this CPU runs is compared with the portable path when an estimator
 /// loads it, agrees within its tested tolerance, and keeps running; the portable kernel and
 /// Burn have nothing to compare with. Kernels this CPU lacks are refused at load (not skipped).

@@ -96,8 +96,13 @@ patches_per_scene = {patches}
 
     /// [`Tiny::train`] on the dataset folder `dataset` when given.
     pub fn train_with(&self, dir: &Path, dataset: Option<&Path>) -> RunSummary {
+        self.train_text(dir, &self.toml_with(dataset))
+    }
+
+    /// [`Tiny::train`] on the config text `text` (this config's, edited).
+    pub fn train_text(&self, dir: &Path, text: &str) -> RunSummary {
         let config = dir.join(format!("{}.toml", self.name));
-        std::fs::write(&config, self.toml_with(dataset)).unwrap();
+        std::fs::write(&config, text).unwrap();
         let loaded = LoadedConfig::load(&config, &[]).unwrap();
         let options = RunOptions {
             runs_dir: dir.join("runs"),

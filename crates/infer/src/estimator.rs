@@ -5,7 +5,8 @@ use std::time::{Duration, Instant};
 
 use burn::prelude::*;
 use data::{
-    CameraKind, Patch, PreprocessSpec, RgbdFrame, SynthConfig, SyntheticCell, preprocess_into_split,
+    CameraKind, Intrinsics, Patch, PreprocessSpec, RgbdFrame, SynthConfig, SyntheticCell,
+    preprocess_into_split,
 };
 use model::decode::{AngleDecoder, Decoded, decode_prediction};
 use model::{Backend, PihModel};
@@ -210,6 +211,8 @@ pub struct Estimator {
     /// While profiling ([`Estimator::with_profile`]): each step's times, ms, over the last
     /// [`PROFILE_FRAMES`] frames.
     profile: Option<Vec<Step>>,
+    /// The camera's intrinsics, for a run whose window is metric (`roi.size_mm`).
+    intrinsics: Option<Intrinsics>,
 }
 
 /// Frames a profile keeps (the latest), so a long stream does not grow it without bound.
@@ -315,7 +318,39 @@ impl Estimator {
             dir: dir.to_path_buf(),
             input: vec![0.0; len],
             profile: None,
+            intrinsics: None,
         })
+    }
+
+    /// The intrinsics of the camera whose frames [`Estimator::estimate`] gets
+    /// ([`camera::FrameSource::intrinsics`]). A run whose window is sized in millimetres
+    /// (`roi.size_mm`) needs them to turn the millimetres into pixels at each frame's
+    /// measured distance; without them its every frame is [`data::DataError::NoScale`]. A
+    /// run with a window of the frame ignores them.
+    pub fn with_intrinsics(mut self, intrinsics: Option<Intrinsics>) -> Self {
+        self.intrinsics = intrinsics;
+        self
+    }
+
+    /// [`Estimator::with_intrinsics`] on a running estimator: a camera that tells its
+    /// intrinsics with its frames (the cell's camera port) gives them as they come.
+    pub fn set_intrinsics(&mut self, intrinsics: Option<Intrinsics>) {
+        self.intrinsics = intrinsics;
+    }
+
+    /// The window of `frame` the network sees ([`Patch::window`] with the intrinsics given),
+    /// or the nominal one where the frame gives no scale (for drawing it; the estimate of
+    /// such a frame is an error).
+    pub fn window(&self, frame: &RgbdFrame) -> Patch {
+        let spec = &self.manifest.preprocess;
+        Patch::window(spec, frame, self.intrinsics.as_ref())
+            .unwrap_or_else(|_| Patch::nominal(spec, frame.width, frame.height))
+    }
+
+    /// Whether the run's window is sized from each frame's depth (`roi.size_mm`), so that
+    /// [`Estimator::with_intrinsics`] must be given.
+    pub fn needs_intrinsics(&self) -> bool {
+        self.manifest.preprocess.roi.size_mm.is_some()
     }
 
     /// Times each step of every frame from now on (`true`) or none (`false`, the default):
@@ -408,7 +443,7 @@ impl Estimator {
                 break;
             };
             let mut input = vec![0.0; spec.tensor_len()];
-            match prepare(spec, &f.frame, &mut input, 1) {
+            match prepare(spec, &f.frame, source.intrinsics().as_ref(), &mut input, 1) {
                 Ok(()) => inputs.push(input),
                 Err(InferError::NoDepth) => {}
                 Err(e) => return Err(e),
@@ -466,7 +501,13 @@ impl Estimator {
             Runner::Native(net) => net.threads(),
             Runner::Burn { .. } => crate::native::DEFAULT_THREADS,
         };
-        prepare(&self.manifest.preprocess, frame, &mut self.input, parts)?;
+        prepare(
+            &self.manifest.preprocess,
+            frame,
+            self.intrinsics.as_ref(),
+            &mut self.input,
+            parts,
+        )?;
         let prepared = Instant::now();
         let d = self.run_network()?;
         if self.profile.is_some() {
@@ -531,7 +572,7 @@ fn checked(
     let cell = SyntheticCell::new(SynthConfig::for_task(manifest.task, CameraKind::Stereo))?;
     let frame = cell.render_at(30.0, 2.0, 0);
     let mut input = vec![0.0; spec.tensor_len()];
-    prepare(spec, &frame, &mut input, 1)?;
+    prepare(spec, &frame, Some(&cell.meta().intrinsics), &mut input, 1)?;
     let portable = NativeModel::new(model, Kernel::F32)?.forward(&input)?;
     let check = match native.forward(&input) {
         Ok(out) => SelfCheck::compare(kernel, &out, &portable),
@@ -546,11 +587,13 @@ fn checked(
     Ok((native, Some(check)))
 }
 
-/// The network's input from one frame, as in training: the nominal patch, preprocessed into
-/// `input` in `parts` bands of rows; a frame whose depth has no valid pixel is [`InferError::NoDepth`].
+/// The network's input from one frame, as in training: the frame's window
+/// ([`Patch::window`]), preprocessed into `input` in `parts` bands of rows; a frame whose depth
+/// has no valid pixel is [`InferError::NoDepth`].
 fn prepare(
     spec: &PreprocessSpec,
     frame: &RgbdFrame,
+    intrinsics: Option<&Intrinsics>,
     input: &mut [f32],
     parts: usize,
 ) -> Result<(), InferError> {
@@ -558,7 +601,7 @@ fn prepare(
         Some(depth) if depth.iter().any(|&d| d > 0) => {}
         _ => return Err(InferError::NoDepth),
     }
-    let patch = Patch::nominal(spec, frame.width, frame.height);
+    let patch = Patch::window(spec, frame, intrinsics)?;
     preprocess_into_split(spec, frame, &patch, input, parts)?;
     Ok(())
 }

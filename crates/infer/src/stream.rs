@@ -73,7 +73,12 @@ pub fn run(
         // One unreadable frame is a rejected frame like any other: a line of its own, and the
         // stream goes on.
         let (index, estimate, truth) = match source.next_frame() {
-            Ok(Some(item)) => (item.index, estimator.estimate(&item.frame), item.truth),
+            Ok(Some(item)) => {
+                // A metric window needs the camera's intrinsics, which a port tells with
+                // its frames.
+                estimator.set_intrinsics(source.intrinsics());
+                (item.index, estimator.estimate(&item.frame), item.truth)
+            }
             Ok(None) => break,
             Err(err @ camera::CameraError::UnreadableFrame { index, .. }) => {
                 (index, Err(InferError::Source(err)), None)

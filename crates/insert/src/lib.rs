@@ -169,13 +169,10 @@ impl ThreadedVision {
                         let result = match camera.next_frame() {
                             Ok(Some(f)) => {
                                 stamp_s = capture_stamp_s(f.captured, latest_tick(), asked_s);
+                                estimator.set_intrinsics(camera.intrinsics());
                                 let estimate = estimator.estimate(&f.frame);
                                 if let Some(tx) = &tap {
-                                    let window = Patch::nominal(
-                                        &estimator.manifest().preprocess,
-                                        f.frame.width,
-                                        f.frame.height,
-                                    );
+                                    let window = estimator.window(&f.frame);
                                     let tapped = TappedFrame {
                                         stamp_s,
                                         estimate: estimate.as_ref().ok().copied(),

@@ -114,8 +114,8 @@ impl TrialObserver for TrialRecording {
 
     fn frame(&mut self, _seed: u64, f: &CapturedFrame<'_>) {
         let frame = f.frame;
-        let window = self.window.as_ref().map(|spec| {
-            let p = data::Patch::nominal(spec, frame.width, frame.height);
+        let window = self.window.as_ref().map(|_| {
+            let p = f.window;
             Rect {
                 x: p.x0,
                 y: p.y0,

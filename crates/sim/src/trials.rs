@@ -17,7 +17,7 @@ use control::{
     TransitionReason, VisionEstimate, run_insertion_observed,
 };
 use data::RgbdFrame;
-use infer::{CellCamera, Estimate, Estimator, InferError};
+use infer::{CellCamera, Estimate, Estimator, FrameSource, InferError};
 use nalgebra::Isometry3;
 use serde::Serialize;
 use ur::rtde::StreamMode;
@@ -101,6 +101,8 @@ pub struct CapturedFrame<'f> {
     /// The simulator's truth of the frame's instant: alpha (deg) and r (mm) of the real tip
     /// to the hole (with [`CameraVision::with_truth`]).
     pub truth: Option<(f64, f64)>,
+    /// The window of the frame the network saw ([`Estimator::window`]).
+    pub window: data::Patch,
 }
 
 /// One estimate beside the truth of its frame.
@@ -210,6 +212,7 @@ impl EstimateSource for CameraVision<'_> {
             let truth = self.frame_truth();
             let (frame, estimate) = match frame {
                 Ok(frame) => {
+                    self.estimator.set_intrinsics(self.camera.intrinsics());
                     let estimate = self.estimator.estimate(&frame);
                     (Some(frame), estimate)
                 }
@@ -221,6 +224,7 @@ impl EstimateSource for CameraVision<'_> {
                     frame,
                     estimate: estimate.as_ref().ok(),
                     truth,
+                    window: self.estimator.window(frame),
                 });
             }
             match estimate {

@@ -55,7 +55,9 @@ pub fn record(
                     hole_radius_px: l.hole_radius_px,
                 })
             });
-            let w = Patch::nominal(spec, frame.width, frame.height);
+            // The window the network saw (a frame without a scale was not evaluated).
+            let w = Patch::window(spec, &frame, Some(&ds.meta().intrinsics))
+                .unwrap_or_else(|_| Patch::nominal(spec, frame.width, frame.height));
             let (colour, depth) = recording::rgbd(
                 frame.width,
                 frame.height,
