@@ -189,6 +189,14 @@ pub struct SynthSection {
     /// Share of scenes whose depth comes from the other sensor's model.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub other_sensor_fraction: Option<f32>,
+    /// The lens's focal length against the camera kind's (a factor on fx, fy).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focal_scale: Option<f32>,
+    /// Share of the scenes drawn by the second renderer (`crates/altcell`) instead of pih's
+    /// generator, 0–1 (absent: none). Training on both ways of drawing the cell; a run that
+    /// does has no held-out renderer left in `train generalise` (issue #39).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub altcell_fraction: Option<f32>,
 }
 
 fn default_camera() -> CameraKind {
@@ -238,7 +246,13 @@ impl SynthSection {
         set(&mut cfg.colours, self.colours);
         set(&mut cfg.max_bend_deg, self.max_bend_deg);
         set(&mut cfg.other_sensor_fraction, self.other_sensor_fraction);
+        set(&mut cfg.focal_scale, self.focal_scale);
         cfg
+    }
+
+    /// Who draws the scenes: pih's generator, or with `altcell_fraction` both renderers.
+    pub fn renderer(&self) -> crate::datasets::Renderer {
+        crate::datasets::Renderer::with_altcell_fraction(self.altcell_fraction.unwrap_or(0.0))
     }
 }
 
@@ -598,6 +612,14 @@ impl LoadedConfig {
                 }
                 data::SyntheticCell::new(s.to_synth_config())
                     .map_err(|e| bad(key, e.to_string()))?;
+                if let Some(f) = s.altcell_fraction
+                    && !(0.0..=1.0).contains(&f)
+                {
+                    return Err(bad(
+                        &format!("{key}.altcell_fraction"),
+                        format!("must be in [0, 1], got {f}"),
+                    ));
+                }
                 if let Some(task) = c.data.task
                     && task != s.task
                 {

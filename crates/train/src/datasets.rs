@@ -18,7 +18,12 @@ pub fn synthetic_dataset(
     runs_dir: &Path,
     progress: bool,
 ) -> Result<PathBuf, TrainError> {
-    synthesise(&section.to_synth_config(), runs_dir, progress)
+    synthesise_with(
+        &section.to_synth_config(),
+        section.renderer(),
+        runs_dir,
+        progress,
+    )
 }
 
 /// Which renderer draws a synthetic set.
@@ -30,15 +35,105 @@ pub enum Renderer {
     Pih,
     /// The second renderer of the same cell, written apart from it ([`altcell::AltCell`]).
     Altcell,
+    /// Both: each scene drawn by the second renderer with this probability (in thousandths),
+    /// by pih's generator otherwise, chosen by the scene's seed and index ([`Mixed`];
+    /// `[data.synth] altcell_fraction`).
+    Mixed {
+        /// The second renderer's share of the scenes, ‰ (1..=999).
+        altcell_per_mille: u16,
+    },
 }
 
 impl Renderer {
-    /// Its name in tables and cache folders.
-    pub fn name(self) -> &'static str {
+    /// Its name in tables.
+    pub fn name(self) -> String {
         match self {
-            Renderer::Pih => "pih's generator",
-            Renderer::Altcell => "altcell (written apart)",
+            Renderer::Pih => "pih's generator".into(),
+            Renderer::Altcell => "altcell (written apart)".into(),
+            Renderer::Mixed { altcell_per_mille } => format!(
+                "pih's generator + {} % altcell",
+                f64::from(altcell_per_mille) / 10.0
+            ),
         }
+    }
+
+    /// Its one-word name, in a row that shifts another factor on this renderer.
+    pub fn short_name(self) -> &'static str {
+        match self {
+            Renderer::Pih => "pih",
+            Renderer::Altcell => "altcell",
+            Renderer::Mixed { .. } => "mixed",
+        }
+    }
+
+    /// The renderer of a share `fraction` of scenes drawn by the second renderer: pih's
+    /// generator at 0, the second renderer at 1, both between (rounded to thousandths).
+    pub fn with_altcell_fraction(fraction: f32) -> Renderer {
+        let per_mille = (f64::from(fraction.clamp(0.0, 1.0)) * 1000.0).round() as u16;
+        match per_mille {
+            0 => Renderer::Pih,
+            1000.. => Renderer::Altcell,
+            altcell_per_mille => Renderer::Mixed { altcell_per_mille },
+        }
+    }
+
+    /// Whether the second renderer draws any of its scenes.
+    pub fn uses_altcell(self) -> bool {
+        self != Renderer::Pih
+    }
+}
+
+/// Scenes of both renderers, one dataset: scene `i` is the second renderer's scene `i` with
+/// probability `altcell_per_mille / 1000` — decided by a hash of the seed and `i`, so the
+/// choice is the same whichever scenes are drawn and in whatever order — and pih's
+/// generator's scene `i` otherwise. Its metadata is the documented format's (both renderers
+/// write the same).
+pub struct Mixed {
+    pih: data::SyntheticCell,
+    altcell: altcell::AltCell,
+    seed: u64,
+    altcell_per_mille: u16,
+}
+
+impl Mixed {
+    /// Both renderers of `cfg`, the second drawing `altcell_per_mille` ‰ of the scenes.
+    pub fn new(cfg: &SynthConfig, altcell_per_mille: u16) -> Result<Mixed, TrainError> {
+        Ok(Mixed {
+            pih: data::SyntheticCell::new(cfg.clone())?,
+            altcell: altcell::AltCell::new(cfg.clone())?,
+            seed: cfg.seed,
+            altcell_per_mille,
+        })
+    }
+
+    /// Whether scene `index` is the second renderer's.
+    pub fn is_altcell(&self, index: u64) -> bool {
+        let digest = sha256_hex(format!("mixed {} {index}", self.seed).as_bytes());
+        let draw = u64::from_str_radix(&digest[..12], 16).unwrap_or(0) % 1000;
+        draw < u64::from(self.altcell_per_mille)
+    }
+}
+
+impl data::SceneSource for Mixed {
+    fn scene(&self, index: u64) -> (data::RgbdFrame, data::Label) {
+        if self.is_altcell(index) {
+            self.altcell.scene(index)
+        } else {
+            self.pih.scene(index)
+        }
+    }
+
+    fn meta(&self) -> data::DatasetMeta {
+        let mut meta = self.pih.meta();
+        meta.description = Some(format!(
+            "{} of pih's synthetic cell and altcell: {}",
+            Renderer::Mixed {
+                altcell_per_mille: self.altcell_per_mille
+            }
+            .name(),
+            meta.description.unwrap_or_default()
+        ));
+        meta
     }
 }
 
@@ -68,6 +163,12 @@ pub fn synthesise_with(
             key.extend_from_slice(format!("altcell v{}", altcell::VERSION).as_bytes());
             "altcell-"
         }
+        Renderer::Mixed { altcell_per_mille } => {
+            key.extend_from_slice(
+                format!("mixed {altcell_per_mille} altcell v{}", altcell::VERSION).as_bytes(),
+            );
+            "mixed-"
+        }
     };
     let hash = sha256_hex(&key);
     let name = format!(
@@ -95,6 +196,12 @@ pub fn synthesise_with(
         Renderer::Pih => data::write_synthetic(cfg, &partial, &report)?,
         Renderer::Altcell => data::write_scenes(
             &altcell::AltCell::new(cfg.clone())?,
+            cfg.n,
+            &partial,
+            &report,
+        )?,
+        Renderer::Mixed { altcell_per_mille } => data::write_scenes(
+            &Mixed::new(cfg, altcell_per_mille)?,
             cfg.n,
             &partial,
             &report,
@@ -270,4 +377,36 @@ pub fn check_dataset(loaded: &LoadedConfig, dir: &Path, ds: &Dataset) -> Result<
         return Err(mismatch("dataset has no samples".into()));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use data::SceneSource;
+
+    /// A mixed set draws about its share of scenes with the second renderer, the same ones
+    /// every time, and each scene is exactly that renderer's scene of the same index.
+    #[test]
+    fn a_mixed_set_draws_its_share_from_each_renderer() {
+        let mut cfg = SynthConfig::for_task(data::Task::ClassicPih, data::CameraKind::Stereo);
+        cfg.width = 64;
+        cfg.height = 48;
+        let mixed = Mixed::new(&cfg, 300).unwrap();
+        let alt: Vec<u64> = (0..1000).filter(|&i| mixed.is_altcell(i)).collect();
+        assert!((250..350).contains(&alt.len()), "{} of 1000", alt.len());
+        let again = Mixed::new(&cfg, 300).unwrap();
+        assert!((0..1000).all(|i| again.is_altcell(i) == mixed.is_altcell(i)));
+        let pih = data::SyntheticCell::new(cfg.clone()).unwrap();
+        let second = altcell::AltCell::new(cfg.clone()).unwrap();
+        let first_pih = (0..1000).find(|&i| !mixed.is_altcell(i)).unwrap();
+        assert_eq!(mixed.scene(alt[0]), second.scene(alt[0]));
+        assert_eq!(mixed.scene(first_pih), pih.scene(first_pih));
+        let meta = mixed.meta();
+        assert_eq!(meta.intrinsics, pih.meta().intrinsics);
+        assert!(
+            meta.description.as_deref().is_some_and(|d| d.contains("30 % altcell")),
+            "{meta:?}"
+        );
+    }
 }

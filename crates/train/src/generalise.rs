@@ -88,8 +88,21 @@ fn sensors(c: &SynthConfig) -> String {
 }
 
 /// The in-domain set and one set per factor shifted away from `base` (the run's training
-/// generator), each of `scenes` scenes drawn with `seed`.
+/// generator), each of `scenes` scenes drawn with `seed` by pih's generator.
 pub fn shifts(base: &SynthConfig, scenes: usize, seed: u64) -> Vec<Shift> {
+    shifts_drawn_by(base, Renderer::Pih, scenes, seed)
+}
+
+/// [`shifts`] of a run whose scenes `drawn_by` drew: the in-domain set and every factor's
+/// set are drawn the same way; the renderer rows draw with each renderer alone (held out
+/// when the run never saw it), and the placement rows are drawn again by the second
+/// renderer (by pih's generator for a run of the second renderer alone).
+pub fn shifts_drawn_by(
+    base: &SynthConfig,
+    drawn_by: Renderer,
+    scenes: usize,
+    seed: u64,
+) -> Vec<Shift> {
     let mut own = base.clone();
     own.n = scenes;
     own.seed = seed;
@@ -99,7 +112,7 @@ pub fn shifts(base: &SynthConfig, scenes: usize, seed: u64) -> Vec<Shift> {
         evaluated: "new scenes".into(),
         held_out: false,
         config: own.clone(),
-        renderer: Renderer::Pih,
+        renderer: drawn_by,
     }];
     let mut push = |factor: &'static str,
                     trained: String,
@@ -114,7 +127,7 @@ pub fn shifts(base: &SynthConfig, scenes: usize, seed: u64) -> Vec<Shift> {
             evaluated,
             held_out,
             config,
-            renderer: Renderer::Pih,
+            renderer: drawn_by,
         });
     };
     let other = base.camera.other();
@@ -206,34 +219,34 @@ pub fn shifts(base: &SynthConfig, scenes: usize, seed: u64) -> Vec<Shift> {
             &move |c| c.max_bend_deg = bend,
         );
     }
-    for f in [0.85f32, 1.15] {
-        let d = base.camera_distance_mm * f;
+    for d in PLACEMENT_DISTANCES_MM {
         push(
             "camera distance",
-            format!(
-                "{} ± {} mm",
-                base.camera_distance_mm,
-                3.0 * base.pose_jitter_mm
-            ),
+            distance_trained(base),
             format!("{d:.0} mm"),
-            outside(
-                [d, d],
-                [
-                    base.camera_distance_mm - 3.0 * base.pose_jitter_mm,
-                    base.camera_distance_mm + 3.0 * base.pose_jitter_mm,
-                ],
-            ),
+            distance_held_out(base, d),
             &move |c| c.camera_distance_mm = d,
         );
     }
-    let tilt = base.camera_tilt_deg + 6.0;
-    push(
-        "camera tilt",
-        format!("{}° ± {}°", base.camera_tilt_deg, base.pose_jitter_deg),
-        format!("{tilt}°"),
-        6.0 > base.pose_jitter_deg,
-        &move |c| c.camera_tilt_deg = tilt,
-    );
+    for t in PLACEMENT_TILTS_DEG {
+        let tilt = (base.camera_tilt_deg + t).max(0.0);
+        push(
+            "camera tilt",
+            tilt_trained(base),
+            format!("{tilt}°"),
+            t.abs() > base.pose_jitter_deg,
+            &move |c| c.camera_tilt_deg = tilt,
+        );
+    }
+    for f in PLACEMENT_FOCAL_SCALES {
+        push(
+            "focal length",
+            focal_trained(base),
+            focal_evaluated(f),
+            f != base.focal_scale,
+            &move |c| c.focal_scale = f,
+        );
+    }
     let roll = base.camera_roll_deg + 6.0;
     push(
         "camera roll",
@@ -267,16 +280,116 @@ pub fn shifts(base: &SynthConfig, scenes: usize, seed: u64) -> Vec<Shift> {
         deg > base.hand_eye_error_deg.max(base.pose_jitter_deg),
         &move |c| c.hand_eye_error_deg = deg,
     );
-    // Last, so the rows above keep their order (and their intervals' seeds).
-    out.push(Shift {
-        factor: "renderer",
-        trained: Renderer::Pih.name().into(),
-        evaluated: Renderer::Altcell.name().into(),
-        held_out: true,
-        config: own,
-        renderer: Renderer::Altcell,
-    });
+    // Last, so the rows above keep their order (and their intervals' seeds): each renderer
+    // alone that is not the run's own way of drawing.
+    for alone in [Renderer::Altcell, Renderer::Pih] {
+        if alone != drawn_by && (alone == Renderer::Altcell || drawn_by != Renderer::Pih) {
+            out.push(Shift {
+                factor: "renderer",
+                trained: drawn_by.name(),
+                evaluated: alone.name(),
+                // A mixed run saw both.
+                held_out: !matches!(drawn_by, Renderer::Mixed { .. }),
+                config: own.clone(),
+                renderer: alone,
+            });
+        }
+    }
+    // The camera's placement again, drawn by the other renderer (the second one, or pih's
+    // generator for a run of the second alone): a placement the run never saw, by a
+    // renderer it never saw unless it trained on both (issue #39).
+    let again = if drawn_by == Renderer::Altcell {
+        Renderer::Pih
+    } else {
+        Renderer::Altcell
+    };
+    let renderer_held_out = drawn_by == Renderer::Pih || drawn_by == Renderer::Altcell;
+    let mut alt = |factor: &'static str,
+                   trained: String,
+                   evaluated: String,
+                   held_out: bool,
+                   edit: &dyn Fn(&mut SynthConfig)| {
+        let mut config = own.clone();
+        edit(&mut config);
+        out.push(Shift {
+            factor,
+            trained,
+            evaluated: format!("{evaluated}, {}", again.short_name()),
+            held_out: held_out || renderer_held_out,
+            config,
+            renderer: again,
+        });
+    };
+    for d in PLACEMENT_DISTANCES_MM {
+        alt(
+            "camera distance",
+            distance_trained(base),
+            format!("{d:.0} mm"),
+            distance_held_out(base, d),
+            &move |c| c.camera_distance_mm = d,
+        );
+    }
+    for t in PLACEMENT_TILTS_DEG {
+        let tilt = (base.camera_tilt_deg + t).max(0.0);
+        alt(
+            "camera tilt",
+            tilt_trained(base),
+            format!("{tilt}°"),
+            t.abs() > base.pose_jitter_deg,
+            &move |c| c.camera_tilt_deg = tilt,
+        );
+    }
+    for f in PLACEMENT_FOCAL_SCALES {
+        alt(
+            "focal length",
+            focal_trained(base),
+            focal_evaluated(f),
+            f != base.focal_scale,
+            &move |c| c.focal_scale = f,
+        );
+    }
     out
+}
+
+/// The camera distances of the placement rows, mm (issue #39: a mount nearer than the stereo
+/// camera's 70 mm minimum range is not a usable one).
+pub const PLACEMENT_DISTANCES_MM: [f32; 3] = [70.0, 75.0, 100.0];
+/// The tilts of the placement rows, degrees from the run's nominal tilt.
+pub const PLACEMENT_TILTS_DEG: [f32; 2] = [-8.0, 8.0];
+/// The focal lengths of the placement rows, as factors on the camera kind's.
+pub const PLACEMENT_FOCAL_SCALES: [f32; 2] = [0.9, 1.1];
+
+fn distance_trained(base: &SynthConfig) -> String {
+    format!(
+        "{} ± {} mm",
+        base.camera_distance_mm,
+        3.0 * base.pose_jitter_mm
+    )
+}
+
+fn distance_held_out(base: &SynthConfig, d: f32) -> bool {
+    let j = 3.0 * base.pose_jitter_mm;
+    outside(
+        [d, d],
+        [base.camera_distance_mm - j, base.camera_distance_mm + j],
+    )
+}
+
+fn tilt_trained(base: &SynthConfig) -> String {
+    format!("{}° ± {}°", base.camera_tilt_deg, base.pose_jitter_deg)
+}
+
+fn focal_trained(base: &SynthConfig) -> String {
+    focal_evaluated(base.focal_scale)
+}
+
+fn focal_evaluated(f: f32) -> String {
+    let pct = (100.0 * (f - 1.0)).round();
+    if pct == 0.0 {
+        "the camera's own".into()
+    } else {
+        format!("{pct:+.0} %")
+    }
 }
 
 /// One row of the report.
@@ -347,6 +460,18 @@ pub fn emulated_by(
             (lo..=hi).contains(&d).then(|| {
                 format!(
                     "the zoom of ± {:.0} % with the depths following it emulates {lo:.0}–{hi:.0} mm",
+                    100.0 * aug.zoom
+                )
+            })
+        }
+        "focal length" if aug.zoom > 0.0 => {
+            // A zoom scales the image as a longer or shorter lens does (with the depths
+            // following it, it adds a distance change, but the pixel scale is the lens's).
+            let f = shift.config.focal_scale / base.focal_scale;
+            ((f - 1.0).abs() <= aug.zoom).then(|| {
+                format!(
+                    "the zoom of ± {:.0} % scales the image as a lens ± {:.0} % longer does",
+                    100.0 * aug.zoom,
                     100.0 * aug.zoom
                 )
             })
@@ -570,6 +695,13 @@ impl Report {
     }
 }
 
+/// Whether the factor `name` of `--validation` / `--fine-tuned-on` names `shift`'s row: its
+/// own factor, or `renderer` for every row drawn by a renderer other than the run's own (`own`;
+/// the placement rows too: a renderer that chose a recipe is not held out at any placement).
+fn names(name: &str, shift: &Shift, own: Renderer) -> bool {
+    name == shift.factor || (name == "renderer" && shift.renderer != own)
+}
+
 /// How `generalise` runs.
 #[derive(Debug, Clone)]
 pub struct GeneraliseOptions {
@@ -649,6 +781,9 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
         format!("{:?}", base.background).to_lowercase(),
         reference_config.display()
     );
+    if section.renderer() != Renderer::Pih {
+        trained_on = format!("{trained_on}, drawn by {}", section.renderer().name());
+    }
     if options.shifts_of.is_some() {
         trained_on = format!(
             "`{}` (its own training data: `{}`), on the shifts of another run's training \
@@ -661,7 +796,7 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
     let seed = options
         .seed
         .unwrap_or_else(|| base.seed.wrapping_add(EVAL_SEED_OFFSET));
-    let all = shifts(&base, options.scenes, seed);
+    let all = shifts_drawn_by(&base, section.renderer(), options.scenes, seed);
     let factors: Vec<&str> = all.iter().skip(1).map(|s| s.factor).collect();
     for (flag, names) in [
         ("--validation", &options.validation),
@@ -777,13 +912,13 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
             emulated: emulated_by(&c.augment.spec, c.augment.enabled, &base, shift),
             label: if i == 0 {
                 None
-            } else if options.fine_tuned_on.iter().any(|f| f == shift.factor)
+            } else if options.fine_tuned_on.iter().any(|f| names(f, shift, all[0].renderer))
                 || own_generator.as_ref().is_some_and(|own| {
                     shift.renderer == Renderer::Pih && same_generator(own, &shift.config)
                 })
             {
                 Some(RowLabel::FineTuned)
-            } else if options.validation.iter().any(|f| f == shift.factor) {
+            } else if options.validation.iter().any(|f| names(f, shift, all[0].renderer)) {
                 Some(RowLabel::Validation)
             } else {
                 None
@@ -837,13 +972,47 @@ mod tests {
             },
             base
         );
-        // The last row changes the renderer alone.
-        let last = &all[all.len() - 1];
+        // The renderer row changes the renderer alone; the rows after it are the placement
+        // rows again on that renderer, each changing its placement factor alone.
+        let r = all.iter().position(|s| s.factor == "renderer").unwrap();
         assert_eq!(
-            (last.factor, last.renderer, &last.config, last.held_out),
-            ("renderer", Renderer::Altcell, own, true)
+            (all[r].renderer, &all[r].config, all[r].held_out),
+            (Renderer::Altcell, own, true)
         );
-        for s in &all[1..all.len() - 1] {
+        let placement = |renderer: Renderer| -> Vec<(&str, f32, f32, f32)> {
+            all.iter()
+                .filter(|s| s.renderer == renderer && s.factor != "renderer")
+                .filter(|s| {
+                    ["camera distance", "camera tilt", "focal length"].contains(&s.factor)
+                })
+                .map(|s| {
+                    (
+                        s.factor,
+                        s.config.camera_distance_mm,
+                        s.config.camera_tilt_deg,
+                        s.config.focal_scale,
+                    )
+                })
+                .collect()
+        };
+        let (d, t) = (base.camera_distance_mm, base.camera_tilt_deg);
+        let expected = vec![
+            ("camera distance", 70.0, t, 1.0),
+            ("camera distance", 75.0, t, 1.0),
+            ("camera distance", 100.0, t, 1.0),
+            ("camera tilt", d, t - 8.0, 1.0),
+            ("camera tilt", d, t + 8.0, 1.0),
+            ("focal length", d, t, 0.9),
+            ("focal length", d, t, 1.1),
+        ];
+        assert_eq!(placement(Renderer::Pih), expected);
+        assert_eq!(placement(Renderer::Altcell), expected);
+        for s in &all[r + 1..] {
+            assert_eq!(s.renderer, Renderer::Altcell);
+            assert!(s.held_out && s.evaluated.ends_with("altcell"), "{}", s.evaluated);
+            assert_ne!(&s.config, own, "{} changes nothing", s.factor);
+        }
+        for s in &all[1..r] {
             assert_eq!(s.renderer, Renderer::Pih);
             assert_ne!(&s.config, own, "{} changes nothing", s.factor);
             assert_eq!((s.config.n, s.config.seed), (own.n, own.seed));
@@ -920,6 +1089,48 @@ mod tests {
     }
 
     #[test]
+    fn a_run_on_both_renderers_has_no_held_out_renderer_but_its_placements() {
+        let base = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+        let mixed = Renderer::with_altcell_fraction(0.5);
+        assert_eq!(
+            mixed,
+            Renderer::Mixed {
+                altcell_per_mille: 500
+            }
+        );
+        assert_eq!(Renderer::with_altcell_fraction(0.0), Renderer::Pih);
+        assert_eq!(Renderer::with_altcell_fraction(1.0), Renderer::Altcell);
+        let all = shifts_drawn_by(&base, mixed, 50, 3);
+        // In domain and every factor's set: drawn as the run's own data was.
+        let r = all.iter().position(|s| s.factor == "renderer").unwrap();
+        assert!(all[..r].iter().all(|s| s.renderer == mixed));
+        // Each renderer alone, neither held out: the run saw both.
+        let alone: Vec<(Renderer, bool)> = all
+            .iter()
+            .filter(|s| s.factor == "renderer")
+            .map(|s| (s.renderer, s.held_out))
+            .collect();
+        assert_eq!(
+            alone,
+            [(Renderer::Altcell, false), (Renderer::Pih, false)]
+        );
+        // The placements again on the second renderer, held out by their placement alone.
+        let again: Vec<&Shift> = all[r + 2..].iter().collect();
+        assert_eq!(again.len(), 7);
+        assert!(again.iter().all(|s| s.renderer == Renderer::Altcell));
+        assert!(again.iter().all(|s| s.held_out), "70/75/100 mm, ±8°, ±10 % are outside");
+        // A run of the second renderer alone: pih's generator is its held-out renderer.
+        let alt = shifts_drawn_by(&base, Renderer::Altcell, 50, 3);
+        let rows: Vec<(Renderer, bool)> = alt
+            .iter()
+            .filter(|s| s.factor == "renderer")
+            .map(|s| (s.renderer, s.held_out))
+            .collect();
+        assert_eq!(rows, [(Renderer::Pih, true)]);
+        assert!(alt.last().is_some_and(|s| s.renderer == Renderer::Pih));
+    }
+
+    #[test]
     fn rows_the_augmentation_emulates_are_named_and_counted_apart() {
         let mut base = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
         base.pose_jitter_mm = 2.0;
@@ -932,7 +1143,7 @@ mod tests {
         };
         let (near, far, roll) = (
             find("camera distance", "75 mm"),
-            find("camera distance", "101 mm"),
+            find("camera distance", "100 mm"),
             find("camera roll", "6°"),
         );
         // The 88 mm mount, ± 6 mm: a ± 5 % zoom reaches 78.9–98.7 mm, ± 15 % 69.7–108.1 mm.
@@ -961,10 +1172,21 @@ mod tests {
         };
         assert!(emulated_by(&rot(4.0), true, &base, roll).is_some());
         assert_eq!(emulated_by(&rot(1.0), true, &base, roll), None);
+        // A zoom of ± 15 % scales the image as a lens 10 % longer or shorter does, with the
+        // depths following it or not; ± 5 % does not reach it.
+        for e in ["-10 %", "+10 %"] {
+            let lens = find("focal length", e);
+            assert!(emulated_by(&wide, true, &base, lens).is_some(), "{e}");
+            assert!(emulated_by(&zoom(0.15, false), true, &base, lens).is_some());
+            assert_eq!(emulated_by(&zoom(0.05, true), true, &base, lens), None);
+        }
         // Only held-out rows are matched, and only geometric factors.
         assert!(
             all.iter()
-                .filter(|s| !matches!(s.factor, "camera distance" | "camera roll"))
+                .filter(|s| !matches!(
+                    s.factor,
+                    "camera distance" | "camera roll" | "focal length"
+                ))
                 .all(|s| emulated_by(&wide, true, &base, s).is_none())
         );
         // The table says so in the row and counts those rows apart.

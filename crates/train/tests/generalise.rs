@@ -61,13 +61,29 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
         "part geometry",
         "camera distance",
         "camera tilt",
+        "focal length",
         "camera roll",
         "hand-eye error",
     ] {
         assert!(rows.iter().any(|r| r["factor"] == f), "{f} missing");
     }
-    // The last row: the same settings drawn by the second renderer, from its own cache.
-    let last = &rows[rows.len() - 1];
+    // The placement rows again on the second renderer, after its own row.
+    let at = rows.iter().position(|r| r["factor"] == "renderer").unwrap();
+    assert_eq!(rows.len() - at - 1, 7, "3 distances, 2 tilts, 2 lenses");
+    assert!(
+        rows[at + 1..]
+            .iter()
+            .all(|r| r["evaluated"].as_str().unwrap().ends_with(", altcell")),
+        "{:?}",
+        &rows[at + 1..]
+    );
+    let lens = row("focal length", "+10 %, altcell");
+    let lens_set = data::Dataset::open(std::path::Path::new(lens["data"].as_str().unwrap())).unwrap();
+    let nominal = data::Dataset::open(std::path::Path::new(rows[0]["data"].as_str().unwrap())).unwrap();
+    let (f1, f0) = (lens_set.meta().intrinsics.fx, nominal.meta().intrinsics.fx);
+    assert!((f1 / f0 - 1.1).abs() < 1e-4, "fx {f1} against {f0}");
+    // The renderer row: the same settings drawn by the second renderer, from its own cache.
+    let last = &rows[at];
     assert_eq!(
         (&last["factor"], &last["evaluated"], &last["held_out"]),
         (
@@ -214,14 +230,15 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
             .unwrap();
-    let labelled: Vec<&serde_json::Value> = v["rows"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|r| r["label"] == "validation")
-        .map(|r| &r["factor"])
-        .collect();
-    assert_eq!(labelled, [&serde_json::json!("renderer")]);
+    // `renderer` names every row the second renderer draws: its placement rows too.
+    let by_altcell = |r: &serde_json::Value| {
+        r["factor"] == "renderer" || r["evaluated"].as_str().unwrap().ends_with(", altcell")
+    };
+    let rows_v = v["rows"].as_array().unwrap();
+    assert_eq!(rows_v.iter().filter(|r| by_altcell(r)).count(), 8);
+    for r in rows_v {
+        assert_eq!(r["label"] == "validation", by_altcell(r), "{r}");
+    }
     let (ok, _, stderr) = generalise(&["--run", run.to_str().unwrap(), "--validation", "rendrer"]);
     assert!(
         !ok && stderr.contains("rendrer") && stderr.contains("renderer"),
@@ -270,6 +287,6 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
         serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
             .unwrap();
     for r in d["rows"].as_array().unwrap() {
-        assert_eq!(r["label"] == "fine_tuned", r["factor"] == "renderer", "{r}");
+        assert_eq!(r["label"] == "fine_tuned", by_altcell(r), "{r}");
     }
 }
