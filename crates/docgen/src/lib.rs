@@ -283,6 +283,7 @@ struct GenRow<'a> {
     angle: f64,
     radius: f64,
     ratio: f64,
+    radius_ratio: f64,
 }
 
 fn generalisation_rows(r: &Record) -> Result<Vec<GenRow<'_>>, DocError> {
@@ -291,6 +292,7 @@ fn generalisation_rows(r: &Record) -> Result<Vec<GenRow<'_>>, DocError> {
         .filter(|rows| !rows.is_empty())
         .ok_or_else(|| r.bad("no rows"))?;
     let base = r.num(&rows[0]["metrics"]["angle_mae_deg"], "rows[0] angle")?;
+    let base_radius = r.num(&rows[0]["metrics"]["radius_mae_mm"], "rows[0] radius")?;
     rows.iter()
         .enumerate()
         .map(|(i, row)| {
@@ -308,13 +310,15 @@ fn generalisation_rows(r: &Record) -> Result<Vec<GenRow<'_>>, DocError> {
                 _ => "inside the training ranges",
             };
             let angle = r.num(&row["metrics"]["angle_mae_deg"], "angle_mae_deg")?;
+            let radius = r.num(&row["metrics"]["radius_mae_mm"], "radius_mae_mm")?;
             Ok(GenRow {
                 factor: r.str(&row["factor"], "factor")?,
                 evaluated: r.str(&row["evaluated"], "evaluated")?,
                 kind,
                 angle,
-                radius: r.num(&row["metrics"]["radius_mae_mm"], "radius_mae_mm")?,
+                radius,
                 ratio: angle / base.max(1e-9),
+                radius_ratio: radius / base_radius.max(1e-9),
             })
         })
         .collect()
@@ -808,6 +812,64 @@ fn held_out_row(
     Ok(())
 }
 
+/// The factors of the camera-placement rows (issue #39: distance, tilt, focal length on both
+/// renderers); a record with a `focal length` row has them.
+const PLACEMENT: [&str; 3] = ["camera distance", "camera tilt", "focal length"];
+
+/// The headline's row of a generalisation record's camera-placement rows, when it has them:
+/// how many of each kind, and the worst angle and radius, each as its ratio to the in-domain
+/// set's.
+fn placement_row(
+    s: &mut String,
+    g: &Record,
+    rows: &[GenRow],
+    dir: &Path,
+) -> Result<(), DocError> {
+    if !rows.iter().any(|r| r.factor == "focal length") {
+        return Ok(());
+    }
+    let placed: Vec<&GenRow> = rows
+        .iter()
+        .filter(|r| PLACEMENT.contains(&r.factor))
+        .collect();
+    let mut kinds: Vec<(&str, usize)> = Vec::new();
+    for r in &placed {
+        match kinds.iter_mut().find(|(k, _)| *k == r.kind) {
+            Some((_, n)) => *n += 1,
+            None => kinds.push((r.kind, 1)),
+        }
+    }
+    let worst = |key: fn(&GenRow) -> f64| {
+        placed
+            .iter()
+            .copied()
+            .max_by(|a, b| key(a).total_cmp(&key(b)))
+            .ok_or_else(|| g.bad("no placement row"))
+    };
+    let (a, r) = (worst(|r| r.ratio)?, worst(|r| r.radius_ratio)?);
+    let _ = writeln!(
+        s,
+        "| camera placement on both renderers: distance 70 / 75 / 100 mm, tilt ±8°, lens ±10 % ({} rows: {}): worst angle / worst radius, x in domain | {:.2}° ({}: {}, {:.2}x) / {:.3} mm ({}: {}, {:.2}x) | {} | {} |",
+        placed.len(),
+        kinds
+            .iter()
+            .map(|(k, n)| format!("{n} {k}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        a.angle,
+        a.factor,
+        a.evaluated,
+        a.ratio,
+        r.radius,
+        r.factor,
+        r.evaluated,
+        r.radius_ratio,
+        g.provenance("cpu")?,
+        g.link(dir, "generalisation.json")
+    );
+    Ok(())
+}
+
 fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
     let q = Record::open(root, records::QUICKSTART)?;
     let g = Record::open(root, records::GENERALISATION)?;
@@ -827,7 +889,12 @@ fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
     );
     let rows = generalisation_rows(&g)?;
     held_out_row(&mut s, &g, &rows, dir, "")?;
-    for v in rows.iter().filter(|r| r.kind == "validation") {
+    // The rows that are not placement rows and chose the recipe, one line each (the
+    // placement rows have their line below).
+    for v in rows
+        .iter()
+        .filter(|r| r.kind == "validation" && !PLACEMENT.contains(&r.factor))
+    {
         let _ = writeln!(
             s,
             "| {} → {} (a validation set: it chose the recipe) | {:.2}° / {:.3} mm ({:.2}x) | {} | {} |",
@@ -840,6 +907,7 @@ fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
             g.link(dir, "generalisation.json")
         );
     }
+    placement_row(&mut s, &g, &rows, dir)?;
     let seeds = [records::WIRE[1].2, records::WIRE[2].2]
         .into_iter()
         .map(|rel| Record::open(root, rel))
