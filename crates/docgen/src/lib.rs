@@ -412,14 +412,14 @@ fn generalisation(root: &Path, rel: &'static str, dir: &Path) -> Result<String, 
     let r = Record::open(root, rel)?;
     let rows = generalisation_rows(&r)?;
     let mut s = String::from(
-        "| factor | evaluated on | what the row is | angle MAE | x in domain | radius MAE |\n\
-         |---|---|---|---|---|---|\n",
+        "| factor | evaluated on | what the row is | angle MAE | x in domain | radius MAE | x in domain |\n\
+         |---|---|---|---|---|---|---|\n",
     );
     for g in &rows {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {:.2}° | {:.2} | {:.3} mm |",
-            g.factor, g.evaluated, g.kind, g.angle, g.ratio, g.radius
+            "| {} | {} | {} | {:.2}° | {:.2} | {:.3} mm | {:.2} |",
+            g.factor, g.evaluated, g.kind, g.angle, g.ratio, g.radius, g.radius_ratio
         );
     }
     let count = |kind: &str| rows.iter().filter(|g| g.kind == kind).count();

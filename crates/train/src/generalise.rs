@@ -470,7 +470,8 @@ pub fn emulated_by(
             let f = shift.config.focal_scale / base.focal_scale;
             ((f - 1.0).abs() <= aug.zoom).then(|| {
                 format!(
-                    "the zoom of ± {:.0} % scales the image as a lens ± {:.0} % longer does",
+                    "the zoom of ± {:.0} % scales the image as a lens up to {:.0} % longer or \
+                     shorter does",
                     100.0 * aug.zoom,
                     100.0 * aug.zoom
                 )
