@@ -1361,6 +1361,58 @@ mod tests {
         dir
     }
 
+    /// The headline's placement line: its rows counted by kind, the worst angle and radius
+    /// each as a ratio to the in-domain row's, other factors left out; none without the rows.
+    #[test]
+    fn the_placement_line_counts_its_rows_and_names_the_worst_ratios() {
+        let dir = tempfile::tempdir().unwrap();
+        let rel = "g/generalisation.json";
+        let row = |factor: &str, evaluated: &str, emulated: Option<&str>, label: Option<&str>, a: f64, r: f64| {
+            let mut v = serde_json::json!({
+                "factor": factor, "evaluated": evaluated, "held_out": true,
+                "metrics": {"angle_mae_deg": a, "radius_mae_mm": r}
+            });
+            if let Some(e) = emulated {
+                v["emulated"] = e.into();
+            }
+            if let Some(l) = label {
+                v["label"] = l.into();
+            }
+            v
+        };
+        let write = |rows: Vec<Value>| {
+            let json = serde_json::json!({
+                "rows": rows,
+                "record": {"provenance": {"commit": "abc1234", "cpu": "AMD EPYC", "command": "train generalise"}}
+            });
+            std::fs::create_dir_all(dir.path().join("g")).unwrap();
+            std::fs::write(dir.path().join(rel), json.to_string()).unwrap();
+            let r = Record::open(dir.path(), rel).unwrap();
+            let mut s = String::new();
+            placement_row(&mut s, &r, &generalisation_rows(&r).unwrap(), Path::new("")).unwrap();
+            s
+        };
+        let line = write(vec![
+            row("in domain", "new scenes", None, None, 5.0, 0.3),
+            row("camera distance", "70 mm", None, None, 7.5, 0.45),
+            row("camera tilt", "38°", None, None, 6.0, 0.6),
+            row("focal length", "+10 %", Some("the zoom"), None, 5.5, 0.31),
+            row("focal length", "+10 %, altcell", None, Some("validation"), 9.0, 0.5),
+            row("background", "cluttered", None, None, 20.0, 2.0),
+        ]);
+        assert!(
+            line.contains("(4 rows: 2 held out, 1 emulated, 1 validation)"),
+            "{line}"
+        );
+        assert!(line.contains("9.00° (focal length: +10 %, altcell, 1.80x)"), "{line}");
+        assert!(line.contains("0.600 mm (camera tilt: 38°, 2.00x)"), "{line}");
+        let older = write(vec![
+            row("in domain", "new scenes", None, None, 5.0, 0.3),
+            row("camera distance", "75 mm", None, None, 7.5, 0.45),
+        ]);
+        assert_eq!(older, "");
+    }
+
     #[test]
     fn blocks_are_written_checked_and_refused_from_a_dirty_record() {
         let dir = repo();
