@@ -114,10 +114,9 @@ fn a_metric_window_needs_the_cameras_intrinsics_and_matches_training_evaluation(
         lr: 1e-3,
         patches: 2,
     };
-    let text = tiny.toml().replace(
-        "size_frac = 0.4 }",
-        "size_frac = 0.4, size_mm = 38.0 }",
-    );
+    let text = tiny
+        .toml()
+        .replace("size_frac = 0.4 }", "size_frac = 0.4, size_mm = 38.0 }");
     assert!(text.contains("size_mm"));
     let summary = tiny.train_text(dir.path(), &text);
     let mut estimator = Estimator::from_run(&summary.dir, Backend::Flex).unwrap();
@@ -161,7 +160,10 @@ fn a_metric_window_needs_the_cameras_intrinsics_and_matches_training_evaluation(
     for (record, &index) in records.iter().zip(&test) {
         let frame = dataset.load_frame(index).unwrap();
         let e = estimator.estimate(&frame).unwrap();
-        assert!((e.alpha_deg - record.alpha_deg).abs() < 1e-3, "{e:?} vs {record:?}");
+        assert!(
+            (e.alpha_deg - record.alpha_deg).abs() < 1e-3,
+            "{e:?} vs {record:?}"
+        );
         assert!((e.r_mm - record.r_mm).abs() < 1e-4);
         // The window drawn is the one the network saw: sized from the frame's depth.
         let w = estimator.window(&frame);

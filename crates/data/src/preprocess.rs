@@ -378,7 +378,10 @@ impl Patch {
             ));
         };
         if !(crate::error::is_positive(intr.fx) && crate::error::is_positive(intr.fy)) {
-            return no(format!("intrinsics fx {} / fy {} must be > 0", intr.fx, intr.fy));
+            return no(format!(
+                "intrinsics fx {} / fy {} must be > 0",
+                intr.fx, intr.fy
+            ));
         }
         let Some(depth) = &frame.depth else {
             return no("the frame has no depth image".into());

@@ -171,7 +171,11 @@ fn a_metric_window_keeps_a_millimetre_the_same_size_at_any_distance_and_lens() {
                 let (frame, _) = cell.scene(i);
                 let w = Patch::window(spec, &frame, Some(&intr)).expect("window");
                 let (cx, cy) = w.centre();
-                assert_eq!((cx, cy), (160.0, 120.0), "centred where the nominal window is");
+                assert_eq!(
+                    (cx, cy),
+                    (160.0, 120.0),
+                    "centred where the nominal window is"
+                );
                 assert_eq!(w.width, w.height, "square pixels, a square window");
                 w.width
             })
@@ -199,7 +203,10 @@ fn a_metric_window_keeps_a_millimetre_the_same_size_at_any_distance_and_lens() {
     // A 10 % longer lens: a 10 % larger window (fx x 1.1; the probe window, fixed in pixels,
     // sees a little less of the scene, so its median moves by up to 2 %).
     let long = side(88.0, 1.1, &spec);
-    assert!((long / nominal - 1.1).abs() < 0.02, "{long} against {nominal}");
+    assert!(
+        (long / nominal - 1.1).abs() < 0.02,
+        "{long} against {nominal}"
+    );
 
     // No scale, no window: without intrinsics, without depth, with too little depth.
     let cell = SyntheticCell::new(SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo))
@@ -216,7 +223,10 @@ fn a_metric_window_keeps_a_millimetre_the_same_size_at_any_distance_and_lens() {
         // Only the top rows keep their depth: none inside the probe window.
         d.iter_mut().skip(320 * 60).for_each(|v| *v = 0);
     }
-    no_scale(Patch::window(&spec, &frame, Some(&intr)), "0 of the 9216 pixels");
+    no_scale(
+        Patch::window(&spec, &frame, Some(&intr)),
+        "0 of the 9216 pixels",
+    );
     frame.depth = None;
     no_scale(Patch::window(&spec, &frame, Some(&intr)), "no depth");
     frame.depth = depth;

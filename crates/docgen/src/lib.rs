@@ -819,12 +819,7 @@ const PLACEMENT: [&str; 3] = ["camera distance", "camera tilt", "focal length"];
 /// The headline's row of a generalisation record's camera-placement rows, when it has them:
 /// how many of each kind, and the worst angle and radius, each as its ratio to the in-domain
 /// set's.
-fn placement_row(
-    s: &mut String,
-    g: &Record,
-    rows: &[GenRow],
-    dir: &Path,
-) -> Result<(), DocError> {
+fn placement_row(s: &mut String, g: &Record, rows: &[GenRow], dir: &Path) -> Result<(), DocError> {
     if !rows.iter().any(|r| r.factor == "focal length") {
         return Ok(());
     }
@@ -1367,7 +1362,12 @@ mod tests {
     fn the_placement_line_counts_its_rows_and_names_the_worst_ratios() {
         let dir = tempfile::tempdir().unwrap();
         let rel = "g/generalisation.json";
-        let row = |factor: &str, evaluated: &str, emulated: Option<&str>, label: Option<&str>, a: f64, r: f64| {
+        let row = |factor: &str,
+                   evaluated: &str,
+                   emulated: Option<&str>,
+                   label: Option<&str>,
+                   a: f64,
+                   r: f64| {
             let mut v = serde_json::json!({
                 "factor": factor, "evaluated": evaluated, "held_out": true,
                 "metrics": {"angle_mae_deg": a, "radius_mae_mm": r}
@@ -1397,15 +1397,28 @@ mod tests {
             row("camera distance", "70 mm", None, None, 7.5, 0.45),
             row("camera tilt", "38°", None, None, 6.0, 0.6),
             row("focal length", "+10 %", Some("the zoom"), None, 5.5, 0.31),
-            row("focal length", "+10 %, altcell", None, Some("validation"), 9.0, 0.5),
+            row(
+                "focal length",
+                "+10 %, altcell",
+                None,
+                Some("validation"),
+                9.0,
+                0.5,
+            ),
             row("background", "cluttered", None, None, 20.0, 2.0),
         ]);
         assert!(
             line.contains("(4 rows: 2 held out, 1 emulated, 1 validation)"),
             "{line}"
         );
-        assert!(line.contains("9.00° (focal length: +10 %, altcell, 1.80x)"), "{line}");
-        assert!(line.contains("0.600 mm (camera tilt: 38°, 2.00x)"), "{line}");
+        assert!(
+            line.contains("9.00° (focal length: +10 %, altcell, 1.80x)"),
+            "{line}"
+        );
+        assert!(
+            line.contains("0.600 mm (camera tilt: 38°, 2.00x)"),
+            "{line}"
+        );
         let older = write(vec![
             row("in domain", "new scenes", None, None, 5.0, 0.3),
             row("camera distance", "75 mm", None, None, 7.5, 0.45),

@@ -405,7 +405,9 @@ mod tests {
         let meta = mixed.meta();
         assert_eq!(meta.intrinsics, pih.meta().intrinsics);
         assert!(
-            meta.description.as_deref().is_some_and(|d| d.contains("30 % altcell")),
+            meta.description
+                .as_deref()
+                .is_some_and(|d| d.contains("30 % altcell")),
             "{meta:?}"
         );
     }

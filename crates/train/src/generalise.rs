@@ -913,13 +913,20 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
             emulated: emulated_by(&c.augment.spec, c.augment.enabled, &base, shift),
             label: if i == 0 {
                 None
-            } else if options.fine_tuned_on.iter().any(|f| names(f, shift, all[0].renderer))
+            } else if options
+                .fine_tuned_on
+                .iter()
+                .any(|f| names(f, shift, all[0].renderer))
                 || own_generator.as_ref().is_some_and(|own| {
                     shift.renderer == Renderer::Pih && same_generator(own, &shift.config)
                 })
             {
                 Some(RowLabel::FineTuned)
-            } else if options.validation.iter().any(|f| names(f, shift, all[0].renderer)) {
+            } else if options
+                .validation
+                .iter()
+                .any(|f| names(f, shift, all[0].renderer))
+            {
                 Some(RowLabel::Validation)
             } else {
                 None
@@ -983,9 +990,7 @@ mod tests {
         let placement = |renderer: Renderer| -> Vec<(&str, f32, f32, f32)> {
             all.iter()
                 .filter(|s| s.renderer == renderer && s.factor != "renderer")
-                .filter(|s| {
-                    ["camera distance", "camera tilt", "focal length"].contains(&s.factor)
-                })
+                .filter(|s| ["camera distance", "camera tilt", "focal length"].contains(&s.factor))
                 .map(|s| {
                     (
                         s.factor,
@@ -1010,7 +1015,11 @@ mod tests {
         assert_eq!(placement(Renderer::Altcell), expected);
         for s in &all[r + 1..] {
             assert_eq!(s.renderer, Renderer::Altcell);
-            assert!(s.held_out && s.evaluated.ends_with("altcell"), "{}", s.evaluated);
+            assert!(
+                s.held_out && s.evaluated.ends_with("altcell"),
+                "{}",
+                s.evaluated
+            );
             assert_ne!(&s.config, own, "{} changes nothing", s.factor);
         }
         for s in &all[1..r] {
@@ -1111,15 +1120,15 @@ mod tests {
             .filter(|s| s.factor == "renderer")
             .map(|s| (s.renderer, s.held_out))
             .collect();
-        assert_eq!(
-            alone,
-            [(Renderer::Altcell, false), (Renderer::Pih, false)]
-        );
+        assert_eq!(alone, [(Renderer::Altcell, false), (Renderer::Pih, false)]);
         // The placements again on the second renderer, held out by their placement alone.
         let again: Vec<&Shift> = all[r + 2..].iter().collect();
         assert_eq!(again.len(), 7);
         assert!(again.iter().all(|s| s.renderer == Renderer::Altcell));
-        assert!(again.iter().all(|s| s.held_out), "70/75/100 mm, ±8°, ±10 % are outside");
+        assert!(
+            again.iter().all(|s| s.held_out),
+            "70/75/100 mm, ±8°, ±10 % are outside"
+        );
         // A run of the second renderer alone: pih's generator is its held-out renderer.
         let alt = shifts_drawn_by(&base, Renderer::Altcell, 50, 3);
         let rows: Vec<(Renderer, bool)> = alt
@@ -1184,10 +1193,7 @@ mod tests {
         // Only held-out rows are matched, and only geometric factors.
         assert!(
             all.iter()
-                .filter(|s| !matches!(
-                    s.factor,
-                    "camera distance" | "camera roll" | "focal length"
-                ))
+                .filter(|s| !matches!(s.factor, "camera distance" | "camera roll" | "focal length"))
                 .all(|s| emulated_by(&wide, true, &base, s).is_none())
         );
         // The table says so in the row and counts those rows apart.

@@ -78,8 +78,10 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
         &rows[at + 1..]
     );
     let lens = row("focal length", "+10 %, altcell");
-    let lens_set = data::Dataset::open(std::path::Path::new(lens["data"].as_str().unwrap())).unwrap();
-    let nominal = data::Dataset::open(std::path::Path::new(rows[0]["data"].as_str().unwrap())).unwrap();
+    let lens_set =
+        data::Dataset::open(std::path::Path::new(lens["data"].as_str().unwrap())).unwrap();
+    let nominal =
+        data::Dataset::open(std::path::Path::new(rows[0]["data"].as_str().unwrap())).unwrap();
     let (f1, f0) = (lens_set.meta().intrinsics.fx, nominal.meta().intrinsics.fx);
     assert!((f1 / f0 - 1.1).abs() < 1e-4, "fx {f1} against {f0}");
     // The renderer row: the same settings drawn by the second renderer, from its own cache.
