@@ -14,6 +14,44 @@ use pih::infer::{Estimator, InferError};
 use pih::model::Backend;
 use pih::train;
 
+/// The synthetic dataset the tiny run under `dir` trained on, and its test split.
+fn trained_dataset(dir: &std::path::Path) -> (Arc<Dataset>, Vec<usize>) {
+    let ds_dir = std::fs::read_dir(dir.join("runs/datasets"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+        .unwrap();
+    let dataset = Arc::new(Dataset::open(&ds_dir).unwrap());
+    let test = dataset.split_indices(Split::Test);
+    (dataset, test)
+}
+
+/// The training crate's evaluation of the frames `test` of `dataset` by the run in `run`.
+fn evaluation(
+    run: &std::path::Path,
+    dataset: &Arc<Dataset>,
+    test: &[usize],
+    manifest: &pih::rundir::RunManifest,
+) -> Vec<train::eval::Record> {
+    train::eval::predict(
+        &train::RunDir::at(run)
+            .load_model(&Backend::Flex.device().unwrap())
+            .unwrap()
+            .1
+            .valid(),
+        dataset.clone(),
+        test.to_vec(),
+        &manifest.preprocess,
+        1,
+        4,
+        1,
+        manifest.r_max_mm,
+        manifest.eval.threshold,
+        &Backend::Flex.device().unwrap(),
+    )
+    .unwrap()
+}
+
 #[test]
 fn estimator_matches_training_evaluation_and_rejects_bad_frames() {
     let dir = tempfile::tempdir().unwrap();
@@ -33,36 +71,14 @@ fn estimator_matches_training_evaluation_and_rejects_bad_frames() {
     .train(dir.path());
     let mut estimator = Estimator::from_run(&summary.dir, Backend::Flex).unwrap();
 
-    let ds_dir = std::fs::read_dir(dir.path().join("runs/datasets"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.'))
-        .unwrap();
-    let dataset = Arc::new(Dataset::open(&ds_dir).unwrap());
-    let test = dataset.split_indices(Split::Test);
+    let (dataset, test) = trained_dataset(dir.path());
     assert!(
         test.len() >= 4,
         "a test split to compare on: {} frames",
         test.len()
     );
     let manifest = estimator.manifest().clone();
-    let records = train::eval::predict(
-        &train::RunDir::at(&summary.dir)
-            .load_model(&Backend::Flex.device().unwrap())
-            .unwrap()
-            .1
-            .valid(),
-        dataset.clone(),
-        test.clone(),
-        &manifest.preprocess,
-        1,
-        4,
-        1,
-        manifest.r_max_mm,
-        manifest.eval.threshold,
-        &Backend::Flex.device().unwrap(),
-    )
-    .unwrap();
+    let records = evaluation(&summary.dir, &dataset, &test, &manifest);
     assert_eq!(records.len(), test.len(), "one record a test frame");
     for (record, &index) in records.iter().zip(&test) {
         let e = estimator
@@ -123,13 +139,7 @@ fn a_metric_window_needs_the_cameras_intrinsics_and_matches_training_evaluation(
     assert!(estimator.needs_intrinsics());
     assert_eq!(estimator.spec().roi.size_mm, Some(38.0));
 
-    let ds_dir = std::fs::read_dir(dir.path().join("runs/datasets"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.'))
-        .unwrap();
-    let dataset = Arc::new(Dataset::open(&ds_dir).unwrap());
-    let test = dataset.split_indices(Split::Test);
+    let (dataset, test) = trained_dataset(dir.path());
     let frame = dataset.load_frame(test[0]).unwrap();
     match estimator.estimate(&frame) {
         Err(InferError::Frame(pih::data::DataError::NoScale { reason })) => {
@@ -139,23 +149,7 @@ fn a_metric_window_needs_the_cameras_intrinsics_and_matches_training_evaluation(
     }
     estimator.set_intrinsics(Some(dataset.meta().intrinsics));
     let manifest = estimator.manifest().clone();
-    let records = train::eval::predict(
-        &train::RunDir::at(&summary.dir)
-            .load_model(&Backend::Flex.device().unwrap())
-            .unwrap()
-            .1
-            .valid(),
-        dataset.clone(),
-        test.clone(),
-        &manifest.preprocess,
-        1,
-        4,
-        1,
-        manifest.r_max_mm,
-        manifest.eval.threshold,
-        &Backend::Flex.device().unwrap(),
-    )
-    .unwrap();
+    let records = evaluation(&summary.dir, &dataset, &test, &manifest);
     assert_eq!(records.len(), test.len());
     for (record, &index) in records.iter().zip(&test) {
         let frame = dataset.load_frame(index).unwrap();

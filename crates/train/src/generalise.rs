@@ -219,33 +219,8 @@ pub fn shifts_drawn_by(
             &move |c| c.max_bend_deg = bend,
         );
     }
-    for d in PLACEMENT_DISTANCES_MM {
-        push(
-            "camera distance",
-            distance_trained(base),
-            format!("{d:.0} mm"),
-            distance_held_out(base, d),
-            &move |c| c.camera_distance_mm = d,
-        );
-    }
-    for t in PLACEMENT_TILTS_DEG {
-        let tilt = (base.camera_tilt_deg + t).max(0.0);
-        push(
-            "camera tilt",
-            tilt_trained(base),
-            format!("{tilt}°"),
-            t.abs() > base.pose_jitter_deg,
-            &move |c| c.camera_tilt_deg = tilt,
-        );
-    }
-    for f in PLACEMENT_FOCAL_SCALES {
-        push(
-            "focal length",
-            focal_trained(base),
-            focal_evaluated(f),
-            f != base.focal_scale,
-            &move |c| c.focal_scale = f,
-        );
+    for p in placements(base) {
+        push(p.factor, p.trained, p.evaluated, p.held_out, &*p.edit);
     }
     let roll = base.camera_roll_deg + 6.0;
     push(
@@ -320,33 +295,53 @@ pub fn shifts_drawn_by(
             renderer: again,
         });
     };
+    for p in placements(base) {
+        alt(p.factor, p.trained, p.evaluated, p.held_out, &*p.edit);
+    }
+    out
+}
+
+/// One row of the camera's placement: its factor, training and evaluated values, whether the
+/// generator's draw holds it out, and the edit of the set's config.
+struct Placement {
+    factor: &'static str,
+    trained: String,
+    evaluated: String,
+    held_out: bool,
+    edit: Box<dyn Fn(&mut SynthConfig)>,
+}
+
+/// The placement rows of `base` (issue #39), in the tables' order: the distances, the tilts,
+/// the lenses.
+fn placements(base: &SynthConfig) -> Vec<Placement> {
+    let mut out = Vec::new();
     for d in PLACEMENT_DISTANCES_MM {
-        alt(
-            "camera distance",
-            distance_trained(base),
-            format!("{d:.0} mm"),
-            distance_held_out(base, d),
-            &move |c| c.camera_distance_mm = d,
-        );
+        out.push(Placement {
+            factor: "camera distance",
+            trained: distance_trained(base),
+            evaluated: format!("{d:.0} mm"),
+            held_out: distance_held_out(base, d),
+            edit: Box::new(move |c| c.camera_distance_mm = d),
+        });
     }
     for t in PLACEMENT_TILTS_DEG {
         let tilt = (base.camera_tilt_deg + t).max(0.0);
-        alt(
-            "camera tilt",
-            tilt_trained(base),
-            format!("{tilt}°"),
-            t.abs() > base.pose_jitter_deg,
-            &move |c| c.camera_tilt_deg = tilt,
-        );
+        out.push(Placement {
+            factor: "camera tilt",
+            trained: tilt_trained(base),
+            evaluated: format!("{tilt}°"),
+            held_out: t.abs() > base.pose_jitter_deg,
+            edit: Box::new(move |c| c.camera_tilt_deg = tilt),
+        });
     }
     for f in PLACEMENT_FOCAL_SCALES {
-        alt(
-            "focal length",
-            focal_trained(base),
-            focal_evaluated(f),
-            f != base.focal_scale,
-            &move |c| c.focal_scale = f,
-        );
+        out.push(Placement {
+            factor: "focal length",
+            trained: focal_trained(base),
+            evaluated: focal_evaluated(f),
+            held_out: f != base.focal_scale,
+            edit: Box::new(move |c| c.focal_scale = f),
+        });
     }
     out
 }
