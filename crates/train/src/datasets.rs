@@ -76,11 +76,6 @@ impl Renderer {
             altcell_per_mille => Renderer::Mixed { altcell_per_mille },
         }
     }
-
-    /// Whether the second renderer draws any of its scenes.
-    pub fn uses_altcell(self) -> bool {
-        self != Renderer::Pih
-    }
 }
 
 /// Scenes of both renderers, one dataset: scene `i` is the second renderer's scene `i` with

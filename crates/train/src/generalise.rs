@@ -119,16 +119,9 @@ pub fn shifts_drawn_by(
                     evaluated: String,
                     held_out: bool,
                     edit: &dyn Fn(&mut SynthConfig)| {
-        let mut config = own.clone();
-        edit(&mut config);
-        out.push(Shift {
-            factor,
-            trained,
-            evaluated,
-            held_out,
-            config,
-            renderer: drawn_by,
-        });
+        out.push(Shift::edited(
+            &own, drawn_by, factor, trained, evaluated, held_out, edit,
+        ));
     };
     let other = base.camera.other();
     if base.other_sensor_fraction > 0.0 {
@@ -279,26 +272,42 @@ pub fn shifts_drawn_by(
         Renderer::Altcell
     };
     let renderer_held_out = drawn_by == Renderer::Pih || drawn_by == Renderer::Altcell;
-    let mut alt = |factor: &'static str,
-                   trained: String,
-                   evaluated: String,
-                   held_out: bool,
-                   edit: &dyn Fn(&mut SynthConfig)| {
-        let mut config = own.clone();
-        edit(&mut config);
-        out.push(Shift {
-            factor,
-            trained,
-            evaluated: format!("{evaluated}, {}", again.short_name()),
-            held_out: held_out || renderer_held_out,
-            config,
-            renderer: again,
-        });
-    };
     for p in placements(base) {
-        alt(p.factor, p.trained, p.evaluated, p.held_out, &*p.edit);
+        out.push(Shift::edited(
+            &own,
+            again,
+            p.factor,
+            p.trained,
+            format!("{}, {}", p.evaluated, again.short_name()),
+            p.held_out || renderer_held_out,
+            &*p.edit,
+        ));
     }
     out
+}
+
+impl Shift {
+    /// The set `edit` makes of `own`, drawn by `renderer`.
+    fn edited(
+        own: &SynthConfig,
+        renderer: Renderer,
+        factor: &'static str,
+        trained: String,
+        evaluated: String,
+        held_out: bool,
+        edit: &dyn Fn(&mut SynthConfig),
+    ) -> Shift {
+        let mut config = own.clone();
+        edit(&mut config);
+        Shift {
+            factor,
+            trained,
+            evaluated,
+            held_out,
+            config,
+            renderer,
+        }
+    }
 }
 
 /// One row of the camera's placement: its factor, training and evaluated values, whether the
