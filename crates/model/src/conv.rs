@@ -195,7 +195,7 @@ fn pih_params(conv: &Conv2d, x: &Tensor<4>, weight: &Tensor<4>) -> Option<ConvPa
 }
 
 /// Whether `device` is flex's, with or without autodiff.
-fn is_flex(device: &Device) -> bool {
+pub(crate) fn is_flex(device: &Device) -> bool {
     matches!(
         device.clone().inner().as_dispatch(),
         DispatchDevice::Flex(_)
@@ -287,6 +287,38 @@ fn valid_range(
     (lo..hi, (lo * stride + tap).saturating_sub(pad))
 }
 
+/// Where each tap of the kernel reads, for every output pixel of one image: `[kh·kw, L]`
+/// offsets into an input plane, [`PADDING`] where the tap falls in the padding.
+fn tap_offsets(g: &Geometry) -> Vec<u32> {
+    let l = g.l();
+    let mut offsets = vec![PADDING; g.kh * g.kw * l];
+    for i in 0..g.kh {
+        let (rows, ih0) = g.valid_rows(i);
+        for j in 0..g.kw {
+            let (cols, iw0) = g.valid_cols(j);
+            let tap = &mut offsets[(i * g.kw + j) * l..][..l];
+            for (step, oh) in rows.clone().enumerate() {
+                let ih = ih0 + step * g.stride[0];
+                for (col, ow) in cols.clone().enumerate() {
+                    let iw = iw0 + col * g.stride[1];
+                    // A plane of more than 4 Gi values is beyond any input here; such an
+                    // offset reads as padding rather than wrapping.
+                    tap[oh * g.wo + ow] = u32::try_from(ih * g.w + iw).unwrap_or(PADDING);
+                }
+            }
+        }
+    }
+    offsets
+}
+
+/// A [`tap_offsets`] entry for a tap in the padding: beyond every plane, so a `get` of it
+/// reads nothing.
+const PADDING: u32 = u32::MAX;
+
+/// The output rows below which [`im2col`] gathers through [`tap_offsets`] rather than copying
+/// rows: a row of a few values costs more in its copy's set-up than in the copy.
+const GATHER_BELOW_WIDTH: usize = 16;
+
 /// `col[K, B·L]` of `x` `[B, C_in, H, W]` (contiguous), zero where a tap falls in the padding.
 /// Every element is written, so the buffer comes from [`COLS`] as it was left.
 fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
@@ -296,12 +328,28 @@ fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
         return col;
     }
     let plane = g.h * g.w;
+    // Strided or narrow outputs gather; the rest copy whole rows (stride 1 along the width).
+    if g.stride[1] != 1 || g.wo < GATHER_BELOW_WIDTH {
+        let offsets = tap_offsets(g);
+        let taps = g.kh * g.kw;
+        col.par_chunks_mut(n).enumerate().for_each(|(row, out)| {
+            let (c, tap) = (row / taps, row % taps);
+            let offsets = &offsets[tap * l..][..l];
+            for b in 0..g.batch {
+                let src = &x[(b * g.c_in + c) * plane..][..plane];
+                for (d, &o) in out[b * l..][..l].iter_mut().zip(offsets) {
+                    *d = src.get(o as usize).copied().unwrap_or(0.0);
+                }
+            }
+        });
+        return col;
+    }
     col.par_chunks_mut(n).enumerate().for_each(|(row, out)| {
         let c = row / (g.kh * g.kw);
         let (i, j) = ((row / g.kw) % g.kh, row % g.kw);
         let (rows, ih0) = g.valid_rows(i);
         let (cols, iw0) = g.valid_cols(j);
-        let [sh, sw] = g.stride;
+        let sh = g.stride[0];
         for b in 0..g.batch {
             let src = &x[(b * g.c_in + c) * plane..][..plane];
             let dst = &mut out[b * l..][..l];
@@ -313,14 +361,7 @@ fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
                 let dst_row = &mut dst[oh * g.wo..][..g.wo];
                 dst_row[..cols.start].fill(0.0);
                 dst_row[cols.end..].fill(0.0);
-                if sw == 1 {
-                    dst_row[cols.clone()].copy_from_slice(&src_row[iw0..iw0 + cols.len()]);
-                } else {
-                    let taps = src_row[iw0..].iter().step_by(sw);
-                    for (d, s) in dst_row[cols.clone()].iter_mut().zip(taps) {
-                        *d = *s;
-                    }
-                }
+                dst_row[cols.clone()].copy_from_slice(&src_row[iw0..iw0 + cols.len()]);
             }
         }
     });
@@ -388,7 +429,7 @@ impl ColPool {
 }
 
 /// `dx` `[B, C_in, H, W]` from `dcol[K, B·L]`: every tap's gradient added to the input pixel
-/// it read.
+/// it read (through [`tap_offsets`]), tap by tap in the kernel's order.
 fn col2im(dcol: &[f32], g: &Geometry) -> Vec<f32> {
     let (n, l) = (g.n(), g.l());
     let image = g.c_in * g.h * g.w;
@@ -397,30 +438,15 @@ fn col2im(dcol: &[f32], g: &Geometry) -> Vec<f32> {
         return dx;
     }
     let plane = g.h * g.w;
-    let [sh, sw] = g.stride;
+    let taps = g.kh * g.kw;
+    let offsets = tap_offsets(g);
     dx.par_chunks_mut(image).enumerate().for_each(|(b, dx)| {
-        for c in 0..g.c_in {
-            let dst = &mut dx[c * plane..][..plane];
-            for i in 0..g.kh {
-                let (rows, ih0) = g.valid_rows(i);
-                for j in 0..g.kw {
-                    let (cols, iw0) = g.valid_cols(j);
-                    let row = (c * g.kh + i) * g.kw + j;
-                    let src = &dcol[row * n + b * l..][..l];
-                    for (step, oh) in rows.clone().enumerate() {
-                        let ih = ih0 + step * sh;
-                        let dst_row = &mut dst[ih * g.w..][..g.w];
-                        let src_row = &src[oh * g.wo..][..g.wo];
-                        if sw == 1 {
-                            let dst_row = &mut dst_row[iw0..iw0 + cols.len()];
-                            for (d, s) in dst_row.iter_mut().zip(&src_row[cols.clone()]) {
-                                *d += s;
-                            }
-                        } else {
-                            for (step, ow) in cols.clone().enumerate() {
-                                dst_row[iw0 + step * sw] += src_row[ow];
-                            }
-                        }
+        for (c, dst) in dx.chunks_exact_mut(plane).enumerate() {
+            for tap in 0..taps {
+                let src = &dcol[(c * taps + tap) * n + b * l..][..l];
+                for (&s, &o) in src.iter().zip(&offsets[tap * l..][..l]) {
+                    if let Some(d) = dst.get_mut(o as usize) {
+                        *d += s;
                     }
                 }
             }
@@ -435,7 +461,7 @@ fn flex(values: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
 }
 
 /// The f32 values of `t` in row-major order (copied only when `t` is not contiguous).
-fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+pub(crate) fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
     match t.as_slice::<f32>() {
         Some(slice) if t.is_contiguous() => std::borrow::Cow::Borrowed(slice),
         _ => std::borrow::Cow::Owned(t.to_contiguous().storage::<f32>().to_vec()),
@@ -786,11 +812,12 @@ mod tests {
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .with_bias(false)
             .init(&device);
-        for scale in [1e3, 1.0, -7.0] {
-            let x = Tensor::<4>::random([3, 6, 11, 9], Distribution::Normal(0.0, scale), &device);
+        // Narrow outputs (gathered through the tap offsets) and wide ones (row copies).
+        for (scale, w) in [(1e3, 9), (1.0, 20), (-7.0, 9), (3.0, 20)] {
+            let x = Tensor::<4>::random([3, 6, 11, w], Distribution::Normal(0.0, scale), &device);
             let want = values_of(conv.forward(x.clone()));
             let got = values_of(pih(&conv, x));
-            assert!(rel_diff(&got, &want) < 1e-5, "scale {scale}");
+            assert!(rel_diff(&got, &want) < 1e-5, "scale {scale}, width {w}");
         }
     }
 

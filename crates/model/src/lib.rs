@@ -11,6 +11,7 @@ mod heads;
 mod io;
 pub mod loss;
 mod network;
+pub mod norm;
 mod pih;
 pub mod resnet;
 

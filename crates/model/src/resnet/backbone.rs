@@ -3,7 +3,6 @@
 use burn::nn::pool::{AdaptiveAvgPool2d, AdaptiveAvgPool2dConfig, MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::activation::relu;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 
@@ -117,7 +116,7 @@ impl ResNet18 {
     /// - input: `[batch, channels_in, h, w]`
     /// - output: `[batch, widths[3]]`, the pooled features
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let x = relu(self.bn1.forward(stem(&self.conv1, x)));
+        let x = crate::norm::batch_norm_relu(&self.bn1, stem(&self.conv1, x));
         let mut x = self.maxpool.forward(x);
         for block in self
             .layer1

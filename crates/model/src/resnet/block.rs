@@ -3,7 +3,6 @@
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::activation::relu;
 
 /// Kaiming-normal, fan-out, ReLU gain: torchvision's initialisation of ResNet convolutions.
 pub(crate) fn conv_initializer() -> Initializer {
@@ -48,7 +47,7 @@ impl Downsample {
     /// - input: `[batch, channels_in, h, w]`
     /// - output: `[batch, channels_out, h / stride, w / stride]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.bn.forward(crate::conv::conv2d(&self.conv, x))
+        crate::norm::batch_norm(&self.bn, crate::conv::conv2d(&self.conv, x))
     }
 }
 
@@ -119,8 +118,7 @@ impl BasicBlock {
             Some(downsample) => downsample.forward(x.clone()),
             None => x.clone(),
         };
-        let out = relu(self.bn1.forward(crate::conv::conv2d(&self.conv1, x)));
-        let out = self.bn2.forward(crate::conv::conv2d(&self.conv2, out));
-        relu(out + identity)
+        let out = crate::norm::batch_norm_relu(&self.bn1, crate::conv::conv2d(&self.conv1, x));
+        crate::norm::batch_norm_add_relu(&self.bn2, crate::conv::conv2d(&self.conv2, out), identity)
     }
 }
