@@ -6,8 +6,10 @@
 //! (`scripts/torch_baseline.py`, a measuring stick, not part of pih; `pip install torch`).
 //!
 //! Each case synthesises a small dataset of its own (cached under the system temp folder),
-//! trains one epoch cut to a fixed number of batches, and reports the loop's samples/s and the
-//! share of time spent waiting for data. `PIH_BENCH_CASES=quickstart` runs the cases whose label
+//! trains two epochs cut to a fixed number of batches each, and reports the second's samples/s
+//! (the training's steady state: the first epoch decodes the frames into the frame cache, which
+//! every later epoch of a run reads; its rate is the `epoch 1` column) and the share of its time
+//! spent waiting for data. `PIH_BENCH_CASES=quickstart` runs the cases whose label
 //! starts with it.
 
 use std::path::Path;
@@ -53,7 +55,9 @@ fn main() -> anyhow::Result<()> {
     // `PIH_BENCH_ENGINE=pih` or `=burn`: one engine's rows only (profiling one of them).
     let engines = std::env::var("PIH_BENCH_ENGINE").ok().map(|e| e == "pih");
     println!("CPU: {}", cpu::CpuInfo::detect());
-    println!("case | batch | input | engine | replicas | batches | samples/s | data wait");
+    println!(
+        "case | batch | input | engine | replicas | batches | samples/s | data wait | epoch 1 samples/s"
+    );
     for ((label, config, batches, scenes, replicas), pih) in cases
         .into_iter()
         .flat_map(|case| [(case.clone(), true), (case, false)])
@@ -68,7 +72,7 @@ fn main() -> anyhow::Result<()> {
         };
         let mut overrides = vec![
             format!("train.conv=\"{}\"", if pih { "pih" } else { "burn" }),
-            "train.epochs=1".to_owned(),
+            "train.epochs=2".to_owned(),
             format!("data.synth.n={scenes}"),
             format!("name=bench_{}", label.replace([' ', ','], "_")),
         ];
@@ -91,18 +95,19 @@ fn main() -> anyhow::Result<()> {
             force: true,
         };
         let summary = train(&loaded, &options, false)?;
-        let Some(m) = summary.history.first() else {
+        let (Some(first), Some(m)) = (summary.history.first(), summary.history.last()) else {
             continue;
         };
         let train_s = m.seconds.max(1e-9);
         println!(
-            "{label} | {} | {}x{} | {engine} | {} | {batches} | {:.2} | {:.1} %",
+            "{label} | {} | {}x{} | {engine} | {} | {batches} | {:.2} | {:.1} % | {:.2}",
             loaded.config.train.batch_size,
             loaded.config.model.input_size,
             loaded.config.model.input_size,
             loaded.config.train.replicas,
             m.samples_per_s,
-            100.0 * m.data_wait_s / train_s
+            100.0 * m.data_wait_s / train_s,
+            first.samples_per_s
         );
     }
     if std::env::var("PIH_BENCH_TORCH").is_ok_and(|v| v == "1") {
@@ -136,11 +141,12 @@ fn torch_rows(only: &str) -> anyhow::Result<()> {
         );
     }
     // The script prints `case | batch | input | engine | samples/s`; the table has replicas,
-    // batches and data wait columns besides (none for torch: one process, random inputs).
+    // batches, data wait and epoch 1 columns besides (none for torch: one process, random
+    // inputs).
     for line in String::from_utf8_lossy(&output.stdout).lines() {
         let cells: Vec<&str> = line.split(" | ").collect();
         if let [case, batch, input, engine, rate] = cells[..] {
-            println!("{case} | {batch} | {input} | {engine} | - | - | {rate} | -");
+            println!("{case} | {batch} | {input} | {engine} | - | - | {rate} | - | -");
         }
     }
     Ok(())
