@@ -18,12 +18,15 @@
 //!
 //! Every product has the batch in its long dimension, so even the last stage of a 64x64 input
 //! (2x2 outputs) is a GEMM of `B·4` columns. The GEMMs are flex's own `float_matmul` (the `gemm`
-//! crate, strided, threaded by rayon); im2col and col2im are here, in safe Rust, over rayon.
-//! The input is not kept: the backward pass rebuilds `col` from the checkpointed input.
+//! crate, strided, threaded by rayon); im2col and col2im are here, in safe Rust, over rayon
+//! (strided and narrow outputs through a table of where each tap reads). A recorded
+//! convolution keeps its `col` for the backward pass when it is at most [`KEPT_COL_BYTES`];
+//! a larger one is rebuilt there from the checkpointed input.
 //!
 //! [`conv2d`] is what the network calls: while [`use_engine`] has chosen [`ConvEngine::Pih`] on
 //! the calling thread (training's `train.conv = "pih"`; Burn's by default, so runs keep their
-//! digits), it takes this path on a flex
+//! digits; the same choice fuses the training batch norms, [`crate::norm`]), it takes this
+//! path on a flex
 //! device (with or without autodiff) for f32 tensors and the convolutions ResNet-18 has, and
 //! Burn's own `Conv2d::forward` everywhere else (wgpu, ndarray, CUDA, other dtypes, bias,
 //! groups, dilation). The two are tested against each other; they agree to float rounding,

@@ -66,7 +66,7 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         let engine = if pih {
-            "pih (flex + model::conv)"
+            "pih (flex + model::conv + model::norm)"
         } else {
             "burn flex"
         };

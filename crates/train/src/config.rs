@@ -316,10 +316,12 @@ pub struct LoopConfig {
     /// count.
     #[serde(default = "default_replicas", skip_serializing_if = "is_one")]
     pub replicas: usize,
-    /// Where the convolutions run on the flex backend: `burn` (the default, Burn flex's own)
-    /// or `pih` (`model::conv`: forward and both gradients as batch-wide GEMMs; faster on a
-    /// 2-core CPU, see `docs/results/training-speed.md`). The two agree to float rounding, not
-    /// bit for bit, so a run's figures depend on it. Other backends ignore it.
+    /// Where the convolutions and batch norms run on the flex backend: `burn` (the default,
+    /// Burn flex's own) or `pih` (`model::conv`: forward and both gradients as batch-wide
+    /// GEMMs; `model::norm`: the training batch norms fused with the ReLU and residual sum
+    /// after them; faster on a 2-core CPU, see `docs/results/training-speed.md`). The two agree
+    /// to float rounding, not bit for bit, so a run's figures depend on it. Other backends
+    /// ignore it.
     #[serde(default, skip_serializing_if = "ConvEngine::is_burn")]
     pub conv: ConvEngine,
     /// Keep an exponential moving average of the weights with this decay per step (0 = off,
