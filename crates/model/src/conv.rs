@@ -20,7 +20,7 @@
 //! (2x2 outputs) is a GEMM of `B·4` columns. The GEMMs are flex's own `float_matmul` (the `gemm`
 //! crate, strided, threaded by rayon); im2col and col2im are here, in safe Rust, over rayon
 //! (strided and narrow outputs through a table of where each tap reads). A recorded
-//! convolution keeps its `col` for the backward pass when it is at most [`KEPT_COL_BYTES`];
+//! convolution keeps its `col` for the backward pass when it is at most 32 MiB;
 //! a larger one is rebuilt there from the checkpointed input.
 //!
 //! [`conv2d`] is what the network calls: while [`use_engine`] has chosen [`ConvEngine::Pih`] on
@@ -698,6 +698,7 @@ mod autodiff {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_util::{rel_diff, values_of};
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::Distribution;
 
@@ -708,21 +709,6 @@ mod tests {
             _ => [conv.stride, [0, 0]],
         };
         pih_conv2d(x, conv.weight.val(), ConvParams { stride, padding })
-    }
-
-    fn values_of<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().unwrap_or_default()
-    }
-
-    /// Largest difference relative to the largest magnitude of `want`.
-    fn rel_diff(got: &[f32], want: &[f32]) -> f32 {
-        assert_eq!(got.len(), want.len());
-        let scale = want.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-        got.iter()
-            .zip(want)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max)
-            / scale
     }
 
     #[test]

@@ -14,6 +14,8 @@ mod network;
 pub mod norm;
 mod pih;
 pub mod resnet;
+#[cfg(test)]
+mod test_util;
 
 pub use backend::Backend;
 pub use config::{HeadLayout, ModelConfig, Objective, Variant};

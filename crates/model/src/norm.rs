@@ -485,76 +485,84 @@ mod autodiff {
 
     use super::{Flex, NormParams, PihNorm, backward, forward};
 
-    /// The statistics the backward pass needs besides the checkpointed tensors.
-    type Stats = (FlexTensor, FlexTensor, NormParams);
-
-    /// The backward step without a residual: parents `x`, `γ`, `β`.
+    /// The backward step of the fused batch norm: `N = 3` parents (`x`, `γ`, `β`), or 4 with
+    /// the residual last. Its state: the parents' checkpoints, then the batch's mean and
+    /// variance and the op's parameters.
     #[derive(Debug)]
-    struct NormBackward;
+    struct NormBackward<const N: usize>;
 
-    impl Backward<Flex, 3> for NormBackward {
-        type State = (NodeId, NodeId, NodeId, Stats);
+    impl<const N: usize> Backward<Flex, N> for NormBackward<N> {
+        type State = ([NodeId; N], FlexTensor, FlexTensor, NormParams);
 
         fn backward(
             self,
-            ops: Ops<Self::State, 3>,
+            ops: Ops<Self::State, N>,
             grads: &mut Gradients,
             checkpointer: &mut Checkpointer,
         ) {
-            let [node_x, node_gamma, node_beta] = ops.parents;
             let dy = grads.consume::<Flex>(&ops.node);
-            let (x, gamma, beta, (mean, variance, params)) = ops.state;
-            let x = checkpointer.retrieve_node_output::<FlexTensor>(x);
-            let gamma = checkpointer.retrieve_node_output::<FlexTensor>(gamma);
-            let beta = checkpointer.retrieve_node_output::<FlexTensor>(beta);
-            let g = backward(&x, &gamma, &beta, None, &mean, &variance, &dy, params);
-            for (node, grad) in [(node_x, g.x), (node_gamma, g.gamma), (node_beta, g.beta)] {
-                if let Some(node) = node {
+            let (ids, mean, variance, params) = ops.state;
+            let inputs = ids.map(|id| checkpointer.retrieve_node_output::<FlexTensor>(id));
+            let [x, gamma, beta, residual @ ..] = inputs.as_slice() else {
+                return;
+            };
+            let g = backward(
+                x,
+                gamma,
+                beta,
+                residual.first(),
+                &mean,
+                &variance,
+                &dy,
+                params,
+            );
+            let computed = [Some(g.x), Some(g.gamma), Some(g.beta), g.residual];
+            for (node, grad) in ops.parents.into_iter().zip(computed) {
+                if let (Some(node), Some(grad)) = (node, grad) {
                     grads.register::<Flex>(node.id, grad);
                 }
             }
         }
     }
 
-    /// The backward step with a residual: parents `x`, `γ`, `β`, residual.
-    #[derive(Debug)]
-    struct NormAddBackward;
+    /// The fused op's output, mean and variance on `Autodiff<Flex, C>`.
+    type Outputs<C> = (
+        FloatTensor<Autodiff<Flex, C>>,
+        FloatTensor<Autodiff<Flex, C>>,
+        FloatTensor<Autodiff<Flex, C>>,
+    );
 
-    impl Backward<Flex, 4> for NormAddBackward {
-        type State = (NodeId, NodeId, NodeId, NodeId, Stats);
-
-        fn backward(
-            self,
-            ops: Ops<Self::State, 4>,
-            grads: &mut Gradients,
-            checkpointer: &mut Checkpointer,
-        ) {
-            let [node_x, node_gamma, node_beta, node_residual] = ops.parents;
-            let dy = grads.consume::<Flex>(&ops.node);
-            let (x, gamma, beta, residual, (mean, variance, params)) = ops.state;
-            let x = checkpointer.retrieve_node_output::<FlexTensor>(x);
-            let gamma = checkpointer.retrieve_node_output::<FlexTensor>(gamma);
-            let beta = checkpointer.retrieve_node_output::<FlexTensor>(beta);
-            let residual = checkpointer.retrieve_node_output::<FlexTensor>(residual);
-            let g = backward(
-                &x,
-                &gamma,
-                &beta,
-                Some(&residual),
-                &mean,
-                &variance,
-                &dy,
+    /// The fused op on `inputs` (`x`, `γ`, `β`[, residual]), recorded with its backward step
+    /// where any of them is tracked.
+    fn record<C: CheckpointStrategy, const N: usize>(
+        inputs: [&FloatTensor<Autodiff<Flex, C>>; N],
+        params: NormParams,
+    ) -> Outputs<C> {
+        let untracked = <Autodiff<Flex, C> as AutodiffBackend>::from_inner;
+        // `N` is 3 or 4 (the two callers below): the first three are there.
+        let run = || {
+            forward(
+                inputs[0].primitive(),
+                inputs[1].primitive(),
+                inputs[2].primitive(),
+                inputs.get(3).map(|r| r.primitive()),
                 params,
-            );
-            for (node, grad) in [
-                (node_x, Some(g.x)),
-                (node_gamma, Some(g.gamma)),
-                (node_beta, Some(g.beta)),
-                (node_residual, g.residual),
-            ] {
-                if let (Some(node), Some(grad)) = (node, grad) {
-                    grads.register::<Flex>(node.id, grad);
-                }
+            )
+        };
+        match NormBackward::<N>
+            .prepare::<C>(inputs.map(|t| t.node()))
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(mut prep) => {
+                let ids = inputs.map(|t| prep.checkpoint(t));
+                let (y, mean, variance) = run();
+                let state = (ids, mean.clone(), variance.clone(), params);
+                (prep.finish(state, y), untracked(mean), untracked(variance))
+            }
+            OpsKind::UnTracked(prep) => {
+                let (y, mean, variance) = run();
+                (prep.finish(y), untracked(mean), untracked(variance))
             }
         }
     }
@@ -566,37 +574,7 @@ mod autodiff {
             beta: FloatTensor<Self>,
             params: NormParams,
         ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-            let untracked = <Self as AutodiffBackend>::from_inner;
-            let run = || {
-                forward(
-                    x.primitive(),
-                    gamma.primitive(),
-                    beta.primitive(),
-                    None,
-                    params,
-                )
-            };
-            match NormBackward
-                .prepare::<C>([x.node(), gamma.node(), beta.node()])
-                .compute_bound()
-                .stateful()
-            {
-                OpsKind::Tracked(mut prep) => {
-                    let state = (
-                        prep.checkpoint(&x),
-                        prep.checkpoint(&gamma),
-                        prep.checkpoint(&beta),
-                    );
-                    let (y, mean, variance) = run();
-                    let stats = (mean.clone(), variance.clone(), params);
-                    let y = prep.finish((state.0, state.1, state.2, stats), y);
-                    (y, untracked(mean), untracked(variance))
-                }
-                OpsKind::UnTracked(prep) => {
-                    let (y, mean, variance) = run();
-                    (prep.finish(y), untracked(mean), untracked(variance))
-                }
-            }
+            record::<C, 3>([&x, &gamma, &beta], params)
         }
 
         fn pih_batch_norm_add_train(
@@ -606,39 +584,7 @@ mod autodiff {
             residual: FloatTensor<Self>,
             params: NormParams,
         ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-            let untracked = <Self as AutodiffBackend>::from_inner;
-            let run = || {
-                let r = Some(residual.primitive());
-                forward(
-                    x.primitive(),
-                    gamma.primitive(),
-                    beta.primitive(),
-                    r,
-                    params,
-                )
-            };
-            match NormAddBackward
-                .prepare::<C>([x.node(), gamma.node(), beta.node(), residual.node()])
-                .compute_bound()
-                .stateful()
-            {
-                OpsKind::Tracked(mut prep) => {
-                    let state = (
-                        prep.checkpoint(&x),
-                        prep.checkpoint(&gamma),
-                        prep.checkpoint(&beta),
-                        prep.checkpoint(&residual),
-                    );
-                    let (y, mean, variance) = run();
-                    let stats = (mean.clone(), variance.clone(), params);
-                    let y = prep.finish((state.0, state.1, state.2, state.3, stats), y);
-                    (y, untracked(mean), untracked(variance))
-                }
-                OpsKind::UnTracked(prep) => {
-                    let (y, mean, variance) = run();
-                    (prep.finish(y), untracked(mean), untracked(variance))
-                }
-            }
+            record::<C, 4>([&x, &gamma, &beta, &residual], params)
         }
     }
 }
@@ -646,23 +592,9 @@ mod autodiff {
 #[cfg(all(test, feature = "autodiff"))]
 mod tests {
     use super::*;
+    use crate::test_util::{rel_diff, values_of};
     use burn::nn::BatchNormConfig;
     use burn::tensor::Distribution;
-
-    fn values_of<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().unwrap_or_default()
-    }
-
-    /// Largest difference relative to the largest magnitude of `want`.
-    fn rel_diff(got: &[f32], want: &[f32]) -> f32 {
-        assert_eq!(got.len(), want.len());
-        let scale = want.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-        got.iter()
-            .zip(want)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max)
-            / scale
-    }
 
     /// A batch norm whose γ, β and running statistics are `stats` (not their initial values),
     /// fresh each call so the two paths start alike.
