@@ -34,7 +34,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{DType, TensorData};
 use rayon::prelude::*;
 
-use crate::conv::{ConvEngine, engine, is_flex};
+use crate::conv::{ConvEngine, engine, flex, is_flex};
 
 /// What follows the normalisation in [`PihNorm::pih_batch_norm_train`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,15 +119,16 @@ pub fn batch_norm_add_relu(bn: &BatchNorm, x: Tensor<4>, residual: Tensor<4>) ->
 /// a training layer on an autodiff flex device, f32, `x` with `bn`'s planes, a residual of
 /// `x`'s shape and dtype.
 pub fn takes(bn: &BatchNorm, x: &Tensor<4>, residual: Option<&Tensor<4>>) -> bool {
-    let device = x.device();
-    engine() == ConvEngine::Pih
-        && bn.training.is_enabled()
-        && device.is_autodiff()
+    if engine() != ConvEngine::Pih || !bn.training.is_enabled() {
+        return false;
+    }
+    let (device, gamma) = (x.device(), bn.gamma.val());
+    device.is_autodiff()
         && is_flex(&device)
         && x.dtype() == DType::F32
-        && bn.gamma.val().dtype() == DType::F32
+        && gamma.dtype() == DType::F32
         && bn.beta.val().dtype() == DType::F32
-        && x.dims()[1] == bn.gamma.dims()[0]
+        && x.dims()[1] == gamma.dims()[0]
         && residual.is_none_or(|r| r.dims() == x.dims() && r.dtype() == DType::F32)
 }
 
@@ -173,11 +174,6 @@ fn pih(bn: &BatchNorm, x: Tensor<4>, residual: Option<Tensor<4>>, relu: bool) ->
     bn.running_mean.update(running_mean.detach());
     bn.running_var.update(running_var.detach());
     Tensor::from_dispatch(y)
-}
-
-/// A contiguous f32 flex tensor of `shape` holding `values`.
-fn flex<const D: usize>(values: Vec<f32>, shape: [usize; D]) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape))
 }
 
 /// `[B, C, H·W]` of a `[B, C, …]` shape.
@@ -589,12 +585,25 @@ mod autodiff {
     }
 }
 
-#[cfg(all(test, feature = "autodiff"))]
+#[cfg(test)]
+#[cfg(feature = "autodiff")]
 mod tests {
     use super::*;
     use crate::test_util::{rel_diff, values_of};
     use burn::nn::BatchNormConfig;
     use burn::tensor::Distribution;
+
+    /// The gradient of `t` in `g`; a missing one is the test's failure, named.
+    fn grad_of<const D: usize>(
+        t: &Tensor<D>,
+        g: &burn::tensor::Gradients,
+        case: &str,
+        what: &str,
+    ) -> Result<Vec<f32>, String> {
+        t.grad(g)
+            .map(values_of)
+            .ok_or_else(|| format!("{case}: no {what} gradient"))
+    }
 
     /// A batch norm whose γ, β and running statistics are `stats` (not their initial values),
     /// fresh each call so the two paths start alike.
@@ -612,7 +621,7 @@ mod tests {
     /// the gradients of the input, γ, β and the residual, and the running statistics, on the
     /// quick start's shapes (a stem's 32x32 planes to the last stage's 2x2) and odd ones.
     #[test]
-    fn the_fused_path_matches_burn_forward_backward_and_running_statistics() {
+    fn the_fused_path_matches_burn_forward_backward_and_running_statistics() -> Result<(), String> {
         let device = Device::flex().autodiff();
         device.seed(5);
         // (batch, channels, h, w)
@@ -648,20 +657,22 @@ mod tests {
                         _ => batch_norm_add_relu(&bn, x.clone(), residual.clone()),
                     };
                     let g = (y.clone() * mix.clone()).sum().backward();
-                    let grad = |t: Tensor<1>| values_of(t.grad(&g).expect("a gradient"));
-                    let dres = (kind == "bn_add_relu")
-                        .then(|| values_of(residual.grad(&g).expect("residual gradient")));
-                    (
+                    let case = format!("{b}x{c}x{h}x{w} {kind}");
+                    let dres = match kind {
+                        "bn_add_relu" => Some(grad_of(&residual, &g, &case, "residual")?),
+                        _ => None,
+                    };
+                    Ok::<_, String>((
                         values_of(y),
-                        values_of(x.grad(&g).expect("input gradient")),
-                        grad(bn.gamma.val()),
-                        grad(bn.beta.val()),
+                        grad_of(&x, &g, &case, "input")?,
+                        grad_of(&bn.gamma.val(), &g, &case, "gamma")?,
+                        grad_of(&bn.beta.val(), &g, &case, "beta")?,
                         dres,
                         values_of(bn.running_mean.value()),
                         values_of(bn.running_var.value()),
-                    )
+                    ))
                 };
-                let (burn, pih) = (run(false), run(true));
+                let (burn, pih) = (run(false)?, run(true)?);
                 let case = format!("{b}x{c}x{h}x{w} {kind}");
                 let close = |what: &str, got: &[f32], want: &[f32], tol: f32| {
                     let d = rel_diff(got, want);
@@ -678,6 +689,7 @@ mod tests {
                 close("running variance", &pih.6, &burn.6, 1e-5);
             }
         }
+        Ok(())
     }
 
     /// Inference, a frozen layer, Burn's engine, or a residual of another shape: Burn's path.
