@@ -459,7 +459,7 @@ fn col2im(dcol: &[f32], g: &Geometry) -> Vec<f32> {
 }
 
 /// A contiguous f32 flex tensor of `shape` holding `values`.
-fn flex(values: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
+pub(crate) fn flex<const D: usize>(values: Vec<f32>, shape: [usize; D]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
 }
 

@@ -1,8 +1,8 @@
-//! `cargo bench --workspace --features model/wgpu --bench train_loop`: throughput of the real
+//! `cargo bench --workspace --exclude recording --features model/wgpu --bench train_loop`: throughput of the real
 //! training loop (loader workers, preprocessing, augmentation, forward, backward, Adam) in
 //! samples/s for the quick-start config and the paper shape (`medical_pipe_late`, batch 16,
-//! 240x240), on the flex backend with pih's convolutions (`model::conv`, the default) and with
-//! Burn flex's own, and — with `PIH_BENCH_TORCH=1` — PyTorch eager on the same network shapes
+//! 240x240), on the flex backend with Burn flex's own kernels (`train.conv = "burn"`, the
+//! default) and with pih's (`model::conv` and `model::norm`, `train.conv = "pih"`), and — with `PIH_BENCH_TORCH=1` — PyTorch eager on the same network shapes
 //! (`scripts/torch_baseline.py`, a measuring stick, not part of pih; `pip install torch`).
 //!
 //! Each case synthesises a small dataset of its own (cached under the system temp folder),
