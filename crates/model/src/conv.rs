@@ -7,21 +7,26 @@
 //! rows (a kernel's taps) per input plane — the narrow micro-kernel that took a fifth of a
 //! training step in the profile of issue #38. [`PihConv`], a Burn backend extension for `Flex`
 //! and `Autodiff<Flex>`, computes all three products of a bias-free, ungrouped, undilated
-//! convolution over `col[K, B·L]` (`K = C_in·kh·kw`, `L = H_out·W_out`, the whole batch side by
-//! side) instead:
+//! convolution over one patch matrix `col[B·L, K]` (`K = C_in·kh·kw`, `L = H_out·W_out`: a
+//! row per output pixel of the whole batch, holding its patch in the order `(i, j, c)` of a
+//! channels-last image, so that each kernel row of a patch is one contiguous run) instead:
 //!
 //! ```text
-//! forward        Y[C_out, B·L]  = W[C_out, K] · col[K, B·L]
-//! weight grad   dW[C_out, K]    = dY[C_out, B·L] · col[K, B·L]ᵀ
-//! input grad  dcol[K, B·L]      = W[C_out, K]ᵀ · dY[C_out, B·L],  then col2im
+//! forward        Y[C_out, B·L]  = W'[C_out, K] · colᵀ     (as Yᵀ = col · W'ᵀ for ≤ 64 planes)
+//! weight grad   dW'[C_out, K]   = dY[C_out, B·L] · col
+//! input grad  dcol[B·L, K]      = dYᵀ · W'[C_out, K],  then col2im
 //! ```
+//!
+//! (`W'` is the weight with its taps before its planes, `[C_out, kh, kw, C_in]`.) The layout
+//! is chosen for the `gemm` crate's micro-kernels: the weight gradient walks `col` front to
+//! back, and the forward product reads six patches at a time where they lie, where a
+//! `[K, B·L]` matrix had the micro-kernel stride across `K` rows `B·L` values apart.
 //!
 //! Every product has the batch in its long dimension, so even the last stage of a 64x64 input
 //! (2x2 outputs) is a GEMM of `B·4` columns. The GEMMs are flex's own `float_matmul` (the `gemm`
-//! crate, strided, threaded by rayon); im2col and col2im are here, in safe Rust, over rayon
-//! (strided and narrow outputs through a table of where each tap reads). A recorded
-//! convolution keeps its `col` for the backward pass when it is at most 32 MiB;
-//! a larger one is rebuilt there from the checkpointed input.
+//! crate, strided, threaded by rayon); im2col and col2im are here, in safe Rust, over rayon. A
+//! recorded convolution keeps its `col` for the backward pass when it is at most 32 MiB; a
+//! larger one is rebuilt there from the checkpointed input.
 //!
 //! [`conv2d`] is what the network calls: while [`use_engine`] has chosen [`ConvEngine::Pih`] on
 //! the calling thread (training's `train.conv = "pih"`; Burn's by default, so runs keep their
@@ -242,7 +247,7 @@ impl Geometry {
         }
     }
 
-    /// Rows of `col`: one per input plane and kernel tap.
+    /// Columns of `col`: one per input plane and kernel tap.
     fn k(&self) -> usize {
         self.c_in * self.kh * self.kw
     }
@@ -252,122 +257,106 @@ impl Geometry {
         self.ho * self.wo
     }
 
-    /// Columns of `col`: every output pixel of the batch.
+    /// Rows of `col`: every output pixel of the batch.
     fn n(&self) -> usize {
         self.batch * self.l()
     }
-
-    /// The output columns `ow` whose input column `ow·s + j − p` lies inside the image, as a
-    /// range, and the input column of its first element.
-    fn valid_cols(&self, j: usize) -> (std::ops::Range<usize>, usize) {
-        valid_range(self.w, self.wo, self.stride[1], self.padding[1], j)
-    }
-
-    /// As [`Self::valid_cols`], for the rows `oh` of tap row `i`.
-    fn valid_rows(&self, i: usize) -> (std::ops::Range<usize>, usize) {
-        valid_range(self.h, self.ho, self.stride[0], self.padding[0], i)
-    }
 }
 
-/// The outputs `o` in `0..outputs` with `o·stride + tap − pad` in `0..size`, and that input index
-/// for the first of them.
-fn valid_range(
-    size: usize,
-    outputs: usize,
-    stride: usize,
-    pad: usize,
-    tap: usize,
-) -> (std::ops::Range<usize>, usize) {
-    let stride = stride.max(1);
-    // o·stride + tap ≥ pad  ⇔  o ≥ ceil((pad − tap) / stride)
-    let lo = pad.saturating_sub(tap).div_ceil(stride);
-    // o·stride + tap − pad ≤ size − 1  ⇔  o ≤ (size − 1 + pad − tap) / stride
-    let hi = match (size + pad).checked_sub(tap + 1) {
-        Some(last) => (last / stride + 1).min(outputs),
-        None => 0,
-    };
-    let lo = lo.min(hi);
-    (lo..hi, (lo * stride + tap).saturating_sub(pad))
+/// One output pixel's taps along a kernel row that lie inside the image: the kernel columns
+/// `j` with `ow·s + j − p` in `0..w`, as a range, and the input column of the first.
+fn row_taps(g: &Geometry, ow: usize) -> (std::ops::Range<usize>, usize) {
+    let start = ow * g.stride[1];
+    // input column of tap j: start + j − p
+    let lo = g.padding[1].saturating_sub(start).min(g.kw);
+    let hi = (g.w + g.padding[1]).saturating_sub(start).min(g.kw).max(lo);
+    (lo..hi, (start + lo).saturating_sub(g.padding[1]))
 }
 
-/// Where each tap of the kernel reads, for every output pixel of one image: `[kh·kw, L]`
-/// offsets into an input plane, [`PADDING`] where the tap falls in the padding.
-fn tap_offsets(g: &Geometry) -> Vec<u32> {
-    let l = g.l();
-    let mut offsets = vec![PADDING; g.kh * g.kw * l];
-    for i in 0..g.kh {
-        let (rows, ih0) = g.valid_rows(i);
-        for j in 0..g.kw {
-            let (cols, iw0) = g.valid_cols(j);
-            let tap = &mut offsets[(i * g.kw + j) * l..][..l];
-            for (step, oh) in rows.clone().enumerate() {
-                let ih = ih0 + step * g.stride[0];
-                for (col, ow) in cols.clone().enumerate() {
-                    let iw = iw0 + col * g.stride[1];
-                    // A plane of more than 4 Gi values is beyond any input here; such an
-                    // offset reads as padding rather than wrapping.
-                    tap[oh * g.wo + ow] = u32::try_from(ih * g.w + iw).unwrap_or(PADDING);
-                }
+/// `x` `[B, C, H, W]` as `[B, H, W, C]` (channels last), contiguous.
+fn channels_last(x: &FlexTensor) -> FlexTensor {
+    let [b, c, h, w] = dims4(x.layout().shape());
+    x.reshape(Shape::new([b, c, h * w]))
+        .transpose(1, 2)
+        .to_contiguous()
+}
+
+/// `x` `[B, H·W, C]` (channels last) as `[B, C, H, W]`, contiguous.
+fn channels_first(x: FlexTensor, shape: Shape) -> FlexTensor {
+    x.transpose(1, 2).to_contiguous().reshape(shape)
+}
+
+/// The four sizes of a rank-4 shape (zeros for any it lacks).
+fn dims4(shape: &Shape) -> [usize; 4] {
+    let d = |i: usize| shape.get(i).copied().unwrap_or(0);
+    [d(0), d(1), d(2), d(3)]
+}
+
+/// The weight `[C_out, C_in, kh, kw]` as `[C_out, K]` in [`im2col`]'s patch order
+/// `(i, j, c)`: `W'[o, (i·kw + j)·C_in + c] = W[o, c, i, j]`.
+fn taps_first(weight: &[f32], g: &Geometry) -> Vec<f32> {
+    let (taps, k) = (g.kh * g.kw, g.k());
+    let mut out = vec![0.0f32; weight.len()];
+    for (dst, src) in out.chunks_exact_mut(k).zip(weight.chunks_exact(k)) {
+        for (c, plane) in src.chunks_exact(taps).enumerate() {
+            for (tap, &v) in plane.iter().enumerate() {
+                dst[tap * g.c_in + c] = v;
             }
         }
     }
-    offsets
+    out
 }
 
-/// A [`tap_offsets`] entry for a tap in the padding: beyond every plane, so a `get` of it
-/// reads nothing.
-const PADDING: u32 = u32::MAX;
+/// The inverse of [`taps_first`]: `[C_out, K]` in patch order back to `[C_out, C_in, kh, kw]`.
+fn planes_first(weight: &[f32], g: &Geometry) -> Vec<f32> {
+    let (taps, k) = (g.kh * g.kw, g.k());
+    let mut out = vec![0.0f32; weight.len()];
+    for (dst, src) in out.chunks_exact_mut(k).zip(weight.chunks_exact(k)) {
+        for (c, plane) in dst.chunks_exact_mut(taps).enumerate() {
+            for (tap, v) in plane.iter_mut().enumerate() {
+                *v = src[tap * g.c_in + c];
+            }
+        }
+    }
+    out
+}
 
-/// The output rows below which [`im2col`] gathers through [`tap_offsets`] rather than copying
-/// rows: a row of a few values costs more in its copy's set-up than in the copy.
-const GATHER_BELOW_WIDTH: usize = 16;
-
-/// `col[K, B·L]` of `x` `[B, C_in, H, W]` (contiguous), zero where a tap falls in the padding.
-/// Every element is written, so the buffer comes from [`COLS`] as it was left.
+/// `col[B·L, K]` of `x` `[B, H, W, C_in]` (channels last, contiguous): row `n = (b, oh, ow)`
+/// holds output pixel `n`'s patch in the order `(i, j, c)`, zero where a tap falls in the
+/// padding. Every element is written, so the buffer comes from [`COLS`] as it was left.
+///
+/// A patch row of a channels-last image is one run of `kw·C_in` values, copied at once, and
+/// the patch-per-row layout is what the `gemm` crate streams well when the output has few
+/// planes: its micro-kernel reads a handful of contiguous patches, where a `[K, B·L]` layout
+/// made it walk `K` rows `B·L` values apart (the first stage's weight gradient 2.4x faster,
+/// `docs/results/training-speed.md`).
 fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
-    let (n, l) = (g.n(), g.l());
-    let mut col = COLS.take(g.k() * n);
-    if n == 0 {
+    let (k, c) = (g.k(), g.c_in);
+    let mut col = COLS.take(k * g.n());
+    if col.is_empty() || c == 0 {
         return col;
     }
-    let plane = g.h * g.w;
-    // Strided or narrow outputs gather; the rest copy whole rows (stride 1 along the width).
-    if g.stride[1] != 1 || g.wo < GATHER_BELOW_WIDTH {
-        let offsets = tap_offsets(g);
-        let taps = g.kh * g.kw;
-        col.par_chunks_mut(n).enumerate().for_each(|(row, out)| {
-            let (c, tap) = (row / taps, row % taps);
-            let offsets = &offsets[tap * l..][..l];
-            for b in 0..g.batch {
-                let src = &x[(b * g.c_in + c) * plane..][..plane];
-                for (d, &o) in out[b * l..][..l].iter_mut().zip(offsets) {
-                    *d = src.get(o as usize).copied().unwrap_or(0.0);
+    let image_len = g.h * g.w * c;
+    let columns: Vec<_> = (0..g.wo).map(|ow| row_taps(g, ow)).collect();
+    col.par_chunks_mut(g.wo * k)
+        .enumerate()
+        .for_each(|(row, out)| {
+            let (b, oh) = (row / g.ho, row % g.ho);
+            let image = &x[b * image_len..][..image_len];
+            for (patch, (taps, iw0)) in out.chunks_exact_mut(k).zip(&columns) {
+                for (i, dst) in patch.chunks_exact_mut(g.kw * c).enumerate() {
+                    let ih = (oh * g.stride[0] + i).wrapping_sub(g.padding[0]);
+                    if ih >= g.h || taps.is_empty() {
+                        dst.fill(0.0);
+                        continue;
+                    }
+                    let src = &image[(ih * g.w + iw0) * c..][..taps.len() * c];
+                    dst[..taps.start * c].fill(0.0);
+                    dst[taps.end * c..].fill(0.0);
+                    dst[taps.start * c..taps.end * c].copy_from_slice(src);
                 }
             }
         });
-        return col;
-    }
-    col.par_chunks_mut(n).enumerate().for_each(|(row, out)| {
-        let c = row / (g.kh * g.kw);
-        let (i, j) = ((row / g.kw) % g.kh, row % g.kw);
-        let (rows, ih0) = g.valid_rows(i);
-        let (cols, iw0) = g.valid_cols(j);
-        let sh = g.stride[0];
-        for b in 0..g.batch {
-            let src = &x[(b * g.c_in + c) * plane..][..plane];
-            let dst = &mut out[b * l..][..l];
-            dst[..rows.start * g.wo].fill(0.0);
-            dst[rows.end * g.wo..].fill(0.0);
-            for (step, oh) in rows.clone().enumerate() {
-                let ih = ih0 + step * sh;
-                let src_row = &src[ih * g.w..][..g.w];
-                let dst_row = &mut dst[oh * g.wo..][..g.wo];
-                dst_row[..cols.start].fill(0.0);
-                dst_row[cols.end..].fill(0.0);
-                dst_row[cols.clone()].copy_from_slice(&src_row[iw0..iw0 + cols.len()]);
-            }
-        }
-    });
     col
 }
 
@@ -431,26 +420,29 @@ impl ColPool {
     }
 }
 
-/// `dx` `[B, C_in, H, W]` from `dcol[K, B·L]`: every tap's gradient added to the input pixel
-/// it read (through [`tap_offsets`]), tap by tap in the kernel's order.
+/// `dx` `[B, H, W, C_in]` (channels last) from `dcol[B·L, K]` in [`im2col`]'s layout: every
+/// tap's gradient added to the input pixel it read, output pixel by output pixel in
+/// row-major order, each patch row's run of `kw·C_in` values at once.
 fn col2im(dcol: &[f32], g: &Geometry) -> Vec<f32> {
-    let (n, l) = (g.n(), g.l());
-    let image = g.c_in * g.h * g.w;
+    let (k, l, c) = (g.k(), g.l(), g.c_in);
+    let image = g.h * g.w * c;
     let mut dx = vec![0.0f32; g.batch * image];
-    if image == 0 {
+    if image == 0 || k == 0 {
         return dx;
     }
-    let plane = g.h * g.w;
-    let taps = g.kh * g.kw;
-    let offsets = tap_offsets(g);
+    let columns: Vec<_> = (0..g.wo).map(|ow| row_taps(g, ow)).collect();
     dx.par_chunks_mut(image).enumerate().for_each(|(b, dx)| {
-        for (c, dst) in dx.chunks_exact_mut(plane).enumerate() {
-            for tap in 0..taps {
-                let src = &dcol[(c * taps + tap) * n + b * l..][..l];
-                for (&s, &o) in src.iter().zip(&offsets[tap * l..][..l]) {
-                    if let Some(d) = dst.get_mut(o as usize) {
-                        *d += s;
-                    }
+        let rows = &dcol[b * l * k..][..l * k];
+        for (p, patch) in rows.chunks_exact(k).enumerate() {
+            let (oh, (taps, iw0)) = (p / g.wo, &columns[p % g.wo]);
+            for (i, src) in patch.chunks_exact(g.kw * c).enumerate() {
+                let ih = (oh * g.stride[0] + i).wrapping_sub(g.padding[0]);
+                if ih >= g.h || taps.is_empty() {
+                    continue;
+                }
+                let dst = &mut dx[(ih * g.w + iw0) * c..][..taps.len() * c];
+                for (d, s) in dst.iter_mut().zip(&src[taps.start * c..taps.end * c]) {
+                    *d += s;
                 }
             }
         }
@@ -501,9 +493,18 @@ fn forward_keeping(
     keep: bool,
 ) -> (FlexTensor, Option<FlexTensor>) {
     let g = Geometry::new(x.layout().shape(), weight.layout().shape(), params);
-    let col = flex(im2col(&values(&x), &g), [g.k(), g.n()]);
-    let w2 = weight.reshape(Shape::new([g.c_out, g.k()]));
-    let y = to_nchw(Flex::float_matmul(w2, col.clone()), &g);
+    let col = flex(im2col(&values(&channels_last(&x)), &g), [g.n(), g.k()]);
+    let w2 = flex(taps_first(&values(&weight), &g), [g.c_out, g.k()]);
+    let y = if g.c_out <= PIXELS_FIRST_MAX_PLANES {
+        // Yᵀ[B·L, C_out] = col · W'ᵀ: the GEMM streams `col` unpacked.
+        let y = Flex::float_matmul(col.clone(), w2.transpose(0, 1));
+        channels_first(
+            y.reshape(Shape::new([g.batch, g.l(), g.c_out])),
+            Shape::new([g.batch, g.c_out, g.ho, g.wo]),
+        )
+    } else {
+        to_nchw(Flex::float_matmul(w2, col.clone().transpose(0, 1)), &g)
+    };
     if keep && g.k() * g.n() * size_of::<f32>() <= KEPT_COL_BYTES {
         (y, Some(col))
     } else {
@@ -511,6 +512,13 @@ fn forward_keeping(
         (y, None)
     }
 }
+
+/// The most output planes for which the forward GEMM computes `Yᵀ = col · W'ᵀ` (the `gemm`
+/// crate then reads `col`'s patches where they lie, six at a time) rather than `W' · colᵀ`
+/// (which packs all of `col` first but fills more of each micro-kernel tile when the planes
+/// are many and the pixels few). Measured on the quick start's shapes: the stem 3.7x faster
+/// this way, the 2x2 stage's 128 planes 1.5x slower.
+const PIXELS_FIRST_MAX_PLANES: usize = 64;
 
 /// The largest `col` a recorded convolution keeps for its backward pass: 32 MiB (every
 /// convolution of the quick start at batch 32; the paper shape's first stages rebuild theirs).
@@ -528,8 +536,13 @@ fn backward(
 ) -> (Option<FlexTensor>, Option<FlexTensor>) {
     let g = Geometry::new(x.layout().shape(), weight.layout().shape(), params);
     let dy2 = from_nchw(dy, &g);
-    let dw =
-        want_weight.then(|| weight_grad(x, col, &dy2, &g).reshape(weight.layout().shape().clone()));
+    let dw = want_weight.then(|| {
+        let dw = weight_grad(x, col, &dy2, &g);
+        flex(
+            planes_first(&values(&dw), &g),
+            dims4(weight.layout().shape()),
+        )
+    });
     let dx = want_x.then(|| input_grad(dy, weight, dy2, &g, x.layout().shape().clone()));
     (dx, dw)
 }
@@ -542,7 +555,7 @@ const SPLIT_COLUMNS: usize = 2048;
 /// that the gradient's summation order (and every digit of a run) is the same on any machine.
 const MAX_PARTS: usize = 4;
 
-/// `dW[C_out, K] = dY[C_out, B·L] · col[K, B·L]ᵀ`. The product's output is small and its inner
+/// `dW'[C_out, K] = dY[C_out, B·L] · col[B·L, K]`. The product's output is small and its inner
 /// dimension long, which one GEMM call runs on one core: the batch is split into parts whose
 /// products run side by side and are added in order.
 fn weight_grad(
@@ -551,7 +564,7 @@ fn weight_grad(
     dy2: &FlexTensor,
     g: &Geometry,
 ) -> FlexTensor {
-    let col = col.unwrap_or_else(|| flex(im2col(&values(x), g), [g.k(), g.n()]));
+    let col = col.unwrap_or_else(|| flex(im2col(&values(&channels_last(x)), g), [g.n(), g.k()]));
     let parts = (g.n() / SPLIT_COLUMNS).clamp(1, MAX_PARTS.min(g.batch.max(1)));
     let per = g.batch.div_ceil(parts) * g.l();
     let products: Vec<FlexTensor> = (0..parts)
@@ -559,12 +572,8 @@ fn weight_grad(
         .filter_map(|part| {
             let start = part * per;
             let len = per.min(g.n().saturating_sub(start));
-            (len > 0).then(|| {
-                Flex::float_matmul(
-                    dy2.narrow(1, start, len),
-                    col.narrow(1, start, len).transpose(0, 1),
-                )
-            })
+            (len > 0)
+                .then(|| Flex::float_matmul(dy2.narrow(1, start, len), col.narrow(0, start, len)))
         })
         .collect();
     COLS.give(col);
@@ -608,9 +617,10 @@ fn input_grad(
         };
         return forward(dy.to_contiguous(), turned, params);
     }
-    let w2 = weight.reshape(Shape::new([g.c_out, g.k()]));
-    let dcol = Flex::float_matmul(w2.transpose(0, 1), dy2);
-    FlexTensor::from_data(TensorData::new(col2im(&values(&dcol), g), x_shape))
+    let w2 = flex(taps_first(&values(weight), g), [g.c_out, g.k()]);
+    let dcol = Flex::float_matmul(dy2.transpose(0, 1), w2);
+    let dx = flex(col2im(&values(&dcol), g), [g.batch, g.h * g.w, g.c_in]);
+    channels_first(dx, x_shape)
 }
 
 #[cfg(feature = "autodiff")]
@@ -712,24 +722,35 @@ mod tests {
     }
 
     #[test]
-    fn valid_ranges_keep_exactly_the_taps_inside_the_image() {
-        for (size, stride, pad, k) in [(7, 1, 1, 3), (8, 2, 3, 7), (5, 2, 0, 1), (4, 2, 1, 3)] {
-            let outputs = (size + 2 * pad - k) / stride + 1;
-            for tap in 0..k {
-                let (range, first) = valid_range(size, outputs, stride, pad, tap);
-                let want: Vec<usize> = (0..outputs)
-                    .filter(|o| {
-                        let i = (o * stride + tap) as isize - pad as isize;
-                        (0..size as isize).contains(&i)
-                    })
+    fn row_taps_keep_exactly_the_taps_inside_the_image() {
+        // (width, stride, padding, kernel)
+        for (w, s, p, k) in [
+            (7, 1, 1, 3),
+            (8, 2, 3, 7),
+            (5, 2, 0, 1),
+            (4, 2, 1, 3),
+            (3, 1, 2, 3),
+        ] {
+            let g = Geometry::new(
+                &[1, 1, 1, w],
+                &[1, 1, 1, k],
+                ConvParams {
+                    stride: [1, s],
+                    padding: [0, p],
+                },
+            );
+            for ow in 0..g.wo {
+                let (taps, first) = row_taps(&g, ow);
+                let want: Vec<usize> = (0..k)
+                    .filter(|j| (0..w as isize).contains(&((ow * s + j) as isize - p as isize)))
                     .collect();
                 assert_eq!(
-                    range.clone().collect::<Vec<_>>(),
+                    taps.clone().collect::<Vec<_>>(),
                     want,
-                    "{size} {stride} {pad} {k} {tap}"
+                    "{w} {s} {p} {k} {ow}"
                 );
-                if let Some(&o) = want.first() {
-                    assert_eq!(first, o * stride + tap - pad);
+                if let Some(&j) = want.first() {
+                    assert_eq!(first, ow * s + j - p, "{w} {s} {p} {k} {ow}");
                 }
             }
         }
@@ -749,6 +770,9 @@ mod tests {
             (2, 16, 32, 9, 8, 3, 2, 1),
             (2, 16, 32, 9, 8, 1, 2, 0),
             (5, 32, 64, 2, 2, 3, 1, 1),
+            // More planes than PIXELS_FIRST_MAX_PLANES: the forward as W' · colᵀ.
+            (3, 24, 80, 4, 5, 3, 1, 1),
+            (2, 72, 96, 9, 9, 3, 2, 1),
             (1, 4, 5, 6, 7, 3, 1, 0),
             // 6,400 output columns: the weight gradient split into parts.
             (4, 3, 8, 40, 40, 3, 1, 1),
@@ -801,7 +825,7 @@ mod tests {
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .with_bias(false)
             .init(&device);
-        // Narrow outputs (gathered through the tap offsets) and wide ones (row copies).
+        // Narrow outputs and wide ones.
         for (scale, w) in [(1e3, 9), (1.0, 20), (-7.0, 9), (3.0, 20)] {
             let x = Tensor::<4>::random([3, 6, 11, w], Distribution::Normal(0.0, scale), &device);
             let want = values_of(conv.forward(x.clone()));
