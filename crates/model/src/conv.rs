@@ -328,8 +328,8 @@ fn planes_first(weight: &[f32], g: &Geometry) -> Vec<f32> {
 /// A patch row of a channels-last image is one run of `kw·C_in` values, copied at once, and
 /// the patch-per-row layout is what the `gemm` crate streams well when the output has few
 /// planes: its micro-kernel reads a handful of contiguous patches, where a `[K, B·L]` layout
-/// made it walk `K` rows `B·L` values apart (the first stage's weight gradient 2.4x faster,
-/// `docs/results/training-speed.md`).
+/// made it walk `K` rows `B·L` values apart (the quick start's first-stage weight gradient
+/// 3.4x faster by `examples/gemm_probe.rs`, `docs/results/training-speed/gemm_probe.txt`).
 fn im2col(x: &[f32], g: &Geometry) -> Vec<f32> {
     let (k, c) = (g.k(), g.c_in);
     let mut col = COLS.take(k * g.n());
@@ -516,8 +516,9 @@ fn forward_keeping(
 /// The most output planes for which the forward GEMM computes `Yᵀ = col · W'ᵀ` (the `gemm`
 /// crate then reads `col`'s patches where they lie, six at a time) rather than `W' · colᵀ`
 /// (which packs all of `col` first but fills more of each micro-kernel tile when the planes
-/// are many and the pixels few). Measured on the quick start's shapes: the stem 3.7x faster
-/// this way, the 2x2 stage's 128 planes 1.5x slower.
+/// are many and the pixels few). By `examples/gemm_probe.rs` on the quick start's shapes
+/// (`docs/results/training-speed/gemm_probe.txt`): the RGB stem's product 1.26x faster this
+/// way, the 2x2 stage's (128 planes) 1.25x slower.
 const PIXELS_FIRST_MAX_PLANES: usize = 64;
 
 /// The largest `col` a recorded convolution keeps for its backward pass: 32 MiB (every
