@@ -40,8 +40,9 @@ pub mod records {
     pub const GENERALISATION_WIRE: &str = "docs/results/generalisation/wire/generalisation.json";
     /// The wire (#42): runs of `configs/wire.toml` and what was tried on the way, each a
     /// training run's `eval.json` beside its `run.json`, `metrics.jsonl`, `estimates.csv` and
-    /// `config.toml`; (what the row is, its frames, the record).
-    pub const WIRE: [(&str, &str, &str); 3] = [
+    /// `config.toml`; (what the row is, its frames, the record). The README's headline reads
+    /// entries 1 and 2 as the recipe's two seeds.
+    pub const WIRE: [(&str, &str, &str); 4] = [
         (
             "tried: the quick start's input",
             "640x480",
@@ -56,6 +57,11 @@ pub mod records {
             "`configs/wire.toml`, seed 1",
             "640x480",
             "docs/results/wire/seed1/eval.json",
+        ),
+        (
+            "tried: a 128x128 input, pih's engine",
+            "640x480",
+            "docs/results/wire/tried-input128-pih/eval.json",
         ),
     ];
     /// The wire recipe's idea on the quick start's tube (#42): the quick start's record beside
