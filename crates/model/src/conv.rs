@@ -293,32 +293,9 @@ fn dims4(shape: &Shape) -> [usize; 4] {
 }
 
 /// The weight `[C_out, C_in, kh, kw]` as `[C_out, K]` in [`im2col`]'s patch order
-/// `(i, j, c)`: `W'[o, (i·kw + j)·C_in + c] = W[o, c, i, j]`.
-fn taps_first(weight: &[f32], g: &Geometry) -> Vec<f32> {
-    let (taps, k) = (g.kh * g.kw, g.k());
-    let mut out = vec![0.0f32; weight.len()];
-    for (dst, src) in out.chunks_exact_mut(k).zip(weight.chunks_exact(k)) {
-        for (c, plane) in src.chunks_exact(taps).enumerate() {
-            for (tap, &v) in plane.iter().enumerate() {
-                dst[tap * g.c_in + c] = v;
-            }
-        }
-    }
-    out
-}
-
-/// The inverse of [`taps_first`]: `[C_out, K]` in patch order back to `[C_out, C_in, kh, kw]`.
-fn planes_first(weight: &[f32], g: &Geometry) -> Vec<f32> {
-    let (taps, k) = (g.kh * g.kw, g.k());
-    let mut out = vec![0.0f32; weight.len()];
-    for (dst, src) in out.chunks_exact_mut(k).zip(weight.chunks_exact(k)) {
-        for (c, plane) in dst.chunks_exact_mut(taps).enumerate() {
-            for (tap, v) in plane.iter_mut().enumerate() {
-                *v = src[tap * g.c_in + c];
-            }
-        }
-    }
-    out
+/// `(i, j, c)` (its taps before its planes): [`channels_last`] of the weight.
+fn taps_first(weight: &FlexTensor, g: &Geometry) -> FlexTensor {
+    channels_last(weight).reshape(Shape::new([g.c_out, g.k()]))
 }
 
 /// `col[B·L, K]` of `x` `[B, H, W, C_in]` (channels last, contiguous): row `n = (b, oh, ow)`
@@ -494,7 +471,7 @@ fn forward_keeping(
 ) -> (FlexTensor, Option<FlexTensor>) {
     let g = Geometry::new(x.layout().shape(), weight.layout().shape(), params);
     let col = flex(im2col(&values(&channels_last(&x)), &g), [g.n(), g.k()]);
-    let w2 = flex(taps_first(&values(&weight), &g), [g.c_out, g.k()]);
+    let w2 = taps_first(&weight, &g);
     let y = if g.c_out <= PIXELS_FIRST_MAX_PLANES {
         // Yᵀ[B·L, C_out] = col · W'ᵀ: the GEMM streams `col` unpacked.
         let y = Flex::float_matmul(col.clone(), w2.transpose(0, 1));
@@ -539,10 +516,9 @@ fn backward(
     let dy2 = from_nchw(dy, &g);
     let dw = want_weight.then(|| {
         let dw = weight_grad(x, col, &dy2, &g);
-        flex(
-            planes_first(&values(&dw), &g),
-            dims4(weight.layout().shape()),
-        )
+        // Back from the taps-first order: [`channels_first`] of `[C_out, kh·kw, C_in]`.
+        let taps = Shape::new([g.c_out, g.kh * g.kw, g.c_in]);
+        channels_first(dw.reshape(taps), weight.layout().shape().clone())
     });
     let dx = want_x.then(|| input_grad(dy, weight, dy2, &g, x.layout().shape().clone()));
     (dx, dw)
@@ -618,7 +594,7 @@ fn input_grad(
         };
         return forward(dy.to_contiguous(), turned, params);
     }
-    let w2 = flex(taps_first(&values(weight), g), [g.c_out, g.k()]);
+    let w2 = taps_first(weight, g);
     let dcol = Flex::float_matmul(dy2.transpose(0, 1), w2);
     let dx = flex(col2im(&values(&dcol), g), [g.batch, g.h * g.w, g.c_in]);
     channels_first(dx, x_shape)
