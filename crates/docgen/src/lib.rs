@@ -80,6 +80,9 @@ pub mod records {
     ];
     /// `PIH_BENCH_ORT=1 PIH_BENCH_RECORD=... cargo bench --bench latency`.
     pub const LATENCY: &str = "docs/results/latency/latency.json";
+    /// The same bench on a CPU with AVX-512 and no AMX (#38's AVX-512 column), where
+    /// `Engine::auto()` picks the AVX-512 f32 kernel.
+    pub const LATENCY_AVX512: &str = "docs/results/latency/latency-avx512.json";
     /// `PIH_TRIALS_PREFIX=realistic_ scripts/real-cell-demo`: the collected model, the same
     /// recipe on synthetic scenes, and no vision, in lock-step trials.
     pub const REAL_CELL: [(&str, &str, &str); 5] = [
@@ -357,7 +360,8 @@ fn range(r: &Record, s: &Value) -> Result<String, DocError> {
 
 /// Renders the table `name` for a page in the folder `dir` (relative to the root; links are
 /// relative to it); `None` for an unknown name. Names: `headline`, `quickstart`,
-/// `generalisation`, `generalisation-wire`, `wire`, `wire-by-radius`, `native-tube`, `trials`, `real-cell`, `latency`.
+/// `generalisation`, `generalisation-wire`, `wire`, `wire-by-radius`, `native-tube`, `trials`, `real-cell`, `latency`,
+/// `latency-avx512`.
 pub fn table(root: &Path, name: &str, dir: &Path) -> Result<Option<String>, DocError> {
     Ok(Some(match name {
         "headline" => headline(root, dir)?,
@@ -369,7 +373,8 @@ pub fn table(root: &Path, name: &str, dir: &Path) -> Result<Option<String>, DocE
         "native-tube" => native_tube(root, dir)?,
         "trials" => trials(root, dir)?,
         "real-cell" => real_cell(root, dir)?,
-        "latency" => latency(root, dir)?,
+        "latency" => latency(root, records::LATENCY, dir)?,
+        "latency-avx512" => latency(root, records::LATENCY_AVX512, dir)?,
         _ => return Ok(None),
     }))
 }
@@ -739,8 +744,9 @@ fn latency_rows(r: &Record) -> Result<&Vec<Value>, DocError> {
         .ok_or_else(|| r.bad("no rows"))
 }
 
-fn latency(root: &Path, dir: &Path) -> Result<String, DocError> {
-    let r = Record::open(root, records::LATENCY)?;
+/// The latency table of one record of the latency bench.
+fn latency(root: &Path, record: &'static str, dir: &Path) -> Result<String, DocError> {
+    let r = Record::open(root, record)?;
     let mut s = String::from(
         "| variant | engine | what is timed | frames/s | p50 | p99 |\n|---|---|---|---|---|---|\n",
     );
@@ -1066,8 +1072,9 @@ fn regenerate(root: &Path, page: &Path, text: &str) -> Result<(String, Vec<Strin
             return Err(marker(
                 i + 1,
                 format!(
-                    "no table `{name}` (the tables: headline, quickstart, generalisation, trials, \
-                     real-cell, latency)"
+                    "no table `{name}` (the tables: headline, quickstart, generalisation, \
+                     generalisation-wire, wire, wire-by-radius, native-tube, trials, real-cell, \
+                     latency, latency-avx512)"
                 ),
             ));
         };
