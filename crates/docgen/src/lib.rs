@@ -363,10 +363,23 @@ fn range(r: &Record, s: &Value) -> Result<String, DocError> {
     ))
 }
 
-/// Renders the table `name` for a page in the folder `dir` (relative to the root; links are
-/// relative to it); `None` for an unknown name. Names: `headline`, `quickstart`,
-/// `generalisation`, `generalisation-wire`, `wire`, `wire-by-radius`, `native-tube`, `trials`, `real-cell`, `latency`,
-/// `latency-avx512`.
+/// The names [`table`] renders, as a page's `<!-- generated:NAME -->` marker gives them.
+pub const TABLES: [&str; 11] = [
+    "headline",
+    "quickstart",
+    "generalisation",
+    "generalisation-wire",
+    "wire",
+    "wire-by-radius",
+    "native-tube",
+    "trials",
+    "real-cell",
+    "latency",
+    "latency-avx512",
+];
+
+/// Renders the table `name` (one of [`TABLES`]) for a page in the folder `dir` (relative to
+/// the root; links are relative to it); `None` for an unknown name.
 pub fn table(root: &Path, name: &str, dir: &Path) -> Result<Option<String>, DocError> {
     Ok(Some(match name {
         "headline" => headline(root, dir)?,
@@ -1076,11 +1089,7 @@ fn regenerate(root: &Path, page: &Path, text: &str) -> Result<(String, Vec<Strin
         let Some(new) = table(root, name, dir)? else {
             return Err(marker(
                 i + 1,
-                format!(
-                    "no table `{name}` (the tables: headline, quickstart, generalisation, \
-                     generalisation-wire, wire, wire-by-radius, native-tube, trials, real-cell, \
-                     latency, latency-avx512)"
-                ),
+                format!("no table `{name}` (the tables: {})", TABLES.join(", ")),
             ));
         };
         if old != new {
@@ -1442,6 +1451,22 @@ mod tests {
             row("camera distance", "75 mm", None, None, 7.5, 0.45),
         ]);
         assert_eq!(older, "");
+    }
+
+    #[test]
+    fn every_listed_table_is_rendered_and_no_other() {
+        // An empty root: a known table fails on its missing record, an unknown one is `None`.
+        let dir = tempfile::tempdir().unwrap();
+        for name in TABLES {
+            assert!(
+                !matches!(table(dir.path(), name, Path::new("docs")), Ok(None)),
+                "`{name}` is in TABLES but `table` does not know it"
+            );
+        }
+        assert!(matches!(
+            table(dir.path(), "nope", Path::new("docs")),
+            Ok(None)
+        ));
     }
 
     #[test]
