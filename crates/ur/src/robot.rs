@@ -54,6 +54,10 @@ pub const LIVENESS: Duration = Duration::from_millis(100);
 /// How many of the controller's text messages the link keeps for the caller (oldest dropped).
 pub const MESSAGES_KEPT: usize = 64;
 
+/// How long closing a [`UrRobot`] waits for the controller to end the RTDE session after pih
+/// stops writing (it then has released pih's input registers).
+const DISCONNECT_WAIT: Duration = Duration::from_millis(500);
+
 /// UR's `runtime_state` while a program plays.
 pub const RUNTIME_PLAYING: u32 = 2;
 
@@ -451,6 +455,14 @@ fn run_link(link: &Link, mut rtde: RtdeClient, timeout: Duration, keepalive: Opt
                 return;
             }
         }
+    }
+    // Closing: the controller frees pih's input registers when the session ends, so a new
+    // connection (a rerun, the next test) can claim them at once.
+    if !rtde.disconnect(DISCONNECT_WAIT) {
+        log::warn!(
+            "the controller did not close the RTDE session within {} ms of pih's goodbye",
+            DISCONNECT_WAIT.as_millis()
+        );
     }
 }
 

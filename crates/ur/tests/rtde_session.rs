@@ -157,6 +157,21 @@ fn not_found_and_in_use_are_named() {
 }
 
 #[test]
+fn a_client_that_disconnects_frees_its_inputs_for_the_next_connection_at_once() {
+    // No wait between the two: disconnect returns once the server has closed the session,
+    // which it does after releasing the inputs (a dropped UrRobot closes this way; a rerun or
+    // the next test connects straight after).
+    let server = server(StreamMode::FreeRunning);
+    let inputs = ["input_double_register_24", "input_int_register_24"];
+    for round in 0..50 {
+        let client =
+            RtdeClient::connect(server.local_addr(), options(&["timestamp"], &inputs, 500.0))
+                .unwrap_or_else(|e| panic!("round {round}: {e}"));
+        assert!(client.disconnect(Duration::from_secs(2)), "round {round}");
+    }
+}
+
+#[test]
 fn data_streams_at_about_the_requested_frequency_capped_at_500_hz() {
     let server = server(StreamMode::FreeRunning);
     let mut client =

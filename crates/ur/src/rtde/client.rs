@@ -439,6 +439,27 @@ impl RtdeClient {
         }
     }
 
+    /// Ends the session as a controller expects it to end: no more packages from this side
+    /// (the write half closed), then whatever the controller still sends read and dropped
+    /// until it closes its end, by which time it has released the session's input variables,
+    /// so a new connection made right after can set them up. Waits at most `within`; returns
+    /// whether the controller closed its end in that time.
+    pub fn disconnect(mut self, within: Duration) -> bool {
+        let _ = self.stream.shutdown(Shutdown::Write);
+        let deadline = Instant::now() + within;
+        let closed = loop {
+            match self.read_package(deadline) {
+                Ok(_) => {}
+                Err(RtdeError::Timeout { .. }) if Instant::now() >= deadline => break false,
+                Err(RtdeError::Timeout { .. }) => {}
+                // The end of the stream (or a broken one): nothing more will come.
+                Err(_) => break true,
+            }
+        };
+        let _ = self.stream.shutdown(Shutdown::Both);
+        closed
+    }
+
     /// A writer of input data packages that another thread can own: it shares this session's
     /// connection and input recipe. One package is written whole per call; callers that write
     /// from several threads share one sender behind a lock so packages never interleave.

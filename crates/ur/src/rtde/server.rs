@@ -445,8 +445,10 @@ fn serve(shared: &Shared, conn: &Conn, mut stream: TcpStream) {
             }
         }
     }
-    conn.close();
+    // The session's inputs are free before its socket closes: a client that waits for the
+    // close (RtdeClient::disconnect) may claim them again at once.
     lock(&shared.input_owners).retain(|_, owner| *owner != conn.id);
+    conn.close();
     lock(&shared.conns).retain(|c| c.id != conn.id);
 }
 
