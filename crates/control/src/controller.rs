@@ -336,13 +336,20 @@ impl InsertionController {
             return self.output(command, transition, LateralSource::Zero, Wrench::ZERO);
         }
 
-        // A gap in the samples: pick up from where the arm is.
-        let sample_gap = self
+        // A gap in the samples (a stalled loop; the driver held the last target meanwhile):
+        // pick up from where the arm is, and resume the planned motion where it paused. Its
+        // clock running on through the gap would make the arm rush to catch up and could end
+        // a descent in the air ("no contact" with the tip short of the surface).
+        let period_s = self.config.timing.period_s;
+        let gap_s = self
             .last_stamp_s
-            .is_some_and(|t| input.stamp_s - t > 1.5 * self.config.timing.period_s);
+            .map_or(0.0, |t| input.stamp_s - t)
+            .max(0.0);
+        let sample_gap = gap_s > 1.5 * period_s;
         self.last_stamp_s = Some(input.stamp_s);
         if sample_gap {
             self.guard.resync(&input.world_from_tip);
+            self.segment_start_s += gap_s - period_s;
         }
 
         // Wrench: compensate, filter, move to the tip (Eq 12).

@@ -411,3 +411,29 @@ fn a_gap_in_the_samples_picks_up_from_the_measured_pose() {
     // Back to one period a sample: no gap.
     assert!(!rig.tick(&Wrench::ZERO, None).sample_gap);
 }
+
+#[test]
+fn a_stall_during_the_descent_pauses_the_plan_instead_of_ending_it() {
+    // The loop stalls for 5 s with the tip 5 mm above the plate (a loaded PC; the driver's
+    // I/O thread repeats the last target meanwhile, so the arm holds). The descent's plan
+    // resumes where it paused: it finds the surface. Before, the plan ran on in robot time,
+    // its end passed during the stall, and the first tick after it read "no contact" with the
+    // tip still in the air.
+    let config = ControlConfig::default();
+    let mut rig = Rig::new(&config);
+    while rig.in_hole().z < -0.005 {
+        let out = rig.on_plate(0.0, 0.0, None);
+        assert_eq!(out.phase, Phase::Approach, "at t = {}", rig.t);
+        assert!(rig.t < 10.0);
+    }
+    rig.t += 5.0;
+    let out = rig.on_plate(0.0, 0.0, None);
+    assert!(out.sample_gap);
+    assert_eq!(out.phase, Phase::Approach, "{:?}", out.transition);
+    rig.descend_to_search();
+    assert!(
+        rig.in_hole().z.abs() < 0.001,
+        "{} mm",
+        rig.in_hole().z * 1e3
+    );
+}
