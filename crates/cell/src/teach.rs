@@ -125,10 +125,14 @@ pub fn teach_by_search<R: Robot + ?Sized>(
     if run.phase != Phase::Done {
         let _ = robot.stop();
         return Err(CellError::Teach(format!(
-            "the blind search did not insert the peg (ended in {:?}, {}); jog the tip closer \
-             above the hole and run again",
+            "the blind search did not insert the peg (ended in {:?}, {} after {:.2} s, {} \
+             ticks, {} sample gaps: {:?}); jog the tip closer above the hole and run again",
             run.phase,
             run.last_reason.map_or("no transition", |r| r.label()),
+            run.time_s,
+            run.ticks,
+            run.sample_gaps,
+            run.last_reason,
         )));
     }
     let slow = SafetyLimits {

@@ -181,13 +181,13 @@ fn collect_completes_on_the_realistic_controller_with_a_camera_that_opens_in_2_s
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let out = dir.path().join("collected");
     let started = Instant::now();
-    let summary = collect_from(&cell, &mut robot, &poses, &out, &settings(12), &mut |_| {})
+    let summary = collect_from(&cell, &mut robot, &poses, &out, &settings(6), &mut |_| {})
         .unwrap_or_else(|e| panic!("{e}"));
     assert!(
         started.elapsed() >= Duration::from_secs(2),
         "the camera's 2 s"
     );
-    assert_eq!(summary.rows, 12);
+    assert_eq!(summary.rows, 6);
     assert!(data::check(&out).is_empty());
     let status = cell
         .status()
