@@ -521,58 +521,6 @@ fn set(table: &SharedState, values: &[(&str, Value)]) {
     }
 }
 
-/// A pause of the simulator's own loop longer than this (it polls every period, 2 ms) is the
-/// host's doing, not the driver's.
-const LOOP_HICCUP: Duration = Duration::from_millis(10);
-
-/// The RTDE input watchdog of the running program (`rtde_set_watchdog`), timed in wall time as
-/// a controller times it. A controller's real-time loop never pauses; this simulator's thread
-/// can, on a busy host, and the packages the driver sent meanwhile then wait unread in the
-/// socket. So the time the loop itself was away does not count as the driver's silence: a
-/// driver that goes quiet is still stopped once the loop has run the watchdog's period
-/// without an input package.
-#[derive(Debug, Clone)]
-struct InputWatchdog {
-    /// Input packages seen at the last poll.
-    seq: u64,
-    /// Since when no new package has been seen, less the loop's own pauses.
-    quiet_since: Instant,
-    /// The program was running at the last poll.
-    running: bool,
-    last_poll: Instant,
-}
-
-impl InputWatchdog {
-    fn new(seq: u64, now: Instant) -> Self {
-        InputWatchdog {
-            seq,
-            quiet_since: now,
-            running: false,
-            last_poll: now,
-        }
-    }
-
-    /// One poll: the input packages received so far and whether the program runs. Returns
-    /// how long the driver has been silent.
-    fn poll(&mut self, seq: u64, running: bool, now: Instant) -> Duration {
-        let away = now.saturating_duration_since(self.last_poll);
-        self.last_poll = now;
-        if seq != self.seq || (running && !self.running) {
-            self.seq = seq;
-            self.quiet_since = now;
-        } else if away > LOOP_HICCUP {
-            self.quiet_since += away;
-        }
-        self.running = running;
-        now.saturating_duration_since(self.quiet_since)
-    }
-
-    /// The watchdog stopped the program.
-    fn stopped(&mut self) {
-        self.running = false;
-    }
-}
-
 /// Robot-mode and status values a running UR e-Series reports.
 const ROBOT_MODE_RUNNING: i32 = 7;
 const SAFETY_MODE_NORMAL: i32 = 1;
@@ -609,7 +557,8 @@ fn simulate(
     let radial_error = |c: &SimCell| c.errors().peg_from_hole_m.norm();
     let mut noise = TcpNoise::new(options.tcp_noise_m);
     let mut stopped_trial = false;
-    let mut watchdog = InputWatchdog::new(last_seq, Instant::now());
+    // (input packages seen, when the count last changed, the program was running then).
+    let mut watchdog = (last_seq, Instant::now(), false);
     let mut servo: Option<ServoProgram> = None;
     let mut registers = Registers::default();
     // The stop reason last sent to the RTDE clients as a text message.
@@ -655,21 +604,25 @@ fn simulate(
             )
         };
         // The RTDE watchdog of the running program, in wall time as on a controller.
-        let quiet = watchdog.poll(seq, running_now, Instant::now());
+        if seq != watchdog.0 || (running_now && !watchdog.2) {
+            watchdog.0 = seq;
+            watchdog.1 = Instant::now();
+        }
+        watchdog.2 = running_now;
         if options.realistic
             && options.mode == StreamMode::FreeRunning
             && running_now
             && let Some(program) = &servo
-            && quiet.as_secs_f64() > program.watchdog_period_s()
+            && watchdog.1.elapsed().as_secs_f64() > program.watchdog_period_s()
             && let Ok(mut s) = status.lock()
         {
             s.program_running = false;
             s.program_stopped_by = Some(format!(
                 "RTDE input watchdog: no input package for {:.0} ms (the program allows {:.0} ms)",
-                quiet.as_secs_f64() * 1e3,
+                watchdog.1.elapsed().as_secs_f64() * 1e3,
                 program.watchdog_period_s() * 1e3
             ));
-            watchdog.stopped();
+            watchdog.2 = false;
         }
         let step = match options.mode {
             StreamMode::FreeRunning => {
@@ -1103,45 +1056,5 @@ mod reach_tests {
         assert!(far.contains("beyond the arm"), "{far}");
         let inside = ur5e_reach(&pose(0.02, 0.0, 0.5), &tool).unwrap_err();
         assert!(inside.contains("shoulder offset"), "{inside}");
-    }
-}
-
-#[cfg(test)]
-mod watchdog_tests {
-    use super::*;
-
-    const MS: Duration = Duration::from_millis(1);
-
-    #[test]
-    fn a_quiet_driver_is_timed_and_the_loops_own_pause_is_not() {
-        let t0 = Instant::now();
-        let mut w = InputWatchdog::new(5, t0);
-        // The program starts: the window opens then.
-        assert_eq!(w.poll(5, true, t0 + 2 * MS), Duration::ZERO);
-        // Polled every 2 ms with no new package: the silence grows with the loop's time.
-        let mut t = t0 + 2 * MS;
-        for _ in 0..30 {
-            t += 2 * MS;
-            w.poll(5, true, t);
-        }
-        assert_eq!(w.poll(5, true, t + 2 * MS), 62 * MS);
-        // A package resets it.
-        t += 4 * MS;
-        assert_eq!(w.poll(6, true, t), Duration::ZERO);
-        // The loop itself away for 200 ms (a busy host): not the driver's silence; what came
-        // before the pause still counts.
-        t += 2 * MS;
-        assert_eq!(w.poll(6, true, t), 2 * MS);
-        t += 200 * MS;
-        assert_eq!(w.poll(6, true, t), 2 * MS);
-        // Running on after it without a package, the watchdog's 50 ms are reached as before.
-        for _ in 0..25 {
-            t += 2 * MS;
-            w.poll(6, true, t);
-        }
-        assert_eq!(w.poll(6, true, t), 52 * MS);
-        // Stopped by it, a restarted program opens a new window.
-        w.stopped();
-        assert_eq!(w.poll(6, true, t + 2 * MS), Duration::ZERO);
     }
 }
