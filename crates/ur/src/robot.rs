@@ -58,6 +58,10 @@ pub const MESSAGES_KEPT: usize = 64;
 /// stops writing (it then has released pih's input registers).
 const DISCONNECT_WAIT: Duration = Duration::from_millis(500);
 
+/// How long connecting retries registers that another session holds: one that has just
+/// ended (a rerun straight after a stop) may not have released them yet.
+const RELEASE_WAIT: Duration = Duration::from_millis(500);
+
 /// UR's `runtime_state` while a program plays.
 pub const RUNTIME_PLAYING: u32 = 2;
 
@@ -510,7 +514,7 @@ impl UrRobot {
     /// [`connect`](Self::connect) with other options (the register offset, the rate).
     pub fn connect_with(addr: &RobotAddress, options: UrOptions) -> Result<Self, RobotError> {
         let registers = options.registers.clone();
-        let rtde = RtdeClient::connect(
+        let rtde = RtdeClient::connect_after_release(
             (addr.host.as_str(), addr.rtde_port),
             ConnectOptions {
                 frequency_hz: options.frequency_hz,
@@ -518,6 +522,7 @@ impl UrRobot {
                 inputs: registers.driver_inputs(),
                 timeout: options.timeout,
             },
+            RELEASE_WAIT,
         )
         .map_err(|e| match e {
             RtdeError::FieldsInUse { names } => RobotError::RegistersInUse {

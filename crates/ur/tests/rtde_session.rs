@@ -172,6 +172,39 @@ fn a_client_that_disconnects_frees_its_inputs_for_the_next_connection_at_once() 
 }
 
 #[test]
+fn connecting_after_release_waits_for_a_session_that_is_ending_and_not_for_one_that_stays() {
+    let server = server(StreamMode::FreeRunning);
+    let inputs = ["input_double_register_24"];
+    let connect = |within_ms: u64| {
+        RtdeClient::connect_after_release(
+            server.local_addr(),
+            options(&["timestamp"], &inputs, 125.0),
+            Duration::from_millis(within_ms),
+        )
+    };
+    // A holder that leaves 100 ms later (with no goodbye, its socket just shut): claimed once
+    // the server has let go.
+    let holder = connect(0).unwrap();
+    let leaving = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(100));
+        drop(holder);
+    });
+    let start = Instant::now();
+    let claimed = connect(2000).unwrap();
+    assert!(start.elapsed() >= Duration::from_millis(90));
+    leaving.join().unwrap();
+    // A holder that stays: IN_USE, named, once the window has passed.
+    let start = Instant::now();
+    let e = connect(200).unwrap_err();
+    assert!(
+        matches!(&e, RtdeError::FieldsInUse { names } if names == &["input_double_register_24"]),
+        "{e}"
+    );
+    assert!(start.elapsed() >= Duration::from_millis(200));
+    drop(claimed);
+}
+
+#[test]
 fn data_streams_at_about_the_requested_frequency_capped_at_500_hz() {
     let server = server(StreamMode::FreeRunning);
     let mut client =

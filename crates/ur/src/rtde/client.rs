@@ -287,17 +287,26 @@ impl RtdeClient {
     /// retry.
     pub fn reconnect(&mut self) -> Result<(), RtdeError> {
         let _ = self.stream.shutdown(Shutdown::Both);
-        let deadline = Instant::now() + self.options.timeout;
+        *self = Self::connect_after_release(self.addr, self.options.clone(), self.options.timeout)?;
+        Ok(())
+    }
+
+    /// [`connect`](Self::connect), retrying an [`RtdeError::FieldsInUse`] answer (every 10 ms)
+    /// for up to `within`: a session that has just ended may not have released its inputs yet,
+    /// and UR's RTDE guide does not say whether a controller frees them before or after it
+    /// closes the old connection. A client that keeps them past `within` is still an error.
+    pub fn connect_after_release<A: ToSocketAddrs + Copy>(
+        addr: A,
+        options: ConnectOptions,
+        within: Duration,
+    ) -> Result<Self, RtdeError> {
+        let deadline = Instant::now() + within;
         loop {
-            match Self::connect(self.addr, self.options.clone()) {
-                Ok(fresh) => {
-                    *self = fresh;
-                    return Ok(());
-                }
+            match Self::connect(addr, options.clone()) {
                 Err(RtdeError::FieldsInUse { .. }) if Instant::now() < deadline => {
                     std::thread::sleep(Duration::from_millis(10));
                 }
-                Err(e) => return Err(e),
+                result => return result,
             }
         }
     }
