@@ -145,6 +145,28 @@ fn step_gradients(
     r_max_mm: f32,
     device: &Device,
 ) -> Result<(f64, GradientsParams), TrainError> {
+    step_gradients_on(model, batch, c, r_max_mm, device, Pools::PerShard)
+}
+
+/// Where the shards of [`step_gradients_on`] run their operations' parallel loops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Pools {
+    /// Each shard in a rayon pool of its own ([`replica_pools`]).
+    PerShard,
+    /// Every shard in rayon's global pool.
+    #[cfg_attr(not(test), allow(dead_code))]
+    Shared,
+}
+
+/// [`step_gradients`], its shards' parallel loops run as `pools` says.
+fn step_gradients_on(
+    model: &PihModel,
+    batch: &Batch,
+    c: &TrainConfig,
+    r_max_mm: f32,
+    device: &Device,
+    pools: Pools,
+) -> Result<(f64, GradientsParams), TrainError> {
     let n = batch.alpha_deg.len();
     let len = 4 * batch.input_size as usize * batch.input_size as usize;
     let inconsistent = || -> TrainError {
@@ -178,25 +200,28 @@ fn step_gradients(
     let replicas: Vec<PihModel> = (1..k).map(|_| model.valid().train()).collect();
     // The replicas' threads run the convolutions where this thread does.
     let engine = model::conv::engine();
+    let pools = match pools {
+        Pools::PerShard => replica_pools(k),
+        Pools::Shared => Vec::new(),
+    };
+    let run = |i: usize, replica: &PihModel, shard: &Batch| {
+        let work = || {
+            let _engine = model::conv::use_engine(engine);
+            shard_gradients(replica, shard, weight(shard), c, r_max_mm, device)
+        };
+        match pools.get(i) {
+            Some(pool) => pool.install(work),
+            None => work(),
+        }
+    };
     let results = std::thread::scope(|scope| {
         let handles: Vec<_> = replicas
             .iter()
             .zip(&shards[1..])
-            .map(|(replica, shard)| {
-                scope.spawn(move || {
-                    let _engine = model::conv::use_engine(engine);
-                    shard_gradients(replica, shard, weight(shard), c, r_max_mm, device)
-                })
-            })
+            .enumerate()
+            .map(|(i, (replica, shard))| scope.spawn(move || run(i + 1, replica, shard)))
             .collect();
-        let mut results = vec![shard_gradients(
-            model,
-            &shards[0],
-            weight(&shards[0]),
-            c,
-            r_max_mm,
-            device,
-        )];
+        let mut results = vec![run(0, model, &shards[0])];
         for handle in handles {
             results.push(
                 handle
@@ -214,6 +239,41 @@ fn step_gradients(
         sum.accumulate(model, grads);
     }
     Ok((total, sum.grads()))
+}
+
+/// A rayon pool per data-parallel shard, each of an equal share of the global pool's threads
+/// (at least one), built on first use and kept for the process; empty when a pool cannot be
+/// built (the shards then share rayon's global pool).
+///
+/// With one replica per core (the default on two cores), each shard's operations run on a
+/// thread of their own: the parallel loops inside Burn's kernels and pih's (im2col, the
+/// GEMMs, the batch-norm passes) run in line instead of handing each op's pieces to the
+/// global pool's workers, which both shards fill at once and whose idle workers spin between
+/// the pieces. The pieces' arithmetic does not depend on the thread count, so the gradients
+/// are the global pool's to the bit (test `replica_pools_give_the_shared_pools_gradients`).
+fn replica_pools(k: usize) -> Vec<std::sync::Arc<rayon::ThreadPool>> {
+    static POOLS: std::sync::Mutex<Vec<std::sync::Arc<rayon::ThreadPool>>> =
+        std::sync::Mutex::new(Vec::new());
+    let Ok(mut pools) = POOLS.lock() else {
+        return Vec::new();
+    };
+    while pools.len() < k {
+        let i = pools.len();
+        match rayon::ThreadPoolBuilder::new()
+            .num_threads((rayon::current_num_threads() / k).max(1))
+            .thread_name(move |_| format!("pih-replica-{i}"))
+            .build()
+        {
+            Ok(pool) => pools.push(std::sync::Arc::new(pool)),
+            Err(e) => {
+                log::warn!(
+                    "replica {i}: no thread pool of its own ({e}); the shards share rayon's"
+                );
+                return Vec::new();
+            }
+        }
+    }
+    pools.iter().take(k).cloned().collect()
 }
 
 /// One epoch's record in `metrics.jsonl`.
@@ -999,7 +1059,11 @@ mod tests {
     /// `n` samples of 32x32 pseudo-random RGB-D and labels; with `twice`, the first half
     /// repeated, so both halves are the same samples.
     fn batch(n: usize, twice: bool) -> Batch {
-        let s = 32usize;
+        batch_of(n, 32, twice)
+    }
+
+    /// [`batch`] of `s`x`s` images.
+    fn batch_of(n: usize, s: usize, twice: bool) -> Batch {
         let mut state = 0x2545_f491_u32;
         let mut next = move || {
             state ^= state << 13;
@@ -1161,5 +1225,41 @@ mod tests {
             runs[0].1 != burn,
             "the pih path ran (Burn's digits differ in the last bits)"
         );
+    }
+
+    /// Each shard in a pool of its own gives the shared pool's loss and gradients to the bit,
+    /// on both engines, at the quick start's shape (whose GEMMs and copies are large enough
+    /// for Burn's and pih's parallel loops to split them).
+    #[test]
+    fn replica_pools_give_the_shared_pools_gradients() {
+        let device = model::Backend::Flex.training_device().unwrap();
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/quickstart.toml");
+        let overrides = [
+            "train.batch_size=16".to_owned(),
+            "train.replicas=2".to_owned(),
+        ];
+        let c = LoadedConfig::load(&path, &overrides).unwrap().config;
+        assert_eq!((c.model.input_size, c.train.replicas), (64, 2));
+        let b = batch_of(16, 64, false);
+        let m = model(&c, &device);
+        let pools = replica_pools(2);
+        assert_eq!(pools.len(), 2);
+        for pool in &pools {
+            assert_eq!(
+                pool.current_num_threads(),
+                (rayon::current_num_threads() / 2).max(1)
+            );
+        }
+        for engine in [model::conv::ConvEngine::Burn, model::conv::ConvEngine::Pih] {
+            let _engine = model::conv::use_engine(engine);
+            let step = |pools| {
+                let (loss, g) = step_gradients_on(&m, &b, &c, 6.0, &device, pools).unwrap();
+                (loss.to_bits(), gradients(&m, &g))
+            };
+            let (own, shared) = (step(Pools::PerShard), step(Pools::Shared));
+            assert_eq!(own.0, shared.0, "{engine:?}: the loss differs");
+            assert!(!own.1.is_empty());
+            assert_eq!(own.1, shared.1, "{engine:?}: the gradients differ");
+        }
     }
 }
