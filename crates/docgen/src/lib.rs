@@ -42,7 +42,7 @@ pub mod records {
     /// training run's `eval.json` beside its `run.json`, `metrics.jsonl`, `estimates.csv` and
     /// `config.toml`; (what the row is, its frames, the record). The README's headline reads
     /// entries 1 and 2 as the recipe's two seeds.
-    pub const WIRE: [(&str, &str, &str); 6] = [
+    pub const WIRE: [(&str, &str, &str); 8] = [
         (
             "tried: the quick start's input",
             "640x480",
@@ -72,6 +72,16 @@ pub mod records {
             "tried: 28 epochs, pih's engine, seed 1",
             "640x480",
             "docs/results/wire/tried-epochs28-pih-seed1/eval.json",
+        ),
+        (
+            "tried: 6,000 scenes, 1 patch each",
+            "640x480",
+            "docs/results/wire/tried-scenes6k/eval.json",
+        ),
+        (
+            "tried: 6,000 scenes, 1 patch each, seed 1",
+            "640x480",
+            "docs/results/wire/tried-scenes6k-seed1/eval.json",
         ),
     ];
     /// The wire recipe's idea on the quick start's tube (#42): the quick start's record beside
