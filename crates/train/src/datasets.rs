@@ -42,6 +42,10 @@ pub enum Renderer {
         /// The second renderer's share of the scenes, ‰ (1..=999).
         altcell_per_mille: u16,
     },
+    /// The third renderer, written apart from both ([`rastercell::RasterCell`]): no run
+    /// trains on it and no recipe was chosen on it, so `train generalise`'s rows drawn by it
+    /// are the held-out check of a renderer nothing here has seen.
+    Rastercell,
 }
 
 impl Renderer {
@@ -54,6 +58,7 @@ impl Renderer {
                 "pih's generator + {} % altcell",
                 f64::from(altcell_per_mille) / 10.0
             ),
+            Renderer::Rastercell => "rastercell (written apart, chose nothing)".into(),
         }
     }
 
@@ -63,6 +68,7 @@ impl Renderer {
             Renderer::Pih => "pih",
             Renderer::Altcell => "altcell",
             Renderer::Mixed { .. } => "mixed",
+            Renderer::Rastercell => "rastercell",
         }
     }
 
@@ -142,9 +148,9 @@ pub fn synthesise(
     synthesise_with(cfg, Renderer::Pih, runs_dir, progress)
 }
 
-/// [`synthesise`] with either renderer; the cache keys of pih's sets are those of
-/// [`synthesise`], the second renderer's are its own (prefixed `altcell-`, and keyed by
-/// [`altcell::VERSION`] too).
+/// [`synthesise`] with any renderer; the cache keys of pih's sets are those of
+/// [`synthesise`], the other renderers' are their own (prefixed `altcell-`, `mixed-` or
+/// `rastercell-`, and keyed by the renderer's `VERSION` too).
 pub fn synthesise_with(
     cfg: &SynthConfig,
     renderer: Renderer,
@@ -163,6 +169,10 @@ pub fn synthesise_with(
                 format!("mixed {altcell_per_mille} altcell v{}", altcell::VERSION).as_bytes(),
             );
             "mixed-"
+        }
+        Renderer::Rastercell => {
+            key.extend_from_slice(format!("rastercell v{}", rastercell::VERSION).as_bytes());
+            "rastercell-"
         }
     };
     let hash = sha256_hex(&key);
@@ -197,6 +207,12 @@ pub fn synthesise_with(
         )?,
         Renderer::Mixed { altcell_per_mille } => data::write_scenes(
             &Mixed::new(cfg, altcell_per_mille)?,
+            cfg.n,
+            &partial,
+            &report,
+        )?,
+        Renderer::Rastercell => data::write_scenes(
+            &rastercell::RasterCell::new(cfg.clone())?,
             cfg.n,
             &partial,
             &report,

@@ -7,6 +7,12 @@
 //! Every set is drawn with the same seed ([`EVAL_SEED_OFFSET`] past the training seed, so no
 //! scene of the training, validation or test split is reused) and evaluated with one patch per
 //! scene (the nominal window, what `infer` sees).
+//!
+//! After the generator's rows come two renderers written apart from it: the second
+//! ([`altcell`], the row `renderer`, which chose some of the quick start's steps and trains
+//! in the mixed recipe) and the third ([`rastercell`], the row [`THIRD_RENDERER`], which no
+//! recipe was chosen on and no run trains on), each with the camera's placement rows again.
+//! `--only` evaluates a subset of the rows (e.g. `--only rastercell`) to the same figures.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -283,8 +289,34 @@ pub fn shifts_drawn_by(
             &*p.edit,
         ));
     }
+    // Last of all, the third renderer: no run trains on it and no recipe was chosen on it,
+    // so its nominal set and the camera's placement drawn by it are held out for every run
+    // (issue #39's check of a renderer nothing here has seen).
+    let third = Renderer::Rastercell;
+    out.push(Shift {
+        factor: THIRD_RENDERER,
+        trained: drawn_by.name(),
+        evaluated: third.name(),
+        held_out: true,
+        config: own.clone(),
+        renderer: third,
+    });
+    for p in placements(base) {
+        out.push(Shift::edited(
+            &own,
+            third,
+            p.factor,
+            p.trained,
+            format!("{}, {}", p.evaluated, third.short_name()),
+            true,
+            &*p.edit,
+        ));
+    }
     out
 }
+
+/// The factor of the third renderer's own row ([`Renderer::Rastercell`]).
+pub const THIRD_RENDERER: &str = "third renderer";
 
 impl Shift {
     /// The set `edit` makes of `own`, drawn by `renderer`.
@@ -701,10 +733,21 @@ impl Report {
 }
 
 /// Whether the factor `name` of `--validation` / `--fine-tuned-on` names `shift`'s row: its
-/// own factor, or `renderer` for every row drawn by a renderer other than the run's own (`own`;
-/// the placement rows too: a renderer that chose a recipe is not held out at any placement).
+/// own factor, `renderer` for every row the second renderer (or, for a run of the second
+/// renderer, pih's generator) draws and the run did not train on (`own`; the placement rows
+/// too: a renderer that chose a recipe is not held out at any placement), and
+/// [`THIRD_RENDERER`] for every row the third renderer draws.
 fn names(name: &str, shift: &Shift, own: Renderer) -> bool {
-    name == shift.factor || (name == "renderer" && shift.renderer != own)
+    let third = shift.renderer == Renderer::Rastercell;
+    name == shift.factor
+        || (name == "renderer" && shift.renderer != own && !third)
+        || (name == THIRD_RENDERER && third)
+}
+
+/// Whether `--only NAME` keeps `shift`'s row: its factor, or the short name of the renderer
+/// that draws it (`altcell`, `rastercell`, `pih`).
+fn keeps(name: &str, shift: &Shift) -> bool {
+    name == shift.factor || name == shift.renderer.short_name()
 }
 
 /// How `generalise` runs.
@@ -735,6 +778,10 @@ pub struct GeneraliseOptions {
     pub fine_tuned_on: Vec<String>,
     /// Factors whose rows were used to choose the recipe: marked validation, not held out.
     pub validation: Vec<String>,
+    /// Evaluate only the in-domain set and the rows of these factors or drawn by these
+    /// renderers (`rastercell`, `altcell`); empty = every row. A kept row's figures, set and
+    /// interval are those of a full run.
+    pub only: Vec<String>,
     /// The commit, CPU and command, recorded in the report.
     pub provenance: Provenance,
 }
@@ -803,16 +850,29 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
         .unwrap_or_else(|| base.seed.wrapping_add(EVAL_SEED_OFFSET));
     let all = shifts_drawn_by(&base, section.renderer(), options.scenes, seed);
     let factors: Vec<&str> = all.iter().skip(1).map(|s| s.factor).collect();
-    for (flag, names) in [
-        ("--validation", &options.validation),
-        ("--fine-tuned-on", &options.fine_tuned_on),
+    let mut drawn_by: Vec<&str> = Vec::new();
+    for s in &all[1..] {
+        if !drawn_by.contains(&s.renderer.short_name()) {
+            drawn_by.push(s.renderer.short_name());
+        }
+    }
+    for (flag, names, renderers) in [
+        ("--validation", &options.validation, &[][..]),
+        ("--fine-tuned-on", &options.fine_tuned_on, &[][..]),
+        ("--only", &options.only, &drawn_by[..]),
     ] {
-        if let Some(bad) = names
-            .iter()
-            .find(|n| n.as_str() != "none" && !factors.contains(&n.as_str()))
-        {
-            let mut known = factors.clone();
-            known.dedup();
+        if let Some(bad) = names.iter().find(|n| {
+            (n.as_str() != "none" || flag == "--only")
+                && !factors.contains(&n.as_str())
+                && !renderers.contains(&n.as_str())
+        }) {
+            let mut known: Vec<String> = Vec::new();
+            for f in &factors {
+                if !known.iter().any(|k| k == f) {
+                    known.push((*f).to_owned());
+                }
+            }
+            known.extend(renderers.iter().map(|r| format!("{r} (its rows)")));
             return Err(TrainError::InvalidConfig {
                 path: run_dir.file("config.toml"),
                 key: flag.into(),
@@ -857,6 +917,9 @@ pub fn generalise(run: &Path, options: &GeneraliseOptions) -> Result<Report, Tra
     };
     let mut base_errors: Option<Vec<(usize, f32)>> = None;
     for (i, shift) in all.iter().enumerate() {
+        if i > 0 && !options.only.is_empty() && !options.only.iter().any(|n| keeps(n, shift)) {
+            continue;
+        }
         let dir = crate::datasets::synthesise_with(
             &shift.config,
             shift.renderer,
@@ -1017,7 +1080,20 @@ mod tests {
         ];
         assert_eq!(placement(Renderer::Pih), expected);
         assert_eq!(placement(Renderer::Altcell), expected);
-        for s in &all[r + 1..] {
+        assert_eq!(placement(Renderer::Rastercell), expected);
+        // Then the third renderer, its nominal set and the placements, every row held out.
+        let t = all.iter().position(|s| s.factor == THIRD_RENDERER).unwrap();
+        assert_eq!((t, all.len()), (r + 8, r + 16));
+        assert_eq!(
+            (all[t].renderer, &all[t].config, all[t].held_out),
+            (Renderer::Rastercell, own, true)
+        );
+        for s in &all[t + 1..] {
+            assert_eq!(s.renderer, Renderer::Rastercell);
+            assert!(s.held_out && s.evaluated.ends_with(", rastercell"));
+            assert_ne!(&s.config, own, "{} changes nothing", s.factor);
+        }
+        for s in &all[r + 1..t] {
             assert_eq!(s.renderer, Renderer::Altcell);
             assert!(
                 s.held_out && s.evaluated.ends_with("altcell"),
@@ -1126,7 +1202,8 @@ mod tests {
             .collect();
         assert_eq!(alone, [(Renderer::Altcell, false), (Renderer::Pih, false)]);
         // The placements again on the second renderer, held out by their placement alone.
-        let again: Vec<&Shift> = all[r + 2..].iter().collect();
+        let t = all.iter().position(|s| s.factor == THIRD_RENDERER).unwrap();
+        let again: Vec<&Shift> = all[r + 2..t].iter().collect();
         assert_eq!(again.len(), 7);
         assert!(again.iter().all(|s| s.renderer == Renderer::Altcell));
         assert!(
@@ -1141,7 +1218,41 @@ mod tests {
             .map(|s| (s.renderer, s.held_out))
             .collect();
         assert_eq!(rows, [(Renderer::Pih, true)]);
-        assert!(alt.last().is_some_and(|s| s.renderer == Renderer::Pih));
+        let t = alt.iter().position(|s| s.factor == THIRD_RENDERER).unwrap();
+        assert_eq!(alt[t - 1].renderer, Renderer::Pih);
+        // The third renderer is held out for both runs: neither trained on it.
+        for run in [&all, &alt] {
+            let third: Vec<&Shift> = run
+                .iter()
+                .filter(|s| s.renderer == Renderer::Rastercell)
+                .collect();
+            assert_eq!(third.len(), 8);
+            assert!(third.iter().all(|s| s.held_out));
+        }
+    }
+
+    #[test]
+    fn only_keeps_a_factor_or_a_renderer_and_validation_keeps_the_renderers_apart() {
+        let base = SynthConfig::for_task(Task::MedicalPipe, CameraKind::Stereo);
+        let all = shifts(&base, 20, 3);
+        let own = all[0].renderer;
+        let kept = |name: &str| all.iter().filter(|s| keeps(name, s)).count();
+        assert_eq!(kept("rastercell"), 8);
+        assert_eq!(kept("altcell"), 8);
+        assert_eq!(kept(THIRD_RENDERER), 1);
+        assert_eq!(kept("camera tilt"), 6, "on each of the three renderers");
+        // `renderer` (the second renderer, which chose recipes) never names the third's rows;
+        // `third renderer` names all of them and nothing else.
+        for s in &all[1..] {
+            let third = s.renderer == Renderer::Rastercell;
+            assert_eq!(names(THIRD_RENDERER, s, own), third, "{}", s.evaluated);
+            assert_eq!(
+                names("renderer", s, own),
+                s.renderer == Renderer::Altcell,
+                "{}",
+                s.evaluated
+            );
+        }
     }
 
     #[test]

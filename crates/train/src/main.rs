@@ -180,6 +180,11 @@ enum Command {
         /// start): marked validation, not held out. Repeatable.
         #[arg(long = "validation", value_name = "FACTOR")]
         validation: Vec<String>,
+        /// Evaluate only the in-domain set and the rows of this factor, or the rows drawn by
+        /// this renderer (`rastercell`, `altcell`); repeatable. Each kept row's set, figures
+        /// and interval are those of a full run.
+        #[arg(long = "only", value_name = "FACTOR|RENDERER")]
+        only: Vec<String>,
         /// Seed of the evaluation sets (default: the training seed + 7000001); another seed
         /// gives fresh sets, e.g. to measure a recipe chosen by its table.
         #[arg(long)]
@@ -304,6 +309,7 @@ fn main() -> Result<()> {
             shifts_of,
             fine_tuned_on,
             validation,
+            only,
             seed,
             out,
             common,
@@ -329,6 +335,7 @@ fn main() -> Result<()> {
                     shifts_of,
                     fine_tuned_on,
                     validation,
+                    only,
                     seed,
                     provenance: provenance.clone(),
                 },

@@ -67,16 +67,43 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     ] {
         assert!(rows.iter().any(|r| r["factor"] == f), "{f} missing");
     }
-    // The placement rows again on the second renderer, after its own row.
+    // The placement rows again on the second renderer, after its own row; then the third
+    // renderer's row and its placement rows, all held out.
     let at = rows.iter().position(|r| r["factor"] == "renderer").unwrap();
-    assert_eq!(rows.len() - at - 1, 7, "3 distances, 2 tilts, 2 lenses");
+    let third = rows
+        .iter()
+        .position(|r| r["factor"] == "third renderer")
+        .unwrap();
+    assert_eq!(third - at - 1, 7, "3 distances, 2 tilts, 2 lenses");
+    assert_eq!(rows.len() - third - 1, 7, "the same on the third renderer");
     assert!(
-        rows[at + 1..]
+        rows[at + 1..third]
             .iter()
             .all(|r| r["evaluated"].as_str().unwrap().ends_with(", altcell")),
         "{:?}",
-        &rows[at + 1..]
+        &rows[at + 1..third]
     );
+    assert!(
+        rows[third + 1..].iter().all(|r| r["evaluated"]
+            .as_str()
+            .unwrap()
+            .ends_with(", rastercell")
+            && r["held_out"] == true),
+        "{:?}",
+        &rows[third + 1..]
+    );
+    let raster =
+        data::Dataset::open(std::path::Path::new(rows[third]["data"].as_str().unwrap())).unwrap();
+    assert!(
+        raster
+            .meta()
+            .description
+            .as_deref()
+            .is_some_and(|d| d.contains("rastercell")),
+        "{:?}",
+        raster.meta()
+    );
+    assert_eq!(rows[third]["held_out"], true);
     let lens = row("focal length", "+10 %, altcell");
     let lens_set =
         data::Dataset::open(std::path::Path::new(lens["data"].as_str().unwrap())).unwrap();
@@ -244,6 +271,34 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     let (ok, _, stderr) = generalise(&["--run", run.to_str().unwrap(), "--validation", "rendrer"]);
     assert!(
         !ok && stderr.contains("rendrer") && stderr.contains("renderer"),
+        "{stderr}"
+    );
+    // `--only rastercell`: the in-domain set and the third renderer's rows, to the figures,
+    // sets and intervals of the full run.
+    let (ok, _, stderr) = generalise(&[
+        "--run",
+        run.to_str().unwrap(),
+        "--only",
+        "rastercell",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    let o: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
+            .unwrap();
+    let only = o["rows"].as_array().unwrap();
+    let expected: Vec<&serde_json::Value> =
+        std::iter::once(&rows[0]).chain(&rows[third..]).collect();
+    assert_eq!(only.len(), expected.len());
+    for (a, b) in only.iter().zip(expected) {
+        for key in ["factor", "evaluated", "data", "metrics", "angle_ratio_ci95"] {
+            assert_eq!(a[key], b[key], "{key}");
+        }
+    }
+    let (ok, _, stderr) = generalise(&["--run", run.to_str().unwrap(), "--only", "rastercel"]);
+    assert!(
+        !ok && stderr.contains("rastercel") && stderr.contains("rastercell (its rows)"),
         "{stderr}"
     );
 
