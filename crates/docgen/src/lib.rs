@@ -98,6 +98,27 @@ pub mod records {
             "docs/results/wire/tube-native/eval.json",
         ),
     ];
+    /// `train generalise` of the quick start's recipe and the mixed one (`altcell_fraction =
+    /// 0.2`), two training seeds each, read for the third renderer's rows (issue #39):
+    /// (the column, the record). The first is the headline's row.
+    pub const THIRD_RENDERER: [(&str, &str); 4] = [
+        (
+            "today, seed 0",
+            "docs/results/generalisation/rastercell/quickstart/generalisation.json",
+        ),
+        (
+            "today, seed 1",
+            "docs/results/generalisation/rastercell/quickstart_seed1/generalisation.json",
+        ),
+        (
+            "today + 20 % altcell, seed 0",
+            "docs/results/generalisation/rastercell/quickstart_mix20/generalisation.json",
+        ),
+        (
+            "today + 20 % altcell, seed 1",
+            "docs/results/generalisation/placement/quickstart_mix20_seed1/generalisation.json",
+        ),
+    ];
     /// `PIH_BENCH_ORT=1 PIH_BENCH_RECORD=... cargo bench --bench latency`.
     pub const LATENCY: &str = "docs/results/latency/latency.json";
     /// The same bench on a CPU with AVX-512 and no AMX (#38's AVX-512 column), where
@@ -379,10 +400,11 @@ fn range(r: &Record, s: &Value) -> Result<String, DocError> {
 }
 
 /// The names [`table`] renders, as a page's `<!-- generated:NAME -->` marker gives them.
-pub const TABLES: [&str; 11] = [
+pub const TABLES: [&str; 12] = [
     "headline",
     "quickstart",
     "generalisation",
+    "third-renderer",
     "generalisation-wire",
     "wire",
     "wire-by-radius",
@@ -400,6 +422,7 @@ pub fn table(root: &Path, name: &str, dir: &Path) -> Result<Option<String>, DocE
         "headline" => headline(root, dir)?,
         "quickstart" => quickstart(root, dir)?,
         "generalisation" => generalisation(root, records::GENERALISATION, dir)?,
+        "third-renderer" => third_renderer(root, dir)?,
         "generalisation-wire" => generalisation(root, records::GENERALISATION_WIRE, dir)?,
         "wire" => wire(root, dir)?,
         "wire-by-radius" => wire_by_radius(root, dir)?,
@@ -857,6 +880,84 @@ fn held_out_row(
     Ok(())
 }
 
+/// The in-domain row and the third renderer's rows of a generalisation record (its own row,
+/// `third renderer`, and the placement rows drawn by it, `…, rastercell`).
+fn third_rows<'a>(r: &'a Record) -> Result<Vec<GenRow<'a>>, DocError> {
+    let rows: Vec<GenRow> = generalisation_rows(r)?
+        .into_iter()
+        .enumerate()
+        .filter(|(i, g)| {
+            *i == 0 || g.factor == "third renderer" || g.evaluated.ends_with(", rastercell")
+        })
+        .map(|(_, g)| g)
+        .collect();
+    if !rows.iter().any(|g| g.factor == "third renderer") {
+        return Err(r.bad("no `third renderer` row"));
+    }
+    Ok(rows)
+}
+
+/// `angle / radius (angle ratio / radius ratio to the in-domain set's)`.
+fn with_ratios(g: &GenRow) -> String {
+    format!(
+        "{:.2}° / {:.3} mm ({:.2}x / {:.2}x)",
+        g.angle, g.radius, g.ratio, g.radius_ratio
+    )
+}
+
+/// The third renderer's rows of [`records::THIRD_RENDERER`], one column per record.
+fn third_renderer(root: &Path, dir: &Path) -> Result<String, DocError> {
+    let recs = records::THIRD_RENDERER
+        .iter()
+        .map(|(what, rel)| Ok((*what, Record::open(root, rel)?)))
+        .collect::<Result<Vec<_>, DocError>>()?;
+    let cols = recs
+        .iter()
+        .map(|(what, r)| Ok((*what, r, third_rows(r)?)))
+        .collect::<Result<Vec<_>, DocError>>()?;
+    let mut s = String::from("| set |");
+    for (what, ..) in &cols {
+        let _ = write!(s, " {what} |");
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(cols.len()));
+    s.push('\n');
+    let first = &cols[0].2;
+    for (k, row) in first.iter().enumerate() {
+        let name = match (k, row.factor) {
+            (0, _) => "in domain (drawn as the run's training data)".to_owned(),
+            (_, "third renderer") => "rastercell, the nominal mount".to_owned(),
+            (_, factor) => format!("{factor}: {}", row.evaluated),
+        };
+        let _ = write!(s, "| {name} |");
+        for (_, r, rows) in &cols {
+            let g = rows
+                .iter()
+                .find(|g| g.factor == row.factor && g.evaluated == row.evaluated)
+                .ok_or_else(|| r.bad(&format!("no row {} → {}", row.factor, row.evaluated)))?;
+            let cell = if k == 0 {
+                format!("{:.2}° / {:.3} mm", g.angle, g.radius)
+            } else {
+                // The renderer is held out for every run; a placement the zoom emulates
+                // says so.
+                let kind = match g.kind {
+                    "emulated" => "renderer held out, placement emulated",
+                    kind => kind,
+                };
+                format!("{} ({kind})", with_ratios(g))
+            };
+            let _ = write!(s, " {cell} |");
+        }
+        s.push('\n');
+    }
+    let cites = recs
+        .iter()
+        .map(|(what, r)| Ok(format!("{what}: {}", r.cite(dir)?)))
+        .collect::<Result<Vec<_>, DocError>>()?;
+    let _ = write!(s, "\nRecords: {}.\n", cites.join("; "));
+    Ok(s)
+}
+
 /// The factors of the camera-placement rows (issue #39: distance, tilt, focal length on both
 /// renderers); a record with a `focal length` row has them.
 const PLACEMENT: [&str; 3] = ["camera distance", "camera tilt", "focal length"];
@@ -948,6 +1049,19 @@ fn headline(root: &Path, dir: &Path) -> Result<String, DocError> {
         );
     }
     placement_row(&mut s, &g, &rows, dir)?;
+    let t3 = Record::open(root, records::THIRD_RENDERER[0].1)?;
+    let third = third_rows(&t3)?;
+    if let Some(nominal) = third.iter().find(|g| g.factor == "third renderer") {
+        let _ = writeln!(
+            s,
+            "| renderer → rastercell, a third written apart (no recipe was chosen on it, no run trains on it: held out); the quick start's recipe trained on this CPU, its in-domain set {:.2}° / {:.3} mm | {} | {} | {} |",
+            third[0].angle,
+            third[0].radius,
+            with_ratios(nominal),
+            t3.provenance("cpu")?,
+            t3.link(dir, "generalisation.json")
+        );
+    }
     let seeds = [records::WIRE[1].2, records::WIRE[2].2]
         .into_iter()
         .map(|rel| Record::open(root, rel))
@@ -1396,6 +1510,78 @@ mod tests {
         )
         .unwrap();
         dir
+    }
+
+    /// The third renderer's table: the in-domain row and the rows drawn by rastercell, one
+    /// column per record, each with its ratios and kind; a record without the rows is refused.
+    #[test]
+    fn the_third_renderers_table_reads_its_rows_from_every_record() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |rel: &str, scale: f64, third: bool| {
+            let row = |factor: &str, evaluated: &str, emulated: bool, a: f64, r: f64| {
+                let mut v = serde_json::json!({
+                    "factor": factor, "evaluated": evaluated, "held_out": factor != "in domain",
+                    "metrics": {"angle_mae_deg": a * scale, "radius_mae_mm": r}
+                });
+                if emulated {
+                    v["emulated"] = "the zoom".into();
+                }
+                v
+            };
+            let mut rows = vec![
+                row("in domain", "new scenes", false, 5.0, 0.3),
+                row("camera tilt", "38°", false, 6.0, 0.4),
+            ];
+            if third {
+                rows.push(row(
+                    "third renderer",
+                    "rastercell (written apart, chose nothing)",
+                    false,
+                    15.0,
+                    0.6,
+                ));
+                rows.push(row("camera distance", "70 mm, rastercell", true, 20.0, 0.9));
+            }
+            let json = serde_json::json!({
+                "rows": rows,
+                "record": {"provenance": {"commit": "abc1234", "cpu": "AMD EPYC", "command": "train generalise"}}
+            });
+            let path = dir.path().join(rel);
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(path, json.to_string()).unwrap();
+        };
+        for (i, (_, rel)) in records::THIRD_RENDERER.iter().enumerate() {
+            write(rel, 1.0 + i as f64, true);
+        }
+        let t = third_renderer(dir.path(), Path::new("docs/results")).unwrap();
+        let lines: Vec<&str> = t.lines().collect();
+        assert!(lines[0].starts_with("| set | today, seed 0 |"), "{t}");
+        assert!(lines[2].starts_with("| in domain"), "{t}");
+        assert!(
+            lines[2].contains("| 5.00° / 0.300 mm | 10.00° / 0.300 mm |"),
+            "{t}"
+        );
+        assert!(
+            lines[3].starts_with(
+                "| rastercell, the nominal mount | 15.00° / 0.600 mm (3.00x / 2.00x) (held out) |"
+            ),
+            "{t}"
+        );
+        assert!(
+            lines[4].starts_with("| camera distance: 70 mm, rastercell | 20.00° / 0.900 mm (4.00x / 3.00x) (renderer held out, placement emulated) |"),
+            "{t}"
+        );
+        assert!(!t.contains("camera tilt"), "not a rastercell row: {t}");
+        assert!(t.contains("Records: today, seed 0: [generalisation.json](generalisation/rastercell/quickstart/generalisation.json) (commit `abc1234`, AMD EPYC)"), "{t}");
+        // A record without the third renderer's rows is an error that names it.
+        write(records::THIRD_RENDERER[1].1, 1.0, false);
+        let err = third_renderer(dir.path(), Path::new("docs/results"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("quickstart_seed1") && err.contains("third renderer"),
+            "{err}"
+        );
     }
 
     /// The headline's placement line: its rows counted by kind, the worst angle and radius
