@@ -278,17 +278,7 @@ pub fn shifts_drawn_by(
         Renderer::Altcell
     };
     let renderer_held_out = drawn_by == Renderer::Pih || drawn_by == Renderer::Altcell;
-    for p in placements(base) {
-        out.push(Shift::edited(
-            &own,
-            again,
-            p.factor,
-            p.trained,
-            format!("{}, {}", p.evaluated, again.short_name()),
-            p.held_out || renderer_held_out,
-            &*p.edit,
-        ));
-    }
+    out.extend(placements_drawn_by(base, &own, again, renderer_held_out));
     // Last of all, the third renderer: no run trains on it and no recipe was chosen on it,
     // so its nominal set and the camera's placement drawn by it are held out for every run
     // (issue #39's check of a renderer nothing here has seen).
@@ -301,18 +291,32 @@ pub fn shifts_drawn_by(
         config: own.clone(),
         renderer: third,
     });
-    for p in placements(base) {
-        out.push(Shift::edited(
-            &own,
-            third,
-            p.factor,
-            p.trained,
-            format!("{}, {}", p.evaluated, third.short_name()),
-            true,
-            &*p.edit,
-        ));
-    }
+    out.extend(placements_drawn_by(base, &own, third, true));
     out
+}
+
+/// The placement rows of `base` ([`placements`]) on `own`, drawn by `renderer`; held out
+/// where the placement is, and everywhere when `renderer_held_out`.
+fn placements_drawn_by(
+    base: &SynthConfig,
+    own: &SynthConfig,
+    renderer: Renderer,
+    renderer_held_out: bool,
+) -> Vec<Shift> {
+    placements(base)
+        .into_iter()
+        .map(|p| {
+            Shift::edited(
+                own,
+                renderer,
+                p.factor,
+                p.trained,
+                format!("{}, {}", p.evaluated, renderer.short_name()),
+                p.held_out || renderer_held_out,
+                &*p.edit,
+            )
+        })
+        .collect()
 }
 
 /// The factor of the third renderer's own row ([`Renderer::Rastercell`]).

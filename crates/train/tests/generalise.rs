@@ -11,6 +11,12 @@ fn train_bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_train"))
 }
 
+/// The `generalisation.json` that `train generalise` wrote into `dir`.
+fn table(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("generalisation.json")).unwrap())
+        .unwrap()
+}
+
 #[test]
 fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table() {
     let dir = tempfile::tempdir().unwrap();
@@ -37,9 +43,7 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     let run = runs.join("tiny_lidar");
     assert!(run.join("run.json").exists(), "the config was trained");
 
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("generalisation.json")).unwrap())
-            .unwrap();
+    let json = table(&run);
     let rows = json["rows"].as_array().unwrap();
     let row = |factor: &str, evaluated: &str| {
         rows.iter()
@@ -196,9 +200,7 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     let (ok, stdout, stderr) = generalise(&["--config", base.to_str().unwrap()]);
     assert!(ok && stdout.contains("done, skipped"), "{stdout}\n{stderr}");
     assert_eq!(std::fs::read(run.join("run.json")).unwrap(), committed);
-    let again: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("generalisation.json")).unwrap())
-            .unwrap();
+    let again = table(&run);
     assert_eq!(again["rows"], json["rows"]);
 
     // Another model (here a stereo one) on the same sets: `--shifts-of` the lidar run.
@@ -220,9 +222,7 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
         out.to_str().unwrap(),
     ]);
     assert!(ok, "{stderr}");
-    let other: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
-            .unwrap();
+    let other = table(&out);
     let other_rows = other["rows"].as_array().unwrap();
     assert_eq!(other_rows.len(), rows.len());
     for (a, b) in rows.iter().zip(other_rows) {
@@ -256,9 +256,7 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
         out.to_str().unwrap(),
     ]);
     assert!(ok, "{stderr}");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
-            .unwrap();
+    let v = table(&out);
     // `renderer` names every row the second renderer draws: its placement rows too.
     let by_altcell = |r: &serde_json::Value| {
         r["factor"] == "renderer" || r["evaluated"].as_str().unwrap().ends_with(", altcell")
@@ -284,9 +282,7 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
         out.to_str().unwrap(),
     ]);
     assert!(ok, "{stderr}");
-    let o: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
-            .unwrap();
+    let o = table(&out);
     let only = o["rows"].as_array().unwrap();
     let expected: Vec<&serde_json::Value> =
         std::iter::once(&rows[0]).chain(&rows[third..]).collect();
@@ -340,9 +336,7 @@ fn generalise_trains_on_one_setting_evaluates_on_the_others_and_writes_the_table
     assert!(!ok && stderr.contains("--fine-tuned-on"), "{stderr}");
     let (ok, _, stderr) = shifted(&["--fine-tuned-on", "renderer"]);
     assert!(ok, "{stderr}");
-    let d: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("generalisation.json")).unwrap())
-            .unwrap();
+    let d = table(&out);
     for r in d["rows"].as_array().unwrap() {
         assert_eq!(r["label"] == "fine_tuned", by_altcell(r), "{r}");
     }
