@@ -13,11 +13,16 @@ fn small(task: Task, camera: CameraKind) -> SynthConfig {
     cfg
 }
 
-fn cell(cfg: SynthConfig) -> RasterCell {
-    match RasterCell::new(cfg) {
-        Ok(c) => c,
-        Err(e) => panic!("{e}"),
+/// `r`'s value, or a test failure naming `what` failed and why.
+fn ok<T, E: std::fmt::Display>(r: Result<T, E>, what: &str) -> T {
+    match r {
+        Ok(v) => v,
+        Err(e) => panic!("{what}: {e}"),
     }
+}
+
+fn cell(cfg: SynthConfig) -> RasterCell {
+    ok(RasterCell::new(cfg), "RasterCell::new")
 }
 
 /// Renders scene `index` of `c` as `scene` would, keeping the materials `keep` accepts.
@@ -216,8 +221,8 @@ fn the_pictures_differ_from_both_other_renderers_but_the_format_does_not() {
     ] {
         let cfg = small(task, camera);
         let ours = cell(cfg.clone());
-        let pih = SyntheticCell::new(cfg.clone()).unwrap();
-        let alt = altcell::AltCell::new(cfg).unwrap();
+        let pih = ok(SyntheticCell::new(cfg.clone()), "SyntheticCell::new");
+        let alt = ok(altcell::AltCell::new(cfg), "AltCell::new");
         let key = |m: DatasetMeta| (m.intrinsics, m.depth_scale_m, m.r_max_mm, m.in_threshold_mm);
         let m = SceneSource::meta(&ours);
         assert_eq!(key(m.clone()), key(SceneSource::meta(&pih)));
@@ -454,7 +459,7 @@ fn dump_pictures() {
                 let mut ppm = format!("P6\n{w} {h}\n255\n").into_bytes();
                 ppm.extend_from_slice(&f.rgb);
                 let name = format!("{dir}/{task}-{camera}-{i}");
-                std::fs::write(format!("{name}.ppm"), &ppm).unwrap();
+                ok(std::fs::write(format!("{name}.ppm"), &ppm), &name);
                 let d = f.depth.unwrap_or_default();
                 let mut pgm = format!("P5\n{w} {h}\n255\n").into_bytes();
                 pgm.extend(d.iter().map(|&v| {
@@ -465,7 +470,7 @@ fn dump_pictures() {
                         (255.0 - (mm - 40.0) * 2.0).clamp(1.0, 255.0) as u8
                     }
                 }));
-                std::fs::write(format!("{name}-depth.pgm"), &pgm).unwrap();
+                ok(std::fs::write(format!("{name}-depth.pgm"), &pgm), &name);
             }
         }
     }
