@@ -1,10 +1,12 @@
-//! `cargo run --release -p model --features autodiff --example step_probe -- [BATCH] [STEPS]`:
-//! one training step of the quick-start network (late fusion, width 0.25, 64x64, 16 + 16 bins:
-//! forward, two cross-entropies, backward, Adam) on random inputs, Burn flex's kernels against
-//! pih's (`model::conv` and `model::norm`), the two engines' steps interleaved so a drift of
-//! the machine's speed touches both alike. Prints the best and the median step of each in
-//! samples/s. Batch 16 (one replica's share of the quick start's 32) by default; a third
-//! argument `burn` or `pih` times that engine alone (for a profile).
+//! `cargo run --release -p model --features autodiff --example step_probe -- [BATCH] [STEPS]
+//! [ENGINE] [INPUT] [WIDTH]`: one training step of the quick-start network (late fusion, width
+//! 0.25, 64x64, 16 + 16 bins: forward, two cross-entropies, backward, Adam) on random inputs,
+//! Burn flex's kernels against pih's (`model::conv` and `model::norm`), the two engines' steps
+//! interleaved so a drift of the machine's speed touches both alike. Prints the best and the
+//! median step of each in samples/s. Batch 16 (one replica's share of the quick start's 32) by
+//! default; a third argument `burn` or `pih` times that engine alone (for a profile; `both`
+//! times both), a fourth and fifth set the input size and the width multiplier (`240 1.0`: the
+//! paper shape's network).
 use std::time::Instant;
 
 use burn::optim::{AdamConfig, GradientsParams};
@@ -26,15 +28,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .unwrap_or(default)
     };
     let (batch, steps) = (number(0, 16), number(1, 12));
-    let only = args.get(2).map(String::as_str);
+    let only = args.get(2).map(String::as_str).filter(|e| *e != "both");
+    let input = number(3, 64);
+    let width = args
+        .get(4)
+        .and_then(|a| a.parse::<f32>().ok())
+        .unwrap_or(0.25);
     let device = Device::flex().autodiff();
     device.seed(3);
     let config = ModelConfig::new(Variant::Late)
-        .with_width(0.25)
-        .with_input_size(64)
+        .with_width(width)
+        .with_input_size(input)
         .with_bins(16, 16)
         .with_heads(HeadLayout::Shared);
-    let x = Tensor::<4>::random([batch, 4, 64, 64], Distribution::Default, &device);
+    let x = Tensor::<4>::random([batch, 4, input, input], Distribution::Default, &device);
     let mut target = vec![0.0f32; batch * 16];
     for row in 0..batch {
         target[row * 16 + row % 16] = 1.0;

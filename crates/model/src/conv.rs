@@ -23,8 +23,10 @@
 //! `[K, B·L]` matrix had the micro-kernel stride across `K` rows `B·L` values apart.
 //!
 //! Every product has the batch in its long dimension, so even the last stage of a 64x64 input
-//! (2x2 outputs) is a GEMM of `B·4` columns. The GEMMs are flex's own `float_matmul` (the `gemm`
-//! crate, strided, threaded by rayon); im2col and col2im are here, in safe Rust, over rayon. A
+//! (2x2 outputs) is a GEMM of `B·4` columns. The GEMMs are the `gemm` crate called as flex's own
+//! `float_matmul` calls it (strided, threaded by rayon; the same bits), into one fresh output
+//! buffer where flex allocates two and copies between them ([`crate::gemm`]); im2col and col2im
+//! are here, in safe Rust, over rayon. A
 //! recorded convolution keeps its `col` for the backward pass when it is at most 32 MiB; a
 //! larger one is rebuilt there from the checkpointed input.
 //!
@@ -48,6 +50,8 @@ use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 use burn::tensor::{DType, TensorData};
 use rayon::prelude::*;
+
+use crate::gemm;
 
 thread_local! {
     /// Where [`conv2d`] runs the convolutions of the networks run on this thread.
@@ -474,13 +478,13 @@ fn forward_keeping(
     let w2 = taps_first(&weight, &g);
     let y = if g.c_out <= PIXELS_FIRST_MAX_PLANES {
         // Yᵀ[B·L, C_out] = col · W'ᵀ: the GEMM streams `col` unpacked.
-        let y = Flex::float_matmul(col.clone(), w2.transpose(0, 1));
+        let y = gemm::matmul(&col, &w2.transpose(0, 1));
         channels_first(
             y.reshape(Shape::new([g.batch, g.l(), g.c_out])),
             Shape::new([g.batch, g.c_out, g.ho, g.wo]),
         )
     } else {
-        to_nchw(Flex::float_matmul(w2, col.clone().transpose(0, 1)), &g)
+        to_nchw(gemm::matmul(&w2, &col.clone().transpose(0, 1)), &g)
     };
     if keep && g.k() * g.n() * size_of::<f32>() <= KEPT_COL_BYTES {
         (y, Some(col))
@@ -549,8 +553,7 @@ fn weight_grad(
         .filter_map(|part| {
             let start = part * per;
             let len = per.min(g.n().saturating_sub(start));
-            (len > 0)
-                .then(|| Flex::float_matmul(dy2.narrow(1, start, len), col.narrow(0, start, len)))
+            (len > 0).then(|| gemm::matmul(&dy2.narrow(1, start, len), &col.narrow(0, start, len)))
         })
         .collect();
     COLS.give(col);
@@ -595,7 +598,7 @@ fn input_grad(
         return forward(dy.to_contiguous(), turned, params);
     }
     let w2 = taps_first(weight, g);
-    let dcol = Flex::float_matmul(dy2.transpose(0, 1), w2);
+    let dcol = gemm::matmul(&dy2.transpose(0, 1), &w2);
     let dx = flex(col2im(&values(&dcol), g), [g.batch, g.h * g.w, g.c_in]);
     channels_first(dx, x_shape)
 }

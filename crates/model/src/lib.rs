@@ -7,6 +7,7 @@ pub mod conv;
 pub mod decode;
 mod error;
 mod freeze;
+mod gemm;
 mod heads;
 mod io;
 pub mod loss;
