@@ -25,10 +25,10 @@
 //! Every product has the batch in its long dimension, so even the last stage of a 64x64 input
 //! (2x2 outputs) is a GEMM of `B·4` columns. The GEMMs are the `gemm` crate called as flex's own
 //! `float_matmul` calls it (strided, threaded by rayon; the same bits), into one fresh output
-//! buffer where flex allocates two and copies between them ([`crate::gemm`]); im2col and col2im
-//! are here, in safe Rust, over rayon. A
-//! recorded convolution keeps its `col` for the backward pass when it is at most 32 MiB; a
-//! larger one is rebuilt there from the checkpointed input.
+//! buffer where flex allocates two and copies between them (`src/gemm.rs`, for products of
+//! 2^20 values and more); im2col and col2im are here, in safe Rust, over rayon. A recorded
+//! convolution keeps its `col` for the backward pass when it is at most 32 MiB; a larger one is
+//! rebuilt there from the checkpointed input.
 //!
 //! [`conv2d`] is what the network calls: while [`use_engine`] has chosen [`ConvEngine::Pih`] on
 //! the calling thread (training's `train.conv = "pih"`; Burn's by default, so runs keep their
