@@ -659,13 +659,11 @@ fn wire_by_radius(root: &Path, dir: &Path) -> Result<String, DocError> {
             Ok((*what, r, f))
         })
         .collect::<Result<Vec<_>, DocError>>()?;
-    let mut s = String::from("| true radius |");
-    for (what, ..) in &runs {
-        let _ = write!(s, " {what}: frames, angle MAE, radius MAE |");
-    }
-    s.push_str("\n|---|");
-    s.push_str(&"---|".repeat(runs.len()));
-    s.push('\n');
+    let heads: Vec<String> = runs
+        .iter()
+        .map(|(what, ..)| format!("{what}: frames, angle MAE, radius MAE"))
+        .collect();
+    let mut s = table_head("true radius", &heads);
     for (b, w) in RADIUS_BANDS.windows(2).enumerate() {
         let _ = write!(s, "| {:.1}–{:.1} mm |", w[0], w[1]);
         for (_, _, f) in &runs {
@@ -674,13 +672,29 @@ fn wire_by_radius(root: &Path, dir: &Path) -> Result<String, DocError> {
         }
         s.push('\n');
     }
-    let _ = write!(s, "\nRecords:");
-    for (what, r, _) in &runs {
-        let _ = write!(s, " {what}: {};", r.cite(dir)?);
-    }
-    s.pop();
-    s.push_str(".\n");
+    let cites = runs
+        .iter()
+        .map(|(what, r, _)| Ok(format!("{what}: {}", r.cite(dir)?)))
+        .collect::<Result<Vec<_>, DocError>>()?;
+    s.push_str(&records_line(&cites));
     Ok(s)
+}
+
+/// A table's first two lines: `| first | columns… |` and its separator.
+fn table_head(first: &str, columns: &[String]) -> String {
+    let mut s = format!("| {first} |");
+    for column in columns {
+        let _ = write!(s, " {column} |");
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(columns.len()));
+    s.push('\n');
+    s
+}
+
+/// The line under a table naming its records: `Records: a; b.`
+fn records_line(cites: &[String]) -> String {
+    format!("\nRecords: {}.\n", cites.join("; "))
 }
 
 fn wire(root: &Path, dir: &Path) -> Result<String, DocError> {
@@ -737,7 +751,7 @@ fn trials(root: &Path, dir: &Path) -> Result<String, DocError> {
             );
         }
     }
-    let _ = write!(s, "\nRecords: {}.\n", cpus.join("; "));
+    s.push_str(&records_line(&cpus));
     Ok(s)
 }
 
@@ -789,7 +803,7 @@ fn real_cell(root: &Path, dir: &Path) -> Result<String, DocError> {
             r.link(dir, "json")
         );
     }
-    let _ = write!(s, "\nRecords: {}.\n", cites.join("; "));
+    s.push_str(&records_line(&cites));
     Ok(s)
 }
 
@@ -915,13 +929,8 @@ fn third_renderer(root: &Path, dir: &Path) -> Result<String, DocError> {
         .iter()
         .map(|(what, r)| Ok((*what, r, third_rows(r)?)))
         .collect::<Result<Vec<_>, DocError>>()?;
-    let mut s = String::from("| set |");
-    for (what, ..) in &cols {
-        let _ = write!(s, " {what} |");
-    }
-    s.push_str("\n|---|");
-    s.push_str(&"---|".repeat(cols.len()));
-    s.push('\n');
+    let heads: Vec<String> = cols.iter().map(|(what, ..)| what.to_string()).collect();
+    let mut s = table_head("set", &heads);
     let first = &cols[0].2;
     for (k, row) in first.iter().enumerate() {
         let name = match (k, row.factor) {
@@ -954,7 +963,7 @@ fn third_renderer(root: &Path, dir: &Path) -> Result<String, DocError> {
         .iter()
         .map(|(what, r)| Ok(format!("{what}: {}", r.cite(dir)?)))
         .collect::<Result<Vec<_>, DocError>>()?;
-    let _ = write!(s, "\nRecords: {}.\n", cites.join("; "));
+    s.push_str(&records_line(&cites));
     Ok(s)
 }
 
