@@ -3,11 +3,10 @@
 //!
 //! flex's `float_matmul` allocates its output as `FlexTensor::empty`: a zeroed `Vec<u8>` whose
 //! alignment (1) is below the 16 bytes its storage asks for, so the zeroed buffer is copied into
-//! a second, aligned one before the product overwrites it. On a training step's large products
-//! that is two fresh allocations the kernel faults in and zeroes, and a copy, for every GEMM: the
-//! paper shape's profile had a fifth of its time in the kernel's page zeroing
-//! (`docs/results/training-speed.md`). Here the output is one zeroed `Vec<f32>` (whose fresh
-//! pages the allocator gets zeroed from the kernel), which flex's `from_data` takes as it is.
+//! a second, aligned one before the product overwrites it: two allocations and a copy of every
+//! product. Here the output is one zeroed `Vec<f32>`, which flex's `from_data` takes as it is.
+//! That is less work, not a measured speed-up: the training-loop bench's paper row read the same
+//! before and after, alternated three times (`docs/results/training-speed.md`).
 //!
 //! This module holds the crate's one `unsafe` call; its operands are checked first (rank 2, f32,
 //! non-negative strides, every element inside its storage), and anything else goes to flex's
@@ -23,8 +22,8 @@ use burn::tensor::{DType, TensorData};
 const PARALLEL_THRESHOLD: usize = 192 * 192 * 192;
 
 /// The fewest output values a product has for [`matmul`] to compute it (4 MiB): below it flex's
-/// `float_matmul` runs, whose extra buffer and copy are then small and cache-resident (and the
-/// quick start's step was not faster without them, `docs/results/training-speed.md`).
+/// `float_matmul` runs, whose extra buffer and copy are then small and cache-resident (with no
+/// threshold the quick start's probe read 0.94–0.96x, `docs/results/training-speed.md`).
 const OWN_OUTPUT_MIN: usize = 1 << 20;
 
 /// One operand of a product: its values and where its elements lie.
@@ -97,9 +96,7 @@ fn product(lhs: &FlexTensor, rhs: &FlexTensor, min_len: usize) -> Option<FlexTen
         } else {
             gemm::Parallelism::None
         };
-        let (Ok(n_stride), true) = (isize::try_from(n), out.len() == m * n) else {
-            return None;
-        };
+        let n_stride = isize::try_from(n).ok()?;
         // SAFETY: `out` holds exactly `m·n` f32 values, written row-major (column stride 1, row
         // stride `n`), and nothing else refers to it; `Operand::of` checked that every element
         // `(i, j)` of each operand, at `i·row_stride + j·col_stride` (both non-negative) from
