@@ -18,9 +18,10 @@ use model::{HeadLayout, ModelConfig, PihModel, Prediction, Variant};
 
 /// The training binary's allocator (`crates/train/src/main.rs`).
 #[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static ALLOCATOR: heap::MiMalloc = heap::MiMalloc;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    heap::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let number = |i: usize, default: usize| {
         args.get(i)

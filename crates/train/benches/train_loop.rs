@@ -19,9 +19,10 @@ use train::{RunOptions, train};
 
 /// The training binary's allocator (`crates/train/src/main.rs`), so the rows are its speed.
 #[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static ALLOCATOR: heap::MiMalloc = heap::MiMalloc;
 
 fn main() -> anyhow::Result<()> {
+    heap::keep_freed_memory();
     // Cargo passes `--bench`; ignore arguments.
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
     let runs = std::env::temp_dir().join("pih-bench-train-loop");

@@ -11,10 +11,11 @@ use model::Backend;
 use train::config::LoadedConfig;
 use train::{RunDir, RunOptions};
 
-/// mimalloc keeps freed tensor buffers for the next step; glibc returns each large one to the
-/// system and faults it in again page by page (issue #38's profile).
+/// mimalloc keeps freed tensor buffers for the next step (told so by `heap::keep_freed_memory`
+/// in `main`); glibc returns each large one to the system and faults it in again page by page
+/// (issue #38's profile).
 #[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static ALLOCATOR: heap::MiMalloc = heap::MiMalloc;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -211,6 +212,7 @@ fn options(common: &Common) -> RunOptions {
 }
 
 fn main() -> Result<()> {
+    heap::keep_freed_memory();
     // The library reports progress through `log`; RUST_LOG=warn quietens it.
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info"))
         .format(|f, record| {
