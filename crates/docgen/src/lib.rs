@@ -42,7 +42,7 @@ pub mod records {
     /// training run's `eval.json` beside its `run.json`, `metrics.jsonl`, `estimates.csv` and
     /// `config.toml`; (what the row is, its frames, the record). The README's headline reads
     /// entries 1 and 2 as the recipe's two seeds.
-    pub const WIRE: [(&str, &str, &str); 8] = [
+    pub const WIRE: [(&str, &str, &str); 10] = [
         (
             "tried: the quick start's input",
             "640x480",
@@ -82,6 +82,16 @@ pub mod records {
             "tried: 6,000 scenes, 1 patch each, seed 1",
             "640x480",
             "docs/results/wire/tried-scenes6k-seed1/eval.json",
+        ),
+        (
+            "tried: early fusion",
+            "640x480",
+            "docs/results/wire/tried-early/eval.json",
+        ),
+        (
+            "tried: depth only",
+            "640x480",
+            "docs/results/wire/tried-depth/eval.json",
         ),
     ];
     /// The wire recipe's idea on the quick start's tube (#42): the quick start's record beside
