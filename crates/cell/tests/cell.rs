@@ -342,7 +342,11 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
         "{err}"
     );
     let after = robot_pose(&mut robot);
-    assert!((before - after).norm() < 1e-4, "the arm moved");
+    // Two reads of a still arm differ by the TCP noise (0.02 mm an axis: more than 0.1 mm
+    // apart about once in a hundred pairs, which failed CI once); a collection's moves are
+    // millimetres.
+    let moved = (before - after).norm();
+    assert!(moved < 0.5e-3, "the arm moved {:.3} mm", moved * 1e3);
     assert!(!out.join(data::SAMPLES_FILE).exists(), "no dataset yet");
     // With a camera that sees, the same folder collects (a rerun: a new connection restarts
     // the program the fault stopped).
