@@ -343,7 +343,7 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
     );
     let after = robot_pose(&mut robot);
     // Two reads of a still arm differ by the TCP noise (0.02 mm an axis: more than 0.1 mm
-    // apart about once in a hundred pairs, which failed CI once); a collection's moves are
+    // apart about once in 175 pairs, which failed CI once); a collection's moves are
     // millimetres.
     let moved = (before - after).norm();
     assert!(moved < 0.5e-3, "the arm moved {:.3} mm", moved * 1e3);
