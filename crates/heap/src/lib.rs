@@ -4,8 +4,9 @@
 //!
 //! A training step on the flex backend allocates and frees the same large tensor buffers every
 //! step (the paper shape's activations and patch matrices are tens to hundreds of MiB each).
-//! By default mimalloc hands freed memory back to the kernel once it has lain free for
-//! `purge_delay` (1000 ms in mimalloc 3); a step of the paper shape takes longer than that,
+//! By default mimalloc hands freed memory back to the kernel at its first collection after it
+//! has lain free for `purge_delay` (1000 ms in mimalloc 3; `tests/purge.rs` shows both this and
+//! the kept memory); a step of the paper shape takes longer than that,
 //! so each step faults its buffers in again, a page at a time, and the kernel zeroes every page.
 //! How much that costs depends on the machine (on a virtual machine a fault can also be the
 //! host's): `docs/results/training-speed.md` has the measured figures.
