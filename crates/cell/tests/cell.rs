@@ -342,11 +342,8 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
         "{err}"
     );
     let after = robot_pose(&mut robot);
-    // Two reads of a still arm differ by the TCP noise (0.02 mm an axis: more than 0.1 mm
-    // apart about once in 175 pairs, which failed CI once); a collection's moves are
-    // millimetres.
     let moved = (before - after).norm();
-    assert!(moved < 0.5e-3, "the arm moved {:.3} mm", moved * 1e3);
+    assert!(moved < 1e-4, "the arm moved {:.4} mm", moved * 1e3);
     assert!(!out.join(data::SAMPLES_FILE).exists(), "no dataset yet");
     // With a camera that sees, the same folder collects (a rerun: a new connection restarts
     // the program the fault stopped).
@@ -357,11 +354,22 @@ fn faults_stop_the_arm_and_leave_a_valid_dataset() {
     assert_eq!((done.resumed_from, done.rows), (0, 2));
 }
 
+/// The held arm's TCP position, the mean of `POSE_READS` samples: one sample carries the
+/// simulator's TCP noise (`TCP_NOISE_MM` an axis), with which two single reads of a still arm
+/// lie more than 0.1 mm apart about once in 175 pairs (it failed CI once); the mean's noise is
+/// 0.0035 mm an axis.
 fn robot_pose(robot: &mut UrRobot) -> nalgebra::Vector3<f64> {
-    robot.hold().unwrap_or_else(|e| panic!("{e}"));
-    let s = robot.read().unwrap_or_else(|e| panic!("{e}"));
-    nalgebra::Vector3::new(s.tcp_pose[0], s.tcp_pose[1], s.tcp_pose[2])
+    let mut sum = nalgebra::Vector3::zeros();
+    for _ in 0..POSE_READS {
+        robot.hold().unwrap_or_else(|e| panic!("{e}"));
+        let s = robot.read().unwrap_or_else(|e| panic!("{e}"));
+        sum += nalgebra::Vector3::new(s.tcp_pose[0], s.tcp_pose[1], s.tcp_pose[2]);
+    }
+    sum / POSE_READS as f64
 }
+
+/// Samples averaged by [`robot_pose`].
+const POSE_READS: usize = 32;
 
 /// A camera port whose frames have no depth (every pixel 0), with intrinsics.
 fn fake_camera_without_depth() -> String {
